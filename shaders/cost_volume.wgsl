@@ -1,0 +1,46 @@
+// PWC-Net correlation: out[(dy+md)*(2md+1) + (dx+md), y, x] =
+//   LeakyReLU_0.1( sum_c f1[c, y, x] * f2[c, y+dy, x+dx] / C ), zero outside the image.
+// One invocation per pixel and displacement row dy; it accumulates the 2md+1 values of dx.
+
+struct Params {
+    f1_offset: u32, f2_offset: u32, channels: u32, height: u32,
+    width: u32, out_offset: u32, max_disp: u32, _pad0: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> f1: array<f32>;
+@group(0) @binding(2) var<storage, read> f2: array<f32>;
+@group(0) @binding(3) var<storage, read_write> output: array<f32>;
+
+const MAX_SPAN: u32 = 9u; // max_disp <= 4
+
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let x = gid.x;
+    let y = gid.y;
+    let span = 2u * p.max_disp + 1u;
+    if x >= p.width || y >= p.height || gid.z >= span { return; }
+    let md = i32(p.max_disp);
+    let yy = i32(y) + i32(gid.z) - md;
+    let plane = p.height * p.width;
+    var acc: array<f32, MAX_SPAN>;
+    for (var j = 0u; j < MAX_SPAN; j++) { acc[j] = 0.0; }
+    if yy >= 0 && yy < i32(p.height) {
+        for (var c = 0u; c < p.channels; c++) {
+            let a = f1[p.f1_offset + c * plane + y * p.width + x];
+            let row = p.f2_offset + c * plane + u32(yy) * p.width;
+            for (var j = 0u; j < span; j++) {
+                let xx = i32(x) + i32(j) - md;
+                if xx >= 0 && xx < i32(p.width) {
+                    acc[j] += a * f2[row + u32(xx)];
+                }
+            }
+        }
+    }
+    let inv_c = 1.0 / f32(p.channels);
+    for (var j = 0u; j < span; j++) {
+        var v = acc[j] * inv_c;
+        if v < 0.0 { v = 0.1 * v; }
+        output[p.out_offset + (gid.z * span + j) * plane + y * p.width + x] = v;
+    }
+}

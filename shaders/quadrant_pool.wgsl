@@ -1,0 +1,42 @@
+// DeepAVO's quadrant split fused with the branch GAP: reads the full 2xHxW flow once and
+// writes the four average-pooled quadrants (TL, TR, BL, BR), quadrant q at out_offset[q].
+// The split is at floor(H/2), floor(W/2); pooling counts padding in the divisor (k*k).
+
+struct Params {
+    in_offset: u32, height: u32, width: u32, kernel: u32,
+    stride: u32, pad: u32, _pad0: u32, _pad1: u32,
+    // per quadrant: (row0, col0, rows, cols)
+    region: array<vec4<u32>, 4>,
+    // per quadrant: (out_height, out_width, out_offset, 0)
+    pooled: array<vec4<u32>, 4>,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> flow: array<f32>;
+@group(0) @binding(2) var<storage, read_write> output: array<f32>;
+
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let q = gid.z / 2u;
+    let c = gid.z % 2u;
+    let region = p.region[q];
+    let pooled = p.pooled[q];
+    let ox = gid.x;
+    let oy = gid.y;
+    if ox >= pooled.y || oy >= pooled.x { return; }
+    let plane = p.in_offset + c * p.height * p.width;
+    let y0 = i32(oy * p.stride) - i32(p.pad);
+    let x0 = i32(ox * p.stride) - i32(p.pad);
+    var sum = 0.0;
+    for (var ky = 0u; ky < p.kernel; ky++) {
+        let y = y0 + i32(ky);
+        if y < 0 || y >= i32(region.z) { continue; }
+        for (var kx = 0u; kx < p.kernel; kx++) {
+            let x = x0 + i32(kx);
+            if x < 0 || x >= i32(region.w) { continue; }
+            sum += flow[plane + (region.x + u32(y)) * p.width + region.y + u32(x)];
+        }
+    }
+    let out_index = pooled.z + (c * pooled.x + oy) * pooled.y + ox;
+    output[out_index] = sum / f32(p.kernel * p.kernel);
+}

@@ -1,0 +1,123 @@
+//! The CPU reference: one plain function per op, written for obvious correctness and
+//! independently of the shaders. It is the oracle every GPU test compares against, and the
+//! fallback backend when no GPU adapter exists.
+//!
+//! All feature maps are batch-1 CHW `Tensor`s; weights use PyTorch layouts.
+
+mod ops;
+pub use ops::*;
+
+use crate::layers::Shape3;
+
+/// A CHW float tensor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensor {
+    pub shape: Shape3,
+    pub data: Vec<f32>,
+}
+
+impl Tensor {
+    pub fn zeros(shape: Shape3) -> Self {
+        Tensor {
+            shape,
+            data: vec![0.0; shape.len()],
+        }
+    }
+    pub fn from_vec(shape: Shape3, data: Vec<f32>) -> Self {
+        assert_eq!(
+            shape.len(),
+            data.len(),
+            "tensor data does not match shape {shape}"
+        );
+        Tensor { shape, data }
+    }
+    #[inline]
+    pub fn at(&self, c: usize, y: usize, x: usize) -> f32 {
+        self.data[(c * self.shape.h + y) * self.shape.w + x]
+    }
+    #[inline]
+    pub fn at_mut(&mut self, c: usize, y: usize, x: usize) -> &mut f32 {
+        let i = (c * self.shape.h + y) * self.shape.w + x;
+        &mut self.data[i]
+    }
+    /// Channels `start..start + count` as a new tensor.
+    pub fn channels(&self, start: usize, count: usize) -> Tensor {
+        let p = self.shape.plane();
+        Tensor::from_vec(
+            Shape3::new(count, self.shape.h, self.shape.w),
+            self.data[start * p..(start + count) * p].to_vec(),
+        )
+    }
+    /// Concatenates along channels (all inputs share H and W).
+    pub fn concat(parts: &[&Tensor]) -> Tensor {
+        let (h, w) = (parts[0].shape.h, parts[0].shape.w);
+        let mut data = Vec::new();
+        let mut c = 0;
+        for t in parts {
+            assert_eq!(
+                (t.shape.h, t.shape.w),
+                (h, w),
+                "concat of tensors with different sizes"
+            );
+            data.extend_from_slice(&t.data);
+            c += t.shape.c;
+        }
+        Tensor::from_vec(Shape3::new(c, h, w), data)
+    }
+}
+
+/// Convolution weights in PyTorch layout [out, in, k, k] plus bias [out].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConvWeights {
+    pub out_channels: usize,
+    pub in_channels: usize,
+    pub kernel: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl ConvWeights {
+    #[inline]
+    pub fn at(&self, o: usize, i: usize, ky: usize, kx: usize) -> f32 {
+        self.weight[((o * self.in_channels + i) * self.kernel + ky) * self.kernel + kx]
+    }
+}
+
+/// Transposed-convolution weights in PyTorch layout [in, out, k, k] plus bias [out].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConvTransposeWeights {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    pub kernel: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl ConvTransposeWeights {
+    #[inline]
+    pub fn at(&self, i: usize, o: usize, ky: usize, kx: usize) -> f32 {
+        self.weight[((i * self.out_channels + o) * self.kernel + ky) * self.kernel + kx]
+    }
+}
+
+/// Fully connected weights [out, in] plus bias [out].
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearWeights {
+    pub out_features: usize,
+    pub in_features: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+/// CBAM channel-gate MLP: Linear(C, hidden) + ReLU + Linear(hidden, C).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelGateWeights {
+    pub fc1: LinearWeights,
+    pub fc2: LinearWeights,
+}
+
+/// CBAM spatial-gate conv: 2 -> 1 channel, k x k, with bias. Input order [mean, max].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpatialGateWeights {
+    pub conv: ConvWeights,
+}

@@ -1,0 +1,441 @@
+use rayon::prelude::*;
+
+use super::{
+    ChannelGateWeights, ConvTransposeWeights, ConvWeights, LinearWeights, SpatialGateWeights,
+    Tensor,
+};
+use crate::error::{Error, Result};
+use crate::layers::{Activation, Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
+
+fn sigmoid(z: f32) -> f32 {
+    1.0 / (1.0 + (-z).exp())
+}
+
+/// 2-D convolution with zero padding, bias and activation.
+pub fn conv2d(input: &Tensor, w: &ConvWeights, spec: &Conv2dSpec) -> Result<Tensor> {
+    if input.shape.c != w.in_channels || spec.kernel != w.kernel {
+        return Err(Error::shape(format!(
+            "conv2d: input {} with weights [{}, {}, {}, {}] and kernel {}",
+            input.shape, w.out_channels, w.in_channels, w.kernel, w.kernel, spec.kernel
+        )));
+    }
+    let oh = spec.out_size(input.shape.h)?;
+    let ow = spec.out_size(input.shape.w)?;
+    let (ih, iw) = (input.shape.h as isize, input.shape.w as isize);
+    let mut out = Tensor::zeros(Shape3::new(w.out_channels, oh, ow));
+    out.data
+        .par_chunks_mut(oh * ow)
+        .enumerate()
+        .for_each(|(o, plane)| {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut acc = 0.0f32;
+                    for i in 0..w.in_channels {
+                        for ky in 0..w.kernel {
+                            let iy = (oy * spec.stride + ky * spec.dilation) as isize
+                                - spec.pad as isize;
+                            if iy < 0 || iy >= ih {
+                                continue;
+                            }
+                            for kx in 0..w.kernel {
+                                let ix = (ox * spec.stride + kx * spec.dilation) as isize
+                                    - spec.pad as isize;
+                                if ix < 0 || ix >= iw {
+                                    continue;
+                                }
+                                acc += input.at(i, iy as usize, ix as usize) * w.at(o, i, ky, kx);
+                            }
+                        }
+                    }
+                    plane[oy * ow + ox] = spec.activation.apply(acc + w.bias[o]);
+                }
+            }
+        });
+    Ok(out)
+}
+
+/// Transposed convolution as PyTorch defines it, written as the scatter of its definition:
+/// out[o, s*iy - p + ky, s*ix - p + kx] += in[i, iy, ix] * w[i, o, ky, kx].
+pub fn conv_transpose2d(
+    input: &Tensor,
+    w: &ConvTransposeWeights,
+    spec: &ConvTranspose2dSpec,
+) -> Result<Tensor> {
+    if input.shape.c != w.in_channels || spec.kernel != w.kernel {
+        return Err(Error::shape(format!(
+            "conv_transpose2d: input {} with weights [{}, {}, {}, {}]",
+            input.shape, w.in_channels, w.out_channels, w.kernel, w.kernel
+        )));
+    }
+    let oh = spec.out_size(input.shape.h)?;
+    let ow = spec.out_size(input.shape.w)?;
+    let mut out = Tensor::zeros(Shape3::new(w.out_channels, oh, ow));
+    out.data
+        .par_chunks_mut(oh * ow)
+        .enumerate()
+        .for_each(|(o, plane)| {
+            plane.fill(w.bias[o]);
+            for i in 0..w.in_channels {
+                for iy in 0..input.shape.h {
+                    for ix in 0..input.shape.w {
+                        let v = input.at(i, iy, ix);
+                        for ky in 0..w.kernel {
+                            let oy = (iy * spec.stride + ky) as isize - spec.pad as isize;
+                            if oy < 0 || oy >= oh as isize {
+                                continue;
+                            }
+                            for kx in 0..w.kernel {
+                                let ox = (ix * spec.stride + kx) as isize - spec.pad as isize;
+                                if ox < 0 || ox >= ow as isize {
+                                    continue;
+                                }
+                                plane[oy as usize * ow + ox as usize] += v * w.at(i, o, ky, kx);
+                            }
+                        }
+                    }
+                }
+            }
+        });
+    Ok(out)
+}
+
+/// Average pooling over a sub-rectangle (row0, col0, rows, cols) of `input`: padding is
+/// relative to that rectangle and counted in the k*k divisor.
+fn avg_pool_region(
+    input: &Tensor,
+    region: (usize, usize, usize, usize),
+    spec: &PoolSpec,
+) -> Result<Tensor> {
+    let (r0, c0, rows, cols) = region;
+    let oh = spec.out_size(rows)?;
+    let ow = spec.out_size(cols)?;
+    let mut out = Tensor::zeros(Shape3::new(input.shape.c, oh, ow));
+    let div = (spec.kernel * spec.kernel) as f32;
+    for c in 0..input.shape.c {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let mut sum = 0.0f32;
+                for ky in 0..spec.kernel {
+                    let y = (oy * spec.stride + ky) as isize - spec.pad as isize;
+                    if y < 0 || y >= rows as isize {
+                        continue;
+                    }
+                    for kx in 0..spec.kernel {
+                        let x = (ox * spec.stride + kx) as isize - spec.pad as isize;
+                        if x < 0 || x >= cols as isize {
+                            continue;
+                        }
+                        sum += input.at(c, r0 + y as usize, c0 + x as usize);
+                    }
+                }
+                *out.at_mut(c, oy, ox) = sum / div;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Average pooling, divisor k*k (count_include_pad), floor output size.
+pub fn avg_pool2d(input: &Tensor, spec: &PoolSpec) -> Result<Tensor> {
+    avg_pool_region(input, (0, 0, input.shape.h, input.shape.w), spec)
+}
+
+/// DeepAVO's quadrant split followed by the branch GAP: [TL, TR, BL, BR].
+pub fn quadrant_pool(flow: &Tensor, spec: &PoolSpec) -> Result<[Tensor; 4]> {
+    if flow.shape.c != 2 {
+        return Err(Error::shape(format!(
+            "quadrant_pool: flow must have 2 channels, got {}",
+            flow.shape
+        )));
+    }
+    let q = crate::layers::quadrants(flow.shape.h, flow.shape.w);
+    Ok([
+        avg_pool_region(flow, q[0], spec)?,
+        avg_pool_region(flow, q[1], spec)?,
+        avg_pool_region(flow, q[2], spec)?,
+        avg_pool_region(flow, q[3], spec)?,
+    ])
+}
+
+/// Mean and max over H x W per channel: ([mean; C], [max; C]).
+pub fn cbam_channel_pool(input: &Tensor) -> (Vec<f32>, Vec<f32>) {
+    let p = input.shape.plane();
+    let mut mean = Vec::with_capacity(input.shape.c);
+    let mut max = Vec::with_capacity(input.shape.c);
+    for c in 0..input.shape.c {
+        let plane = &input.data[c * p..(c + 1) * p];
+        mean.push(plane.iter().sum::<f32>() / p as f32);
+        max.push(plane.iter().copied().fold(f32::NEG_INFINITY, f32::max));
+    }
+    (mean, max)
+}
+
+/// Matrix-vector product with bias and activation: act(W x + b).
+pub fn linear(x: &[f32], w: &LinearWeights, activation: Activation) -> Result<Vec<f32>> {
+    if x.len() != w.in_features {
+        return Err(Error::shape(format!(
+            "linear: input of {} features for a layer of {} -> {}",
+            x.len(),
+            w.in_features,
+            w.out_features
+        )));
+    }
+    Ok((0..w.out_features)
+        .map(|o| {
+            let row = &w.weight[o * w.in_features..(o + 1) * w.in_features];
+            let dot: f32 = row.iter().zip(x).map(|(a, b)| a * b).sum();
+            activation.apply(dot + w.bias[o])
+        })
+        .collect())
+}
+
+/// CBAM channel gate: in * sigmoid(MLP(mean) + MLP(max)), one MLP shared by both.
+pub fn cbam_channel_gate(input: &Tensor, w: &ChannelGateWeights) -> Result<Tensor> {
+    let (mean, max) = cbam_channel_pool(input);
+    let mlp = |v: &[f32]| -> Result<Vec<f32>> {
+        linear(
+            &linear(v, &w.fc1, Activation::Relu)?,
+            &w.fc2,
+            Activation::None,
+        )
+    };
+    let (a, b) = (mlp(&mean)?, mlp(&max)?);
+    let mut out = input.clone();
+    let p = input.shape.plane();
+    for c in 0..input.shape.c {
+        let g = sigmoid(a[c] + b[c]);
+        out.data[c * p..(c + 1) * p]
+            .iter_mut()
+            .for_each(|v| *v *= g);
+    }
+    Ok(out)
+}
+
+/// Mean and max across channels per pixel, as a 2 x H x W map [mean, max].
+pub fn cbam_spatial_pool(input: &Tensor) -> Tensor {
+    let Shape3 { c, h, w } = input.shape;
+    let mut out = Tensor::zeros(Shape3::new(2, h, w));
+    for y in 0..h {
+        for x in 0..w {
+            let vals = (0..c).map(|ch| input.at(ch, y, x));
+            let sum: f32 = vals.clone().sum();
+            let max = vals.fold(f32::NEG_INFINITY, f32::max);
+            *out.at_mut(0, y, x) = sum / c as f32;
+            *out.at_mut(1, y, x) = max;
+        }
+    }
+    out
+}
+
+/// CBAM spatial gate: in * sigmoid(conv_kxk([mean, max]) + bias), padding k/2.
+pub fn cbam_spatial_gate(input: &Tensor, w: &SpatialGateWeights) -> Result<Tensor> {
+    let pooled = cbam_spatial_pool(input);
+    let k = w.conv.kernel;
+    let gate = conv2d(
+        &pooled,
+        &w.conv,
+        &Conv2dSpec::new(k, 1, k / 2, 1, Activation::None),
+    )?;
+    let mut out = input.clone();
+    let p = input.shape.plane();
+    for c in 0..input.shape.c {
+        for i in 0..p {
+            out.data[c * p + i] *= sigmoid(gate.data[i]);
+        }
+    }
+    Ok(out)
+}
+
+/// PWC-Net correlation: (2md+1)^2 channels, channel (dy+md)(2md+1) + (dx+md), divided by C,
+/// LeakyReLU(0.1), zero outside the image.
+pub fn cost_volume(f1: &Tensor, f2: &Tensor, max_disp: usize) -> Result<Tensor> {
+    if f1.shape != f2.shape {
+        return Err(Error::shape(format!(
+            "cost_volume: feature shapes {} and {} differ",
+            f1.shape, f2.shape
+        )));
+    }
+    let Shape3 { c, h, w } = f1.shape;
+    let span = 2 * max_disp + 1;
+    let md = max_disp as isize;
+    let mut out = Tensor::zeros(Shape3::new(span * span, h, w));
+    out.data
+        .par_chunks_mut(h * w)
+        .enumerate()
+        .for_each(|(k, plane)| {
+            let dy = (k / span) as isize - md;
+            let dx = (k % span) as isize - md;
+            for y in 0..h {
+                for x in 0..w {
+                    let (yy, xx) = (y as isize + dy, x as isize + dx);
+                    let mut acc = 0.0f32;
+                    if yy >= 0 && yy < h as isize && xx >= 0 && xx < w as isize {
+                        for ch in 0..c {
+                            acc += f1.at(ch, y, x) * f2.at(ch, yy as usize, xx as usize);
+                        }
+                    }
+                    plane[y * w + x] = Activation::LeakyRelu(0.1).apply(acc / c as f32);
+                }
+            }
+        });
+    Ok(out)
+}
+
+/// Backward warp: bilinear sample of `input` at (x + s u, y + s v), zero outside, pixel
+/// zeroed unless the in-bounds corner weights sum to more than 0.999.
+pub fn backward_warp(input: &Tensor, flow: &Tensor, flow_scale: f32) -> Result<Tensor> {
+    let Shape3 { c, h, w } = input.shape;
+    if flow.shape != Shape3::new(2, h, w) {
+        return Err(Error::shape(format!(
+            "backward_warp: flow {} for features {}",
+            flow.shape, input.shape
+        )));
+    }
+    let mut out = Tensor::zeros(input.shape);
+    for y in 0..h {
+        for x in 0..w {
+            let sx = x as f32 + flow_scale * flow.at(0, y, x);
+            let sy = y as f32 + flow_scale * flow.at(1, y, x);
+            let (fx, fy) = (sx.floor(), sy.floor());
+            let (ax, ay) = (sx - fx, sy - fy);
+            let (x0, y0) = (fx as isize, fy as isize);
+            let corners = [
+                (x0, y0, (1.0 - ax) * (1.0 - ay)),
+                (x0 + 1, y0, ax * (1.0 - ay)),
+                (x0, y0 + 1, (1.0 - ax) * ay),
+                (x0 + 1, y0 + 1, ax * ay),
+            ];
+            let inside =
+                |cx: isize, cy: isize| cx >= 0 && cx < w as isize && cy >= 0 && cy < h as isize;
+            let weight_sum: f32 = corners
+                .iter()
+                .filter(|(cx, cy, _)| inside(*cx, *cy))
+                .map(|c| c.2)
+                .sum();
+            if weight_sum <= 0.999 {
+                continue;
+            }
+            for ch in 0..c {
+                let mut v = 0.0;
+                for &(cx, cy, wt) in &corners {
+                    if inside(cx, cy) {
+                        v += wt * input.at(ch, cy as usize, cx as usize);
+                    }
+                }
+                *out.at_mut(ch, y, x) = v;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Bilinear resize, align_corners=False, no antialias (PyTorch's F.interpolate).
+/// `channel_scale` multiplies channels 0 and 1 (flow: (W_out/W_in, H_out/H_in)).
+pub fn resize_bilinear(
+    input: &Tensor,
+    out_h: usize,
+    out_w: usize,
+    channel_scale: [f32; 2],
+) -> Result<Tensor> {
+    let Shape3 { c, h, w } = input.shape;
+    if h == 0 || w == 0 || out_h == 0 || out_w == 0 {
+        return Err(Error::shape(format!(
+            "resize of {} to {out_h}x{out_w}",
+            input.shape
+        )));
+    }
+    let src = |d: usize, n_in: usize, n_out: usize| {
+        ((d as f32 + 0.5) * n_in as f32 / n_out as f32 - 0.5).max(0.0)
+    };
+    let mut out = Tensor::zeros(Shape3::new(c, out_h, out_w));
+    for ch in 0..c {
+        let scale = if ch < 2 { channel_scale[ch] } else { 1.0 };
+        for oy in 0..out_h {
+            let sy = src(oy, h, out_h);
+            let y0 = (sy as usize).min(h - 1);
+            let y1 = (y0 + 1).min(h - 1);
+            let ay = sy - y0 as f32;
+            for ox in 0..out_w {
+                let sx = src(ox, w, out_w);
+                let x0 = (sx as usize).min(w - 1);
+                let x1 = (x0 + 1).min(w - 1);
+                let ax = sx - x0 as f32;
+                let top = (1.0 - ax) * input.at(ch, y0, x0) + ax * input.at(ch, y0, x1);
+                let bottom = (1.0 - ax) * input.at(ch, y1, x0) + ax * input.at(ch, y1, x1);
+                *out.at_mut(ch, oy, ox) = ((1.0 - ay) * top + ay * bottom) * scale;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// How `prepare_image` lays out its output channels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PixelOrder {
+    Rgb,
+    Bgr,
+    /// One channel, Rec. 601 luma (0.299 R + 0.587 G + 0.114 B).
+    Grey,
+}
+
+impl PixelOrder {
+    pub fn channels(self) -> usize {
+        if self == PixelOrder::Grey {
+            1
+        } else {
+            3
+        }
+    }
+    pub fn shader_code(self) -> u32 {
+        match self {
+            PixelOrder::Rgb => 0,
+            PixelOrder::Bgr => 1,
+            PixelOrder::Grey => 2,
+        }
+    }
+}
+
+/// Interleaved 8-bit pixels (1 or 3 channels) -> planar float CHW times `scale`.
+pub fn prepare_image(
+    pixels: &[u8],
+    width: usize,
+    height: usize,
+    src_channels: usize,
+    order: PixelOrder,
+    scale: f32,
+) -> Result<Tensor> {
+    if !(src_channels == 1 || src_channels == 3) || pixels.len() != width * height * src_channels {
+        return Err(Error::shape(format!(
+            "prepare_image: {} bytes for {width}x{height} with {src_channels} channels",
+            pixels.len()
+        )));
+    }
+    let mut out = Tensor::zeros(Shape3::new(order.channels(), height, width));
+    for y in 0..height {
+        for x in 0..width {
+            let i = (y * width + x) * src_channels;
+            let rgb = if src_channels == 1 {
+                [pixels[i] as f32; 3]
+            } else {
+                [pixels[i] as f32, pixels[i + 1] as f32, pixels[i + 2] as f32]
+            };
+            match order {
+                PixelOrder::Grey => {
+                    let g = if src_channels == 1 {
+                        rgb[0]
+                    } else {
+                        0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2]
+                    };
+                    *out.at_mut(0, y, x) = g * scale;
+                }
+                PixelOrder::Rgb | PixelOrder::Bgr => {
+                    for ch in 0..3 {
+                        let src = if order == PixelOrder::Bgr { 2 - ch } else { ch };
+                        *out.at_mut(ch, y, x) = rgb[src] * scale;
+                    }
+                }
+            }
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,170 @@
+//! The one place that creates the wgpu instance, adapter and device.
+//!
+//! The instance honours `WGPU_BACKEND` and `WGPU_ADAPTER_NAME`; the device is requested
+//! with the largest storage-binding and buffer sizes the adapter allows (the models need
+//! more than WebGPU's 128 MiB default on real GPUs), and with the optional features the
+//! engine can use (timestamp queries for benchmarks, f16 in shaders) only where offered.
+
+use crate::error::{Error, Result};
+
+/// Optional features the engine uses when present; each has a path without it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OptionalFeatures {
+    pub timestamp_query: bool,
+    pub timestamp_query_inside_passes: bool,
+    pub shader_f16: bool,
+}
+
+/// What the adapter is, recorded once for reports and benchmarks.
+#[derive(Debug, Clone)]
+pub struct AdapterSummary {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+    pub max_storage_buffer_binding_size: u64,
+    pub max_buffer_size: u64,
+    pub max_compute_workgroups_per_dimension: u32,
+}
+
+pub struct GpuContext {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub adapter: wgpu::Adapter,
+    pub info: AdapterSummary,
+    pub features: OptionalFeatures,
+    pub limits: wgpu::Limits,
+}
+
+impl std::fmt::Debug for GpuContext {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GpuContext")
+            .field("info", &self.info)
+            .field("features", &self.features)
+            .finish()
+    }
+}
+
+impl GpuContext {
+    /// Creates the context on the adapter chosen by `WGPU_BACKEND` / `WGPU_ADAPTER_NAME`
+    /// (or the default high-performance adapter).
+    pub fn new() -> Result<Self> {
+        pollster::block_on(Self::new_async())
+    }
+
+    async fn new_async() -> Result<Self> {
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let wanted_name = std::env::var("WGPU_ADAPTER_NAME")
+            .ok()
+            .filter(|s| !s.is_empty());
+        let adapter = match wgpu::util::initialize_adapter_from_env(&instance, None).await {
+            Ok(adapter) => adapter,
+            Err(_) if wanted_name.is_some() => {
+                let names: Vec<String> = instance
+                    .enumerate_adapters(wgpu::Backends::all())
+                    .await
+                    .iter()
+                    .map(|a| a.get_info().name)
+                    .collect();
+                return Err(Error::NoAdapter {
+                    detail: format!(
+                        " matching WGPU_ADAPTER_NAME='{}' (adapters present: {})",
+                        wanted_name.unwrap_or_default(),
+                        if names.is_empty() {
+                            "none".to_string()
+                        } else {
+                            names.join(", ")
+                        }
+                    ),
+                });
+            }
+            Err(_) => instance
+                .request_adapter(&wgpu::RequestAdapterOptions {
+                    power_preference: wgpu::PowerPreference::HighPerformance,
+                    ..Default::default()
+                })
+                .await
+                .map_err(|e| Error::NoAdapter {
+                    detail: format!(" ({e})"),
+                })?,
+        };
+        let adapter_info = adapter.get_info();
+        let offered = adapter.features();
+        let mut wanted = wgpu::Features::empty();
+        for f in [
+            wgpu::Features::TIMESTAMP_QUERY,
+            wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES,
+            wgpu::Features::SHADER_F16,
+        ] {
+            if offered.contains(f) {
+                wanted |= f;
+            }
+        }
+        let adapter_limits = adapter.limits();
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: adapter_limits.max_storage_buffer_binding_size,
+            max_buffer_size: adapter_limits.max_buffer_size,
+            max_storage_buffers_per_shader_stage: adapter_limits
+                .max_storage_buffers_per_shader_stage
+                .max(8),
+            max_compute_workgroup_storage_size: adapter_limits.max_compute_workgroup_storage_size,
+            ..wgpu::Limits::default()
+        };
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("deepavo"),
+                required_features: wanted,
+                required_limits: limits.clone(),
+                experimental_features: wgpu::ExperimentalFeatures::disabled(),
+                memory_hints: wgpu::MemoryHints::Performance,
+                trace: wgpu::Trace::Off,
+            })
+            .await
+            .map_err(|e| Error::DeviceRequest {
+                adapter: adapter_info.name.clone(),
+                message: e.to_string(),
+            })?;
+        let info = AdapterSummary {
+            name: adapter_info.name.clone(),
+            backend: format!("{:?}", adapter_info.backend),
+            device_type: format!("{:?}", adapter_info.device_type),
+            driver: format!("{} {}", adapter_info.driver, adapter_info.driver_info)
+                .trim()
+                .to_string(),
+            max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
+            max_buffer_size: limits.max_buffer_size,
+            max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
+        };
+        let features = OptionalFeatures {
+            timestamp_query: wanted.contains(wgpu::Features::TIMESTAMP_QUERY),
+            timestamp_query_inside_passes: wanted
+                .contains(wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES),
+            shader_f16: wanted.contains(wgpu::Features::SHADER_F16),
+        };
+        Ok(GpuContext {
+            device,
+            queue,
+            adapter,
+            info,
+            features,
+            limits,
+        })
+    }
+
+    /// Blocks until all submitted work has finished.
+    pub fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Error::Gpu(format!("device poll failed: {e}")))
+    }
+
+    /// One line describing the adapter, for logs and benchmark reports.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} ({}, {}, {})",
+            self.info.name, self.info.backend, self.info.device_type, self.info.driver
+        )
+    }
+}

@@ -1,0 +1,33 @@
+//! The GPU side: context, tensors, the shader registry, the op entries and schedules.
+
+mod context;
+pub mod ops;
+pub mod registry;
+mod schedule;
+mod tensor;
+
+pub use context::{AdapterSummary, GpuContext, OptionalFeatures};
+pub use ops::{
+    GpuChannelGate, GpuConv, GpuConvTranspose, GpuLinear, GpuPixels, GpuSpatialGate, Ops,
+};
+pub use registry::{Kernels, Shader, SHADERS};
+pub(crate) use schedule::read_mapped;
+pub use schedule::{Dispatch, Profiler, Readback, Schedule};
+pub use tensor::{GpuTensor, View};
+
+/// A context with every pipeline compiled: what the models are built on.
+pub struct Engine {
+    pub ctx: GpuContext,
+    pub kernels: Kernels,
+}
+
+impl Engine {
+    pub fn new() -> crate::Result<Self> {
+        let ctx = GpuContext::new()?;
+        let kernels = Kernels::new(&ctx)?;
+        Ok(Engine { ctx, kernels })
+    }
+    pub fn ops(&self) -> Ops<'_> {
+        Ops::new(&self.ctx, &self.kernels)
+    }
+}

@@ -1,0 +1,1039 @@
+//! Rust-side entries of the shaders: each function checks shapes and view sizes, fills the
+//! shader's uniform struct (field for field the WGSL `Params`) and returns a recorded
+//! `Dispatch` (pipeline + bind group + workgroup count). Nothing here runs anything: the
+//! models build all their dispatches once at load and replay them every frame.
+
+use bytemuck::{Pod, Zeroable};
+use wgpu::util::DeviceExt;
+
+use super::registry::{Kernels, Shader};
+use super::schedule::Dispatch;
+use super::tensor::{GpuTensor, View};
+use super::GpuContext;
+use crate::cpu::{self, PixelOrder};
+use crate::error::{Error, Result};
+use crate::layers::{Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
+
+const TILE: u32 = 8;
+
+fn tiles(n: usize) -> u32 {
+    (n as u32).div_ceil(TILE)
+}
+
+fn u(n: usize) -> u32 {
+    n as u32
+}
+
+/// Packs PyTorch-layout weights into the shaders' [oc/4][ic][taps] vec4 layout
+/// (4 consecutive output channels per vec4, zero-padded).
+fn pack_oc4(
+    out_c: usize,
+    in_c: usize,
+    taps: usize,
+    get: impl Fn(usize, usize, usize) -> f32,
+) -> Vec<f32> {
+    let groups = out_c.div_ceil(4);
+    let mut packed = vec![0.0; groups * in_c * taps * 4];
+    for g in 0..groups {
+        for i in 0..in_c {
+            for t in 0..taps {
+                for j in 0..4 {
+                    let o = g * 4 + j;
+                    if o < out_c {
+                        packed[((g * in_c + i) * taps + t) * 4 + j] = get(o, i, t);
+                    }
+                }
+            }
+        }
+    }
+    packed
+}
+
+/// Convolution weights on the GPU, packed for `conv2d.wgsl`.
+#[derive(Debug)]
+pub struct GpuConv {
+    pub out_channels: usize,
+    pub in_channels: usize,
+    pub kernel: usize,
+    packed: GpuTensor,
+    bias: GpuTensor,
+}
+
+impl GpuConv {
+    pub fn upload(ctx: &GpuContext, w: &cpu::ConvWeights, label: &str) -> Result<Self> {
+        let taps = w.kernel * w.kernel;
+        let packed = pack_oc4(w.out_channels, w.in_channels, taps, |o, i, t| {
+            w.at(o, i, t / w.kernel, t % w.kernel)
+        });
+        let len = packed.len();
+        Ok(GpuConv {
+            out_channels: w.out_channels,
+            in_channels: w.in_channels,
+            kernel: w.kernel,
+            packed: GpuTensor::from_slice(ctx, &packed, &[len], &format!("{label}.weight"))?,
+            bias: GpuTensor::from_slice(ctx, &w.bias, &[w.out_channels], &format!("{label}.bias"))?,
+        })
+    }
+}
+
+/// Transposed-convolution weights on the GPU, packed for `conv_transpose2d.wgsl`.
+#[derive(Debug)]
+pub struct GpuConvTranspose {
+    pub out_channels: usize,
+    pub in_channels: usize,
+    pub kernel: usize,
+    packed: GpuTensor,
+    bias: GpuTensor,
+}
+
+impl GpuConvTranspose {
+    pub fn upload(ctx: &GpuContext, w: &cpu::ConvTransposeWeights, label: &str) -> Result<Self> {
+        let taps = w.kernel * w.kernel;
+        let packed = pack_oc4(w.out_channels, w.in_channels, taps, |o, i, t| {
+            w.at(i, o, t / w.kernel, t % w.kernel)
+        });
+        let len = packed.len();
+        Ok(GpuConvTranspose {
+            out_channels: w.out_channels,
+            in_channels: w.in_channels,
+            kernel: w.kernel,
+            packed: GpuTensor::from_slice(ctx, &packed, &[len], &format!("{label}.weight"))?,
+            bias: GpuTensor::from_slice(ctx, &w.bias, &[w.out_channels], &format!("{label}.bias"))?,
+        })
+    }
+}
+
+/// Fully connected weights on the GPU ([out, in] as stored).
+#[derive(Debug)]
+pub struct GpuLinear {
+    pub out_features: usize,
+    pub in_features: usize,
+    weight: GpuTensor,
+    bias: GpuTensor,
+}
+
+impl GpuLinear {
+    pub fn upload(ctx: &GpuContext, w: &cpu::LinearWeights, label: &str) -> Result<Self> {
+        Ok(GpuLinear {
+            out_features: w.out_features,
+            in_features: w.in_features,
+            weight: GpuTensor::from_slice(
+                ctx,
+                &w.weight,
+                &[w.out_features, w.in_features],
+                &format!("{label}.weight"),
+            )?,
+            bias: GpuTensor::from_slice(ctx, &w.bias, &[w.out_features], &format!("{label}.bias"))?,
+        })
+    }
+}
+
+/// CBAM channel-gate MLP on the GPU.
+#[derive(Debug)]
+pub struct GpuChannelGate {
+    fc1: GpuLinear,
+    fc2: GpuLinear,
+}
+
+impl GpuChannelGate {
+    /// Workgroup-memory limits of `cbam_channel_gate.wgsl`.
+    pub const MAX_CHANNELS: usize = 1024;
+    pub const MAX_HIDDEN: usize = 128;
+
+    pub fn upload(ctx: &GpuContext, w: &cpu::ChannelGateWeights, label: &str) -> Result<Self> {
+        let (c, hidden) = (w.fc1.in_features, w.fc1.out_features);
+        if c > Self::MAX_CHANNELS
+            || hidden > Self::MAX_HIDDEN
+            || w.fc2.in_features != hidden
+            || w.fc2.out_features != c
+        {
+            return Err(Error::shape(format!(
+                "{label}: channel gate {c} -> {hidden} -> {} unsupported (at most {} channels, {} hidden)",
+                w.fc2.out_features,
+                Self::MAX_CHANNELS,
+                Self::MAX_HIDDEN
+            )));
+        }
+        Ok(GpuChannelGate {
+            fc1: GpuLinear::upload(ctx, &w.fc1, &format!("{label}.fc1"))?,
+            fc2: GpuLinear::upload(ctx, &w.fc2, &format!("{label}.fc2"))?,
+        })
+    }
+}
+
+/// CBAM spatial-gate conv (2 -> 1, k x k) on the GPU.
+#[derive(Debug)]
+pub struct GpuSpatialGate {
+    kernel: usize,
+    weight: GpuTensor,
+    bias: GpuTensor,
+}
+
+impl GpuSpatialGate {
+    pub fn upload(ctx: &GpuContext, w: &cpu::SpatialGateWeights, label: &str) -> Result<Self> {
+        let k = w.conv.kernel;
+        if w.conv.in_channels != 2 || w.conv.out_channels != 1 || k % 2 == 0 {
+            return Err(Error::shape(format!(
+                "{label}: spatial gate needs an odd 2 -> 1 conv, got [{}, {}, {k}, {k}]",
+                w.conv.out_channels, w.conv.in_channels
+            )));
+        }
+        Ok(GpuSpatialGate {
+            kernel: k,
+            weight: GpuTensor::from_slice(
+                ctx,
+                &w.conv.weight,
+                &[1, 2, k, k],
+                &format!("{label}.weight"),
+            )?,
+            bias: GpuTensor::from_slice(ctx, &w.conv.bias, &[1], &format!("{label}.bias"))?,
+        })
+    }
+}
+
+/// 8-bit interleaved pixels on the GPU (packed four bytes per u32 word).
+#[derive(Debug)]
+pub struct GpuPixels {
+    pub width: usize,
+    pub height: usize,
+    pub channels: usize,
+    buffer: wgpu::Buffer,
+}
+
+impl GpuPixels {
+    pub fn new(
+        ctx: &GpuContext,
+        width: usize,
+        height: usize,
+        channels: usize,
+        label: &str,
+    ) -> Result<Self> {
+        if !(channels == 1 || channels == 3) || width == 0 || height == 0 {
+            return Err(Error::shape(format!(
+                "{label}: {width}x{height} pixels with {channels} channels"
+            )));
+        }
+        let bytes = (width * height * channels).div_ceil(4) * 4;
+        let buffer = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        Ok(GpuPixels {
+            width,
+            height,
+            channels,
+            buffer,
+        })
+    }
+
+    /// Queues new pixel data (exactly width * height * channels bytes).
+    pub fn upload(&self, ctx: &GpuContext, pixels: &[u8]) -> Result<()> {
+        let n = self.width * self.height * self.channels;
+        if pixels.len() != n {
+            return Err(Error::shape(format!(
+                "{} bytes for a {}x{}x{} image",
+                pixels.len(),
+                self.width,
+                self.height,
+                self.channels
+            )));
+        }
+        let whole = n / 4 * 4;
+        if whole > 0 {
+            ctx.queue.write_buffer(&self.buffer, 0, &pixels[..whole]);
+        }
+        if whole < n {
+            let mut tail = [0u8; 4];
+            tail[..n - whole].copy_from_slice(&pixels[whole..]);
+            ctx.queue.write_buffer(&self.buffer, whole as u64, &tail);
+        }
+        Ok(())
+    }
+}
+
+// Uniform structs: field for field the `Params` of each shader.
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ConvParams {
+    in_offset: u32,
+    in_channels: u32,
+    in_height: u32,
+    in_width: u32,
+    out_offset: u32,
+    out_channels: u32,
+    out_height: u32,
+    out_width: u32,
+    kernel_h: u32,
+    kernel_w: u32,
+    stride_y: u32,
+    stride_x: u32,
+    pad_y: u32,
+    pad_x: u32,
+    dilation_y: u32,
+    dilation_x: u32,
+    activation: u32,
+    slope: f32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ConvTransposeParams {
+    in_offset: u32,
+    in_channels: u32,
+    in_height: u32,
+    in_width: u32,
+    out_offset: u32,
+    out_channels: u32,
+    out_height: u32,
+    out_width: u32,
+    kernel: u32,
+    stride: u32,
+    pad: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct AvgPoolParams {
+    in_offset: u32,
+    channels: u32,
+    in_height: u32,
+    in_width: u32,
+    out_offset: u32,
+    out_height: u32,
+    out_width: u32,
+    kernel: u32,
+    stride: u32,
+    pad: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct QuadrantPoolParams {
+    in_offset: u32,
+    height: u32,
+    width: u32,
+    kernel: u32,
+    stride: u32,
+    pad: u32,
+    _pad: [u32; 2],
+    region: [[u32; 4]; 4],
+    pooled: [[u32; 4]; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ChannelPoolParams {
+    in_offset: u32,
+    channels: u32,
+    plane: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ChannelGateParams {
+    in_offset: u32,
+    channels: u32,
+    plane: u32,
+    hidden: u32,
+    out_offset: u32,
+    _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct SpatialPoolParams {
+    in_offset: u32,
+    channels: u32,
+    height: u32,
+    width: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct SpatialGateParams {
+    in_offset: u32,
+    channels: u32,
+    height: u32,
+    width: u32,
+    out_offset: u32,
+    kernel: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct LinearParams {
+    in_offset: u32,
+    in_features: u32,
+    out_offset: u32,
+    out_features: u32,
+    activation: u32,
+    slope: f32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct CostVolumeParams {
+    f1_offset: u32,
+    f2_offset: u32,
+    channels: u32,
+    height: u32,
+    width: u32,
+    out_offset: u32,
+    max_disp: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct WarpParams {
+    in_offset: u32,
+    channels: u32,
+    height: u32,
+    width: u32,
+    flow_offset: u32,
+    out_offset: u32,
+    flow_scale: f32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ResizeParams {
+    in_offset: u32,
+    channels: u32,
+    in_height: u32,
+    in_width: u32,
+    out_offset: u32,
+    out_height: u32,
+    out_width: u32,
+    _pad0: u32,
+    scale_c0: f32,
+    scale_c1: f32,
+    _pad1: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ImageParams {
+    width: u32,
+    height: u32,
+    src_channels: u32,
+    mode: u32,
+    out_offset: u32,
+    scale: f32,
+    _pad: [u32; 2],
+}
+
+/// Builds dispatches against one context's compiled kernels.
+pub struct Ops<'a> {
+    pub ctx: &'a GpuContext,
+    pub kernels: &'a Kernels,
+}
+
+impl<'a> Ops<'a> {
+    pub fn new(ctx: &'a GpuContext, kernels: &'a Kernels) -> Self {
+        Ops { ctx, kernels }
+    }
+
+    fn record<P: Pod>(
+        &self,
+        shader: Shader,
+        label: &str,
+        params: &P,
+        buffers: &[&wgpu::Buffer],
+        workgroups: [u32; 3],
+    ) -> Result<Dispatch> {
+        let max = self.ctx.limits.max_compute_workgroups_per_dimension;
+        if workgroups.iter().any(|&n| n > max) {
+            return Err(Error::Gpu(format!(
+                "{label}: {workgroups:?} workgroups exceed the adapter's {max} per dimension"
+            )));
+        }
+        let kernel = self.kernels.get(shader);
+        debug_assert_eq!(buffers.len() + 1, shader.spec().bindings.len());
+        let uniform = self
+            .ctx
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytemuck::bytes_of(params),
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
+        let mut entries = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: uniform.as_entire_binding(),
+        }];
+        for (i, b) in buffers.iter().enumerate() {
+            entries.push(wgpu::BindGroupEntry {
+                binding: i as u32 + 1,
+                resource: b.as_entire_binding(),
+            });
+        }
+        let bind_group = self
+            .ctx
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout: &kernel.layout,
+                entries: &entries,
+            });
+        Ok(Dispatch::new(
+            label,
+            shader,
+            kernel.pipeline.clone(),
+            bind_group,
+            workgroups,
+        ))
+    }
+
+    /// Convolution of the `in_shape` map at `input` into `output`; returns the dispatch and
+    /// the output shape.
+    pub fn conv2d(
+        &self,
+        label: &str,
+        spec: &Conv2dSpec,
+        w: &GpuConv,
+        input: View,
+        in_shape: Shape3,
+        output: View,
+    ) -> Result<(Dispatch, Shape3)> {
+        if in_shape.c != w.in_channels || spec.kernel != w.kernel {
+            return Err(Error::shape(format!(
+                "{label}: input {in_shape} for weights [{}, {}, {k}, {k}] with kernel {}",
+                w.out_channels,
+                w.in_channels,
+                spec.kernel,
+                k = w.kernel
+            )));
+        }
+        let out = Shape3::new(
+            w.out_channels,
+            spec.out_size(in_shape.h)?,
+            spec.out_size(in_shape.w)?,
+        );
+        input.require(in_shape.len(), label)?;
+        output.require(out.len(), label)?;
+        let (activation, slope) = spec.activation.shader_code();
+        let (k, s, p, d) = (
+            u(spec.kernel),
+            u(spec.stride),
+            u(spec.pad),
+            u(spec.dilation),
+        );
+        let params = ConvParams {
+            in_offset: u(input.offset),
+            in_channels: u(in_shape.c),
+            in_height: u(in_shape.h),
+            in_width: u(in_shape.w),
+            out_offset: u(output.offset),
+            out_channels: u(out.c),
+            out_height: u(out.h),
+            out_width: u(out.w),
+            kernel_h: k,
+            kernel_w: k,
+            stride_y: s,
+            stride_x: s,
+            pad_y: p,
+            pad_x: p,
+            dilation_y: d,
+            dilation_x: d,
+            activation,
+            slope,
+            _pad: [0; 2],
+        };
+        let wg = [tiles(out.w), tiles(out.h), u(out.c.div_ceil(4))];
+        let d = self.record(
+            Shader::Conv2d,
+            label,
+            &params,
+            &[
+                &input.tensor.buffer,
+                &w.packed.buffer,
+                &w.bias.buffer,
+                &output.tensor.buffer,
+            ],
+            wg,
+        )?;
+        Ok((d, out))
+    }
+
+    pub fn conv_transpose2d(
+        &self,
+        label: &str,
+        spec: &ConvTranspose2dSpec,
+        w: &GpuConvTranspose,
+        input: View,
+        in_shape: Shape3,
+        output: View,
+    ) -> Result<(Dispatch, Shape3)> {
+        if in_shape.c != w.in_channels || spec.kernel != w.kernel {
+            return Err(Error::shape(format!(
+                "{label}: input {in_shape} for transposed weights [{}, {}, {k}, {k}]",
+                w.in_channels,
+                w.out_channels,
+                k = w.kernel
+            )));
+        }
+        let out = Shape3::new(
+            w.out_channels,
+            spec.out_size(in_shape.h)?,
+            spec.out_size(in_shape.w)?,
+        );
+        input.require(in_shape.len(), label)?;
+        output.require(out.len(), label)?;
+        let params = ConvTransposeParams {
+            in_offset: u(input.offset),
+            in_channels: u(in_shape.c),
+            in_height: u(in_shape.h),
+            in_width: u(in_shape.w),
+            out_offset: u(output.offset),
+            out_channels: u(out.c),
+            out_height: u(out.h),
+            out_width: u(out.w),
+            kernel: u(spec.kernel),
+            stride: u(spec.stride),
+            pad: u(spec.pad),
+            _pad: 0,
+        };
+        let wg = [tiles(out.w), tiles(out.h), u(out.c.div_ceil(4))];
+        let d = self.record(
+            Shader::ConvTranspose2d,
+            label,
+            &params,
+            &[
+                &input.tensor.buffer,
+                &w.packed.buffer,
+                &w.bias.buffer,
+                &output.tensor.buffer,
+            ],
+            wg,
+        )?;
+        Ok((d, out))
+    }
+
+    pub fn avg_pool2d(
+        &self,
+        label: &str,
+        spec: &PoolSpec,
+        input: View,
+        in_shape: Shape3,
+        output: View,
+    ) -> Result<(Dispatch, Shape3)> {
+        let out = Shape3::new(
+            in_shape.c,
+            spec.out_size(in_shape.h)?,
+            spec.out_size(in_shape.w)?,
+        );
+        input.require(in_shape.len(), label)?;
+        output.require(out.len(), label)?;
+        let params = AvgPoolParams {
+            in_offset: u(input.offset),
+            channels: u(in_shape.c),
+            in_height: u(in_shape.h),
+            in_width: u(in_shape.w),
+            out_offset: u(output.offset),
+            out_height: u(out.h),
+            out_width: u(out.w),
+            kernel: u(spec.kernel),
+            stride: u(spec.stride),
+            pad: u(spec.pad),
+            _pad: [0; 2],
+        };
+        let d = self.record(
+            Shader::AvgPool2d,
+            label,
+            &params,
+            &[&input.tensor.buffer, &output.tensor.buffer],
+            [tiles(out.w), tiles(out.h), u(out.c)],
+        )?;
+        Ok((d, out))
+    }
+
+    /// The fused quadrant split + GAP of a 2 x h x w flow; output laid out as
+    /// `layers::quadrant_pool_layout`.
+    pub fn quadrant_pool(
+        &self,
+        label: &str,
+        spec: &PoolSpec,
+        flow: View,
+        h: usize,
+        w: usize,
+        output: View,
+    ) -> Result<Dispatch> {
+        let layout = crate::layers::quadrant_pool_layout(h, w, spec)?;
+        let regions = crate::layers::quadrants(h, w);
+        flow.require(2 * h * w, label)?;
+        let total: usize = layout.iter().map(|(s, _)| s.len()).sum();
+        output.require(total, label)?;
+        let mut params = QuadrantPoolParams {
+            in_offset: u(flow.offset),
+            height: u(h),
+            width: u(w),
+            kernel: u(spec.kernel),
+            stride: u(spec.stride),
+            pad: u(spec.pad),
+            _pad: [0; 2],
+            region: [[0; 4]; 4],
+            pooled: [[0; 4]; 4],
+        };
+        let (mut max_h, mut max_w) = (0, 0);
+        for q in 0..4 {
+            let (r0, c0, rows, cols) = regions[q];
+            let (shape, offset) = layout[q];
+            params.region[q] = [u(r0), u(c0), u(rows), u(cols)];
+            params.pooled[q] = [u(shape.h), u(shape.w), u(output.offset + offset), 0];
+            max_h = max_h.max(shape.h);
+            max_w = max_w.max(shape.w);
+        }
+        self.record(
+            Shader::QuadrantPool,
+            label,
+            &params,
+            &[&flow.tensor.buffer, &output.tensor.buffer],
+            [tiles(max_w), tiles(max_h), 8],
+        )
+    }
+
+    /// Channel mean and max into `pooled` (2C values: means then maxes).
+    pub fn cbam_channel_pool(
+        &self,
+        label: &str,
+        input: View,
+        shape: Shape3,
+        pooled: View,
+    ) -> Result<Dispatch> {
+        input.require(shape.len(), label)?;
+        pooled.require(2 * shape.c, label)?;
+        if pooled.offset != 0 {
+            return Err(Error::shape(format!(
+                "{label}: the pooled buffer must be a whole tensor"
+            )));
+        }
+        let params = ChannelPoolParams {
+            in_offset: u(input.offset),
+            channels: u(shape.c),
+            plane: u(shape.plane()),
+            _pad: 0,
+        };
+        self.record(
+            Shader::CbamChannelPool,
+            label,
+            &params,
+            &[&input.tensor.buffer, &pooled.tensor.buffer],
+            [u(shape.c), 1, 1],
+        )
+    }
+
+    pub fn cbam_channel_gate(
+        &self,
+        label: &str,
+        w: &GpuChannelGate,
+        input: View,
+        shape: Shape3,
+        pooled: View,
+        output: View,
+    ) -> Result<Dispatch> {
+        if shape.c != w.fc1.in_features {
+            return Err(Error::shape(format!(
+                "{label}: {shape} for a gate over {} channels",
+                w.fc1.in_features
+            )));
+        }
+        input.require(shape.len(), label)?;
+        output.require(shape.len(), label)?;
+        pooled.require(2 * shape.c, label)?;
+        if pooled.offset != 0 {
+            return Err(Error::shape(format!(
+                "{label}: the pooled buffer must be a whole tensor"
+            )));
+        }
+        let params = ChannelGateParams {
+            in_offset: u(input.offset),
+            channels: u(shape.c),
+            plane: u(shape.plane()),
+            hidden: u(w.fc1.out_features),
+            out_offset: u(output.offset),
+            _pad: [0; 3],
+        };
+        let groups = shape.len().div_ceil(256);
+        let max = self.ctx.limits.max_compute_workgroups_per_dimension as usize;
+        let wg = [u(groups.min(max)), u(groups.div_ceil(max)), 1];
+        self.record(
+            Shader::CbamChannelGate,
+            label,
+            &params,
+            &[
+                &input.tensor.buffer,
+                &pooled.tensor.buffer,
+                &w.fc1.weight.buffer,
+                &w.fc1.bias.buffer,
+                &w.fc2.weight.buffer,
+                &w.fc2.bias.buffer,
+                &output.tensor.buffer,
+            ],
+            wg,
+        )
+    }
+
+    /// Channel-wise mean and max per pixel into `pooled` (2 x H x W, whole tensor).
+    pub fn cbam_spatial_pool(
+        &self,
+        label: &str,
+        input: View,
+        shape: Shape3,
+        pooled: View,
+    ) -> Result<Dispatch> {
+        input.require(shape.len(), label)?;
+        pooled.require(2 * shape.plane(), label)?;
+        if pooled.offset != 0 {
+            return Err(Error::shape(format!(
+                "{label}: the pooled buffer must be a whole tensor"
+            )));
+        }
+        let params = SpatialPoolParams {
+            in_offset: u(input.offset),
+            channels: u(shape.c),
+            height: u(shape.h),
+            width: u(shape.w),
+        };
+        self.record(
+            Shader::CbamSpatialPool,
+            label,
+            &params,
+            &[&input.tensor.buffer, &pooled.tensor.buffer],
+            [tiles(shape.w), tiles(shape.h), 1],
+        )
+    }
+
+    pub fn cbam_spatial_gate(
+        &self,
+        label: &str,
+        w: &GpuSpatialGate,
+        input: View,
+        shape: Shape3,
+        pooled: View,
+        output: View,
+    ) -> Result<Dispatch> {
+        input.require(shape.len(), label)?;
+        output.require(shape.len(), label)?;
+        pooled.require(2 * shape.plane(), label)?;
+        if pooled.offset != 0 {
+            return Err(Error::shape(format!(
+                "{label}: the pooled buffer must be a whole tensor"
+            )));
+        }
+        let params = SpatialGateParams {
+            in_offset: u(input.offset),
+            channels: u(shape.c),
+            height: u(shape.h),
+            width: u(shape.w),
+            out_offset: u(output.offset),
+            kernel: u(w.kernel),
+            _pad: [0; 2],
+        };
+        self.record(
+            Shader::CbamSpatialGate,
+            label,
+            &params,
+            &[
+                &input.tensor.buffer,
+                &pooled.tensor.buffer,
+                &w.weight.buffer,
+                &w.bias.buffer,
+                &output.tensor.buffer,
+            ],
+            [tiles(shape.w), tiles(shape.h), 1],
+        )
+    }
+
+    pub fn linear(
+        &self,
+        label: &str,
+        w: &GpuLinear,
+        activation: crate::layers::Activation,
+        input: View,
+        output: View,
+    ) -> Result<Dispatch> {
+        input.require(w.in_features, label)?;
+        output.require(w.out_features, label)?;
+        let (code, slope) = activation.shader_code();
+        let params = LinearParams {
+            in_offset: u(input.offset),
+            in_features: u(w.in_features),
+            out_offset: u(output.offset),
+            out_features: u(w.out_features),
+            activation: code,
+            slope,
+            _pad: [0; 2],
+        };
+        self.record(
+            Shader::FullyConnected,
+            label,
+            &params,
+            &[
+                &input.tensor.buffer,
+                &w.weight.buffer,
+                &w.bias.buffer,
+                &output.tensor.buffer,
+            ],
+            [u(w.out_features), 1, 1],
+        )
+    }
+
+    /// Correlation of two `shape` maps into (2md+1)^2 channels at `output`.
+    pub fn cost_volume(
+        &self,
+        label: &str,
+        f1: View,
+        f2: View,
+        shape: Shape3,
+        max_disp: usize,
+        output: View,
+    ) -> Result<(Dispatch, Shape3)> {
+        if max_disp > 4 || shape.c == 0 {
+            return Err(Error::shape(format!(
+                "{label}: max displacement {max_disp} (at most 4) over {shape}"
+            )));
+        }
+        let span = 2 * max_disp + 1;
+        let out = Shape3::new(span * span, shape.h, shape.w);
+        f1.require(shape.len(), label)?;
+        f2.require(shape.len(), label)?;
+        output.require(out.len(), label)?;
+        let params = CostVolumeParams {
+            f1_offset: u(f1.offset),
+            f2_offset: u(f2.offset),
+            channels: u(shape.c),
+            height: u(shape.h),
+            width: u(shape.w),
+            out_offset: u(output.offset),
+            max_disp: u(max_disp),
+            _pad: 0,
+        };
+        let d = self.record(
+            Shader::CostVolume,
+            label,
+            &params,
+            &[&f1.tensor.buffer, &f2.tensor.buffer, &output.tensor.buffer],
+            [tiles(shape.w), tiles(shape.h), u(span)],
+        )?;
+        Ok((d, out))
+    }
+
+    pub fn backward_warp(
+        &self,
+        label: &str,
+        input: View,
+        shape: Shape3,
+        flow: View,
+        flow_scale: f32,
+        output: View,
+    ) -> Result<Dispatch> {
+        input.require(shape.len(), label)?;
+        flow.require(2 * shape.plane(), label)?;
+        output.require(shape.len(), label)?;
+        let params = WarpParams {
+            in_offset: u(input.offset),
+            channels: u(shape.c),
+            height: u(shape.h),
+            width: u(shape.w),
+            flow_offset: u(flow.offset),
+            out_offset: u(output.offset),
+            flow_scale,
+            _pad: 0,
+        };
+        self.record(
+            Shader::BackwardWarp,
+            label,
+            &params,
+            &[
+                &input.tensor.buffer,
+                &flow.tensor.buffer,
+                &output.tensor.buffer,
+            ],
+            [tiles(shape.w), tiles(shape.h), 1],
+        )
+    }
+
+    /// Bilinear resize to out_h x out_w; `channel_scale` multiplies channels 0 and 1.
+    #[allow(clippy::too_many_arguments)]
+    pub fn resize_bilinear(
+        &self,
+        label: &str,
+        input: View,
+        in_shape: Shape3,
+        out_h: usize,
+        out_w: usize,
+        channel_scale: [f32; 2],
+        output: View,
+    ) -> Result<(Dispatch, Shape3)> {
+        if in_shape.is_empty() || out_h == 0 || out_w == 0 {
+            return Err(Error::shape(format!(
+                "{label}: resize of {in_shape} to {out_h}x{out_w}"
+            )));
+        }
+        let out = Shape3::new(in_shape.c, out_h, out_w);
+        input.require(in_shape.len(), label)?;
+        output.require(out.len(), label)?;
+        let params = ResizeParams {
+            in_offset: u(input.offset),
+            channels: u(in_shape.c),
+            in_height: u(in_shape.h),
+            in_width: u(in_shape.w),
+            out_offset: u(output.offset),
+            out_height: u(out_h),
+            out_width: u(out_w),
+            _pad0: 0,
+            scale_c0: channel_scale[0],
+            scale_c1: channel_scale[1],
+            _pad1: [0; 2],
+        };
+        let d = self.record(
+            Shader::ResizeBilinear,
+            label,
+            &params,
+            &[&input.tensor.buffer, &output.tensor.buffer],
+            [tiles(out_w), tiles(out_h), u(out.c)],
+        )?;
+        Ok((d, out))
+    }
+
+    /// 8-bit pixels -> float CHW (`order`) times `scale`.
+    pub fn image_prepare(
+        &self,
+        label: &str,
+        pixels: &GpuPixels,
+        order: PixelOrder,
+        scale: f32,
+        output: View,
+    ) -> Result<(Dispatch, Shape3)> {
+        let out = Shape3::new(order.channels(), pixels.height, pixels.width);
+        output.require(out.len(), label)?;
+        let params = ImageParams {
+            width: u(pixels.width),
+            height: u(pixels.height),
+            src_channels: u(pixels.channels),
+            mode: order.shader_code(),
+            out_offset: u(output.offset),
+            scale,
+            _pad: [0; 2],
+        };
+        let d = self.record(
+            Shader::ImagePrepare,
+            label,
+            &params,
+            &[&pixels.buffer, &output.tensor.buffer],
+            [tiles(pixels.width), tiles(pixels.height), 1],
+        )?;
+        Ok((d, out))
+    }
+}

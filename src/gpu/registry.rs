@@ -1,0 +1,220 @@
+//! The shader registry: every WGSL file in `shaders/`, its entry point and the binding list
+//! that mirrors the shader's `@group(0) @binding(i)` declarations. Pipelines are created
+//! once per context with explicit layouts built from these lists; a test checks each list
+//! against what naga reads from the shader.
+
+use super::GpuContext;
+use crate::error::{Error, Result};
+
+/// The resource kind of one binding, in binding-index order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Binding {
+    Uniform,
+    ReadOnly,
+    ReadWrite,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Shader {
+    Conv2d,
+    ConvTranspose2d,
+    AvgPool2d,
+    QuadrantPool,
+    CbamChannelPool,
+    CbamChannelGate,
+    CbamSpatialPool,
+    CbamSpatialGate,
+    FullyConnected,
+    CostVolume,
+    BackwardWarp,
+    ResizeBilinear,
+    ImagePrepare,
+}
+
+pub struct ShaderSpec {
+    pub shader: Shader,
+    pub file: &'static str,
+    pub source: &'static str,
+    pub bindings: &'static [Binding],
+}
+
+use Binding::{ReadOnly as R, ReadWrite as W, Uniform as U};
+
+macro_rules! spec {
+    ($shader:ident, $file:literal, [$($b:expr),*]) => {
+        ShaderSpec {
+            shader: Shader::$shader,
+            file: $file,
+            source: include_str!(concat!("../../shaders/", $file)),
+            bindings: &[$($b),*],
+        }
+    };
+}
+
+/// Every shader of the engine, in `Shader` order.
+pub const SHADERS: &[ShaderSpec] = &[
+    spec!(Conv2d, "conv2d.wgsl", [U, R, R, R, W]),
+    spec!(ConvTranspose2d, "conv_transpose2d.wgsl", [U, R, R, R, W]),
+    spec!(AvgPool2d, "avg_pool2d.wgsl", [U, R, W]),
+    spec!(QuadrantPool, "quadrant_pool.wgsl", [U, R, W]),
+    spec!(CbamChannelPool, "cbam_channel_pool.wgsl", [U, R, W]),
+    spec!(
+        CbamChannelGate,
+        "cbam_channel_gate.wgsl",
+        [U, R, R, R, R, R, R, W]
+    ),
+    spec!(CbamSpatialPool, "cbam_spatial_pool.wgsl", [U, R, W]),
+    spec!(
+        CbamSpatialGate,
+        "cbam_spatial_gate.wgsl",
+        [U, R, R, R, R, W]
+    ),
+    spec!(FullyConnected, "fully_connected.wgsl", [U, R, R, R, W]),
+    spec!(CostVolume, "cost_volume.wgsl", [U, R, R, W]),
+    spec!(BackwardWarp, "backward_warp.wgsl", [U, R, R, W]),
+    spec!(ResizeBilinear, "resize_bilinear.wgsl", [U, R, W]),
+    spec!(ImagePrepare, "image_prepare.wgsl", [U, R, W]),
+];
+
+impl Shader {
+    pub fn spec(self) -> &'static ShaderSpec {
+        SHADERS
+            .iter()
+            .find(|s| s.shader == self)
+            .expect("every Shader has a spec")
+    }
+}
+
+/// Parses and validates one shader with naga (all validation flags and capabilities the
+/// engine may use), returning naga's message on failure.
+pub fn validate(spec: &ShaderSpec) -> Result<naga::Module> {
+    let module = naga::front::wgsl::parse_str(spec.source).map_err(|e| Error::Shader {
+        shader: spec.file.to_string(),
+        message: e.emit_to_string(spec.source),
+    })?;
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::all(),
+    )
+    .validate(&module)
+    .map_err(|e| Error::Shader {
+        shader: spec.file.to_string(),
+        message: e.emit_to_string(spec.source),
+    })?;
+    Ok(module)
+}
+
+/// The binding list naga reads from a shader, for comparison with the registry.
+pub fn reflect_bindings(module: &naga::Module) -> Vec<(u32, Binding)> {
+    let mut out: Vec<(u32, Binding)> = module
+        .global_variables
+        .iter()
+        .filter_map(|(_, var)| {
+            let rb = var.binding.as_ref()?;
+            let kind = match var.space {
+                naga::AddressSpace::Uniform => Binding::Uniform,
+                naga::AddressSpace::Storage { access }
+                    if access.contains(naga::StorageAccess::STORE) =>
+                {
+                    Binding::ReadWrite
+                }
+                naga::AddressSpace::Storage { .. } => Binding::ReadOnly,
+                _ => return None,
+            };
+            Some((rb.group * 1000 + rb.binding, kind))
+        })
+        .collect();
+    out.sort_by_key(|b| b.0);
+    out
+}
+
+/// A compiled shader: its pipeline and bind-group layout.
+#[derive(Debug)]
+pub struct Kernel {
+    pub pipeline: wgpu::ComputePipeline,
+    pub layout: wgpu::BindGroupLayout,
+}
+
+/// All pipelines of the engine, compiled once per context.
+#[derive(Debug)]
+pub struct Kernels {
+    kernels: Vec<(Shader, Kernel)>,
+}
+
+impl Kernels {
+    pub fn new(ctx: &GpuContext) -> Result<Self> {
+        let mut kernels = Vec::with_capacity(SHADERS.len());
+        for spec in SHADERS {
+            kernels.push((spec.shader, compile(ctx, spec)?));
+        }
+        Ok(Kernels { kernels })
+    }
+
+    pub fn get(&self, shader: Shader) -> &Kernel {
+        &self
+            .kernels
+            .iter()
+            .find(|(s, _)| *s == shader)
+            .expect("all shaders are compiled")
+            .1
+    }
+}
+
+fn compile(ctx: &GpuContext, spec: &ShaderSpec) -> Result<Kernel> {
+    let entries: Vec<wgpu::BindGroupLayoutEntry> = spec
+        .bindings
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupLayoutEntry {
+            binding: i as u32,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: match b {
+                    Binding::Uniform => wgpu::BufferBindingType::Uniform,
+                    Binding::ReadOnly => wgpu::BufferBindingType::Storage { read_only: true },
+                    Binding::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
+                },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        })
+        .collect();
+    let layout = ctx
+        .device
+        .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some(spec.file),
+            entries: &entries,
+        });
+    let pipeline_layout = ctx
+        .device
+        .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(spec.file),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+    let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let module = ctx
+        .device
+        .create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(spec.file),
+            source: wgpu::ShaderSource::Wgsl(spec.source.into()),
+        });
+    let pipeline = ctx
+        .device
+        .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(spec.file),
+            layout: Some(&pipeline_layout),
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+    if let Some(err) = pollster::block_on(scope.pop()) {
+        return Err(Error::Shader {
+            shader: spec.file.to_string(),
+            message: err.to_string(),
+        });
+    }
+    Ok(Kernel { pipeline, layout })
+}

@@ -1,0 +1,3 @@
+//! File formats: Middlebury `.flo` flow fields, and (in `kitti`) KITTI pose files.
+
+pub mod flo;

@@ -1,0 +1,10 @@
+//! deepavo: the DeepAVO monocular visual odometry network on any GPU through hand-written
+//! WGSL compute shaders (wgpu), with a plain-Rust CPU reference of every op.
+
+pub mod cpu;
+pub mod error;
+pub mod gpu;
+pub mod io;
+pub mod layers;
+
+pub use error::{Error, Result};

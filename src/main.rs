@@ -1,0 +1,34 @@
+//! The `deepavo` command line. Each subcommand lives in `src/cli/<name>.rs` with its own
+//! clap `Args` struct and a `run` function.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "deepavo",
+    version,
+    about = "DeepAVO monocular visual odometry on the GPU (wgpu / WGSL)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the GPU adapter the engine would use, its limits and optional features.
+    Gpu(cli::gpu::GpuArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Gpu(args) => cli::gpu::run(args),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}
