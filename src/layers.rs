@@ -74,20 +74,8 @@ pub struct Conv2dSpec {
 }
 
 impl Conv2dSpec {
-    pub const fn new(
-        kernel: usize,
-        stride: usize,
-        pad: usize,
-        dilation: usize,
-        activation: Activation,
-    ) -> Self {
-        Conv2dSpec {
-            kernel,
-            stride,
-            pad,
-            dilation,
-            activation,
-        }
+    pub const fn new(kernel: usize, stride: usize, pad: usize, dilation: usize, activation: Activation) -> Self {
+        Conv2dSpec { kernel, stride, pad, dilation, activation }
     }
 
     /// PyTorch's floor rule: (n + 2p - d(k-1) - 1) / s + 1.
@@ -135,19 +123,11 @@ pub struct PoolSpec {
 
 impl PoolSpec {
     pub const fn new(kernel: usize, stride: usize, pad: usize) -> Self {
-        PoolSpec {
-            kernel,
-            stride,
-            pad,
-        }
+        PoolSpec { kernel, stride, pad }
     }
     /// Floor rule: (n + 2p - k) / s + 1.
     pub fn out_size(&self, n: usize) -> Result<usize> {
-        if self.kernel == 0
-            || self.stride == 0
-            || n + 2 * self.pad < self.kernel
-            || 2 * self.pad > self.kernel
-        {
+        if self.kernel == 0 || self.stride == 0 || n + 2 * self.pad < self.kernel || 2 * self.pad > self.kernel {
             return Err(Error::shape(format!(
                 "avg pool k{} s{} p{} does not fit an input of size {n}",
                 self.kernel, self.stride, self.pad
@@ -162,12 +142,7 @@ impl PoolSpec {
 /// Returns (row0, col0, rows, cols) per quadrant.
 pub fn quadrants(h: usize, w: usize) -> [(usize, usize, usize, usize); 4] {
     let (h2, w2) = (h / 2, w / 2);
-    [
-        (0, 0, h2, w2),
-        (0, w2, h2, w - w2),
-        (h2, 0, h - h2, w2),
-        (h2, w2, h - h2, w - w2),
-    ]
+    [(0, 0, h2, w2), (0, w2, h2, w - w2), (h2, 0, h - h2, w2), (h2, w2, h - h2, w - w2)]
 }
 
 /// Where DeepAVO's fused quadrant pool puts each quadrant in its output buffer:

@@ -6,11 +6,7 @@ mod cli;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(
-    name = "deepavo",
-    version,
-    about = "DeepAVO monocular visual odometry on the GPU (wgpu / WGSL)"
-)]
+#[command(name = "deepavo", version, about = "DeepAVO monocular visual odometry on the GPU (wgpu / WGSL)")]
 struct Cli {
     #[command(subcommand)]
     command: Command,

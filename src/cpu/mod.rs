@@ -18,17 +18,10 @@ pub struct Tensor {
 
 impl Tensor {
     pub fn zeros(shape: Shape3) -> Self {
-        Tensor {
-            shape,
-            data: vec![0.0; shape.len()],
-        }
+        Tensor { shape, data: vec![0.0; shape.len()] }
     }
     pub fn from_vec(shape: Shape3, data: Vec<f32>) -> Self {
-        assert_eq!(
-            shape.len(),
-            data.len(),
-            "tensor data does not match shape {shape}"
-        );
+        assert_eq!(shape.len(), data.len(), "tensor data does not match shape {shape}");
         Tensor { shape, data }
     }
     #[inline]
@@ -54,11 +47,7 @@ impl Tensor {
         let mut data = Vec::new();
         let mut c = 0;
         for t in parts {
-            assert_eq!(
-                (t.shape.h, t.shape.w),
-                (h, w),
-                "concat of tensors with different sizes"
-            );
+            assert_eq!((t.shape.h, t.shape.w), (h, w), "concat of tensors with different sizes");
             data.extend_from_slice(&t.data);
             c += t.shape.c;
         }

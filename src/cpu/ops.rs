@@ -1,9 +1,6 @@
 use rayon::prelude::*;
 
-use super::{
-    ChannelGateWeights, ConvTransposeWeights, ConvWeights, LinearWeights, SpatialGateWeights,
-    Tensor,
-};
+use super::{ChannelGateWeights, ConvTransposeWeights, ConvWeights, LinearWeights, SpatialGateWeights, Tensor};
 use crate::error::{Error, Result};
 use crate::layers::{Activation, Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
 
@@ -23,44 +20,35 @@ pub fn conv2d(input: &Tensor, w: &ConvWeights, spec: &Conv2dSpec) -> Result<Tens
     let ow = spec.out_size(input.shape.w)?;
     let (ih, iw) = (input.shape.h as isize, input.shape.w as isize);
     let mut out = Tensor::zeros(Shape3::new(w.out_channels, oh, ow));
-    out.data
-        .par_chunks_mut(oh * ow)
-        .enumerate()
-        .for_each(|(o, plane)| {
-            for oy in 0..oh {
-                for ox in 0..ow {
-                    let mut acc = 0.0f32;
-                    for i in 0..w.in_channels {
-                        for ky in 0..w.kernel {
-                            let iy = (oy * spec.stride + ky * spec.dilation) as isize
-                                - spec.pad as isize;
-                            if iy < 0 || iy >= ih {
+    out.data.par_chunks_mut(oh * ow).enumerate().for_each(|(o, plane)| {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let mut acc = 0.0f32;
+                for i in 0..w.in_channels {
+                    for ky in 0..w.kernel {
+                        let iy = (oy * spec.stride + ky * spec.dilation) as isize - spec.pad as isize;
+                        if iy < 0 || iy >= ih {
+                            continue;
+                        }
+                        for kx in 0..w.kernel {
+                            let ix = (ox * spec.stride + kx * spec.dilation) as isize - spec.pad as isize;
+                            if ix < 0 || ix >= iw {
                                 continue;
                             }
-                            for kx in 0..w.kernel {
-                                let ix = (ox * spec.stride + kx * spec.dilation) as isize
-                                    - spec.pad as isize;
-                                if ix < 0 || ix >= iw {
-                                    continue;
-                                }
-                                acc += input.at(i, iy as usize, ix as usize) * w.at(o, i, ky, kx);
-                            }
+                            acc += input.at(i, iy as usize, ix as usize) * w.at(o, i, ky, kx);
                         }
                     }
-                    plane[oy * ow + ox] = spec.activation.apply(acc + w.bias[o]);
                 }
+                plane[oy * ow + ox] = spec.activation.apply(acc + w.bias[o]);
             }
-        });
+        }
+    });
     Ok(out)
 }
 
 /// Transposed convolution as PyTorch defines it, written as the scatter of its definition:
 /// out[o, s*iy - p + ky, s*ix - p + kx] += in[i, iy, ix] * w[i, o, ky, kx].
-pub fn conv_transpose2d(
-    input: &Tensor,
-    w: &ConvTransposeWeights,
-    spec: &ConvTranspose2dSpec,
-) -> Result<Tensor> {
+pub fn conv_transpose2d(input: &Tensor, w: &ConvTransposeWeights, spec: &ConvTranspose2dSpec) -> Result<Tensor> {
     if input.shape.c != w.in_channels || spec.kernel != w.kernel {
         return Err(Error::shape(format!(
             "conv_transpose2d: input {} with weights [{}, {}, {}, {}]",
@@ -70,42 +58,35 @@ pub fn conv_transpose2d(
     let oh = spec.out_size(input.shape.h)?;
     let ow = spec.out_size(input.shape.w)?;
     let mut out = Tensor::zeros(Shape3::new(w.out_channels, oh, ow));
-    out.data
-        .par_chunks_mut(oh * ow)
-        .enumerate()
-        .for_each(|(o, plane)| {
-            plane.fill(w.bias[o]);
-            for i in 0..w.in_channels {
-                for iy in 0..input.shape.h {
-                    for ix in 0..input.shape.w {
-                        let v = input.at(i, iy, ix);
-                        for ky in 0..w.kernel {
-                            let oy = (iy * spec.stride + ky) as isize - spec.pad as isize;
-                            if oy < 0 || oy >= oh as isize {
+    out.data.par_chunks_mut(oh * ow).enumerate().for_each(|(o, plane)| {
+        plane.fill(w.bias[o]);
+        for i in 0..w.in_channels {
+            for iy in 0..input.shape.h {
+                for ix in 0..input.shape.w {
+                    let v = input.at(i, iy, ix);
+                    for ky in 0..w.kernel {
+                        let oy = (iy * spec.stride + ky) as isize - spec.pad as isize;
+                        if oy < 0 || oy >= oh as isize {
+                            continue;
+                        }
+                        for kx in 0..w.kernel {
+                            let ox = (ix * spec.stride + kx) as isize - spec.pad as isize;
+                            if ox < 0 || ox >= ow as isize {
                                 continue;
                             }
-                            for kx in 0..w.kernel {
-                                let ox = (ix * spec.stride + kx) as isize - spec.pad as isize;
-                                if ox < 0 || ox >= ow as isize {
-                                    continue;
-                                }
-                                plane[oy as usize * ow + ox as usize] += v * w.at(i, o, ky, kx);
-                            }
+                            plane[oy as usize * ow + ox as usize] += v * w.at(i, o, ky, kx);
                         }
                     }
                 }
             }
-        });
+        }
+    });
     Ok(out)
 }
 
 /// Average pooling over a sub-rectangle (row0, col0, rows, cols) of `input`: padding is
 /// relative to that rectangle and counted in the k*k divisor.
-fn avg_pool_region(
-    input: &Tensor,
-    region: (usize, usize, usize, usize),
-    spec: &PoolSpec,
-) -> Result<Tensor> {
+fn avg_pool_region(input: &Tensor, region: (usize, usize, usize, usize), spec: &PoolSpec) -> Result<Tensor> {
     let (r0, c0, rows, cols) = region;
     let oh = spec.out_size(rows)?;
     let ow = spec.out_size(cols)?;
@@ -143,10 +124,7 @@ pub fn avg_pool2d(input: &Tensor, spec: &PoolSpec) -> Result<Tensor> {
 /// DeepAVO's quadrant split followed by the branch GAP: [TL, TR, BL, BR].
 pub fn quadrant_pool(flow: &Tensor, spec: &PoolSpec) -> Result<[Tensor; 4]> {
     if flow.shape.c != 2 {
-        return Err(Error::shape(format!(
-            "quadrant_pool: flow must have 2 channels, got {}",
-            flow.shape
-        )));
+        return Err(Error::shape(format!("quadrant_pool: flow must have 2 channels, got {}", flow.shape)));
     }
     let q = crate::layers::quadrants(flow.shape.h, flow.shape.w);
     Ok([
@@ -192,21 +170,14 @@ pub fn linear(x: &[f32], w: &LinearWeights, activation: Activation) -> Result<Ve
 /// CBAM channel gate: in * sigmoid(MLP(mean) + MLP(max)), one MLP shared by both.
 pub fn cbam_channel_gate(input: &Tensor, w: &ChannelGateWeights) -> Result<Tensor> {
     let (mean, max) = cbam_channel_pool(input);
-    let mlp = |v: &[f32]| -> Result<Vec<f32>> {
-        linear(
-            &linear(v, &w.fc1, Activation::Relu)?,
-            &w.fc2,
-            Activation::None,
-        )
-    };
+    let mlp =
+        |v: &[f32]| -> Result<Vec<f32>> { linear(&linear(v, &w.fc1, Activation::Relu)?, &w.fc2, Activation::None) };
     let (a, b) = (mlp(&mean)?, mlp(&max)?);
     let mut out = input.clone();
     let p = input.shape.plane();
     for c in 0..input.shape.c {
         let g = sigmoid(a[c] + b[c]);
-        out.data[c * p..(c + 1) * p]
-            .iter_mut()
-            .for_each(|v| *v *= g);
+        out.data[c * p..(c + 1) * p].iter_mut().for_each(|v| *v *= g);
     }
     Ok(out)
 }
@@ -231,11 +202,7 @@ pub fn cbam_spatial_pool(input: &Tensor) -> Tensor {
 pub fn cbam_spatial_gate(input: &Tensor, w: &SpatialGateWeights) -> Result<Tensor> {
     let pooled = cbam_spatial_pool(input);
     let k = w.conv.kernel;
-    let gate = conv2d(
-        &pooled,
-        &w.conv,
-        &Conv2dSpec::new(k, 1, k / 2, 1, Activation::None),
-    )?;
+    let gate = conv2d(&pooled, &w.conv, &Conv2dSpec::new(k, 1, k / 2, 1, Activation::None))?;
     let mut out = input.clone();
     let p = input.shape.plane();
     for c in 0..input.shape.c {
@@ -250,34 +217,28 @@ pub fn cbam_spatial_gate(input: &Tensor, w: &SpatialGateWeights) -> Result<Tenso
 /// LeakyReLU(0.1), zero outside the image.
 pub fn cost_volume(f1: &Tensor, f2: &Tensor, max_disp: usize) -> Result<Tensor> {
     if f1.shape != f2.shape {
-        return Err(Error::shape(format!(
-            "cost_volume: feature shapes {} and {} differ",
-            f1.shape, f2.shape
-        )));
+        return Err(Error::shape(format!("cost_volume: feature shapes {} and {} differ", f1.shape, f2.shape)));
     }
     let Shape3 { c, h, w } = f1.shape;
     let span = 2 * max_disp + 1;
     let md = max_disp as isize;
     let mut out = Tensor::zeros(Shape3::new(span * span, h, w));
-    out.data
-        .par_chunks_mut(h * w)
-        .enumerate()
-        .for_each(|(k, plane)| {
-            let dy = (k / span) as isize - md;
-            let dx = (k % span) as isize - md;
-            for y in 0..h {
-                for x in 0..w {
-                    let (yy, xx) = (y as isize + dy, x as isize + dx);
-                    let mut acc = 0.0f32;
-                    if yy >= 0 && yy < h as isize && xx >= 0 && xx < w as isize {
-                        for ch in 0..c {
-                            acc += f1.at(ch, y, x) * f2.at(ch, yy as usize, xx as usize);
-                        }
+    out.data.par_chunks_mut(h * w).enumerate().for_each(|(k, plane)| {
+        let dy = (k / span) as isize - md;
+        let dx = (k % span) as isize - md;
+        for y in 0..h {
+            for x in 0..w {
+                let (yy, xx) = (y as isize + dy, x as isize + dx);
+                let mut acc = 0.0f32;
+                if yy >= 0 && yy < h as isize && xx >= 0 && xx < w as isize {
+                    for ch in 0..c {
+                        acc += f1.at(ch, y, x) * f2.at(ch, yy as usize, xx as usize);
                     }
-                    plane[y * w + x] = Activation::LeakyRelu(0.1).apply(acc / c as f32);
                 }
+                plane[y * w + x] = Activation::LeakyRelu(0.1).apply(acc / c as f32);
             }
-        });
+        }
+    });
     Ok(out)
 }
 
@@ -286,10 +247,7 @@ pub fn cost_volume(f1: &Tensor, f2: &Tensor, max_disp: usize) -> Result<Tensor> 
 pub fn backward_warp(input: &Tensor, flow: &Tensor, flow_scale: f32) -> Result<Tensor> {
     let Shape3 { c, h, w } = input.shape;
     if flow.shape != Shape3::new(2, h, w) {
-        return Err(Error::shape(format!(
-            "backward_warp: flow {} for features {}",
-            flow.shape, input.shape
-        )));
+        return Err(Error::shape(format!("backward_warp: flow {} for features {}", flow.shape, input.shape)));
     }
     let mut out = Tensor::zeros(input.shape);
     for y in 0..h {
@@ -305,13 +263,8 @@ pub fn backward_warp(input: &Tensor, flow: &Tensor, flow_scale: f32) -> Result<T
                 (x0, y0 + 1, (1.0 - ax) * ay),
                 (x0 + 1, y0 + 1, ax * ay),
             ];
-            let inside =
-                |cx: isize, cy: isize| cx >= 0 && cx < w as isize && cy >= 0 && cy < h as isize;
-            let weight_sum: f32 = corners
-                .iter()
-                .filter(|(cx, cy, _)| inside(*cx, *cy))
-                .map(|c| c.2)
-                .sum();
+            let inside = |cx: isize, cy: isize| cx >= 0 && cx < w as isize && cy >= 0 && cy < h as isize;
+            let weight_sum: f32 = corners.iter().filter(|(cx, cy, _)| inside(*cx, *cy)).map(|c| c.2).sum();
             if weight_sum <= 0.999 {
                 continue;
             }
@@ -331,22 +284,12 @@ pub fn backward_warp(input: &Tensor, flow: &Tensor, flow_scale: f32) -> Result<T
 
 /// Bilinear resize, align_corners=False, no antialias (PyTorch's F.interpolate).
 /// `channel_scale` multiplies channels 0 and 1 (flow: (W_out/W_in, H_out/H_in)).
-pub fn resize_bilinear(
-    input: &Tensor,
-    out_h: usize,
-    out_w: usize,
-    channel_scale: [f32; 2],
-) -> Result<Tensor> {
+pub fn resize_bilinear(input: &Tensor, out_h: usize, out_w: usize, channel_scale: [f32; 2]) -> Result<Tensor> {
     let Shape3 { c, h, w } = input.shape;
     if h == 0 || w == 0 || out_h == 0 || out_w == 0 {
-        return Err(Error::shape(format!(
-            "resize of {} to {out_h}x{out_w}",
-            input.shape
-        )));
+        return Err(Error::shape(format!("resize of {} to {out_h}x{out_w}", input.shape)));
     }
-    let src = |d: usize, n_in: usize, n_out: usize| {
-        ((d as f32 + 0.5) * n_in as f32 / n_out as f32 - 0.5).max(0.0)
-    };
+    let src = |d: usize, n_in: usize, n_out: usize| ((d as f32 + 0.5) * n_in as f32 / n_out as f32 - 0.5).max(0.0);
     let mut out = Tensor::zeros(Shape3::new(c, out_h, out_w));
     for ch in 0..c {
         let scale = if ch < 2 { channel_scale[ch] } else { 1.0 };
@@ -421,11 +364,7 @@ pub fn prepare_image(
             };
             match order {
                 PixelOrder::Grey => {
-                    let g = if src_channels == 1 {
-                        rgb[0]
-                    } else {
-                        0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2]
-                    };
+                    let g = if src_channels == 1 { rgb[0] } else { 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2] };
                     *out.at_mut(0, y, x) = g * scale;
                 }
                 PixelOrder::Rgb | PixelOrder::Bgr => {

@@ -38,10 +38,7 @@ pub struct GpuContext {
 
 impl std::fmt::Debug for GpuContext {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("GpuContext")
-            .field("info", &self.info)
-            .field("features", &self.features)
-            .finish()
+        f.debug_struct("GpuContext").field("info", &self.info).field("features", &self.features).finish()
     }
 }
 
@@ -53,11 +50,8 @@ impl GpuContext {
     }
 
     async fn new_async() -> Result<Self> {
-        let instance =
-            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-        let wanted_name = std::env::var("WGPU_ADAPTER_NAME")
-            .ok()
-            .filter(|s| !s.is_empty());
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let wanted_name = std::env::var("WGPU_ADAPTER_NAME").ok().filter(|s| !s.is_empty());
         let adapter = match wgpu::util::initialize_adapter_from_env(&instance, None).await {
             Ok(adapter) => adapter,
             Err(_) if wanted_name.is_some() => {
@@ -71,11 +65,7 @@ impl GpuContext {
                     detail: format!(
                         " matching WGPU_ADAPTER_NAME='{}' (adapters present: {})",
                         wanted_name.unwrap_or_default(),
-                        if names.is_empty() {
-                            "none".to_string()
-                        } else {
-                            names.join(", ")
-                        }
+                        if names.is_empty() { "none".to_string() } else { names.join(", ") }
                     ),
                 });
             }
@@ -85,18 +75,14 @@ impl GpuContext {
                     ..Default::default()
                 })
                 .await
-                .map_err(|e| Error::NoAdapter {
-                    detail: format!(" ({e})"),
-                })?,
+                .map_err(|e| Error::NoAdapter { detail: format!(" ({e})") })?,
         };
         let adapter_info = adapter.get_info();
         let offered = adapter.features();
         let mut wanted = wgpu::Features::empty();
-        for f in [
-            wgpu::Features::TIMESTAMP_QUERY,
-            wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES,
-            wgpu::Features::SHADER_F16,
-        ] {
+        for f in
+            [wgpu::Features::TIMESTAMP_QUERY, wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES, wgpu::Features::SHADER_F16]
+        {
             if offered.contains(f) {
                 wanted |= f;
             }
@@ -105,9 +91,7 @@ impl GpuContext {
         let limits = wgpu::Limits {
             max_storage_buffer_binding_size: adapter_limits.max_storage_buffer_binding_size,
             max_buffer_size: adapter_limits.max_buffer_size,
-            max_storage_buffers_per_shader_stage: adapter_limits
-                .max_storage_buffers_per_shader_stage
-                .max(8),
+            max_storage_buffers_per_shader_stage: adapter_limits.max_storage_buffers_per_shader_stage.max(8),
             max_compute_workgroup_storage_size: adapter_limits.max_compute_workgroup_storage_size,
             ..wgpu::Limits::default()
         };
@@ -121,35 +105,22 @@ impl GpuContext {
                 trace: wgpu::Trace::Off,
             })
             .await
-            .map_err(|e| Error::DeviceRequest {
-                adapter: adapter_info.name.clone(),
-                message: e.to_string(),
-            })?;
+            .map_err(|e| Error::DeviceRequest { adapter: adapter_info.name.clone(), message: e.to_string() })?;
         let info = AdapterSummary {
             name: adapter_info.name.clone(),
             backend: format!("{:?}", adapter_info.backend),
             device_type: format!("{:?}", adapter_info.device_type),
-            driver: format!("{} {}", adapter_info.driver, adapter_info.driver_info)
-                .trim()
-                .to_string(),
+            driver: format!("{} {}", adapter_info.driver, adapter_info.driver_info).trim().to_string(),
             max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
             max_buffer_size: limits.max_buffer_size,
             max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
         };
         let features = OptionalFeatures {
             timestamp_query: wanted.contains(wgpu::Features::TIMESTAMP_QUERY),
-            timestamp_query_inside_passes: wanted
-                .contains(wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES),
+            timestamp_query_inside_passes: wanted.contains(wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES),
             shader_f16: wanted.contains(wgpu::Features::SHADER_F16),
         };
-        Ok(GpuContext {
-            device,
-            queue,
-            adapter,
-            info,
-            features,
-            limits,
-        })
+        Ok(GpuContext { device, queue, adapter, info, features, limits })
     }
 
     /// Blocks until all submitted work has finished.
@@ -162,9 +133,6 @@ impl GpuContext {
 
     /// One line describing the adapter, for logs and benchmark reports.
     pub fn describe(&self) -> String {
-        format!(
-            "{} ({}, {}, {})",
-            self.info.name, self.info.backend, self.info.device_type, self.info.driver
-        )
+        format!("{} ({}, {}, {})", self.info.name, self.info.backend, self.info.device_type, self.info.driver)
     }
 }

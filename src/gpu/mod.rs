@@ -7,9 +7,7 @@ mod schedule;
 mod tensor;
 
 pub use context::{AdapterSummary, GpuContext, OptionalFeatures};
-pub use ops::{
-    GpuChannelGate, GpuConv, GpuConvTranspose, GpuLinear, GpuPixels, GpuSpatialGate, Ops,
-};
+pub use ops::{GpuChannelGate, GpuConv, GpuConvTranspose, GpuLinear, GpuPixels, GpuSpatialGate, Ops};
 pub use registry::{Kernels, Shader, SHADERS};
 pub(crate) use schedule::read_mapped;
 pub use schedule::{Dispatch, Profiler, Readback, Schedule};

@@ -26,12 +26,7 @@ fn u(n: usize) -> u32 {
 
 /// Packs PyTorch-layout weights into the shaders' [oc/4][ic][taps] vec4 layout
 /// (4 consecutive output channels per vec4, zero-padded).
-fn pack_oc4(
-    out_c: usize,
-    in_c: usize,
-    taps: usize,
-    get: impl Fn(usize, usize, usize) -> f32,
-) -> Vec<f32> {
+fn pack_oc4(out_c: usize, in_c: usize, taps: usize, get: impl Fn(usize, usize, usize) -> f32) -> Vec<f32> {
     let groups = out_c.div_ceil(4);
     let mut packed = vec![0.0; groups * in_c * taps * 4];
     for g in 0..groups {
@@ -62,9 +57,7 @@ pub struct GpuConv {
 impl GpuConv {
     pub fn upload(ctx: &GpuContext, w: &cpu::ConvWeights, label: &str) -> Result<Self> {
         let taps = w.kernel * w.kernel;
-        let packed = pack_oc4(w.out_channels, w.in_channels, taps, |o, i, t| {
-            w.at(o, i, t / w.kernel, t % w.kernel)
-        });
+        let packed = pack_oc4(w.out_channels, w.in_channels, taps, |o, i, t| w.at(o, i, t / w.kernel, t % w.kernel));
         let len = packed.len();
         Ok(GpuConv {
             out_channels: w.out_channels,
@@ -89,9 +82,7 @@ pub struct GpuConvTranspose {
 impl GpuConvTranspose {
     pub fn upload(ctx: &GpuContext, w: &cpu::ConvTransposeWeights, label: &str) -> Result<Self> {
         let taps = w.kernel * w.kernel;
-        let packed = pack_oc4(w.out_channels, w.in_channels, taps, |o, i, t| {
-            w.at(i, o, t / w.kernel, t % w.kernel)
-        });
+        let packed = pack_oc4(w.out_channels, w.in_channels, taps, |o, i, t| w.at(i, o, t / w.kernel, t % w.kernel));
         let len = packed.len();
         Ok(GpuConvTranspose {
             out_channels: w.out_channels,
@@ -142,10 +133,7 @@ impl GpuChannelGate {
 
     pub fn upload(ctx: &GpuContext, w: &cpu::ChannelGateWeights, label: &str) -> Result<Self> {
         let (c, hidden) = (w.fc1.in_features, w.fc1.out_features);
-        if c > Self::MAX_CHANNELS
-            || hidden > Self::MAX_HIDDEN
-            || w.fc2.in_features != hidden
-            || w.fc2.out_features != c
+        if c > Self::MAX_CHANNELS || hidden > Self::MAX_HIDDEN || w.fc2.in_features != hidden || w.fc2.out_features != c
         {
             return Err(Error::shape(format!(
                 "{label}: channel gate {c} -> {hidden} -> {} unsupported (at most {} channels, {} hidden)",
@@ -180,12 +168,7 @@ impl GpuSpatialGate {
         }
         Ok(GpuSpatialGate {
             kernel: k,
-            weight: GpuTensor::from_slice(
-                ctx,
-                &w.conv.weight,
-                &[1, 2, k, k],
-                &format!("{label}.weight"),
-            )?,
+            weight: GpuTensor::from_slice(ctx, &w.conv.weight, &[1, 2, k, k], &format!("{label}.weight"))?,
             bias: GpuTensor::from_slice(ctx, &w.conv.bias, &[1], &format!("{label}.bias"))?,
         })
     }
@@ -201,17 +184,9 @@ pub struct GpuPixels {
 }
 
 impl GpuPixels {
-    pub fn new(
-        ctx: &GpuContext,
-        width: usize,
-        height: usize,
-        channels: usize,
-        label: &str,
-    ) -> Result<Self> {
+    pub fn new(ctx: &GpuContext, width: usize, height: usize, channels: usize, label: &str) -> Result<Self> {
         if !(channels == 1 || channels == 3) || width == 0 || height == 0 {
-            return Err(Error::shape(format!(
-                "{label}: {width}x{height} pixels with {channels} channels"
-            )));
+            return Err(Error::shape(format!("{label}: {width}x{height} pixels with {channels} channels")));
         }
         let bytes = (width * height * channels).div_ceil(4) * 4;
         let buffer = ctx.device.create_buffer(&wgpu::BufferDescriptor {
@@ -220,12 +195,7 @@ impl GpuPixels {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        Ok(GpuPixels {
-            width,
-            height,
-            channels,
-            buffer,
-        })
+        Ok(GpuPixels { width, height, channels, buffer })
     }
 
     /// Queues new pixel data (exactly width * height * channels bytes).
@@ -460,39 +430,21 @@ impl<'a> Ops<'a> {
         }
         let kernel = self.kernels.get(shader);
         debug_assert_eq!(buffers.len() + 1, shader.spec().bindings.len());
-        let uniform = self
-            .ctx
-            .device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: bytemuck::bytes_of(params),
-                usage: wgpu::BufferUsages::UNIFORM,
-            });
-        let mut entries = vec![wgpu::BindGroupEntry {
-            binding: 0,
-            resource: uniform.as_entire_binding(),
-        }];
+        let uniform = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytemuck::bytes_of(params),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() }];
         for (i, b) in buffers.iter().enumerate() {
-            entries.push(wgpu::BindGroupEntry {
-                binding: i as u32 + 1,
-                resource: b.as_entire_binding(),
-            });
+            entries.push(wgpu::BindGroupEntry { binding: i as u32 + 1, resource: b.as_entire_binding() });
         }
-        let bind_group = self
-            .ctx
-            .device
-            .create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some(label),
-                layout: &kernel.layout,
-                entries: &entries,
-            });
-        Ok(Dispatch::new(
-            label,
-            shader,
-            kernel.pipeline.clone(),
-            bind_group,
-            workgroups,
-        ))
+        let bind_group = self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(label),
+            layout: &kernel.layout,
+            entries: &entries,
+        });
+        Ok(Dispatch::new(label, shader, kernel.pipeline.clone(), bind_group, workgroups))
     }
 
     /// Convolution of the `in_shape` map at `input` into `output`; returns the dispatch and
@@ -515,20 +467,11 @@ impl<'a> Ops<'a> {
                 k = w.kernel
             )));
         }
-        let out = Shape3::new(
-            w.out_channels,
-            spec.out_size(in_shape.h)?,
-            spec.out_size(in_shape.w)?,
-        );
+        let out = Shape3::new(w.out_channels, spec.out_size(in_shape.h)?, spec.out_size(in_shape.w)?);
         input.require(in_shape.len(), label)?;
         output.require(out.len(), label)?;
         let (activation, slope) = spec.activation.shader_code();
-        let (k, s, p, d) = (
-            u(spec.kernel),
-            u(spec.stride),
-            u(spec.pad),
-            u(spec.dilation),
-        );
+        let (k, s, p, d) = (u(spec.kernel), u(spec.stride), u(spec.pad), u(spec.dilation));
         let params = ConvParams {
             in_offset: u(input.offset),
             in_channels: u(in_shape.c),
@@ -555,12 +498,7 @@ impl<'a> Ops<'a> {
             Shader::Conv2d,
             label,
             &params,
-            &[
-                &input.tensor.buffer,
-                &w.packed.buffer,
-                &w.bias.buffer,
-                &output.tensor.buffer,
-            ],
+            &[&input.tensor.buffer, &w.packed.buffer, &w.bias.buffer, &output.tensor.buffer],
             wg,
         )?;
         Ok((d, out))
@@ -583,11 +521,7 @@ impl<'a> Ops<'a> {
                 k = w.kernel
             )));
         }
-        let out = Shape3::new(
-            w.out_channels,
-            spec.out_size(in_shape.h)?,
-            spec.out_size(in_shape.w)?,
-        );
+        let out = Shape3::new(w.out_channels, spec.out_size(in_shape.h)?, spec.out_size(in_shape.w)?);
         input.require(in_shape.len(), label)?;
         output.require(out.len(), label)?;
         let params = ConvTransposeParams {
@@ -609,12 +543,7 @@ impl<'a> Ops<'a> {
             Shader::ConvTranspose2d,
             label,
             &params,
-            &[
-                &input.tensor.buffer,
-                &w.packed.buffer,
-                &w.bias.buffer,
-                &output.tensor.buffer,
-            ],
+            &[&input.tensor.buffer, &w.packed.buffer, &w.bias.buffer, &output.tensor.buffer],
             wg,
         )?;
         Ok((d, out))
@@ -628,11 +557,7 @@ impl<'a> Ops<'a> {
         in_shape: Shape3,
         output: View,
     ) -> Result<(Dispatch, Shape3)> {
-        let out = Shape3::new(
-            in_shape.c,
-            spec.out_size(in_shape.h)?,
-            spec.out_size(in_shape.w)?,
-        );
+        let out = Shape3::new(in_shape.c, spec.out_size(in_shape.h)?, spec.out_size(in_shape.w)?);
         input.require(in_shape.len(), label)?;
         output.require(out.len(), label)?;
         let params = AvgPoolParams {
@@ -704,26 +629,14 @@ impl<'a> Ops<'a> {
     }
 
     /// Channel mean and max into `pooled` (2C values: means then maxes).
-    pub fn cbam_channel_pool(
-        &self,
-        label: &str,
-        input: View,
-        shape: Shape3,
-        pooled: View,
-    ) -> Result<Dispatch> {
+    pub fn cbam_channel_pool(&self, label: &str, input: View, shape: Shape3, pooled: View) -> Result<Dispatch> {
         input.require(shape.len(), label)?;
         pooled.require(2 * shape.c, label)?;
         if pooled.offset != 0 {
-            return Err(Error::shape(format!(
-                "{label}: the pooled buffer must be a whole tensor"
-            )));
+            return Err(Error::shape(format!("{label}: the pooled buffer must be a whole tensor")));
         }
-        let params = ChannelPoolParams {
-            in_offset: u(input.offset),
-            channels: u(shape.c),
-            plane: u(shape.plane()),
-            _pad: 0,
-        };
+        let params =
+            ChannelPoolParams { in_offset: u(input.offset), channels: u(shape.c), plane: u(shape.plane()), _pad: 0 };
         self.record(
             Shader::CbamChannelPool,
             label,
@@ -743,18 +656,13 @@ impl<'a> Ops<'a> {
         output: View,
     ) -> Result<Dispatch> {
         if shape.c != w.fc1.in_features {
-            return Err(Error::shape(format!(
-                "{label}: {shape} for a gate over {} channels",
-                w.fc1.in_features
-            )));
+            return Err(Error::shape(format!("{label}: {shape} for a gate over {} channels", w.fc1.in_features)));
         }
         input.require(shape.len(), label)?;
         output.require(shape.len(), label)?;
         pooled.require(2 * shape.c, label)?;
         if pooled.offset != 0 {
-            return Err(Error::shape(format!(
-                "{label}: the pooled buffer must be a whole tensor"
-            )));
+            return Err(Error::shape(format!("{label}: the pooled buffer must be a whole tensor")));
         }
         let params = ChannelGateParams {
             in_offset: u(input.offset),
@@ -785,19 +693,11 @@ impl<'a> Ops<'a> {
     }
 
     /// Channel-wise mean and max per pixel into `pooled` (2 x H x W, whole tensor).
-    pub fn cbam_spatial_pool(
-        &self,
-        label: &str,
-        input: View,
-        shape: Shape3,
-        pooled: View,
-    ) -> Result<Dispatch> {
+    pub fn cbam_spatial_pool(&self, label: &str, input: View, shape: Shape3, pooled: View) -> Result<Dispatch> {
         input.require(shape.len(), label)?;
         pooled.require(2 * shape.plane(), label)?;
         if pooled.offset != 0 {
-            return Err(Error::shape(format!(
-                "{label}: the pooled buffer must be a whole tensor"
-            )));
+            return Err(Error::shape(format!("{label}: the pooled buffer must be a whole tensor")));
         }
         let params = SpatialPoolParams {
             in_offset: u(input.offset),
@@ -827,9 +727,7 @@ impl<'a> Ops<'a> {
         output.require(shape.len(), label)?;
         pooled.require(2 * shape.plane(), label)?;
         if pooled.offset != 0 {
-            return Err(Error::shape(format!(
-                "{label}: the pooled buffer must be a whole tensor"
-            )));
+            return Err(Error::shape(format!("{label}: the pooled buffer must be a whole tensor")));
         }
         let params = SpatialGateParams {
             in_offset: u(input.offset),
@@ -844,13 +742,7 @@ impl<'a> Ops<'a> {
             Shader::CbamSpatialGate,
             label,
             &params,
-            &[
-                &input.tensor.buffer,
-                &pooled.tensor.buffer,
-                &w.weight.buffer,
-                &w.bias.buffer,
-                &output.tensor.buffer,
-            ],
+            &[&input.tensor.buffer, &pooled.tensor.buffer, &w.weight.buffer, &w.bias.buffer, &output.tensor.buffer],
             [tiles(shape.w), tiles(shape.h), 1],
         )
     }
@@ -879,12 +771,7 @@ impl<'a> Ops<'a> {
             Shader::FullyConnected,
             label,
             &params,
-            &[
-                &input.tensor.buffer,
-                &w.weight.buffer,
-                &w.bias.buffer,
-                &output.tensor.buffer,
-            ],
+            &[&input.tensor.buffer, &w.weight.buffer, &w.bias.buffer, &output.tensor.buffer],
             [u(w.out_features), 1, 1],
         )
     }
@@ -900,9 +787,7 @@ impl<'a> Ops<'a> {
         output: View,
     ) -> Result<(Dispatch, Shape3)> {
         if max_disp > 4 || shape.c == 0 {
-            return Err(Error::shape(format!(
-                "{label}: max displacement {max_disp} (at most 4) over {shape}"
-            )));
+            return Err(Error::shape(format!("{label}: max displacement {max_disp} (at most 4) over {shape}")));
         }
         let span = 2 * max_disp + 1;
         let out = Shape3::new(span * span, shape.h, shape.w);
@@ -955,11 +840,7 @@ impl<'a> Ops<'a> {
             Shader::BackwardWarp,
             label,
             &params,
-            &[
-                &input.tensor.buffer,
-                &flow.tensor.buffer,
-                &output.tensor.buffer,
-            ],
+            &[&input.tensor.buffer, &flow.tensor.buffer, &output.tensor.buffer],
             [tiles(shape.w), tiles(shape.h), 1],
         )
     }
@@ -977,9 +858,7 @@ impl<'a> Ops<'a> {
         output: View,
     ) -> Result<(Dispatch, Shape3)> {
         if in_shape.is_empty() || out_h == 0 || out_w == 0 {
-            return Err(Error::shape(format!(
-                "{label}: resize of {in_shape} to {out_h}x{out_w}"
-            )));
+            return Err(Error::shape(format!("{label}: resize of {in_shape} to {out_h}x{out_w}")));
         }
         let out = Shape3::new(in_shape.c, out_h, out_w);
         input.require(in_shape.len(), label)?;

@@ -58,17 +58,9 @@ pub const SHADERS: &[ShaderSpec] = &[
     spec!(AvgPool2d, "avg_pool2d.wgsl", [U, R, W]),
     spec!(QuadrantPool, "quadrant_pool.wgsl", [U, R, W]),
     spec!(CbamChannelPool, "cbam_channel_pool.wgsl", [U, R, W]),
-    spec!(
-        CbamChannelGate,
-        "cbam_channel_gate.wgsl",
-        [U, R, R, R, R, R, R, W]
-    ),
+    spec!(CbamChannelGate, "cbam_channel_gate.wgsl", [U, R, R, R, R, R, R, W]),
     spec!(CbamSpatialPool, "cbam_spatial_pool.wgsl", [U, R, W]),
-    spec!(
-        CbamSpatialGate,
-        "cbam_spatial_gate.wgsl",
-        [U, R, R, R, R, W]
-    ),
+    spec!(CbamSpatialGate, "cbam_spatial_gate.wgsl", [U, R, R, R, R, W]),
     spec!(FullyConnected, "fully_connected.wgsl", [U, R, R, R, W]),
     spec!(CostVolume, "cost_volume.wgsl", [U, R, R, W]),
     spec!(BackwardWarp, "backward_warp.wgsl", [U, R, R, W]),
@@ -78,29 +70,18 @@ pub const SHADERS: &[ShaderSpec] = &[
 
 impl Shader {
     pub fn spec(self) -> &'static ShaderSpec {
-        SHADERS
-            .iter()
-            .find(|s| s.shader == self)
-            .expect("every Shader has a spec")
+        SHADERS.iter().find(|s| s.shader == self).expect("every Shader has a spec")
     }
 }
 
 /// Parses and validates one shader with naga (all validation flags and capabilities the
 /// engine may use), returning naga's message on failure.
 pub fn validate(spec: &ShaderSpec) -> Result<naga::Module> {
-    let module = naga::front::wgsl::parse_str(spec.source).map_err(|e| Error::Shader {
-        shader: spec.file.to_string(),
-        message: e.emit_to_string(spec.source),
-    })?;
-    naga::valid::Validator::new(
-        naga::valid::ValidationFlags::all(),
-        naga::valid::Capabilities::all(),
-    )
-    .validate(&module)
-    .map_err(|e| Error::Shader {
-        shader: spec.file.to_string(),
-        message: e.emit_to_string(spec.source),
-    })?;
+    let module = naga::front::wgsl::parse_str(spec.source)
+        .map_err(|e| Error::Shader { shader: spec.file.to_string(), message: e.emit_to_string(spec.source) })?;
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+        .validate(&module)
+        .map_err(|e| Error::Shader { shader: spec.file.to_string(), message: e.emit_to_string(spec.source) })?;
     Ok(module)
 }
 
@@ -113,9 +94,7 @@ pub fn reflect_bindings(module: &naga::Module) -> Vec<(u32, Binding)> {
             let rb = var.binding.as_ref()?;
             let kind = match var.space {
                 naga::AddressSpace::Uniform => Binding::Uniform,
-                naga::AddressSpace::Storage { access }
-                    if access.contains(naga::StorageAccess::STORE) =>
-                {
+                naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE) => {
                     Binding::ReadWrite
                 }
                 naga::AddressSpace::Storage { .. } => Binding::ReadOnly,
@@ -151,12 +130,7 @@ impl Kernels {
     }
 
     pub fn get(&self, shader: Shader) -> &Kernel {
-        &self
-            .kernels
-            .iter()
-            .find(|(s, _)| *s == shader)
-            .expect("all shaders are compiled")
-            .1
+        &self.kernels.iter().find(|(s, _)| *s == shader).expect("all shaders are compiled").1
     }
 }
 
@@ -182,39 +156,27 @@ fn compile(ctx: &GpuContext, spec: &ShaderSpec) -> Result<Kernel> {
         .collect();
     let layout = ctx
         .device
-        .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some(spec.file),
-            entries: &entries,
-        });
-    let pipeline_layout = ctx
-        .device
-        .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some(spec.file),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
+        .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(spec.file), entries: &entries });
+    let pipeline_layout = ctx.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(spec.file),
+        bind_group_layouts: &[Some(&layout)],
+        immediate_size: 0,
+    });
     let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
-    let module = ctx
-        .device
-        .create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(spec.file),
-            source: wgpu::ShaderSource::Wgsl(spec.source.into()),
-        });
-    let pipeline = ctx
-        .device
-        .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(spec.file),
-            layout: Some(&pipeline_layout),
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
+    let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(spec.file),
+        source: wgpu::ShaderSource::Wgsl(spec.source.into()),
+    });
+    let pipeline = ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(spec.file),
+        layout: Some(&pipeline_layout),
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
     if let Some(err) = pollster::block_on(scope.pop()) {
-        return Err(Error::Shader {
-            shader: spec.file.to_string(),
-            message: err.to_string(),
-        });
+        return Err(Error::Shader { shader: spec.file.to_string(), message: err.to_string() });
     }
     Ok(Kernel { pipeline, layout })
 }

@@ -24,13 +24,7 @@ impl Dispatch {
         bind_group: wgpu::BindGroup,
         workgroups: [u32; 3],
     ) -> Self {
-        Dispatch {
-            label: label.to_string(),
-            shader,
-            pipeline,
-            bind_group,
-            workgroups,
-        }
+        Dispatch { label: label.to_string(), shader, pipeline, bind_group, workgroups }
     }
 
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {
@@ -67,10 +61,8 @@ impl Schedule {
 
     /// Encodes every dispatch into one compute pass of `encoder`.
     pub fn encode(&self, encoder: &mut wgpu::CommandEncoder) {
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("frame"),
-            timestamp_writes: None,
-        });
+        let mut pass =
+            encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("frame"), timestamp_writes: None });
         for d in &self.dispatches {
             d.encode(&mut pass);
         }
@@ -120,13 +112,7 @@ impl Profiler {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        Some(Profiler {
-            query_set,
-            resolve,
-            readback,
-            count,
-            period_ns: ctx.queue.get_timestamp_period(),
-        })
+        Some(Profiler { query_set, resolve, readback, count, period_ns: ctx.queue.get_timestamp_period() })
     }
 
     /// Runs `schedule` with a timestamp pair around each dispatch; returns nanoseconds per
@@ -140,10 +126,8 @@ impl Profiler {
                 beginning_of_pass_write_index: Some(2 * i as u32),
                 end_of_pass_write_index: Some(2 * i as u32 + 1),
             });
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some(&d.label),
-                timestamp_writes,
-            });
+            let mut pass =
+                encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&d.label), timestamp_writes });
             d.encode(&mut pass);
         }
         encoder.resolve_query_set(&self.query_set, 0..2 * n as u32, &self.resolve, 0);
@@ -151,9 +135,7 @@ impl Profiler {
         ctx.queue.submit([encoder.finish()]);
         let bytes = read_mapped_raw(ctx, &self.readback, (2 * n * 8) as u64)?;
         let ticks: &[u64] = bytemuck::cast_slice(&bytes);
-        Ok((0..n)
-            .map(|i| ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * self.period_ns as f64)
-            .collect())
+        Ok((0..n).map(|i| ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * self.period_ns as f64).collect())
     }
 }
 
@@ -167,10 +149,7 @@ fn read_mapped_raw(ctx: &GpuContext, buffer: &wgpu::Buffer, bytes: u64) -> Resul
     rx.recv()
         .map_err(|_| Error::Gpu("buffer map callback never ran".into()))?
         .map_err(|e| Error::Gpu(format!("buffer map failed: {e}")))?;
-    let data = slice
-        .get_mapped_range()
-        .map_err(|e| Error::Gpu(format!("mapped range: {e}")))?
-        .to_vec();
+    let data = slice.get_mapped_range().map_err(|e| Error::Gpu(format!("mapped range: {e}")))?.to_vec();
     buffer.unmap();
     Ok(data)
 }

@@ -15,9 +15,8 @@ pub struct GpuTensor {
     len: usize,
 }
 
-const USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
-    .union(wgpu::BufferUsages::COPY_DST)
-    .union(wgpu::BufferUsages::COPY_SRC);
+const USAGE: wgpu::BufferUsages =
+    wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_DST).union(wgpu::BufferUsages::COPY_SRC);
 
 impl GpuTensor {
     /// A zero-filled tensor.
@@ -30,42 +29,24 @@ impl GpuTensor {
             usage: USAGE,
             mapped_at_creation: false,
         });
-        Ok(GpuTensor {
-            buffer,
-            shape: shape.to_vec(),
-            len,
-        })
+        Ok(GpuTensor { buffer, shape: shape.to_vec(), len })
     }
 
     /// A tensor holding `data`.
-    pub fn from_slice(
-        ctx: &GpuContext,
-        data: &[f32],
-        shape: &[usize],
-        label: &str,
-    ) -> Result<Self> {
+    pub fn from_slice(ctx: &GpuContext, data: &[f32], shape: &[usize], label: &str) -> Result<Self> {
         let len: usize = shape.iter().product();
         if len != data.len() {
-            return Err(Error::shape(format!(
-                "{label}: {} values for shape {shape:?}",
-                data.len()
-            )));
+            return Err(Error::shape(format!("{label}: {} values for shape {shape:?}", data.len())));
         }
         check_size(ctx, len * 4, label)?;
         let mut padded = data.to_vec();
         padded.resize(len.max(4), 0.0);
-        let buffer = ctx
-            .device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: bytemuck::cast_slice(&padded),
-                usage: USAGE,
-            });
-        Ok(GpuTensor {
-            buffer,
-            shape: shape.to_vec(),
-            len,
-        })
+        let buffer = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytemuck::cast_slice(&padded),
+            usage: USAGE,
+        });
+        Ok(GpuTensor { buffer, shape: shape.to_vec(), len })
     }
 
     pub fn from_shape3(ctx: &GpuContext, shape: Shape3, label: &str) -> Result<Self> {
@@ -82,14 +63,9 @@ impl GpuTensor {
     /// Overwrites the start of the tensor with `data` (queued; takes effect at the next submit).
     pub fn upload(&self, ctx: &GpuContext, data: &[f32]) -> Result<()> {
         if data.len() > self.len {
-            return Err(Error::shape(format!(
-                "upload of {} values into a tensor of {}",
-                data.len(),
-                self.len
-            )));
+            return Err(Error::shape(format!("upload of {} values into a tensor of {}", data.len(), self.len)));
         }
-        ctx.queue
-            .write_buffer(&self.buffer, 0, bytemuck::cast_slice(data));
+        ctx.queue.write_buffer(&self.buffer, 0, bytemuck::cast_slice(data));
         Ok(())
     }
 
@@ -99,11 +75,7 @@ impl GpuTensor {
     }
 
     pub fn view(&self) -> View<'_> {
-        View {
-            tensor: self,
-            offset: 0,
-            len: self.len,
-        }
+        View { tensor: self, offset: 0, len: self.len }
     }
 
     /// Elements `offset..offset + len`.
@@ -116,20 +88,13 @@ impl GpuTensor {
                 self.shape
             )));
         }
-        Ok(View {
-            tensor: self,
-            offset,
-            len,
-        })
+        Ok(View { tensor: self, offset, len })
     }
 
     /// Channels `start..start + count` of a [C, H, W] tensor.
     pub fn channels(&self, start: usize, count: usize) -> Result<View<'_>> {
         if self.shape.len() != 3 {
-            return Err(Error::shape(format!(
-                "channel view of a tensor of shape {:?}",
-                self.shape
-            )));
+            return Err(Error::shape(format!("channel view of a tensor of shape {:?}", self.shape)));
         }
         let plane = self.shape[1] * self.shape[2];
         self.slice(start * plane, count * plane)
@@ -137,12 +102,7 @@ impl GpuTensor {
 }
 
 fn check_size(ctx: &GpuContext, bytes: usize, label: &str) -> Result<()> {
-    if bytes as u64
-        > ctx
-            .limits
-            .max_storage_buffer_binding_size
-            .min(ctx.limits.max_buffer_size)
-    {
+    if bytes as u64 > ctx.limits.max_storage_buffer_binding_size.min(ctx.limits.max_buffer_size) {
         return Err(Error::Gpu(format!(
             "{label}: {bytes} bytes exceed the adapter's storage binding limit of {} bytes",
             ctx.limits.max_storage_buffer_binding_size
@@ -184,13 +144,7 @@ impl View<'_> {
             mapped_at_creation: false,
         });
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
-        encoder.copy_buffer_to_buffer(
-            &self.tensor.buffer,
-            (self.offset * 4) as u64,
-            &staging,
-            0,
-            bytes,
-        );
+        encoder.copy_buffer_to_buffer(&self.tensor.buffer, (self.offset * 4) as u64, &staging, 0, bytes);
         ctx.queue.submit([encoder.finish()]);
         super::read_mapped(ctx, &staging, bytes)
     }

@@ -33,10 +33,7 @@ impl FlowField {
     /// A fully valid field.
     pub fn from_tensor(flow: Tensor) -> Self {
         let n = flow.shape.plane();
-        FlowField {
-            flow,
-            valid: vec![true; n],
-        }
+        FlowField { flow, valid: vec![true; n] }
     }
 }
 
@@ -48,18 +45,12 @@ pub fn read_flo(path: &Path) -> Result<FlowField> {
 
 fn parse_flo(bytes: &[u8]) -> std::result::Result<FlowField, String> {
     if bytes.len() < 12 {
-        return Err(format!(
-            "not a .flo file: {} bytes, the header alone is 12",
-            bytes.len()
-        ));
+        return Err(format!("not a .flo file: {} bytes, the header alone is 12", bytes.len()));
     }
     let f32_at = |i: usize| f32::from_le_bytes(bytes[i..i + 4].try_into().unwrap());
     let i32_at = |i: usize| i32::from_le_bytes(bytes[i..i + 4].try_into().unwrap());
     if f32_at(0) != TAG {
-        return Err(format!(
-            "not a .flo file: tag {:?} (expected \"PIEH\")",
-            &bytes[0..4]
-        ));
+        return Err(format!("not a .flo file: tag {:?} (expected \"PIEH\")", &bytes[0..4]));
     }
     let (w, h) = (i32_at(4), i32_at(8));
     if w <= 0 || h <= 0 || w > 100_000 || h > 100_000 {
@@ -68,19 +59,13 @@ fn parse_flo(bytes: &[u8]) -> std::result::Result<FlowField, String> {
     let (w, h) = (w as usize, h as usize);
     let expected = 12 + w * h * 8;
     if bytes.len() != expected {
-        return Err(format!(
-            "{w}x{h} .flo needs {expected} bytes, file has {}",
-            bytes.len()
-        ));
+        return Err(format!("{w}x{h} .flo needs {expected} bytes, file has {}", bytes.len()));
     }
     let mut flow = Tensor::zeros(Shape3::new(2, h, w));
     let mut valid = vec![true; w * h];
     for i in 0..w * h {
         let (u, v) = (f32_at(12 + 8 * i), f32_at(16 + 8 * i));
-        let known = u.is_finite()
-            && v.is_finite()
-            && u.abs() <= UNKNOWN_THRESHOLD
-            && v.abs() <= UNKNOWN_THRESHOLD;
+        let known = u.is_finite() && v.is_finite() && u.abs() <= UNKNOWN_THRESHOLD && v.abs() <= UNKNOWN_THRESHOLD;
         valid[i] = known;
         flow.data[i] = if known { u } else { 0.0 };
         flow.data[w * h + i] = if known { v } else { 0.0 };
@@ -114,10 +99,7 @@ pub fn write_flo(path: &Path, field: &FlowField) -> Result<()> {
 
 /// Writes `bytes` to `path` through a sibling temporary file and a rename.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
+    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
     {
         let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
         f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;

@@ -1,3 +1,4 @@
 //! File formats: Middlebury `.flo` flow fields, and (in `kitti`) KITTI pose files.
 
 pub mod flo;
+pub mod kitti;

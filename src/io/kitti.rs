@@ -1,0 +1,109 @@
+//! KITTI odometry pose files: one pose per line, 12 numbers, the row-major 3x4 matrix
+//! [R | t] of the left camera of frame i in the frame of camera 0.
+
+use std::io::Write;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// A rigid pose as the row-major 3x4 matrix [R | t], f64.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose(pub [f64; 12]);
+
+impl Pose {
+    pub const IDENTITY: Pose = Pose([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+
+    /// Element (row, col) of the 3x4 matrix.
+    pub fn at(&self, row: usize, col: usize) -> f64 {
+        self.0[row * 4 + col]
+    }
+    /// The translation column t.
+    pub fn translation(&self) -> [f64; 3] {
+        [self.0[3], self.0[7], self.0[11]]
+    }
+    /// The 4x4 homogeneous matrix, row-major.
+    pub fn to_4x4(&self) -> [[f64; 4]; 4] {
+        let m = &self.0;
+        [[m[0], m[1], m[2], m[3]], [m[4], m[5], m[6], m[7]], [m[8], m[9], m[10], m[11]], [0.0, 0.0, 0.0, 1.0]]
+    }
+    pub fn from_4x4(m: &[[f64; 4]; 4]) -> Pose {
+        Pose([
+            m[0][0], m[0][1], m[0][2], m[0][3], m[1][0], m[1][1], m[1][2], m[1][3], m[2][0], m[2][1], m[2][2], m[2][3],
+        ])
+    }
+}
+
+/// Parses KITTI pose text; errors name `source` (a file name) and the 1-based line.
+pub fn parse_poses(text: &str, source: &Path) -> Result<Vec<Pose>> {
+    let mut poses = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line_no = i + 1;
+        let trimmed = line.trim();
+        if trimmed.is_empty() {
+            continue;
+        }
+        let mut values = [0.0f64; 12];
+        let mut count = 0;
+        for token in trimmed.split_whitespace() {
+            if count == 12 {
+                return Err(Error::file(source, format!("line {line_no}: more than 12 numbers")));
+            }
+            let v: f64 =
+                token.parse().map_err(|_| Error::file(source, format!("line {line_no}: '{token}' is not a number")))?;
+            if !v.is_finite() {
+                return Err(Error::file(source, format!("line {line_no}: non-finite value '{token}'")));
+            }
+            values[count] = v;
+            count += 1;
+        }
+        if count != 12 {
+            return Err(Error::file(source, format!("line {line_no}: {count} numbers, a KITTI pose has 12")));
+        }
+        poses.push(Pose(values));
+    }
+    Ok(poses)
+}
+
+/// Reads a KITTI pose file.
+pub fn read_poses(path: &Path) -> Result<Vec<Pose>> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let poses = parse_poses(&text, path)?;
+    if poses.is_empty() {
+        return Err(Error::file(path, "no poses in file"));
+    }
+    Ok(poses)
+}
+
+/// Formats one pose line with full (round-trip) precision.
+pub fn format_pose(p: &Pose) -> String {
+    let parts: Vec<String> = p.0.iter().map(|v| format!("{v:e}")).collect();
+    parts.join(" ")
+}
+
+/// Writes a whole pose file (via a temporary file and a rename).
+pub fn write_poses(path: &Path, poses: &[Pose]) -> Result<()> {
+    let mut text = String::new();
+    for p in poses {
+        text.push_str(&format_pose(p));
+        text.push('\n');
+    }
+    crate::io::flo::write_atomically(path, text.as_bytes())
+}
+
+/// Appends poses line by line and flushes each, so an interrupted run keeps every
+/// completed frame on disk.
+pub struct PoseWriter {
+    file: std::fs::File,
+    path: std::path::PathBuf,
+}
+
+impl PoseWriter {
+    pub fn create(path: &Path) -> Result<Self> {
+        let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
+        Ok(PoseWriter { file, path: path.to_path_buf() })
+    }
+    pub fn push(&mut self, p: &Pose) -> Result<()> {
+        writeln!(self.file, "{}", format_pose(p)).map_err(|e| Error::io(&self.path, e))?;
+        self.file.flush().map_err(|e| Error::io(&self.path, e))
+    }
+}
