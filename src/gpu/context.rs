@@ -52,24 +52,22 @@ impl GpuContext {
     async fn new_async() -> Result<Self> {
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let wanted_name = std::env::var("WGPU_ADAPTER_NAME").ok().filter(|s| !s.is_empty());
-        let adapter = match wgpu::util::initialize_adapter_from_env(&instance, None).await {
-            Ok(adapter) => adapter,
-            Err(_) if wanted_name.is_some() => {
-                let names: Vec<String> = instance
-                    .enumerate_adapters(wgpu::Backends::all())
-                    .await
-                    .iter()
-                    .map(|a| a.get_info().name)
-                    .collect();
-                return Err(Error::NoAdapter {
-                    detail: format!(
-                        " matching WGPU_ADAPTER_NAME='{}' (adapters present: {})",
-                        wanted_name.unwrap_or_default(),
-                        if names.is_empty() { "none".to_string() } else { names.join(", ") }
-                    ),
-                });
+        let adapter = match wanted_name {
+            // wgpu's own helper panics when nothing matches; this names what is present instead.
+            Some(wanted) => {
+                let adapters = instance.enumerate_adapters(wgpu::Backends::all()).await;
+                let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+                let needle = wanted.to_lowercase();
+                adapters.into_iter().find(|a| a.get_info().name.to_lowercase().contains(&needle)).ok_or_else(|| {
+                    Error::NoAdapter {
+                        detail: format!(
+                            " matching WGPU_ADAPTER_NAME='{wanted}' (adapters present: {})",
+                            if names.is_empty() { "none".to_string() } else { names.join(", ") }
+                        ),
+                    }
+                })?
             }
-            Err(_) => instance
+            None => instance
                 .request_adapter(&wgpu::RequestAdapterOptions {
                     power_preference: wgpu::PowerPreference::HighPerformance,
                     ..Default::default()
