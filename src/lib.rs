@@ -3,8 +3,10 @@
 
 pub mod cpu;
 pub mod error;
+pub mod eval;
 pub mod gpu;
 pub mod io;
 pub mod layers;
+pub mod model;
 
 pub use error::{Error, Result};

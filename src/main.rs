@@ -16,12 +16,15 @@ struct Cli {
 enum Command {
     /// Print the GPU adapter the engine would use, its limits and optional features.
     Gpu(cli::gpu::GpuArgs),
+    /// Evaluate pose files with the KITTI odometry metric (t_rel, r_rel), ATE and RPE.
+    Eval(cli::eval::EvalArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Gpu(args) => cli::gpu::run(args),
+        Command::Eval(args) => cli::eval::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

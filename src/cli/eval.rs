@@ -1,0 +1,199 @@
+//! `deepavo eval`: the KITTI odometry evaluation of pose files, one pair or whole folders,
+//! as a readable table or one JSON object, with the devkit's plots on request.
+
+use std::path::{Path, PathBuf};
+
+use deepavo::eval::{
+    align_poses, evaluate_sequence, find_sequences, load_pair, pool, write_error_plots, write_plots, Align, Report,
+    SegmentSummary, SequenceFiles,
+};
+use deepavo::io::kitti::Pose;
+use deepavo::{Error, Result};
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// Ground-truth pose file (KITTI format: 12 numbers per line, one line per frame).
+    #[arg(long, value_name = "FILE", requires = "est", required_unless_present = "gt_dir")]
+    gt: Option<PathBuf>,
+    /// Estimated pose file, one pose per ground-truth frame.
+    #[arg(long, value_name = "FILE", requires = "gt", conflicts_with_all = ["gt_dir", "est_dir"])]
+    est: Option<PathBuf>,
+    /// Folder of ground-truth files NN.txt (the devkit's `poses/`).
+    #[arg(long, value_name = "DIR", requires = "est_dir", conflicts_with = "gt")]
+    gt_dir: Option<PathBuf>,
+    /// Folder of estimates NN.txt (the devkit's `results/`).
+    #[arg(long, value_name = "DIR", requires = "gt_dir")]
+    est_dir: Option<PathBuf>,
+    /// Sequences to evaluate from the folders, e.g. `03,04,05` (default: every estimate
+    /// that has a ground-truth file).
+    #[arg(long, value_delimiter = ',', requires = "gt_dir")]
+    sequences: Vec<String>,
+    /// Alignment before the ATE (and the scale used for the RPE); the KITTI metric itself
+    /// is always computed on the raw estimate, as the benchmark does.
+    #[arg(long, value_enum, default_value_t = Align::None)]
+    align: Align,
+    /// Print one JSON object instead of tables.
+    #[arg(long)]
+    json: bool,
+    /// Write the devkit's plots as PNG into this folder.
+    #[arg(long, value_name = "DIR")]
+    plot: Option<PathBuf>,
+    /// Further estimates drawn on the trajectory plot only (not evaluated): files with
+    /// --est, folders of NN.txt with --est-dir. Repeatable.
+    #[arg(long, value_name = "PATH", requires = "plot")]
+    overlay: Vec<PathBuf>,
+}
+
+/// A display label for a file or folder: its stem, or the whole path if it has none.
+fn label_of(path: &Path) -> String {
+    path.file_stem().map_or_else(|| path.display().to_string(), |s| s.to_string_lossy().into_owned())
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    let files = match (&args.gt, &args.est, &args.gt_dir, &args.est_dir) {
+        (Some(gt), Some(est), None, None) => {
+            vec![SequenceFiles { name: label_of(gt), gt: gt.clone(), est: est.clone() }]
+        }
+        (None, None, Some(gt_dir), Some(est_dir)) => {
+            let names = (!args.sequences.is_empty()).then_some(args.sequences.as_slice());
+            find_sequences(gt_dir, est_dir, names)?
+        }
+        _ => return Err(Error::Invalid("give either --gt FILE --est FILE or --gt-dir DIR --est-dir DIR".into())),
+    };
+    let folder_mode = args.gt_dir.is_some();
+    let est_label = match (&args.est, &args.est_dir) {
+        (Some(p), _) | (None, Some(p)) => label_of(p),
+        _ => "estimate".to_string(),
+    };
+
+    let mut reports = Vec::with_capacity(files.len());
+    for seq in &files {
+        let (gt, est) = load_pair(&seq.gt, &seq.est)?;
+        let report = evaluate_sequence(&seq.name, &gt, &est, args.align)?;
+        if let Some(dir) = &args.plot {
+            let mut curves: Vec<(String, Vec<Pose>)> = vec![(est_label.clone(), aligned(&gt, &est, args.align)?)];
+            for overlay in &args.overlay {
+                let path = if folder_mode { overlay.join(format!("{}.txt", seq.name)) } else { overlay.clone() };
+                let (_, other) = load_pair(&seq.gt, &path)?;
+                curves.push((label_of(overlay), aligned(&gt, &other, args.align)?));
+            }
+            let curves: Vec<(&str, &[Pose])> = curves.iter().map(|(l, p)| (l.as_str(), p.as_slice())).collect();
+            for path in write_plots(dir, &gt, &curves, &report)? {
+                eprintln!("wrote {}", path.display());
+            }
+        }
+        reports.push(report);
+    }
+    let report = pool(reports)?;
+    if folder_mode {
+        if let Some(dir) = &args.plot {
+            for path in write_error_plots(dir, "avg", &est_label, &report.pooled)? {
+                eprintln!("wrote {}", path.display());
+            }
+        }
+    }
+
+    if args.json {
+        let text =
+            serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(format!("JSON encoding failed: {e}")))?;
+        println!("{text}");
+    } else {
+        print_tables(&report, args.align);
+    }
+    Ok(())
+}
+
+/// The estimate as plotted: moved into the ground-truth frame when an alignment is asked
+/// for, so the figure shows what the ATE measured.
+fn aligned(gt: &[Pose], est: &[Pose], align: Align) -> Result<Vec<Pose>> {
+    if align == Align::None {
+        Ok(est.to_vec())
+    } else {
+        align_poses(gt, est, align)
+    }
+}
+
+/// A figure or "n/a" when it is undefined (no segments).
+fn num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.6}")
+    } else {
+        "n/a".to_string()
+    }
+}
+
+fn print_bins(summary: &SegmentSummary) {
+    println!("  by segment length:");
+    println!("    {:>8}  {:>8}  {:>12}  {:>16}", "length m", "segments", "t_rel %", "r_rel deg/100m");
+    for b in &summary.by_length {
+        println!(
+            "    {:>8.0}  {:>8}  {:>12}  {:>16}",
+            b.length_m,
+            b.segments,
+            num(b.t_rel_percent),
+            num(b.r_rel_deg_per_100m)
+        );
+    }
+    println!("  by speed (bins of +-2 m/s, at least 3 segments):");
+    println!("    {:>8}  {:>8}  {:>8}  {:>12}  {:>16}", "m/s", "km/h", "segments", "t_rel %", "r_rel deg/100m");
+    for b in &summary.by_speed {
+        println!(
+            "    {:>8.0}  {:>8.1}  {:>8}  {:>12}  {:>16}",
+            b.speed_m_s,
+            b.speed_km_h,
+            b.segments,
+            num(b.t_rel_percent),
+            num(b.r_rel_deg_per_100m)
+        );
+    }
+}
+
+fn print_tables(report: &Report, align: Align) {
+    println!("KITTI odometry evaluation (devkit segment metric, 100..800 m)");
+    println!(
+        "  {:<16} {:>7} {:>9} {:>11} {:>15} {:>12} {:>12} {:>13}",
+        "sequence", "frames", "segments", "t_rel %", "r_rel deg/100m", "ATE rmse m", "RPE t rmse m", "RPE r rmse deg"
+    );
+    for s in &report.sequences {
+        println!(
+            "  {:<16} {:>7} {:>9} {:>11} {:>15} {:>12.4} {:>12.4} {:>13.4}",
+            s.name,
+            s.frames,
+            s.kitti.segments,
+            num(s.kitti.t_rel_percent),
+            num(s.kitti.r_rel_deg_per_100m),
+            s.ate.error_m.rmse,
+            s.rpe.translation_m.rmse,
+            s.rpe.rotation_deg.rmse
+        );
+    }
+    let p = &report.pooled;
+    println!(
+        "pooled over {} sequence(s): t_rel {} %, r_rel {} deg/100m, {} segments",
+        report.sequences.len(),
+        num(p.t_rel_percent),
+        num(p.r_rel_deg_per_100m),
+        p.segments
+    );
+    if p.segments == 0 {
+        println!("  (no segment fits: the ground-truth path is shorter than 100 m)");
+    }
+    print_bins(p);
+    let a = &report.ate;
+    let scale = a.scale.map_or(String::new(), |s| format!(", scale {s:.6}"));
+    println!("ATE (align {align}{scale}), {} poses:", a.error_m.count);
+    println!(
+        "  rmse {:.6} m, mean {:.6} m, median {:.6} m, max {:.6} m",
+        a.error_m.rmse, a.error_m.mean, a.error_m.median, a.error_m.max
+    );
+    let r = &report.rpe;
+    println!("RPE between consecutive frames, {} pairs:", r.translation_m.count);
+    println!(
+        "  translation rmse {:.6} m, mean {:.6} m, median {:.6} m, max {:.6} m",
+        r.translation_m.rmse, r.translation_m.mean, r.translation_m.median, r.translation_m.max
+    );
+    println!(
+        "  rotation rmse {:.6} deg, mean {:.6} deg, median {:.6} deg, max {:.6} deg",
+        r.rotation_deg.rmse, r.rotation_deg.mean, r.rotation_deg.median, r.rotation_deg.max
+    );
+}

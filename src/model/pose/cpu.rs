@@ -1,0 +1,58 @@
+//! The pose network on the CPU reference ops: the oracle for the GPU path and the
+//! fallback backend without an adapter.
+
+use super::geometry::{PoseGeometry, CONV1, CONV2, GAP, POOL1, POOL2};
+use super::{PoseOutput, PoseWeights};
+use crate::cpu::{self, Tensor};
+use crate::error::{Error, Result};
+use crate::layers::Activation;
+
+/// Runs the network on one 2 x H x W flow field (H, W = the model's input size).
+pub fn forward_cpu(w: &PoseWeights, flow: &Tensor) -> Result<PoseOutput> {
+    let features = features_cpu(w, flow)?;
+    let mut x = features;
+    for (i, layer) in w.head.iter().enumerate() {
+        let act = if i + 1 == w.head.len() { Activation::None } else { Activation::Relu };
+        x = cpu::linear(&x, layer, act)?;
+    }
+    Ok(PoseOutput { delta_p_m: x[0], delta_phi_rad: x[1] })
+}
+
+/// The concatenated branch features [X^TL, X^TR, X^BL, X^BR], X^i = Vec(FE1) ⊕ Vec(FE2).
+pub fn features_cpu(w: &PoseWeights, flow: &Tensor) -> Result<Vec<f32>> {
+    let (h, wd) = (w.config.input_height, w.config.input_width);
+    if flow.shape.c != 2 || flow.shape.h != h || flow.shape.w != wd {
+        return Err(Error::shape(format!("pose network takes a 2x{h}x{wd} flow, got {}", flow.shape)));
+    }
+    let geometry = PoseGeometry::new(h, wd)?;
+    let quadrants = cpu::quadrant_pool(flow, &GAP)?;
+    let mut features = Vec::with_capacity(geometry.feature_len);
+    for (q, branch) in w.branches.iter().enumerate() {
+        let x = cpu::conv2d(&quadrants[q], &branch.conv1, &CONV1)?;
+        let x = attend(&x, branch.gate1.as_ref(), branch.spatial1.as_ref())?;
+        let fe1 = cpu::avg_pool2d(&x, &POOL1)?;
+        let y = cpu::conv2d(&fe1, &branch.conv2, &CONV2)?;
+        let y = attend(&y, branch.gate2.as_ref(), branch.spatial2.as_ref())?;
+        let fe2 = cpu::avg_pool2d(&y, &POOL2)?;
+        features.extend_from_slice(&fe1.data);
+        features.extend_from_slice(&fe2.data);
+    }
+    debug_assert_eq!(features.len(), geometry.feature_len);
+    Ok(features)
+}
+
+/// CBAM: channel gate then spatial gate; either may be absent (SE: no spatial; none: neither).
+fn attend(
+    x: &Tensor,
+    gate: Option<&cpu::ChannelGateWeights>,
+    spatial: Option<&cpu::SpatialGateWeights>,
+) -> Result<Tensor> {
+    let x = match gate {
+        Some(g) => cpu::cbam_channel_gate(x, g)?,
+        None => x.clone(),
+    };
+    match spatial {
+        Some(s) => cpu::cbam_spatial_gate(&x, s),
+        None => Ok(x),
+    }
+}

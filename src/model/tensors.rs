@@ -1,0 +1,121 @@
+//! Reading safetensors files into f32: dtype conversion (f32, f16, bf16), NaN/Inf checks,
+//! and errors that name the file and the tensor. Shared by every weights loader.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use safetensors::{Dtype, SafeTensors};
+
+use crate::error::{Error, Result};
+
+/// The storage dtypes the engine accepts; everything is converted to f32 on load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StoredDtype {
+    F32,
+    F16,
+    Bf16,
+}
+
+impl StoredDtype {
+    pub fn name(self) -> &'static str {
+        match self {
+            StoredDtype::F32 => "F32",
+            StoredDtype::F16 => "F16",
+            StoredDtype::Bf16 => "BF16",
+        }
+    }
+    fn safetensors(self) -> Dtype {
+        match self {
+            StoredDtype::F32 => Dtype::F32,
+            StoredDtype::F16 => Dtype::F16,
+            StoredDtype::Bf16 => Dtype::BF16,
+        }
+    }
+}
+
+/// One tensor converted to f32, with its shape and stored dtype.
+#[derive(Debug, Clone)]
+pub struct LoadedTensor {
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+    pub dtype: StoredDtype,
+}
+
+/// All tensors and metadata of a safetensors file, converted to f32.
+#[derive(Debug, Clone)]
+pub struct TensorFile {
+    pub path: PathBuf,
+    pub metadata: HashMap<String, String>,
+    pub tensors: BTreeMap<String, LoadedTensor>,
+}
+
+impl TensorFile {
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::parse(&bytes, path)
+    }
+
+    pub fn parse(bytes: &[u8], path: &Path) -> Result<Self> {
+        let werr = |m: String| Error::Weights { path: path.to_path_buf(), message: m };
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|e| werr(format!("not a valid safetensors file (truncated or another format): {e}")))?;
+        let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| werr(format!("unreadable header: {e}")))?;
+        let metadata = meta.metadata().clone().unwrap_or_default();
+        let mut tensors = BTreeMap::new();
+        for (name, view) in st.tensors() {
+            let raw = view.data();
+            let (dtype, data): (StoredDtype, Vec<f32>) = match view.dtype() {
+                Dtype::F32 => (
+                    StoredDtype::F32,
+                    raw.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+                ),
+                Dtype::F16 => (
+                    StoredDtype::F16,
+                    raw.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+                ),
+                Dtype::BF16 => (
+                    StoredDtype::Bf16,
+                    raw.chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+                ),
+                other => {
+                    return Err(werr(format!("tensor '{name}': dtype {other:?}, expected one of F32, F16, BF16")));
+                }
+            };
+            if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+                return Err(werr(format!("tensor '{name}': non-finite value {} at flat index {i}", data[i])));
+            }
+            tensors.insert(name, LoadedTensor { shape: view.shape().to_vec(), data, dtype });
+        }
+        Ok(TensorFile { path: path.to_path_buf(), metadata, tensors })
+    }
+
+    pub fn error(&self, message: impl Into<String>) -> Error {
+        Error::Weights { path: self.path.clone(), message: message.into() }
+    }
+}
+
+/// Serializes named f32 tensors as safetensors bytes in `dtype`, with metadata.
+pub fn serialize(
+    tensors: &[(String, Vec<usize>, Vec<f32>)],
+    metadata: HashMap<String, String>,
+    dtype: StoredDtype,
+) -> Result<Vec<u8>> {
+    let encoded: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+        .iter()
+        .map(|(name, shape, data)| {
+            let bytes: Vec<u8> = match dtype {
+                StoredDtype::F32 => data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                StoredDtype::F16 => data.iter().flat_map(|v| half::f16::from_f32(*v).to_le_bytes()).collect(),
+                StoredDtype::Bf16 => data.iter().flat_map(|v| half::bf16::from_f32(*v).to_le_bytes()).collect(),
+            };
+            (name.clone(), shape.clone(), bytes)
+        })
+        .collect();
+    let mut views = Vec::with_capacity(encoded.len());
+    for (name, shape, bytes) in &encoded {
+        let view = safetensors::tensor::TensorView::new(dtype.safetensors(), shape.clone(), bytes)
+            .map_err(|e| Error::Invalid(format!("tensor '{name}': {e}")))?;
+        views.push((name.clone(), view));
+    }
+    safetensors::serialize(views, Some(metadata)).map_err(|e| Error::Invalid(format!("safetensors serialization: {e}")))
+}

@@ -1,0 +1,155 @@
+//! Band-limited procedural texture primitives.
+//!
+//! Every pattern is evaluated in the coordinates of the surface it lies on, so it moves
+//! exactly with the geometry and the ground-truth flow is exact. Every pattern is also
+//! filtered to the pixel footprint `fp` (the size of one pixel on the surface, in the
+//! pattern's units): noise octaves fade out before they reach the Nyquist limit and
+//! periodic stripes are box-filtered analytically. Without that, one ray per pixel would
+//! alias, and frame t+1 warped back with the exact flow would not reproduce frame t.
+
+use glam::Vec3;
+
+use super::rng::{hash2, hash3, unit64};
+
+/// Octaves fade out between `FADE_HI` and `FADE_LO` footprints per wavelength.
+const FADE_HI: f64 = 6.0;
+const FADE_LO: f64 = 3.0;
+
+#[inline]
+pub(crate) fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
+    let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+#[inline]
+pub(crate) fn mix3(a: Vec3, b: Vec3, t: f64) -> Vec3 {
+    a + (b - a) * t as f32
+}
+
+/// How much of a pattern of this wavelength survives at footprint `fp` (1 = all, 0 = none).
+#[inline]
+pub(crate) fn lod(wavelength: f64, fp: f64) -> f64 {
+    ((wavelength / fp.max(1e-9) - FADE_LO) / (FADE_HI - FADE_LO)).clamp(0.0, 1.0)
+}
+
+/// Smooth value noise in [0, 1] on the unit lattice.
+#[inline]
+pub(crate) fn value2(x: f64, y: f64, seed: u64) -> f64 {
+    let (fx, fy) = (x.floor(), y.floor());
+    let (tx, ty) = (x - fx, y - fy);
+    let (ix, iy) = (fx as i64, fy as i64);
+    let a = unit64(hash2(ix, iy, seed));
+    let b = unit64(hash2(ix + 1, iy, seed));
+    let c = unit64(hash2(ix, iy + 1, seed));
+    let d = unit64(hash2(ix + 1, iy + 1, seed));
+    let (sx, sy) = (tx * tx * (3.0 - 2.0 * tx), ty * ty * (3.0 - 2.0 * ty));
+    let top = a + (b - a) * sx;
+    let bottom = c + (d - c) * sx;
+    top + (bottom - top) * sy
+}
+
+/// Smooth 3-D value noise in [0, 1] on the unit lattice.
+#[inline]
+pub(crate) fn value3(x: f64, y: f64, z: f64, seed: u64) -> f64 {
+    let (fx, fy, fz) = (x.floor(), y.floor(), z.floor());
+    let (tx, ty, tz) = (x - fx, y - fy, z - fz);
+    let (ix, iy, iz) = (fx as i64, fy as i64, fz as i64);
+    let s = |t: f64| t * t * (3.0 - 2.0 * t);
+    let (sx, sy, sz) = (s(tx), s(ty), s(tz));
+    let v = |dx: i64, dy: i64, dz: i64| unit64(hash3(ix + dx, iy + dy, iz + dz, seed));
+    let l = |a: f64, b: f64, t: f64| a + (b - a) * t;
+    let z0 = l(l(v(0, 0, 0), v(1, 0, 0), sx), l(v(0, 1, 0), v(1, 1, 0), sx), sy);
+    let z1 = l(l(v(0, 0, 1), v(1, 0, 1), sx), l(v(0, 1, 1), v(1, 1, 1), sx), sy);
+    l(z0, z1, sz)
+}
+
+/// Fractal sum of `octaves` value-noise octaves, wavelengths `wavelength`, /2, /4, ...,
+/// amplitudes 1, `gain`, `gain`^2, ...; zero-mean, roughly in [-1, 1]. Octaves too fine for
+/// the footprint `fp` fade out (their mean, zero, takes their place).
+pub(crate) fn fbm2(x: f64, y: f64, seed: u64, wavelength: f64, octaves: u32, gain: f64, fp: f64) -> f64 {
+    let (mut sum, mut norm, mut amp, mut wl) = (0.0, 0.0, 1.0, wavelength);
+    for o in 0..octaves {
+        norm += amp;
+        let w = lod(wl, fp);
+        if w > 0.0 {
+            let s = seed.wrapping_add(o as u64 * 0x9E37_79B9);
+            sum += amp * w * (value2(x / wl, y / wl, s) * 2.0 - 1.0);
+        }
+        amp *= gain;
+        wl *= 0.5;
+    }
+    sum / norm
+}
+
+/// The 3-D version of [`fbm2`].
+pub(crate) fn fbm3(p: [f64; 3], seed: u64, wavelength: f64, octaves: u32, gain: f64, fp: f64) -> f64 {
+    let (mut sum, mut norm, mut amp, mut wl) = (0.0, 0.0, 1.0, wavelength);
+    for o in 0..octaves {
+        norm += amp;
+        let w = lod(wl, fp);
+        if w > 0.0 {
+            let s = seed.wrapping_add(o as u64 * 0x9E37_79B9);
+            sum += amp * w * (value3(p[0] / wl, p[1] / wl, p[2] / wl, s) * 2.0 - 1.0);
+        }
+        amp *= gain;
+        wl *= 0.5;
+    }
+    sum / norm
+}
+
+/// The fraction of the window [x - fp/2, x + fp/2] that lies inside the periodic on-intervals
+/// [k period, k period + duty period): the exact box filter of a square wave. Stripes,
+/// joints and dashes drawn with it fade to their mean `duty` instead of aliasing.
+#[inline]
+pub(crate) fn pulse(x: f64, period: f64, duty: f64, fp: f64) -> f64 {
+    let on = duty * period;
+    let integral = |x: f64| {
+        let n = (x / period).floor();
+        n * on + (x - n * period).min(on)
+    };
+    let w = fp.max(1e-6);
+    ((integral(x + 0.5 * w) - integral(x - 0.5 * w)) / w).clamp(0.0, 1.0)
+}
+
+/// The box-filtered indicator of the interval [a, b].
+#[inline]
+pub(crate) fn band(x: f64, a: f64, b: f64, fp: f64) -> f64 {
+    let w = fp.max(1e-6);
+    (((x + 0.5 * w).min(b) - (x - 0.5 * w).max(a)) / w).clamp(0.0, 1.0)
+}
+
+/// A per-cell random value in [-0.5, 0.5] that fades to 0 where cells of size `cell` are
+/// below the footprint (so per-brick or per-tile colour jitter does not alias).
+#[inline]
+pub(crate) fn cell_jitter(ix: f64, iy: f64, seed: u64, cell: f64, fp: f64) -> f64 {
+    let w = lod(cell, fp);
+    if w == 0.0 {
+        return 0.0;
+    }
+    w * (unit64(hash2(ix as i64, iy as i64, seed)) - 0.5)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pulse_is_the_box_filtered_square_wave() {
+        // Tiny footprint: point sampling.
+        assert_eq!(pulse(0.2, 1.0, 0.5, 1e-9), 1.0);
+        assert_eq!(pulse(0.7, 1.0, 0.5, 1e-9), 0.0);
+        // Footprint of many periods: the mean.
+        assert!((pulse(0.3, 1.0, 0.25, 100.0) - 0.25).abs() < 0.01);
+        // Window [0.4, 0.6] straddles the edge at 0.5: half on.
+        assert!((pulse(0.5, 1.0, 0.5, 0.2) - 0.5).abs() < 1e-12);
+        assert!((band(1.0, 0.0, 1.0, 0.5) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn fine_octaves_fade_out() {
+        let fine = fbm2(3.3, 4.4, 1, 0.01, 3, 0.5, 10.0);
+        assert_eq!(fine, 0.0);
+        let v = value2(0.5, 0.5, 3);
+        assert!((0.0..=1.0).contains(&v));
+    }
+}
