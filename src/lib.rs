@@ -8,5 +8,6 @@ pub mod gpu;
 pub mod io;
 pub mod layers;
 pub mod model;
+pub mod odometry;
 
 pub use error::{Error, Result};

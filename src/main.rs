@@ -16,6 +16,11 @@ struct Cli {
 enum Command {
     /// Print the GPU adapter the engine would use, its limits and optional features.
     Gpu(cli::gpu::GpuArgs),
+    /// Run the pose network on one flow field and print Δp (m) and Δφ (rad).
+    Pose(cli::pose::PoseArgs),
+    /// Inspect pose-network weight files.
+    #[command(subcommand)]
+    Weights(cli::pose::WeightsCommand),
     /// Evaluate pose files with the KITTI odometry metric (t_rel, r_rel), ATE and RPE.
     Eval(cli::eval::EvalArgs),
 }
@@ -24,6 +29,8 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Gpu(args) => cli::gpu::run(args),
+        Command::Pose(args) => cli::pose::run(args),
+        Command::Weights(cmd) => cli::pose::run_weights(cmd),
         Command::Eval(args) => cli::eval::run(args),
     };
     if let Err(e) = result {

@@ -96,9 +96,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if args.json {
         let text =
             serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(format!("JSON encoding failed: {e}")))?;
-        println!("{text}");
+        write_stdout(&format!("{text}\n"))?;
     } else {
-        print_tables(&report, args.align);
+        write_stdout(&format_tables(&report, args.align))?;
     }
     Ok(())
 }
@@ -113,6 +113,25 @@ fn aligned(gt: &[Pose], est: &[Pose], align: Align) -> Result<Vec<Pose>> {
     }
 }
 
+/// Appends one formatted line to a `String` (writing to a `String` cannot fail).
+macro_rules! outln {
+    ($out:expr, $($arg:tt)*) => {{
+        $out.push_str(&format!($($arg)*));
+        $out.push('\n');
+    }};
+}
+
+/// Writes the whole output at once; a closed pipe (`deepavo eval ... | head`) is not an
+/// error, since the reader chose to stop.
+fn write_stdout(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    match stdout.write_all(text.as_bytes()).and_then(|()| stdout.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(Error::io("<stdout>", e)),
+        _ => Ok(()),
+    }
+}
+
 /// A figure or "n/a" when it is undefined (no segments).
 fn num(v: f64) -> String {
     if v.is_finite() {
@@ -122,11 +141,12 @@ fn num(v: f64) -> String {
     }
 }
 
-fn print_bins(summary: &SegmentSummary) {
-    println!("  by segment length:");
-    println!("    {:>8}  {:>8}  {:>12}  {:>16}", "length m", "segments", "t_rel %", "r_rel deg/100m");
+fn format_bins(out: &mut String, summary: &SegmentSummary) {
+    outln!(out, "  by segment length:");
+    outln!(out, "    {:>8}  {:>8}  {:>12}  {:>16}", "length m", "segments", "t_rel %", "r_rel deg/100m");
     for b in &summary.by_length {
-        println!(
+        outln!(
+            out,
             "    {:>8.0}  {:>8}  {:>12}  {:>16}",
             b.length_m,
             b.segments,
@@ -134,10 +154,11 @@ fn print_bins(summary: &SegmentSummary) {
             num(b.r_rel_deg_per_100m)
         );
     }
-    println!("  by speed (bins of +-2 m/s, at least 3 segments):");
-    println!("    {:>8}  {:>8}  {:>8}  {:>12}  {:>16}", "m/s", "km/h", "segments", "t_rel %", "r_rel deg/100m");
+    outln!(out, "  by speed (bins of +-2 m/s, at least 3 segments):");
+    outln!(out, "    {:>8}  {:>8}  {:>8}  {:>12}  {:>16}", "m/s", "km/h", "segments", "t_rel %", "r_rel deg/100m");
     for b in &summary.by_speed {
-        println!(
+        outln!(
+            out,
             "    {:>8.0}  {:>8.1}  {:>8}  {:>12}  {:>16}",
             b.speed_m_s,
             b.speed_km_h,
@@ -148,14 +169,24 @@ fn print_bins(summary: &SegmentSummary) {
     }
 }
 
-fn print_tables(report: &Report, align: Align) {
-    println!("KITTI odometry evaluation (devkit segment metric, 100..800 m)");
-    println!(
+fn format_tables(report: &Report, align: Align) -> String {
+    let mut out = String::new();
+    outln!(out, "KITTI odometry evaluation (devkit segment metric, 100..800 m)");
+    outln!(
+        out,
         "  {:<16} {:>7} {:>9} {:>11} {:>15} {:>12} {:>12} {:>13}",
-        "sequence", "frames", "segments", "t_rel %", "r_rel deg/100m", "ATE rmse m", "RPE t rmse m", "RPE r rmse deg"
+        "sequence",
+        "frames",
+        "segments",
+        "t_rel %",
+        "r_rel deg/100m",
+        "ATE rmse m",
+        "RPE t rmse m",
+        "RPE r rmse deg"
     );
     for s in &report.sequences {
-        println!(
+        outln!(
+            out,
             "  {:<16} {:>7} {:>9} {:>11} {:>15} {:>12.4} {:>12.4} {:>13.4}",
             s.name,
             s.frames,
@@ -168,7 +199,8 @@ fn print_tables(report: &Report, align: Align) {
         );
     }
     let p = &report.pooled;
-    println!(
+    outln!(
+        out,
         "pooled over {} sequence(s): t_rel {} %, r_rel {} deg/100m, {} segments",
         report.sequences.len(),
         num(p.t_rel_percent),
@@ -176,24 +208,37 @@ fn print_tables(report: &Report, align: Align) {
         p.segments
     );
     if p.segments == 0 {
-        println!("  (no segment fits: the ground-truth path is shorter than 100 m)");
+        outln!(out, "  (no segment fits: the ground-truth path is shorter than 100 m)");
     }
-    print_bins(p);
+    format_bins(&mut out, p);
     let a = &report.ate;
     let scale = a.scale.map_or(String::new(), |s| format!(", scale {s:.6}"));
-    println!("ATE (align {align}{scale}), {} poses:", a.error_m.count);
-    println!(
+    outln!(out, "ATE (align {align}{scale}), {} poses:", a.error_m.count);
+    outln!(
+        out,
         "  rmse {:.6} m, mean {:.6} m, median {:.6} m, max {:.6} m",
-        a.error_m.rmse, a.error_m.mean, a.error_m.median, a.error_m.max
+        a.error_m.rmse,
+        a.error_m.mean,
+        a.error_m.median,
+        a.error_m.max
     );
     let r = &report.rpe;
-    println!("RPE between consecutive frames, {} pairs:", r.translation_m.count);
-    println!(
+    outln!(out, "RPE between consecutive frames, {} pairs:", r.translation_m.count);
+    outln!(
+        out,
         "  translation rmse {:.6} m, mean {:.6} m, median {:.6} m, max {:.6} m",
-        r.translation_m.rmse, r.translation_m.mean, r.translation_m.median, r.translation_m.max
+        r.translation_m.rmse,
+        r.translation_m.mean,
+        r.translation_m.median,
+        r.translation_m.max
     );
-    println!(
+    outln!(
+        out,
         "  rotation rmse {:.6} deg, mean {:.6} deg, median {:.6} deg, max {:.6} deg",
-        r.rotation_deg.rmse, r.rotation_deg.mean, r.rotation_deg.median, r.rotation_deg.max
+        r.rotation_deg.rmse,
+        r.rotation_deg.mean,
+        r.rotation_deg.median,
+        r.rotation_deg.max
     );
+    out
 }

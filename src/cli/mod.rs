@@ -1,2 +1,3 @@
 pub mod eval;
 pub mod gpu;
+pub mod pose;

@@ -1,6 +1,10 @@
-//! The official KITTI odometry metric, a line-by-line f64 port of the devkit's
+//! The official KITTI odometry metric, a line-by-line port of the devkit's
 //! `evaluate_odometry.cpp`: relative errors over segments of 100..800 m of ground-truth
 //! path, starting every 10 frames, averaged overall, by length and by speed.
+//!
+//! Pose algebra (general 4x4 inverse, products), the errors, `acos` and the sums are f64;
+//! only the path distances that pick each segment's end frame follow the devkit's f32, so
+//! the same frame pairs are evaluated (see [`trajectory_distances`]).
 
 use serde::Serialize;
 
@@ -76,14 +80,23 @@ pub struct SegmentSummary {
 
 /// Cumulative ground-truth path length at every frame: `dist[0] = 0`,
 /// `dist[i] = dist[i-1] + |t_i - t_{i-1}|`.
-pub fn trajectory_distances(gt: &[Pose]) -> Vec<f64> {
+///
+/// Accumulated in f32 exactly as the devkit does, on purpose: these distances only decide
+/// which frame ends each segment (the first one strictly past `dist[first] + len`), and
+/// the f32 running sum drifts by centimetres over kilometres, enough to move some segment
+/// ends by one frame. Summing in f64 would evaluate slightly different frame pairs than the
+/// benchmark (about 4e-5 relative on the 100 m t_rel of sequence 00, 3e-4 on its r_rel);
+/// with the devkit's distances the segments are the same and only the error arithmetic,
+/// done in f64 below, differs.
+pub fn trajectory_distances(gt: &[Pose]) -> Vec<f32> {
     let mut dist = Vec::with_capacity(gt.len());
-    let mut acc = 0.0;
+    let mut acc = 0.0f32;
     for (i, p) in gt.iter().enumerate() {
         if i > 0 {
             let a = gt[i - 1].translation();
             let b = p.translation();
-            acc += ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2) + (b[2] - a[2]).powi(2)).sqrt();
+            let (dx, dy, dz) = ((a[0] - b[0]) as f32, (a[1] - b[1]) as f32, (a[2] - b[2]) as f32);
+            acc += (dx * dx + dy * dy + dz * dz).sqrt();
         }
         dist.push(acc);
     }
@@ -91,9 +104,9 @@ pub fn trajectory_distances(gt: &[Pose]) -> Vec<f64> {
 }
 
 /// The first frame whose path distance exceeds `dist[first] + length` (strictly), as
-/// `lastFrameFromSegmentLength` in the devkit.
-fn last_frame(dist: &[f64], first: usize, length: f64) -> Option<usize> {
-    let target = dist[first] + length;
+/// `lastFrameFromSegmentLength` in the devkit (in its f32).
+fn last_frame(dist: &[f32], first: usize, length: f64) -> Option<usize> {
+    let target = dist[first] + length as f32;
     (first..dist.len()).find(|&i| dist[i] > target)
 }
 

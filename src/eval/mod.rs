@@ -2,8 +2,9 @@
 //! length and by speed), ATE with optional Umeyama alignment, consecutive-frame RPE, and
 //! the devkit's plots as PNG.
 //!
-//! Everything is computed in f64 with a general matrix inverse, so the figures agree with
-//! the f32 devkit to about 1e-5 relative on t_rel and 1e-4 on r_rel.
+//! The errors are computed in f64 with a general matrix inverse, and the segments are
+//! chosen with the devkit's own f32 path distances, so the figures agree with the f32
+//! devkit to well within 1e-5 relative on t_rel and 1e-4 on r_rel, per length too.
 //!
 //! ```no_run
 //! use std::path::Path;

@@ -1,0 +1,124 @@
+//! `deepavo pose` (one flow field through the pose network) and `deepavo weights info`.
+
+use std::path::PathBuf;
+
+use deepavo::cpu::resize_bilinear;
+use deepavo::gpu::Engine;
+use deepavo::io::flo::read_flo;
+use deepavo::model::pose::{forward_cpu, FlowSource, PoseGpu, PoseOutput, PoseWeights};
+use deepavo::{Error, Result};
+
+/// Which implementation runs the network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backend {
+    /// The GPU if an adapter exists, else the CPU reference (with a notice).
+    Auto,
+    /// The GPU; no adapter is an error.
+    Gpu,
+    /// The CPU reference.
+    Cpu,
+}
+
+#[derive(clap::Args)]
+pub struct PoseArgs {
+    /// Pose-network weights (safetensors, see weights_format/README.md).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Optical flow from the first frame to the second (Middlebury .flo); resized
+    /// (bilinear, u/v rescaled) to the model's input size if it differs.
+    #[arg(long)]
+    pub flow: PathBuf,
+    /// Print {"delta_p_m": ..., "delta_phi_rad": ...}.
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
+}
+
+/// Creates the GPU engine for `backend`: None means "use the CPU reference".
+pub fn engine_for(backend: Backend) -> Result<Option<Engine>> {
+    match backend {
+        Backend::Cpu => Ok(None),
+        Backend::Gpu => Engine::new().map(Some),
+        Backend::Auto => match Engine::new() {
+            Ok(e) => Ok(Some(e)),
+            Err(e @ Error::NoAdapter { .. }) => {
+                eprintln!("note: {e}\nnote: running on the CPU reference backend instead (slower)");
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        },
+    }
+}
+
+pub fn run(args: PoseArgs) -> Result<()> {
+    let weights = PoseWeights::load(&args.weights)?;
+    let field = read_flo(&args.flow)?;
+    let (h, w) = (weights.config.input_height, weights.config.input_width);
+    let mut flow = field.flow;
+    if (flow.shape.h, flow.shape.w) != (h, w) {
+        let scale = [w as f32 / flow.shape.w as f32, h as f32 / flow.shape.h as f32];
+        eprintln!("note: resizing the {}x{} flow to the model's {w}x{h}", flow.shape.w, flow.shape.h);
+        flow = resize_bilinear(&flow, h, w, scale)?;
+    }
+    let out: PoseOutput = match engine_for(args.backend)? {
+        Some(engine) => PoseGpu::new(&engine, &weights, FlowSource::Host)?.run_host(&engine.ctx, &flow.data)?,
+        None => forward_cpu(&weights, &flow)?,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&out).map_err(|e| Error::Invalid(e.to_string()))?);
+    } else {
+        println!("delta_p   = {:.6} m", out.delta_p_m);
+        println!("delta_phi = {:.6} rad ({:.4} deg)", out.delta_phi_rad, out.delta_phi_rad.to_degrees());
+    }
+    Ok(())
+}
+
+#[derive(clap::Subcommand)]
+pub enum WeightsCommand {
+    /// Print variant, input size, layer sizes, parameter count and dtype, or the
+    /// validation errors of the file.
+    Info {
+        /// A pose-network safetensors file.
+        file: PathBuf,
+    },
+}
+
+pub fn run_weights(cmd: WeightsCommand) -> Result<()> {
+    match cmd {
+        WeightsCommand::Info { file } => {
+            let w = PoseWeights::load(&file)?;
+            let g = w.geometry()?;
+            println!("file:        {}", file.display());
+            println!("format:      deepavo-pose v1, output planar (delta_p m, delta_phi rad)");
+            println!("attention:   {}", w.config.attention.name());
+            println!("input:       {}x{} (W x H) flow", w.config.input_width, w.config.input_height);
+            println!("stored as:   {}", w.stored_dtype.name());
+            println!("parameters:  {}", w.parameter_count());
+            let b = &g.branches[0];
+            println!(
+                "branch TL:   GAP {} -> conv1 {} -> pool1 {} -> conv2 {} -> pool2 {} ({} features)",
+                b.gap,
+                b.conv1,
+                b.pool1,
+                b.conv2,
+                b.pool2,
+                b.feature_len()
+            );
+            if let Some(gate) = &w.branches[0].gate1 {
+                let g2 = w.branches[0].gate2.as_ref().map(|g| g.fc1.out_features).unwrap_or(0);
+                println!("gate hidden: {} (after conv1), {g2} (after conv2)", gate.fc1.out_features);
+            }
+            let sizes: Vec<String> = std::iter::once(g.feature_len.to_string())
+                .chain(w.head.iter().map(|l| l.out_features.to_string()))
+                .collect();
+            println!("head:        {}", sizes.join(" -> "));
+            let mut keys: Vec<_> = w.metadata.iter().collect();
+            keys.sort();
+            for (k, v) in keys {
+                println!("metadata:    {k} = {v}");
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,356 @@
+//! Ray casting: one ray per pixel through the pixel centre against the terrain and the
+//! objects near the camera (found through a uniform grid built per frame), then shading,
+//! exposure, sensor noise and quantisation; and the ground-truth flow, by projecting each
+//! pixel's 3-D point into the next camera and casting the next camera's ray through the
+//! projection to test visibility.
+
+use glam::{DVec2, DVec3};
+use rayon::prelude::*;
+
+use super::motion::Cam;
+use super::rng::{fmix64, hash2};
+use super::shade::shade;
+use super::world::{RoadQuery, World};
+use super::Intrinsics;
+use crate::cpu::Tensor;
+use crate::io::flo::FlowField;
+use crate::layers::Shape3;
+
+/// Nothing is seen beyond this distance (m): the haze is complete there.
+pub(crate) const FAR: f64 = 450.0;
+/// The per-frame grid covers the square of this half size around the camera (m).
+const GRID_HALF: f64 = FAR + 10.0;
+const GRID_CELL: f64 = 8.0;
+
+/// What a ray hit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Surface {
+    Sky,
+    Ground,
+    Object { id: u32, face: u8 },
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Hit {
+    /// Ray parameter; with the ray directions used here (camera z = 1) it is the z-depth.
+    pub t: f64,
+    pub surface: Surface,
+}
+
+/// Road elements near a ground point: the nearest one and the distance of the second.
+pub(crate) struct RoadInfo {
+    pub best: Option<(RoadQuery, f64)>,
+    pub second: f64,
+}
+
+/// The objects and road elements near one camera position, binned into square cells in a
+/// CSR layout. Which objects a ray hits does not depend on the grid, only how fast it is
+/// found, so the grids of consecutive frames agree exactly.
+pub(crate) struct Scene<'w> {
+    pub world: &'w World,
+    x0: f64,
+    z0: f64,
+    n: usize,
+    obj_start: Vec<u32>,
+    obj_ids: Vec<u32>,
+    road_start: Vec<u32>,
+    road_ids: Vec<u32>,
+    top: f64,
+}
+
+fn csr(n_cells: usize, pairs: &[(u32, u32)]) -> (Vec<u32>, Vec<u32>) {
+    let mut start = vec![0u32; n_cells + 1];
+    for &(cell, _) in pairs {
+        start[cell as usize + 1] += 1;
+    }
+    for i in 0..n_cells {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut ids = vec![0u32; pairs.len()];
+    for &(cell, id) in pairs {
+        ids[fill[cell as usize] as usize] = id;
+        fill[cell as usize] += 1;
+    }
+    (start, ids)
+}
+
+impl<'w> Scene<'w> {
+    pub fn new(world: &'w World, centre: DVec2) -> Self {
+        let n = (2.0 * GRID_HALF / GRID_CELL).ceil() as usize;
+        let (x0, z0) = (centre.x - GRID_HALF, centre.y - GRID_HALF);
+        let (lo_w, hi_w) = (DVec2::new(x0, z0), DVec2::new(x0, z0) + DVec2::splat(n as f64 * GRID_CELL));
+        let cell_range = |lo: DVec2, hi: DVec2| {
+            let a = ((lo - lo_w) / GRID_CELL).floor().max(DVec2::ZERO);
+            let b = ((hi - lo_w) / GRID_CELL).floor().min(DVec2::splat(n as f64 - 1.0));
+            (a.x as usize, a.y as usize, b.x as usize, b.y as usize)
+        };
+        let mut pairs = Vec::new();
+        let mut top = f64::NEG_INFINITY;
+        for (id, o) in world.objects.iter().enumerate() {
+            if o.hi.x < lo_w.x || o.hi.y < lo_w.y || o.lo.x > hi_w.x || o.lo.y > hi_w.y {
+                continue;
+            }
+            top = top.max(o.top);
+            let (ax, az, bx, bz) = cell_range(o.lo, o.hi);
+            for cz in az..=bz {
+                for cx in ax..=bx {
+                    pairs.push(((cz * n + cx) as u32, id as u32));
+                }
+            }
+        }
+        let (obj_start, obj_ids) = csr(n * n, &pairs);
+        pairs.clear();
+        // A road element matters to a cell only within the corridor (plus margin) of it.
+        let reach = world.params.corridor_half() + 1.0;
+        let half_diag = GRID_CELL * std::f64::consts::FRAC_1_SQRT_2;
+        for (id, r) in world.roads.iter().enumerate() {
+            let (lo, hi) = (r.lo - DVec2::splat(reach), r.hi + DVec2::splat(reach));
+            if hi.x < lo_w.x || hi.y < lo_w.y || lo.x > hi_w.x || lo.y > hi_w.y {
+                continue;
+            }
+            let (ax, az, bx, bz) = cell_range(lo, hi);
+            for cz in az..=bz {
+                for cx in ax..=bx {
+                    let centre = lo_w + DVec2::new(cx as f64 + 0.5, cz as f64 + 0.5) * GRID_CELL;
+                    if r.curve.query(centre).dist <= reach + half_diag {
+                        pairs.push(((cz * n + cx) as u32, id as u32));
+                    }
+                }
+            }
+        }
+        let (road_start, road_ids) = csr(n * n, &pairs);
+        Scene { world, x0, z0, n, obj_start, obj_ids, road_start, road_ids, top }
+    }
+
+    fn cell_of(&self, p: DVec2) -> Option<usize> {
+        let cx = ((p.x - self.x0) / GRID_CELL).floor();
+        let cz = ((p.y - self.z0) / GRID_CELL).floor();
+        let n = self.n as f64;
+        (cx >= 0.0 && cz >= 0.0 && cx < n && cz < n).then(|| cz as usize * self.n + cx as usize)
+    }
+
+    /// The nearest road element to a ground point, and the distance of the second nearest.
+    pub fn road_info(&self, p: DVec2) -> RoadInfo {
+        let mut info = RoadInfo { best: None, second: f64::INFINITY };
+        let Some(cell) = self.cell_of(p) else { return info };
+        let (a, b) = (self.road_start[cell] as usize, self.road_start[cell + 1] as usize);
+        let mut best_d = f64::INFINITY;
+        for &id in &self.road_ids[a..b] {
+            let road = &self.world.roads[id as usize];
+            let q = road.curve.query(p);
+            if q.dist < best_d {
+                info.second = best_d;
+                best_d = q.dist;
+                info.best = Some((q, road.s0));
+            } else if q.dist < info.second {
+                info.second = q.dist;
+            }
+        }
+        info
+    }
+
+    /// Casts the ray o + t d (t > 0).
+    pub fn cast(&self, o: DVec3, d: DVec3) -> Hit {
+        let t_far = FAR / d.length();
+        let ground = self.world.terrain.intersect(o, d, t_far);
+        let mut best = ground.unwrap_or(t_far);
+        let mut surface = if ground.is_some() { Surface::Ground } else { Surface::Sky };
+        if let Some((t, id, face)) = self.cast_objects(o, d, best) {
+            best = t;
+            surface = Surface::Object { id, face };
+        }
+        Hit { t: if surface == Surface::Sky { f64::INFINITY } else { best }, surface }
+    }
+
+    /// The nearest object hit before `t_limit`: a 2-D DDA through the grid cells in ray
+    /// order, stopping once a hit lies within the cell being left.
+    fn cast_objects(&self, o: DVec3, d: DVec3, t_limit: f64) -> Option<(f64, u32, u8)> {
+        let mut t_end = t_limit;
+        if d.y > 0.0 {
+            t_end = t_end.min((self.top - o.y) / d.y);
+        }
+        if t_end <= 0.0 {
+            return None;
+        }
+        let n = self.n as i64;
+        let fx = (o.x - self.x0) / GRID_CELL;
+        let fz = (o.z - self.z0) / GRID_CELL;
+        let (mut cx, mut cz) = (fx.floor() as i64, fz.floor() as i64);
+        let setup = |f: f64, c: i64, dd: f64| -> (i64, f64, f64) {
+            if dd > 0.0 {
+                (1, ((c + 1) as f64 - f) * GRID_CELL / dd, GRID_CELL / dd)
+            } else if dd < 0.0 {
+                (-1, (c as f64 - f) * GRID_CELL / dd, -GRID_CELL / dd)
+            } else {
+                (0, f64::INFINITY, f64::INFINITY)
+            }
+        };
+        let (sx, mut next_x, dtx) = setup(fx, cx, d.x);
+        let (sz, mut next_z, dtz) = setup(fz, cz, d.z);
+        let mut best: Option<(f64, u32, u8)> = None;
+        let mut t_best = t_end;
+        let mut t_enter = 0.0;
+        while cx >= 0 && cz >= 0 && cx < n && cz < n && t_enter < t_best {
+            let cell = (cz * n + cx) as usize;
+            let (a, b) = (self.obj_start[cell] as usize, self.obj_start[cell + 1] as usize);
+            for &id in &self.obj_ids[a..b] {
+                if let Some((t, face)) = self.world.objects[id as usize].shape.intersect(o, d, t_best) {
+                    t_best = t;
+                    best = Some((t, id, face));
+                }
+            }
+            let t_exit = next_x.min(next_z);
+            if t_best <= t_exit {
+                break;
+            }
+            t_enter = t_exit;
+            if next_x <= next_z {
+                cx += sx;
+                next_x += dtx;
+            } else {
+                cz += sz;
+                next_z += dtz;
+            }
+        }
+        best
+    }
+}
+
+/// Ray direction (camera z component 1) through image point (x, y) of a camera.
+#[inline]
+pub(crate) fn ray_dir(cam: &Cam, k: &Intrinsics, x: f64, y: f64) -> DVec3 {
+    cam.r * DVec3::new((x - k.cx) / k.fx, (y - k.cy) / k.fy, 1.0)
+}
+
+/// Exposure and sensor noise of one frame.
+pub(crate) struct Finish {
+    pub gain: f64,
+    /// Standard deviation of the additive noise, in 8-bit levels.
+    pub noise: f64,
+    pub seed: u64,
+}
+
+/// A rendered frame before encoding.
+pub(crate) struct Raw {
+    pub rgb: Vec<u8>,
+    pub grey: Vec<u8>,
+    /// z-depth per pixel (m), infinite for sky.
+    pub depth: Vec<f64>,
+}
+
+/// Four roughly normal values of unit variance from one 64-bit hash, each the sum of four
+/// 4-bit uniforms (Irwin-Hall): coarse, but ample for noise added before 8-bit quantisation.
+#[inline]
+fn gauss4(h: u64) -> [f32; 4] {
+    let mut out = [0.0f32; 4];
+    for (k, o) in out.iter_mut().enumerate() {
+        let b = h >> (16 * k);
+        let s = (b & 0xF) + ((b >> 4) & 0xF) + ((b >> 8) & 0xF) + ((b >> 12) & 0xF);
+        // Sum of four uniform 0..15: mean 30, variance 4 * 255 / 12 = 85.
+        *o = (s as f32 - 30.0) * (1.0 / 85.0f32.sqrt());
+    }
+    out
+}
+
+#[inline]
+fn quantise(v: f32) -> u8 {
+    (v * 255.0).round().clamp(0.0, 255.0) as u8
+}
+
+/// Renders one frame: colour, grey and z-depth.
+pub(crate) fn render(world: &World, cam: &Cam, k: &Intrinsics, finish: &Finish) -> Raw {
+    let scene = Scene::new(world, DVec2::new(cam.c.x, cam.c.z));
+    let (w, h) = (k.width, k.height);
+    let pixel_angle = 1.0 / k.fx.min(k.fy);
+    let gain = finish.gain as f32;
+    let noise = (finish.noise / 255.0) as f32;
+    let rows: Vec<(Vec<u8>, Vec<u8>, Vec<f64>)> = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let mut rgb = Vec::with_capacity(3 * w);
+            let mut grey = Vec::with_capacity(w);
+            let mut depth = Vec::with_capacity(w);
+            for x in 0..w {
+                let d = ray_dir(cam, k, x as f64, y as f64);
+                let hit = scene.cast(cam.c, d);
+                let c = shade(&scene, cam.c, d, &hit, pixel_angle) * gain;
+                let lum = 0.299 * c.x + 0.587 * c.y + 0.114 * c.z;
+                let n = if noise > 0.0 {
+                    gauss4(fmix64(hash2(x as i64, y as i64, finish.seed)))
+                } else {
+                    [0.0; 4]
+                };
+                rgb.extend_from_slice(&[
+                    quantise(c.x + noise * n[0]),
+                    quantise(c.y + noise * n[1]),
+                    quantise(c.z + noise * n[2]),
+                ]);
+                grey.push(quantise(lum + noise * n[3]));
+                depth.push(hit.t);
+            }
+            (rgb, grey, depth)
+        })
+        .collect();
+    let mut raw = Raw { rgb: Vec::with_capacity(3 * w * h), grey: Vec::with_capacity(w * h), depth: Vec::new() };
+    raw.depth.reserve(w * h);
+    for (rgb, grey, depth) in rows {
+        raw.rgb.extend_from_slice(&rgb);
+        raw.grey.extend_from_slice(&grey);
+        raw.depth.extend_from_slice(&depth);
+    }
+    raw
+}
+
+/// Relative depth tolerance of the visibility test: a point is visible in the next frame
+/// when the next camera's ray through its projection hits within this of it.
+const VISIBLE_REL: f64 = 1e-4;
+
+/// Ground-truth flow from frame (cam0, depth0) to cam1: each pixel's 3-D point (a direction
+/// for sky) projected into cam1; unknown where it leaves [0, W-1] x [0, H-1], falls behind
+/// the camera or is occluded.
+pub(crate) fn flow(world: &World, k: &Intrinsics, cam0: &Cam, depth0: &[f64], cam1: &Cam) -> FlowField {
+    let scene = Scene::new(world, DVec2::new(cam1.c.x, cam1.c.z));
+    let (w, h) = (k.width, k.height);
+    let r1t = cam1.r.transpose();
+    let rows: Vec<Vec<Option<(f32, f32)>>> = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            (0..w)
+                .map(|x| {
+                    let t0 = depth0[y * w + x];
+                    let d0 = ray_dir(cam0, k, x as f64, y as f64);
+                    let sky = !t0.is_finite();
+                    let q = if sky { r1t * d0 } else { r1t * (cam0.c + d0 * t0 - cam1.c) };
+                    if q.z <= 1e-3 * q.length() {
+                        return None;
+                    }
+                    let (x1, y1) = (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy);
+                    if !(x1 >= 0.0 && x1 <= (w - 1) as f64 && y1 >= 0.0 && y1 <= (h - 1) as f64) {
+                        return None;
+                    }
+                    let hit = scene.cast(cam1.c, ray_dir(cam1, k, x1, y1));
+                    let visible = if sky {
+                        hit.surface == Surface::Sky
+                    } else {
+                        hit.t.is_finite() && (hit.t - q.z).abs() <= VISIBLE_REL * q.z
+                    };
+                    visible.then(|| ((x1 - x as f64) as f32, (y1 - y as f64) as f32))
+                })
+                .collect()
+        })
+        .collect();
+    let mut tensor = Tensor::zeros(Shape3::new(2, h, w));
+    let mut valid = vec![false; w * h];
+    for (y, row) in rows.into_iter().enumerate() {
+        for (x, f) in row.into_iter().enumerate() {
+            if let Some((u, v)) = f {
+                let i = y * w + x;
+                tensor.data[i] = u;
+                tensor.data[w * h + i] = v;
+                valid[i] = true;
+            }
+        }
+    }
+    FlowField { flow: tensor, valid }
+}
