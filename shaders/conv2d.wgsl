@@ -1,6 +1,9 @@
 // 2-D convolution, NCHW (batch 1), any kernel / stride / padding / dilation, bias and a
 // fused activation. Input and output are element offsets into larger buffers, so a conv
 // can read a channel range and write a channel range (dense blocks, branch concat).
+// `input` is declared read_write although the shader only loads from it: wgpu forbids
+// binding one buffer as read-only and read-write storage in the same dispatch, and a
+// PWC-Net dense-block conv reads and writes (disjoint) channel ranges of ONE buffer.
 // Each invocation computes one output pixel for 4 consecutive output channels; weights
 // are pre-packed on the host as [oc/4][ic][kh][kw] vec4 so every invocation of a
 // workgroup reads the same weight address (broadcast).
@@ -14,7 +17,7 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
+@group(0) @binding(1) var<storage, read_write> input: array<f32>;
 @group(0) @binding(2) var<storage, read> weights: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 @group(0) @binding(4) var<storage, read_write> output: array<f32>;

@@ -1,6 +1,9 @@
 // PWC-Net correlation: out[(dy+md)*(2md+1) + (dx+md), y, x] =
 //   LeakyReLU_0.1( sum_c f1[c, y, x] * f2[c, y+dy, x+dx] / C ), zero outside the image.
 // One invocation per pixel and displacement row dy; it accumulates the 2md+1 values of dx.
+// `f1` is declared read_write although only loaded: PWC-Net reads f1 from the same buffer
+// the volume is written into (disjoint channel ranges of a decoder's dense-block buffer),
+// and wgpu forbids read-only and read-write storage uses of one buffer in one dispatch.
 
 struct Params {
     f1_offset: u32, f2_offset: u32, channels: u32, height: u32,
@@ -8,7 +11,7 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> f1: array<f32>;
+@group(0) @binding(1) var<storage, read_write> f1: array<f32>;
 @group(0) @binding(2) var<storage, read> f2: array<f32>;
 @group(0) @binding(3) var<storage, read_write> output: array<f32>;
 

@@ -4,10 +4,12 @@
 pub mod cpu;
 pub mod error;
 pub mod eval;
+pub mod flow;
 pub mod gpu;
 pub mod io;
 pub mod layers;
 pub mod model;
 pub mod odometry;
+pub mod synth;
 
 pub use error::{Error, Result};

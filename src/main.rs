@@ -16,6 +16,8 @@ struct Cli {
 enum Command {
     /// Print the GPU adapter the engine would use, its limits and optional features.
     Gpu(cli::gpu::GpuArgs),
+    /// Dense optical flow between two frames (.flo, optional colour PNG and EPE).
+    Flow(cli::flow::FlowArgs),
     /// Run the pose network on one flow field and print Δp (m) and Δφ (rad).
     Pose(cli::pose::PoseArgs),
     /// Inspect pose-network weight files.
@@ -23,15 +25,19 @@ enum Command {
     Weights(cli::pose::WeightsCommand),
     /// Evaluate pose files with the KITTI odometry metric (t_rel, r_rel), ATE and RPE.
     Eval(cli::eval::EvalArgs),
+    /// Render synthetic KITTI-layout driving sequences with exact ground-truth poses and flow.
+    Synth(cli::synth::SynthArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Gpu(args) => cli::gpu::run(args),
+        Command::Flow(args) => cli::flow::run(args),
         Command::Pose(args) => cli::pose::run(args),
         Command::Weights(cmd) => cli::pose::run_weights(cmd),
         Command::Eval(args) => cli::eval::run(args),
+        Command::Synth(args) => cli::synth::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

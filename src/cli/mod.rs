@@ -1,3 +1,5 @@
 pub mod eval;
+pub mod flow;
 pub mod gpu;
 pub mod pose;
+pub mod synth;

@@ -4,7 +4,9 @@
 //!
 //! All feature maps are batch-1 CHW `Tensor`s; weights use PyTorch layouts.
 
+mod flow_ops;
 mod ops;
+pub use flow_ops::*;
 pub use ops::*;
 
 use crate::layers::Shape3;

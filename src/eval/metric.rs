@@ -104,10 +104,12 @@ pub fn trajectory_distances(gt: &[Pose]) -> Vec<f32> {
 }
 
 /// The first frame whose path distance exceeds `dist[first] + length` (strictly), as
-/// `lastFrameFromSegmentLength` in the devkit (in its f32).
+/// `lastFrameFromSegmentLength` in the devkit (in its f32). The devkit scans linearly;
+/// distances never decrease, so a binary search finds the same frame.
 fn last_frame(dist: &[f32], first: usize, length: f64) -> Option<usize> {
     let target = dist[first] + length as f32;
-    (first..dist.len()).find(|&i| dist[i] > target)
+    let last = first + dist[first..].partition_point(|&d| d <= target);
+    (last < dist.len()).then_some(last)
 }
 
 /// Checks that two trajectories can be compared frame by frame.

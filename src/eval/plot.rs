@@ -155,6 +155,33 @@ fn equal_scale_ranges(points: &[(f64, f64)], pixels: (u32, u32)) -> (std::ops::R
     (cx - 0.5 * span * pw..cx + 0.5 * span * pw, cy - 0.5 * span * ph..cy + 0.5 * span * ph)
 }
 
+/// The points with each kept point at least `min_step` from the previous kept one (the
+/// first and last are always kept).
+fn thin(points: &[(f64, f64)], min_step: f64) -> Vec<(f64, f64)> {
+    let mut kept: Vec<(f64, f64)> = Vec::with_capacity(points.len());
+    for (i, &p) in points.iter().enumerate() {
+        let far = kept.last().map_or(true, |&(x, y)| (p.0 - x).hypot(p.1 - y) >= min_step);
+        if far || i + 1 == points.len() {
+            kept.push(p);
+        }
+    }
+    kept
+}
+
+/// A long path as short overlapping polylines. plotters fills a wide polyline as one
+/// polygon, so where a trajectory crosses or retraces itself (loop closures in KITTI) the
+/// fill cancels and the line turns into dashes; short pieces cannot overlap themselves.
+fn pieces(points: &[(f64, f64)], style: ShapeStyle) -> Vec<PathElement<(f64, f64)>> {
+    const PIECE: usize = 6;
+    if points.len() < 2 {
+        return vec![PathElement::new(points.to_vec(), style)];
+    }
+    (0..points.len() - 1)
+        .step_by(PIECE - 1)
+        .map(|start| PathElement::new(points[start..(start + PIECE).min(points.len())].to_vec(), style))
+        .collect()
+}
+
 fn draw_path(root: &Area, name: &str, gt: &[Pose], estimates: &[(&str, &[Pose])]) -> DrawResult {
     root.fill(&WHITE)?;
     let area = root.titled(&format!("{name}: trajectory (x-z plane)"), (FONT, 26))?;
@@ -168,6 +195,11 @@ fn draw_path(root: &Area, name: &str, gt: &[Pose], estimates: &[(&str, &[Pose])]
     // Building a chart draws nothing; the first build only measures the plotting area.
     let pixels = build(0.0..1.0, 0.0..1.0)?.plotting_area().dim_in_pixel();
     let (xr, zr) = equal_scale_ranges(&all, pixels);
+    // Wide polylines made of sub-pixel steps render as specks in plotters, so drop points
+    // closer than 1.5 px to the previous kept one; the drawn shape is unchanged.
+    let min_step = 1.5 * (xr.end - xr.start) / pixels.0.max(1) as f64;
+    let gt_xz = thin(&gt_xz, min_step);
+    let est_xz: Vec<Vec<(f64, f64)>> = est_xz.iter().map(|p| thin(p, min_step)).collect();
     let mut chart = build(xr, zr)?;
     chart
         .configure_mesh()
@@ -177,16 +209,10 @@ fn draw_path(root: &Area, name: &str, gt: &[Pose], estimates: &[(&str, &[Pose])]
         .axis_desc_style((FONT, 20))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()?;
-    chart
-        .draw_series(LineSeries::new(gt_xz.iter().copied(), GT_COLOUR.stroke_width(3)))?
-        .label("ground truth")
-        .legend(legend_line(GT_COLOUR));
+    chart.draw_series(pieces(&gt_xz, GT_COLOUR.stroke_width(3)))?.label("ground truth").legend(legend_line(GT_COLOUR));
     for (k, ((label, _), points)) in estimates.iter().zip(&est_xz).enumerate() {
         let colour = COLOURS[k % COLOURS.len()];
-        chart
-            .draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(2)))?
-            .label(*label)
-            .legend(legend_line(colour));
+        chart.draw_series(pieces(points, colour.stroke_width(2)))?.label(*label).legend(legend_line(colour));
     }
     if let Some(&start) = gt_xz.first() {
         chart

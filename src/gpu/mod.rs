@@ -1,6 +1,7 @@
 //! The GPU side: context, tensors, the shader registry, the op entries and schedules.
 
 mod context;
+mod flow_ops;
 pub mod ops;
 pub mod registry;
 mod schedule;

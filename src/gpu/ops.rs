@@ -16,11 +16,11 @@ use crate::layers::{Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
 
 const TILE: u32 = 8;
 
-fn tiles(n: usize) -> u32 {
+pub(super) fn tiles(n: usize) -> u32 {
     (n as u32).div_ceil(TILE)
 }
 
-fn u(n: usize) -> u32 {
+pub(super) fn u(n: usize) -> u32 {
     n as u32
 }
 
@@ -414,7 +414,7 @@ impl<'a> Ops<'a> {
         Ops { ctx, kernels }
     }
 
-    fn record<P: Pod>(
+    pub(super) fn record<P: Pod>(
         &self,
         shader: Shader,
         label: &str,

@@ -29,6 +29,12 @@ pub enum Shader {
     BackwardWarp,
     ResizeBilinear,
     ImagePrepare,
+    PyramidDown,
+    ImageGradient,
+    Tvl1Warp,
+    Tvl1UpdateU,
+    Tvl1UpdateP,
+    MedianFilter,
 }
 
 pub struct ShaderSpec {
@@ -53,7 +59,7 @@ macro_rules! spec {
 
 /// Every shader of the engine, in `Shader` order.
 pub const SHADERS: &[ShaderSpec] = &[
-    spec!(Conv2d, "conv2d.wgsl", [U, R, R, R, W]),
+    spec!(Conv2d, "conv2d.wgsl", [U, W, R, R, W]),
     spec!(ConvTranspose2d, "conv_transpose2d.wgsl", [U, R, R, R, W]),
     spec!(AvgPool2d, "avg_pool2d.wgsl", [U, R, W]),
     spec!(QuadrantPool, "quadrant_pool.wgsl", [U, R, W]),
@@ -62,10 +68,16 @@ pub const SHADERS: &[ShaderSpec] = &[
     spec!(CbamSpatialPool, "cbam_spatial_pool.wgsl", [U, R, W]),
     spec!(CbamSpatialGate, "cbam_spatial_gate.wgsl", [U, R, R, R, R, W]),
     spec!(FullyConnected, "fully_connected.wgsl", [U, R, R, R, W]),
-    spec!(CostVolume, "cost_volume.wgsl", [U, R, R, W]),
+    spec!(CostVolume, "cost_volume.wgsl", [U, W, R, W]),
     spec!(BackwardWarp, "backward_warp.wgsl", [U, R, R, W]),
     spec!(ResizeBilinear, "resize_bilinear.wgsl", [U, R, W]),
     spec!(ImagePrepare, "image_prepare.wgsl", [U, R, W]),
+    spec!(PyramidDown, "pyramid_down.wgsl", [U, R, W]),
+    spec!(ImageGradient, "image_gradient.wgsl", [U, R, W]),
+    spec!(Tvl1Warp, "tvl1_warp.wgsl", [U, R, R, R, R, W]),
+    spec!(Tvl1UpdateU, "tvl1_update_u.wgsl", [U, R, R, W]),
+    spec!(Tvl1UpdateP, "tvl1_update_p.wgsl", [U, R, W]),
+    spec!(MedianFilter, "median_filter.wgsl", [U, R, W]),
 ];
 
 impl Shader {

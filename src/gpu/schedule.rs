@@ -39,6 +39,8 @@ impl Dispatch {
 /// inserts the barriers between dispatches of one pass).
 #[derive(Debug, Default, Clone)]
 pub struct Schedule {
+    /// Buffers zeroed at the start of every run (iterative solvers' state).
+    pub clears: Vec<wgpu::Buffer>,
     pub dispatches: Vec<Dispatch>,
 }
 
@@ -50,7 +52,17 @@ impl Schedule {
         self.dispatches.push(d);
     }
     pub fn extend(&mut self, other: Schedule) {
+        self.clears.extend(other.clears);
         self.dispatches.extend(other.dispatches);
+    }
+    /// Zeroes `tensor` at the start of every run of this schedule.
+    pub fn clear_each_run(&mut self, tensor: &super::GpuTensor) {
+        self.clears.push(tensor.buffer.clone());
+    }
+    fn encode_clears(&self, encoder: &mut wgpu::CommandEncoder) {
+        for b in &self.clears {
+            encoder.clear_buffer(b, 0, None);
+        }
     }
     pub fn len(&self) -> usize {
         self.dispatches.len()
@@ -61,6 +73,7 @@ impl Schedule {
 
     /// Encodes every dispatch into one compute pass of `encoder`.
     pub fn encode(&self, encoder: &mut wgpu::CommandEncoder) {
+        self.encode_clears(encoder);
         let mut pass =
             encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("frame"), timestamp_writes: None });
         for d in &self.dispatches {
@@ -120,6 +133,7 @@ impl Profiler {
     pub fn run(&self, ctx: &GpuContext, schedule: &Schedule) -> Result<Vec<f64>> {
         let n = schedule.len().min(self.count as usize / 2);
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        schedule.encode_clears(&mut encoder);
         for (i, d) in schedule.dispatches.iter().enumerate() {
             let timestamp_writes = (i < n).then(|| wgpu::ComputePassTimestampWrites {
                 query_set: &self.query_set,

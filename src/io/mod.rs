@@ -1,4 +1,8 @@
-//! File formats: Middlebury `.flo` flow fields, and (in `kitti`) KITTI pose files.
+//! File formats: Middlebury `.flo` flow, KITTI flow PNGs, KITTI pose files, frames
+//! (PNG/JPEG), and the flow colour image.
 
 pub mod flo;
+pub mod flow_color;
+pub mod image;
 pub mod kitti;
+pub mod kitti_flow;

@@ -106,10 +106,6 @@ pub(crate) struct Route {
 }
 
 impl Route {
-    pub fn length(&self) -> f64 {
-        self.pieces.last().map_or(0.0, |p| p.s0 + p.len)
-    }
-
     /// Position and heading at route arc length s (clamped to the route).
     pub fn at(&self, s: f64) -> (DVec2, f64) {
         let i = self.pieces.partition_point(|p| p.s0 <= s).saturating_sub(1);
@@ -129,7 +125,7 @@ impl Route {
         let corridor = params.corridor_half();
         let mut route = Route::default();
         let (mut pos, mut h, mut s) = (DVec2::ZERO, 0.0f64, 0.0f64);
-        let mut push = |route: &mut Route, pos: &mut DVec2, h: &mut f64, s: &mut f64, len: f64, radius: f64, sweep| {
+        let push = |route: &mut Route, pos: &mut DVec2, h: &mut f64, s: &mut f64, len: f64, radius: f64, sweep| {
             let p = Piece { start: *pos, h0: *h, s0: *s, len, radius, sweep };
             let (e, he) = p.end();
             route.pieces.push(p);
@@ -256,7 +252,8 @@ pub(crate) fn simulate(seed: u64, route: &Route, frames: usize) -> Motion {
                 next_limit += 1;
             }
             for lim in route.limits[next_limit..].iter().take_while(|l| l.s0 < s + 400.0) {
-                let allowed = if s >= lim.s0 { lim.v } else { (lim.v * lim.v + 2.0 * BRAKE_COMFORT * (lim.s0 - s)).sqrt() };
+                let allowed =
+                    if s >= lim.s0 { lim.v } else { (lim.v * lim.v + 2.0 * BRAKE_COMFORT * (lim.s0 - s)).sqrt() };
                 target = target.min(allowed);
             }
             if let Some(stop) = route.stops.get(next_stop) {
@@ -334,11 +331,8 @@ pub(crate) fn camera_pose(route: &Route, terrain: &Terrain, vib: &Vibration, s: 
     let right = -left(h);
     let pitch = g.dot(fwd).atan() + vp;
     let roll = -g.dot(right).atan() + vr;
-    let base = DMat3::from_cols(
-        DVec3::new(right.x, 0.0, right.y),
-        DVec3::new(0.0, -1.0, 0.0),
-        DVec3::new(fwd.x, 0.0, fwd.y),
-    );
+    let base =
+        DMat3::from_cols(DVec3::new(right.x, 0.0, right.y), DVec3::new(0.0, -1.0, 0.0), DVec3::new(fwd.x, 0.0, fwd.y));
     let r = base * DMat3::from_rotation_x(pitch) * DMat3::from_rotation_z(roll);
     let c = DVec3::new(p.x, terrain.height(p.x, p.y) + CAMERA_HEIGHT + vb, p.y);
     Cam { r, c }
@@ -356,6 +350,7 @@ mod tests {
             let (e, he) = w[0].end();
             assert!((e - w[1].start).length() < 1e-9 && (he - w[1].h0).abs() < 1e-12);
         }
-        assert!(route.length() >= 5000.0);
+        let last = route.pieces.last().unwrap();
+        assert!(last.s0 + last.len >= 5000.0);
     }
 }

@@ -10,6 +10,7 @@ use rayon::prelude::*;
 use super::motion::Cam;
 use super::rng::{fmix64, hash2};
 use super::shade::shade;
+use super::texture::floor;
 use super::world::{RoadQuery, World};
 use super::Intrinsics;
 use crate::cpu::Tensor;
@@ -124,13 +125,14 @@ impl<'w> Scene<'w> {
     }
 
     fn cell_of(&self, p: DVec2) -> Option<usize> {
-        let cx = ((p.x - self.x0) / GRID_CELL).floor();
-        let cz = ((p.y - self.z0) / GRID_CELL).floor();
+        let cx = floor((p.x - self.x0) / GRID_CELL);
+        let cz = floor((p.y - self.z0) / GRID_CELL);
         let n = self.n as f64;
         (cx >= 0.0 && cz >= 0.0 && cx < n && cz < n).then(|| cz as usize * self.n + cx as usize)
     }
 
     /// The nearest road element to a ground point, and the distance of the second nearest.
+    #[inline(never)]
     pub fn road_info(&self, p: DVec2) -> RoadInfo {
         let mut info = RoadInfo { best: None, second: f64::INFINITY };
         let Some(cell) = self.cell_of(p) else { return info };
@@ -176,7 +178,7 @@ impl<'w> Scene<'w> {
         let n = self.n as i64;
         let fx = (o.x - self.x0) / GRID_CELL;
         let fz = (o.z - self.z0) / GRID_CELL;
-        let (mut cx, mut cz) = (fx.floor() as i64, fz.floor() as i64);
+        let (mut cx, mut cz) = (floor(fx) as i64, floor(fz) as i64);
         let setup = |f: f64, c: i64, dd: f64| -> (i64, f64, f64) {
             if dd > 0.0 {
                 (1, ((c + 1) as f64 - f) * GRID_CELL / dd, GRID_CELL / dd)
@@ -191,10 +193,18 @@ impl<'w> Scene<'w> {
         let mut best: Option<(f64, u32, u8)> = None;
         let mut t_best = t_end;
         let mut t_enter = 0.0;
+        // Objects spanning several cells are tested once (a small mailbox of recent ids).
+        let mut recent = [u32::MAX; 8];
+        let mut slot = 0;
         while cx >= 0 && cz >= 0 && cx < n && cz < n && t_enter < t_best {
             let cell = (cz * n + cx) as usize;
             let (a, b) = (self.obj_start[cell] as usize, self.obj_start[cell + 1] as usize);
             for &id in &self.obj_ids[a..b] {
+                if recent.contains(&id) {
+                    continue;
+                }
+                recent[slot & 7] = id;
+                slot += 1;
                 if let Some((t, face)) = self.world.objects[id as usize].shape.intersect(o, d, t_best) {
                     t_best = t;
                     best = Some((t, id, face));
@@ -255,7 +265,7 @@ fn gauss4(h: u64) -> [f32; 4] {
 
 #[inline]
 fn quantise(v: f32) -> u8 {
-    (v * 255.0).round().clamp(0.0, 255.0) as u8
+    (v * 255.0 + 0.5).clamp(0.0, 255.0) as u8
 }
 
 /// Renders one frame: colour, grey and z-depth.
@@ -276,11 +286,7 @@ pub(crate) fn render(world: &World, cam: &Cam, k: &Intrinsics, finish: &Finish) 
                 let hit = scene.cast(cam.c, d);
                 let c = shade(&scene, cam.c, d, &hit, pixel_angle) * gain;
                 let lum = 0.299 * c.x + 0.587 * c.y + 0.114 * c.z;
-                let n = if noise > 0.0 {
-                    gauss4(fmix64(hash2(x as i64, y as i64, finish.seed)))
-                } else {
-                    [0.0; 4]
-                };
+                let n = if noise > 0.0 { gauss4(fmix64(hash2(x as i64, y as i64, finish.seed))) } else { [0.0; 4] };
                 rgb.extend_from_slice(&[
                     quantise(c.x + noise * n[0]),
                     quantise(c.y + noise * n[1]),

@@ -8,10 +8,6 @@
 pub(crate) struct Rng(u64);
 
 impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Rng(seed)
-    }
-
     /// An independent stream for one purpose and index, so that e.g. the objects along route
     /// piece 7 do not depend on how many numbers piece 6 consumed.
     pub fn derive(seed: u64, purpose: u64, index: u64) -> Self {
@@ -96,7 +92,7 @@ mod tests {
         let a: Vec<u64> = (0..4).map(|_| Rng::derive(1, 2, 3).next_u64()).collect();
         assert!(a.windows(2).all(|w| w[0] == w[1]));
         assert_ne!(Rng::derive(1, 2, 3).next_u64(), Rng::derive(1, 2, 4).next_u64());
-        let mut r = Rng::new(9);
+        let mut r = Rng::derive(9, 0, 0);
         let mean: f64 = (0..10_000).map(|_| r.uniform()).sum::<f64>() / 10_000.0;
         assert!((mean - 0.5).abs() < 0.01, "uniform mean {mean}");
     }

@@ -15,6 +15,18 @@ use super::rng::{hash2, hash3, unit64};
 const FADE_HI: f64 = 6.0;
 const FADE_LO: f64 = 3.0;
 
+/// `x.floor()` without the libm call the baseline x86-64 target makes of it (no SSE4.1);
+/// exact for |x| < 2^52, far beyond any coordinate here.
+#[inline(always)]
+pub(crate) fn floor(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
 #[inline]
 pub(crate) fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
     let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
@@ -29,13 +41,19 @@ pub(crate) fn mix3(a: Vec3, b: Vec3, t: f64) -> Vec3 {
 /// How much of a pattern of this wavelength survives at footprint `fp` (1 = all, 0 = none).
 #[inline]
 pub(crate) fn lod(wavelength: f64, fp: f64) -> f64 {
-    ((wavelength / fp.max(1e-9) - FADE_LO) / (FADE_HI - FADE_LO)).clamp(0.0, 1.0)
+    lod_ratio(wavelength / fp.max(1e-9))
+}
+
+/// [`lod`] of the ratio wavelength / footprint.
+#[inline]
+fn lod_ratio(ratio: f64) -> f64 {
+    ((ratio - FADE_LO) * (1.0 / (FADE_HI - FADE_LO))).clamp(0.0, 1.0)
 }
 
 /// Smooth value noise in [0, 1] on the unit lattice.
 #[inline]
 pub(crate) fn value2(x: f64, y: f64, seed: u64) -> f64 {
-    let (fx, fy) = (x.floor(), y.floor());
+    let (fx, fy) = (floor(x), floor(y));
     let (tx, ty) = (x - fx, y - fy);
     let (ix, iy) = (fx as i64, fy as i64);
     let a = unit64(hash2(ix, iy, seed));
@@ -51,7 +69,7 @@ pub(crate) fn value2(x: f64, y: f64, seed: u64) -> f64 {
 /// Smooth 3-D value noise in [0, 1] on the unit lattice.
 #[inline]
 pub(crate) fn value3(x: f64, y: f64, z: f64, seed: u64) -> f64 {
-    let (fx, fy, fz) = (x.floor(), y.floor(), z.floor());
+    let (fx, fy, fz) = (floor(x), floor(y), floor(z));
     let (tx, ty, tz) = (x - fx, y - fy, z - fz);
     let (ix, iy, iz) = (fx as i64, fy as i64, fz as i64);
     let s = |t: f64| t * t * (3.0 - 2.0 * t);
@@ -67,32 +85,37 @@ pub(crate) fn value3(x: f64, y: f64, z: f64, seed: u64) -> f64 {
 /// amplitudes 1, `gain`, `gain`^2, ...; zero-mean, roughly in [-1, 1]. Octaves too fine for
 /// the footprint `fp` fade out (their mean, zero, takes their place).
 pub(crate) fn fbm2(x: f64, y: f64, seed: u64, wavelength: f64, octaves: u32, gain: f64, fp: f64) -> f64 {
-    let (mut sum, mut norm, mut amp, mut wl) = (0.0, 0.0, 1.0, wavelength);
+    let (mut sum, mut norm, mut amp) = (0.0, 0.0, 1.0);
+    // Halving the wavelength doubles these exactly: no division per octave.
+    let (mut ratio, mut inv_wl) = (wavelength / fp.max(1e-9), 1.0 / wavelength);
     for o in 0..octaves {
         norm += amp;
-        let w = lod(wl, fp);
+        let w = lod_ratio(ratio);
         if w > 0.0 {
             let s = seed.wrapping_add(o as u64 * 0x9E37_79B9);
-            sum += amp * w * (value2(x / wl, y / wl, s) * 2.0 - 1.0);
+            sum += amp * w * (value2(x * inv_wl, y * inv_wl, s) * 2.0 - 1.0);
         }
         amp *= gain;
-        wl *= 0.5;
+        ratio *= 0.5;
+        inv_wl *= 2.0;
     }
     sum / norm
 }
 
 /// The 3-D version of [`fbm2`].
 pub(crate) fn fbm3(p: [f64; 3], seed: u64, wavelength: f64, octaves: u32, gain: f64, fp: f64) -> f64 {
-    let (mut sum, mut norm, mut amp, mut wl) = (0.0, 0.0, 1.0, wavelength);
+    let (mut sum, mut norm, mut amp) = (0.0, 0.0, 1.0);
+    let (mut ratio, mut inv_wl) = (wavelength / fp.max(1e-9), 1.0 / wavelength);
     for o in 0..octaves {
         norm += amp;
-        let w = lod(wl, fp);
+        let w = lod_ratio(ratio);
         if w > 0.0 {
             let s = seed.wrapping_add(o as u64 * 0x9E37_79B9);
-            sum += amp * w * (value3(p[0] / wl, p[1] / wl, p[2] / wl, s) * 2.0 - 1.0);
+            sum += amp * w * (value3(p[0] * inv_wl, p[1] * inv_wl, p[2] * inv_wl, s) * 2.0 - 1.0);
         }
         amp *= gain;
-        wl *= 0.5;
+        ratio *= 0.5;
+        inv_wl *= 2.0;
     }
     sum / norm
 }
@@ -103,19 +126,20 @@ pub(crate) fn fbm3(p: [f64; 3], seed: u64, wavelength: f64, octaves: u32, gain: 
 #[inline]
 pub(crate) fn pulse(x: f64, period: f64, duty: f64, fp: f64) -> f64 {
     let on = duty * period;
+    let inv_p = 1.0 / period;
     let integral = |x: f64| {
-        let n = (x / period).floor();
+        let n = floor(x * inv_p);
         n * on + (x - n * period).min(on)
     };
     let w = fp.max(1e-6);
-    ((integral(x + 0.5 * w) - integral(x - 0.5 * w)) / w).clamp(0.0, 1.0)
+    ((integral(x + 0.5 * w) - integral(x - 0.5 * w)) * (1.0 / w)).clamp(0.0, 1.0)
 }
 
 /// The box-filtered indicator of the interval [a, b].
 #[inline]
 pub(crate) fn band(x: f64, a: f64, b: f64, fp: f64) -> f64 {
     let w = fp.max(1e-6);
-    (((x + 0.5 * w).min(b) - (x - 0.5 * w).max(a)) / w).clamp(0.0, 1.0)
+    (((x + 0.5 * w).min(b) - (x - 0.5 * w).max(a)) * (1.0 / w)).clamp(0.0, 1.0)
 }
 
 /// A per-cell random value in [-0.5, 0.5] that fades to 0 where cells of size `cell` are

@@ -13,10 +13,11 @@ use serde::Serialize;
 
 use super::motion::{left, tangent, Route};
 use super::rng::{hash2, unit64, Rng};
-use super::texture::value2;
+use super::texture::{floor, value2};
 
 /// Knot spacing of the terrain spline (m).
 pub(crate) const TERRAIN_SPACING: f64 = 80.0;
+const INV_SPACING: f64 = 1.0 / TERRAIN_SPACING;
 /// Cell size of the index used while placing objects (m).
 const PLACE_CELL: f64 = 32.0;
 /// The placement index answers distances up to this (m).
@@ -106,11 +107,21 @@ pub(crate) struct Terrain {
     amp: f64,
     /// Height of the start point, subtracted so the route starts at y = 0.
     offset: f64,
+    /// Tabulated cell coefficients per axis from cell `base[axis]` on: a lookup instead of
+    /// three hashes in the innermost loop of every ray. Cells outside fall back to hashing.
+    base: [i64; 2],
+    cells: [Vec<(f64, f64, f64)>; 2],
 }
 
 impl Terrain {
-    pub fn new(seed: u64, amplitude: f64) -> Self {
-        let mut t = Terrain { seed, amp: 0.5 * amplitude, offset: 0.0 };
+    /// The terrain of `seed`, tabulated over the (x, z) rectangle lo..hi.
+    pub fn new(seed: u64, amplitude: f64, lo: DVec2, hi: DVec2) -> Self {
+        let mut t = Terrain { seed, amp: 0.5 * amplitude, offset: 0.0, base: [0, 0], cells: [Vec::new(), Vec::new()] };
+        for (axis, (a, b)) in [(lo.x, hi.x), (lo.y, hi.y)].into_iter().enumerate() {
+            let (i0, i1) = (floor(a / TERRAIN_SPACING) as i64 - 1, floor(b / TERRAIN_SPACING) as i64 + 1);
+            t.base[axis] = i0;
+            t.cells[axis] = (i0..=i1).map(|i| t.cell_hashed(axis as i64, i)).collect();
+        }
         t.offset = t.height(0.0, 0.0);
         t
     }
@@ -119,15 +130,24 @@ impl Terrain {
         (unit64(hash2(i, axis, self.seed)) * 2.0 - 1.0) * self.amp
     }
 
-    /// Coefficients (a0, a1, a2) of the spline on knot cell `i`, in the cell coordinate u in [0, 1).
-    fn cell(&self, axis: i64, i: i64) -> (f64, f64, f64) {
+    fn cell_hashed(&self, axis: i64, i: i64) -> (f64, f64, f64) {
         let (c0, c1, c2) = (self.control(axis, i - 1), self.control(axis, i), self.control(axis, i + 1));
         (0.5 * (c0 + c1), c1 - c0, 0.5 * (c0 - 2.0 * c1 + c2))
     }
 
+    /// Coefficients (a0, a1, a2) of the spline on knot cell `i`, in the cell coordinate u in [0, 1).
+    #[inline]
+    fn cell(&self, axis: i64, i: i64) -> (f64, f64, f64) {
+        let table = &self.cells[axis as usize];
+        match usize::try_from(i - self.base[axis as usize]).ok().and_then(|k| table.get(k)) {
+            Some(&c) => c,
+            None => self.cell_hashed(axis, i),
+        }
+    }
+
     fn axis(&self, axis: i64, v: f64) -> (f64, f64) {
         let u = v / TERRAIN_SPACING;
-        let i = u.floor();
+        let i = floor(u);
         let t = u - i;
         let (a0, a1, a2) = self.cell(axis, i as i64);
         (a0 + a1 * t + a2 * t * t, (a1 + 2.0 * a2 * t) / TERRAIN_SPACING)
@@ -155,11 +175,12 @@ impl Terrain {
     pub fn intersect(&self, o: DVec3, d: DVec3, t_max: f64) -> Option<f64> {
         let s = TERRAIN_SPACING;
         let setup = |o: f64, d: f64| -> (i64, i64, f64, f64) {
-            let i = (o / s).floor() as i64;
+            let i = floor(o * INV_SPACING) as i64;
+            let inv = 1.0 / d;
             if d > 0.0 {
-                (i, 1, ((i + 1) as f64 * s - o) / d, s / d)
+                (i, 1, ((i + 1) as f64 * s - o) * inv, s * inv)
             } else if d < 0.0 {
-                (i, -1, (i as f64 * s - o) / d, -s / d)
+                (i, -1, (i as f64 * s - o) * inv, -s * inv)
             } else {
                 (i, 0, f64::INFINITY, f64::INFINITY)
             }
@@ -176,8 +197,8 @@ impl Terrain {
             // f(t) = o.y + t d.y - hx(x(t)) - hz(z(t)) - offset, a quadratic in t on this cell.
             let poly = |axis: i64, i: i64, o: f64, d: f64| {
                 let (a0, a1, a2) = self.cell(axis, i);
-                let u0 = (o - i as f64 * s) / s;
-                let du = d / s;
+                let u0 = o * INV_SPACING - i as f64;
+                let du = d * INV_SPACING;
                 (a0 + a1 * u0 + a2 * u0 * u0, (a1 + 2.0 * a2 * u0) * du, a2 * du * du)
             };
             let (xc, xb, xa) = poly(0, ix, o.x, d.x);
@@ -203,7 +224,14 @@ impl Terrain {
 
 /// The smallest root of a t^2 + b t + c in [lo, hi] where the quadratic goes from positive to
 /// non-positive (the ray enters the ground), by the cancellation-free formula.
+#[inline]
 fn first_entry(a: f64, b: f64, c: f64, lo: f64, hi: f64) -> Option<f64> {
+    // Most cells hold no root: positive at the far end and no dip below zero inside (the
+    // vertex -b/2a outside [lo, hi], or the minimum above zero), decided without a division.
+    let f_hi = (a * hi + b) * hi + c;
+    if f_hi > 0.0 && !(a > 0.0 && -b > 2.0 * a * lo && -b < 2.0 * a * hi && b * b > 4.0 * a * c) {
+        return None;
+    }
     let mut roots = [f64::NAN; 2];
     if a == 0.0 {
         if b != 0.0 {
@@ -232,9 +260,18 @@ fn first_entry(a: f64, b: f64, c: f64, lo: f64, hi: f64) -> Option<f64> {
 /// A road centre line: a straight segment or a circular arc.
 #[derive(Debug, Clone)]
 pub(crate) enum Curve {
-    Line { a: DVec2, dir: DVec2, len: f64 },
+    Line {
+        a: DVec2,
+        dir: DVec2,
+        len: f64,
+    },
     /// Centre `c`, radius `r`, heading `h0` at the start and signed turn `sweep` (+ = left).
-    Arc { c: DVec2, r: f64, h0: f64, sweep: f64 },
+    Arc {
+        c: DVec2,
+        r: f64,
+        h0: f64,
+        sweep: f64,
+    },
 }
 
 /// Where a point lies relative to a road centre line.
@@ -290,7 +327,7 @@ impl Curve {
                 let rv = v.length();
                 let h = (sg * v.y).atan2(-sg * v.x);
                 let mut delta = (h - h0) * sg;
-                delta -= TAU * ((delta + PI) / TAU).floor();
+                delta -= TAU * floor((delta + PI) / TAU);
                 let lat = sg * (rv - r);
                 if (0.0..=sweep.abs()).contains(&delta) {
                     RoadQuery { dist: lat.abs(), lat, along: r * delta, tangent: tangent(h) }
@@ -397,9 +434,16 @@ impl Shape {
         const EPS: f64 = 1e-9;
         match *self {
             Shape::Box { c, u, hu, hw, y0, y1 } => {
-                let w = DVec2::new(-u.y, u.x);
                 let q = DVec2::new(o.x - c.x, o.z - c.y);
                 let dh = DVec2::new(d.x, d.z);
+                // Division-free reject: the ray's horizontal line misses the footprint's
+                // circumcircle, or the box lies behind the ray's origin.
+                let r2 = hu * hu + hw * hw;
+                let cross = q.perp_dot(dh);
+                if cross * cross > r2 * dh.length_squared() || (q.dot(dh) > 0.0 && q.length_squared() > r2) {
+                    return None;
+                }
+                let w = DVec2::new(-u.y, u.x);
                 let axes = [(q.dot(u), dh.dot(u), -hu, hu), (o.y, d.y, y0, y1), (q.dot(w), dh.dot(w), -hw, hw)];
                 let (mut t0, mut t1, mut face) = (f64::NEG_INFINITY, t_max, 0u8);
                 for (k, &(oo, dd, lo, hi)) in axes.iter().enumerate() {
@@ -574,7 +618,9 @@ impl PlaceIndex {
     fn clear(&self, roads: &[Road], points: &[DVec2], min_dist: f64) -> bool {
         points.iter().all(|p| {
             let key = ((p.x / PLACE_CELL).floor() as i64, (p.y / PLACE_CELL).floor() as i64);
-            self.cells.get(&key).is_none_or(|ids| ids.iter().all(|&i| roads[i as usize].curve.query(*p).dist >= min_dist))
+            self.cells
+                .get(&key)
+                .is_none_or(|ids| ids.iter().all(|&i| roads[i as usize].curve.query(*p).dist >= min_dist))
         })
     }
 
@@ -683,7 +729,13 @@ impl World {
     /// each placed only where it keeps clear of every road's lanes (and buildings of every
     /// corridor), so the camera never drives through an object.
     pub fn build(seed: u64, mut params: WorldParams, route: &Route) -> World {
-        let terrain = Terrain::new(mix_seed(seed, 1), params.terrain_amplitude_m);
+        let (mut lo, mut hi) = (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY));
+        for p in &route.pieces {
+            lo = lo.min(p.start);
+            hi = hi.max(p.start);
+        }
+        let margin = DVec2::splat(super::render::FAR + 500.0);
+        let terrain = Terrain::new(mix_seed(seed, 1), params.terrain_amplitude_m, lo - margin, hi + margin);
         let lane_off = params.lane_offset();
         let mut roads: Vec<Road> = Vec::new();
         let mut push = |curve: Curve, s0: f64| {
@@ -764,7 +816,14 @@ impl World {
                         let ground = pts.iter().map(|&q| h(q)).fold(f64::INFINITY, f64::min);
                         let base = h(c);
                         add(
-                            Shape::Box { c, u: t, hu: 0.5 * width, hw: 0.5 * depth, y0: ground - 1.5, y1: base + height },
+                            Shape::Box {
+                                c,
+                                u: t,
+                                hu: 0.5 * width,
+                                hw: 0.5 * depth,
+                                y0: ground - 1.5,
+                                y1: base + height,
+                            },
                             Material::Facade(Box::new(style)),
                             base,
                             bseed,
@@ -961,7 +1020,7 @@ mod tests {
 
     #[test]
     fn terrain_intersection_matches_height() {
-        let t = Terrain::new(5, 3.0);
+        let t = Terrain::new(5, 3.0, DVec2::splat(-100.0), DVec2::splat(100.0));
         for k in 0..200 {
             let a = k as f64 * 0.1;
             let o = DVec3::new(10.0 * a, t.height(10.0 * a, -3.0 * a) + 1.65, -3.0 * a);

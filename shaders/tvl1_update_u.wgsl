@@ -1,0 +1,56 @@
+// TV-L1 primal step: pointwise thresholding of the linearised data term, then
+// u = v + theta * div(p). Updates the flow in place (each invocation reads and writes only
+// its own pixel of u; it reads p at its left/upper neighbours, written by the previous
+// dispatch). div uses backward differences with p = 0 outside (IPOL 2013 conventions).
+
+struct Params {
+    height: u32, width: u32, lambda_theta: f32, theta: f32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> state: array<f32>;  // [gx, gy, |g|^2, rho_c]
+@group(0) @binding(2) var<storage, read> dual: array<f32>;   // [p1x, p1y, p2x, p2y]
+@group(0) @binding(3) var<storage, read_write> flow: array<f32>;
+
+fn divergence(cx: u32, cy: u32, base: u32) -> f32 {
+    let plane = p.height * p.width;
+    let i = cy * p.width + cx;
+    var d = 0.0;
+    // x component: p_x(x) - p_x(x-1), with p_x = 0 at x = -1 and at the last column.
+    let px_here = select(dual[base + i], 0.0, cx == p.width - 1u);
+    let px_left = select(0.0, dual[base + i - 1u], cx > 0u);
+    d += px_here - px_left;
+    let py_here = select(dual[base + plane + i], 0.0, cy == p.height - 1u);
+    let py_up = select(0.0, dual[base + plane + i - p.width], cy > 0u);
+    d += py_here - py_up;
+    return d;
+}
+
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let x = gid.x;
+    let y = gid.y;
+    if x >= p.width || y >= p.height { return; }
+    let plane = p.height * p.width;
+    let i = y * p.width + x;
+    let gx = state[i];
+    let gy = state[plane + i];
+    let g2 = state[2u * plane + i];
+    let rho_c = state[3u * plane + i];
+    var u = flow[i];
+    var v = flow[plane + i];
+    let rho = rho_c + gx * u + gy * v;
+    let lt = p.lambda_theta;
+    if rho < -lt * g2 {
+        u += lt * gx;
+        v += lt * gy;
+    } else if rho > lt * g2 {
+        u -= lt * gx;
+        v -= lt * gy;
+    } else if g2 > 1e-10 {
+        u -= rho * gx / g2;
+        v -= rho * gy / g2;
+    }
+    flow[i] = u + p.theta * divergence(x, y, 0u);
+    flow[plane + i] = v + p.theta * divergence(x, y, 2u * plane);
+}

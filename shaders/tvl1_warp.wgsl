@@ -1,0 +1,62 @@
+// TV-L1 warping step (Zach et al. 2007; Sanchez et al., IPOL 2013): linearise the data
+// term around the current flow u0. Samples the second image and its gradient at x + u0
+// (bilinear, pixel centres at integers) and writes, per pixel,
+//   [gx, gy, |g|^2, rho_c] with rho_c = I1(x + u0) - g . u0 - I0(x),
+// so that rho(u) = rho_c + g . u. Samples falling outside the image get g = 0 and
+// rho_c = 0: no data term there, the smoothness term fills them in.
+
+struct Params {
+    height: u32, width: u32, i0_offset: u32, i1_offset: u32,
+    grad_offset: u32, flow_offset: u32, out_offset: u32, _pad0: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> i0: array<f32>;      // first image
+@group(0) @binding(2) var<storage, read> i1: array<f32>;      // second image
+@group(0) @binding(3) var<storage, read> grad1: array<f32>;   // [dI1/dx, dI1/dy]
+@group(0) @binding(4) var<storage, read> flow: array<f32>;    // u0, 2 x H x W
+@group(0) @binding(5) var<storage, read_write> state: array<f32>; // 4 x H x W
+
+fn bilinear(buf_offset: u32, sx: f32, sy: f32, which: u32) -> f32 {
+    let x0 = u32(floor(sx));
+    let y0 = u32(floor(sy));
+    let x1 = min(x0 + 1u, p.width - 1u);
+    let y1 = min(y0 + 1u, p.height - 1u);
+    let ax = sx - floor(sx);
+    let ay = sy - floor(sy);
+    var a: f32; var b: f32; var c: f32; var d: f32;
+    if which == 0u {
+        a = i1[buf_offset + y0 * p.width + x0]; b = i1[buf_offset + y0 * p.width + x1];
+        c = i1[buf_offset + y1 * p.width + x0]; d = i1[buf_offset + y1 * p.width + x1];
+    } else {
+        a = grad1[buf_offset + y0 * p.width + x0]; b = grad1[buf_offset + y0 * p.width + x1];
+        c = grad1[buf_offset + y1 * p.width + x0]; d = grad1[buf_offset + y1 * p.width + x1];
+    }
+    return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
+}
+
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let x = gid.x;
+    let y = gid.y;
+    if x >= p.width || y >= p.height { return; }
+    let plane = p.height * p.width;
+    let pix = y * p.width + x;
+    let u = flow[p.flow_offset + pix];
+    let v = flow[p.flow_offset + plane + pix];
+    let sx = f32(x) + u;
+    let sy = f32(y) + v;
+    var gx = 0.0;
+    var gy = 0.0;
+    var rho_c = 0.0;
+    if sx >= 0.0 && sy >= 0.0 && sx <= f32(p.width - 1u) && sy <= f32(p.height - 1u) {
+        let w1 = bilinear(p.i1_offset, sx, sy, 0u);
+        gx = bilinear(p.grad_offset, sx, sy, 1u);
+        gy = bilinear(p.grad_offset + plane, sx, sy, 1u);
+        rho_c = w1 - gx * u - gy * v - i0[p.i0_offset + pix];
+    }
+    state[p.out_offset + pix] = gx;
+    state[p.out_offset + plane + pix] = gy;
+    state[p.out_offset + 2u * plane + pix] = gx * gx + gy * gy;
+    state[p.out_offset + 3u * plane + pix] = rho_c;
+}

@@ -1,0 +1,86 @@
+//! `deepavo synth`: render synthetic KITTI-layout sequences with exact ground truth.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use deepavo::synth::{self, SynthConfig};
+
+#[derive(clap::Args)]
+pub struct SynthArgs {
+    /// Output directory; created if absent (its parent must exist), must be empty unless --force.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of sequences (named 00, 01, ...).
+    #[arg(long, default_value_t = 1)]
+    pub sequences: usize,
+    /// Frames per sequence (10 Hz).
+    #[arg(long, default_value_t = 100)]
+    pub frames: usize,
+    /// Seed: the same arguments give byte-identical output.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Image width (even); the KITTI 04-10 intrinsics are scaled to it.
+    #[arg(long, default_value_t = synth::DEFAULT_WIDTH)]
+    pub width: usize,
+    /// Image height (even).
+    #[arg(long, default_value_t = synth::DEFAULT_HEIGHT)]
+    pub height: usize,
+    /// Also write the ground-truth flow from each frame to the next (flow/XX/NNNNNN.flo,
+    /// 3.6 MB a frame at 1226x370).
+    #[arg(long)]
+    pub gt_flow: bool,
+    /// Write into a non-empty output directory, replacing the sequences of the same number.
+    #[arg(long)]
+    pub force: bool,
+    /// Standard deviation of the per-frame log exposure gain (0 = constant exposure).
+    #[arg(long, default_value_t = synth::DEFAULT_EXPOSURE_JITTER)]
+    pub exposure_jitter: f64,
+    /// Standard deviation of the sensor noise in grey levels (0 = none).
+    #[arg(long, default_value_t = synth::DEFAULT_NOISE)]
+    pub noise: f64,
+}
+
+pub fn run(args: SynthArgs) -> deepavo::Result<()> {
+    let config = SynthConfig {
+        sequences: args.sequences,
+        frames: args.frames,
+        seed: args.seed,
+        width: args.width,
+        height: args.height,
+        gt_flow: args.gt_flow,
+        force: args.force,
+        exposure_jitter: args.exposure_jitter,
+        noise: args.noise,
+    };
+    config.validate()?;
+    let start = Instant::now();
+    let summary = synth::generate_with_progress(&config, &args.out, |p| {
+        eprint!("\rsequence {}/{}: frame {}/{}   ", p.sequence + 1, p.sequences, p.frames_done, p.frames);
+        if p.frames_done == p.frames {
+            eprintln!();
+        }
+    })?;
+    let secs = start.elapsed().as_secs_f64();
+    for s in &summary.sequences {
+        println!(
+            "{}: {} frames, {:.0} m, speed {:.1}..{:.1} m/s (mean {:.1}), max yaw rate {:.2} rad/s, {} stops",
+            s.id,
+            s.frames,
+            s.path_length_m,
+            s.speed_min_mps,
+            s.speed_max_mps,
+            s.speed_mean_mps,
+            s.max_yaw_rate_rad_s,
+            s.stops
+        );
+    }
+    println!(
+        "wrote {} frames{} to {} in {:.1} s: {:.1} frames/s",
+        summary.frames,
+        if config.gt_flow { format!(" and {} flow files", summary.flow_files) } else { String::new() },
+        args.out.display(),
+        secs,
+        summary.frames as f64 / secs
+    );
+    Ok(())
+}

@@ -1,0 +1,177 @@
+//! Weight-free optical flow: coarse-to-fine TV-L1 (Zach, Pock & Bischof 2007, in the form
+//! of Sánchez, Meinhardt-Llopis & Facciolo, IPOL 2013) with a median filter after every
+//! warp (Wedel et al. 2009), built from the same shader family as PWC-Net.
+//!
+//! Why this design: the paper derives flow from brightness constancy (its Eq. 2-6); TV-L1
+//! keeps that data term but makes it robust (L1, so occlusions and exposure changes do not
+//! drag the solution) and adds total-variation smoothness, which gives dense flow with
+//! sharp motion boundaries and fills textureless road with its neighbours' motion. Every
+//! step is a pointwise or 3x3-stencil kernel, so it maps onto short compute dispatches with
+//! no reductions; the whole pair is a fixed list of dispatches recorded once.
+//!
+//! Per frame (streamed, reused by the next pair): grey conversion, a binomial image pyramid
+//! (levels until the short side would drop below `min_size`), and the image gradient of
+//! each level. Per pair, from the coarsest level down: upsample the flow (bilinear, values
+//! x2), then `warps` times: linearise the data term at the current flow (`tvl1_warp`),
+//! run `iterations` primal/dual steps (`tvl1_update_u`, `tvl1_update_p`) and median-filter
+//! the flow (5x5). Large displacements: 6 levels at 1226x370 put a 150 px border motion at
+//! under 5 px on the coarsest level.
+//!
+//! `finest_level` > 0 stops the solver that many levels above full resolution and
+//! upsamples the result (cheaper; the pose network's GAP averages 4x4 anyway).
+
+use crate::cpu::{self, Tensor};
+use crate::error::{Error, Result};
+use crate::layers::Shape3;
+
+mod gpu;
+pub use gpu::ClassicalFlowGpu;
+
+/// Parameters of the classical flow (defaults: IPOL 2013's λ, θ, τ, and 5 warps).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClassicalConfig {
+    /// Data-term weight on intensities in [0, 255].
+    pub lambda: f32,
+    /// Coupling between the data and smoothness sub-problems.
+    pub theta: f32,
+    /// Dual step size (<= 0.25 for convergence).
+    pub tau: f32,
+    /// Linearisations per level.
+    pub warps: usize,
+    /// Primal-dual iterations per warp.
+    pub iterations: usize,
+    /// Median filter radius after each warp (0 = off, at most 2).
+    pub median_radius: usize,
+    /// Pyramid levels stop before the short side gets below this.
+    pub min_size: usize,
+    /// At most this many levels.
+    pub max_levels: usize,
+    /// Solve down to this level only (0 = full resolution), then upsample.
+    pub finest_level: usize,
+}
+
+impl Default for ClassicalConfig {
+    fn default() -> Self {
+        ClassicalConfig {
+            lambda: 0.15,
+            theta: 0.3,
+            tau: 0.25,
+            warps: 5,
+            iterations: 30,
+            median_radius: 2,
+            min_size: 10,
+            max_levels: 8,
+            finest_level: 0,
+        }
+    }
+}
+
+impl ClassicalConfig {
+    /// A faster setting for long sequences (fewer iterations, solves at half resolution).
+    pub fn fast() -> Self {
+        ClassicalConfig { warps: 3, iterations: 20, finest_level: 1, ..Default::default() }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let ok = self.lambda > 0.0
+            && self.theta > 0.0
+            && self.tau > 0.0
+            && self.tau <= 0.25
+            && self.warps > 0
+            && self.iterations > 0
+            && self.median_radius <= 2
+            && self.min_size >= 2
+            && self.max_levels > self.finest_level;
+        if !ok {
+            return Err(Error::Invalid(format!("invalid classical flow parameters {self:?}")));
+        }
+        Ok(())
+    }
+
+    /// (height, width) of each pyramid level, finest first.
+    pub fn level_sizes(&self, height: usize, width: usize) -> Result<Vec<(usize, usize)>> {
+        self.validate()?;
+        if height < self.min_size || width < self.min_size {
+            return Err(Error::Invalid(format!(
+                "image {width}x{height} is smaller than the flow's minimum size {}",
+                self.min_size
+            )));
+        }
+        let mut sizes = vec![(height, width)];
+        while sizes.len() < self.max_levels {
+            let (h, w) = *sizes.last().expect("non-empty");
+            let next = (cpu::pyramid_down_size(h), cpu::pyramid_down_size(w));
+            if next.0.min(next.1) < self.min_size {
+                break;
+            }
+            sizes.push(next);
+        }
+        if sizes.len() <= self.finest_level {
+            return Err(Error::Invalid(format!(
+                "finest_level {} but a {width}x{height} image has only {} pyramid levels",
+                self.finest_level,
+                sizes.len()
+            )));
+        }
+        Ok(sizes)
+    }
+}
+
+/// The per-frame part: grey pyramid (0..255) and the gradient of every level.
+#[derive(Debug, Clone)]
+pub struct FramePyramid {
+    pub levels: Vec<Tensor>,
+    pub gradients: Vec<Tensor>,
+}
+
+pub fn frame_pyramid_cpu(config: &ClassicalConfig, grey: &Tensor) -> Result<FramePyramid> {
+    let sizes = config.level_sizes(grey.shape.h, grey.shape.w)?;
+    let mut levels = vec![grey.clone()];
+    for _ in 1..sizes.len() {
+        let next = cpu::pyramid_down(levels.last().expect("non-empty"));
+        levels.push(next);
+    }
+    let gradients = levels.iter().map(cpu::image_gradient).collect::<Result<Vec<_>>>()?;
+    Ok(FramePyramid { levels, gradients })
+}
+
+/// The CPU reference of the whole algorithm: flow from frame 0 to frame 1.
+pub fn classical_flow_cpu(config: &ClassicalConfig, f0: &FramePyramid, f1: &FramePyramid) -> Result<Tensor> {
+    let n = f0.levels.len();
+    let mut flow: Option<Tensor> = None;
+    for l in (config.finest_level..n).rev() {
+        let (h, w) = (f0.levels[l].shape.h, f0.levels[l].shape.w);
+        let mut u = match flow.take() {
+            None => Tensor::zeros(Shape3::new(2, h, w)),
+            Some(coarse) => {
+                let scale = [w as f32 / coarse.shape.w as f32, h as f32 / coarse.shape.h as f32];
+                cpu::resize_bilinear(&coarse, h, w, scale)?
+            }
+        };
+        let mut dual = Tensor::zeros(Shape3::new(4, h, w));
+        for _ in 0..config.warps {
+            let state = cpu::tvl1_warp(&f0.levels[l], &f1.levels[l], &f1.gradients[l], &u)?;
+            for _ in 0..config.iterations {
+                cpu::tvl1_update_u(&state, &dual, &mut u, config.lambda, config.theta);
+                cpu::tvl1_update_p(&u, &mut dual, config.tau, config.theta);
+            }
+            if config.median_radius > 0 {
+                u = cpu::median_filter(&u, config.median_radius)?;
+            }
+        }
+        flow = Some(u);
+    }
+    let flow = flow.expect("at least one level");
+    let (h, w) = (f0.levels[0].shape.h, f0.levels[0].shape.w);
+    if (flow.shape.h, flow.shape.w) == (h, w) {
+        return Ok(flow);
+    }
+    let scale = [w as f32 / flow.shape.w as f32, h as f32 / flow.shape.h as f32];
+    cpu::resize_bilinear(&flow, h, w, scale)
+}
+
+/// Grey 0..255 image from interleaved 8-bit pixels (1 or 3 channels), as the GPU path
+/// prepares it.
+pub fn grey_from_pixels(pixels: &[u8], width: usize, height: usize, channels: usize) -> Result<Tensor> {
+    cpu::prepare_image(pixels, width, height, channels, cpu::PixelOrder::Grey, 1.0)
+}

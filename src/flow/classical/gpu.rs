@@ -1,0 +1,265 @@
+//! The classical flow on the GPU: per-frame pyramids in two slots used in turn, and two
+//! pre-recorded pair schedules (one per slot parity), so a frame is one frame schedule
+//! plus one pair schedule in the caller's encoder and nothing is created per frame.
+
+use super::ClassicalConfig;
+use crate::cpu::PixelOrder;
+use crate::error::{Error, Result};
+use crate::flow::FlowStage;
+use crate::gpu::{Engine, GpuContext, GpuPixels, GpuTensor, Schedule, View};
+use crate::layers::Shape3;
+
+/// One frame's pyramid: grey levels and their gradients.
+struct FrameSlot {
+    pixels: GpuPixels,
+    levels: Vec<GpuTensor>,
+    gradients: Vec<GpuTensor>,
+}
+
+pub struct ClassicalFlowGpu {
+    config: ClassicalConfig,
+    width: usize,
+    height: usize,
+    channels: usize,
+    slots: [FrameSlot; 2],
+    frame_schedules: [Schedule; 2],
+    /// pair_schedules[s]: the previous frame in slot 1 - s, the current one in slot s.
+    pair_schedules: [Schedule; 2],
+    output: GpuTensor,
+    frames: usize,
+}
+
+impl ClassicalFlowGpu {
+    /// A flow stage for `width` x `height` frames with `channels` (1 grey or 3 RGB) bytes per pixel.
+    pub fn new(
+        engine: &Engine,
+        config: &ClassicalConfig,
+        width: usize,
+        height: usize,
+        channels: usize,
+    ) -> Result<Self> {
+        let ctx = &engine.ctx;
+        let ops = engine.ops();
+        let sizes = config.level_sizes(height, width)?;
+        let make_slot = |s: usize| -> Result<FrameSlot> {
+            let pixels = GpuPixels::new(ctx, width, height, channels, &format!("classical.slot{s}.pixels"))?;
+            let mut levels = Vec::new();
+            let mut gradients = Vec::new();
+            for (l, &(h, w)) in sizes.iter().enumerate() {
+                levels.push(GpuTensor::zeros(ctx, &[1, h, w], &format!("classical.slot{s}.l{l}"))?);
+                gradients.push(GpuTensor::zeros(ctx, &[2, h, w], &format!("classical.slot{s}.l{l}.grad"))?);
+            }
+            Ok(FrameSlot { pixels, levels, gradients })
+        };
+        let slots = [make_slot(0)?, make_slot(1)?];
+        let mut frame_schedules = [Schedule::new(), Schedule::new()];
+        for (s, slot) in slots.iter().enumerate() {
+            let sched = &mut frame_schedules[s];
+            let (d, _) =
+                ops.image_prepare("classical.frame.grey", &slot.pixels, PixelOrder::Grey, 1.0, slot.levels[0].view())?;
+            sched.push(d);
+            for l in 1..sizes.len() {
+                let (h, w) = sizes[l - 1];
+                let (d, _) = ops.pyramid_down(
+                    &format!("classical.frame.pyramid.l{l}"),
+                    slot.levels[l - 1].view(),
+                    Shape3::new(1, h, w),
+                    slot.levels[l].view(),
+                )?;
+                sched.push(d);
+            }
+            for (l, &(h, w)) in sizes.iter().enumerate() {
+                sched.push(ops.image_gradient(
+                    &format!("classical.frame.gradient.l{l}"),
+                    slot.levels[l].view(),
+                    h,
+                    w,
+                    slot.gradients[l].view(),
+                )?);
+            }
+        }
+
+        // Solver buffers, shared by both parities (frames run one after another).
+        let output = GpuTensor::zeros(ctx, &[2, height, width], "classical.flow")?;
+        struct LevelBuffers {
+            flow: [GpuTensor; 2],
+            dual: GpuTensor,
+            state: GpuTensor,
+        }
+        let mut buffers = Vec::new();
+        for (l, &(h, w)) in sizes.iter().enumerate() {
+            buffers.push(LevelBuffers {
+                flow: [
+                    GpuTensor::zeros(ctx, &[2, h, w], &format!("classical.l{l}.flow_a"))?,
+                    GpuTensor::zeros(ctx, &[2, h, w], &format!("classical.l{l}.flow_b"))?,
+                ],
+                dual: GpuTensor::zeros(ctx, &[4, h, w], &format!("classical.l{l}.dual"))?,
+                state: GpuTensor::zeros(ctx, &[4, h, w], &format!("classical.l{l}.state"))?,
+            });
+        }
+        let coarsest = sizes.len() - 1;
+        let mut pair_schedules = [Schedule::new(), Schedule::new()];
+        for (cur, sched) in pair_schedules.iter_mut().enumerate() {
+            let (f0, f1) = (&slots[1 - cur], &slots[cur]);
+            sched.clear_each_run(&buffers[coarsest].flow[0]);
+            // Which flow buffer of the current level holds the latest flow.
+            let mut latest: Option<(usize, usize)> = None; // (level, buffer index)
+            for l in (config.finest_level..=coarsest).rev() {
+                let (h, w) = sizes[l];
+                let b = &buffers[l];
+                sched.clear_each_run(&b.dual);
+                let mut current = 0;
+                if let Some((cl, ci)) = latest {
+                    let (ch, cw) = sizes[cl];
+                    let scale = [w as f32 / cw as f32, h as f32 / ch as f32];
+                    let (d, _) = ops.resize_bilinear(
+                        &format!("classical.l{l}.upsample"),
+                        buffers[cl].flow[ci].view(),
+                        Shape3::new(2, ch, cw),
+                        h,
+                        w,
+                        scale,
+                        b.flow[0].view(),
+                    )?;
+                    sched.push(d);
+                }
+                for k in 0..config.warps {
+                    let flow = &b.flow[current];
+                    sched.push(ops.tvl1_warp(
+                        &format!("classical.l{l}.w{k}.warp"),
+                        h,
+                        w,
+                        f0.levels[l].view(),
+                        f1.levels[l].view(),
+                        f1.gradients[l].view(),
+                        flow.view(),
+                        b.state.view(),
+                    )?);
+                    for i in 0..config.iterations {
+                        sched.push(ops.tvl1_update_u(
+                            &format!("classical.l{l}.w{k}.i{i}.primal"),
+                            h,
+                            w,
+                            b.state.view(),
+                            b.dual.view(),
+                            flow.view(),
+                            config.lambda,
+                            config.theta,
+                        )?);
+                        sched.push(ops.tvl1_update_p(
+                            &format!("classical.l{l}.w{k}.i{i}.dual"),
+                            h,
+                            w,
+                            flow.view(),
+                            b.dual.view(),
+                            config.tau,
+                            config.theta,
+                        )?);
+                    }
+                    if config.median_radius > 0 {
+                        let last = l == config.finest_level && k + 1 == config.warps && config.finest_level == 0;
+                        let target = if last { &output } else { &b.flow[1 - current] };
+                        sched.push(ops.median_filter(
+                            &format!("classical.l{l}.w{k}.median"),
+                            flow.view(),
+                            Shape3::new(2, h, w),
+                            config.median_radius,
+                            target.view(),
+                        )?);
+                        current = 1 - current;
+                    }
+                }
+                latest = Some((l, current));
+            }
+            // Bring the result to the output buffer at full resolution.
+            let (l, i) = latest.expect("at least one level");
+            let finished_in_output = config.median_radius > 0 && config.finest_level == 0;
+            if !finished_in_output {
+                let (h, w) = sizes[l];
+                let scale = [width as f32 / w as f32, height as f32 / h as f32];
+                let (d, _) = ops.resize_bilinear(
+                    "classical.output",
+                    buffers[l].flow[i].view(),
+                    Shape3::new(2, h, w),
+                    height,
+                    width,
+                    scale,
+                    output.view(),
+                )?;
+                sched.push(d);
+            }
+        }
+        Ok(ClassicalFlowGpu {
+            config: config.clone(),
+            width,
+            height,
+            channels,
+            slots,
+            frame_schedules,
+            pair_schedules,
+            output,
+            frames: 0,
+        })
+    }
+
+    pub fn config(&self) -> &ClassicalConfig {
+        &self.config
+    }
+
+    /// The schedules of one frame (frame part, pair part), for profiling.
+    pub fn schedules(&self) -> (&Schedule, &Schedule) {
+        (&self.frame_schedules[0], &self.pair_schedules[0])
+    }
+
+    /// The grey pyramid level `l` of the most recent frame (tests).
+    pub fn latest_level(&self, l: usize) -> Option<&GpuTensor> {
+        (self.frames > 0).then(|| &self.slots[(self.frames - 1) % 2].levels[l])
+    }
+
+    /// Flow between two frames in one submit (tests and one-off use).
+    pub fn compute_pair(&mut self, ctx: &GpuContext, first: &[u8], second: &[u8]) -> Result<()> {
+        self.reset();
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        self.encode_frame(ctx, &mut encoder, first)?;
+        self.encode_frame(ctx, &mut encoder, second)?;
+        ctx.queue.submit([encoder.finish()]);
+        ctx.wait()
+    }
+}
+
+impl FlowStage for ClassicalFlowGpu {
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
+    fn encode_frame(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, pixels: &[u8]) -> Result<bool> {
+        if pixels.len() != self.width * self.height * self.channels {
+            return Err(Error::shape(format!(
+                "frame of {} bytes for a {}x{} flow stage with {} channels",
+                pixels.len(),
+                self.width,
+                self.height,
+                self.channels
+            )));
+        }
+        let slot = self.frames % 2;
+        // Queue writes are ordered with submits: this upload lands after the previous
+        // frame's commands (which read this slot as their first image) have run.
+        self.slots[slot].pixels.upload(ctx, pixels)?;
+        self.frame_schedules[slot].encode(encoder);
+        let has_pair = self.frames > 0;
+        if has_pair {
+            self.pair_schedules[slot].encode(encoder);
+        }
+        self.frames += 1;
+        Ok(has_pair)
+    }
+
+    fn flow(&self) -> View<'_> {
+        self.output.view()
+    }
+
+    fn reset(&mut self) {
+        self.frames = 0;
+    }
+}

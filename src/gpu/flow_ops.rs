@@ -1,0 +1,252 @@
+//! Rust-side entries of the classical-flow shaders (pyramid, gradient, TV-L1 steps,
+//! median filter), in the style of `ops.rs`.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::ops::{tiles, u, Ops};
+use super::registry::Shader;
+use super::schedule::Dispatch;
+use super::tensor::View;
+use crate::cpu::pyramid_down_size;
+use crate::error::Result;
+use crate::layers::Shape3;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct PyramidParams {
+    in_offset: u32,
+    channels: u32,
+    in_height: u32,
+    in_width: u32,
+    out_offset: u32,
+    out_height: u32,
+    out_width: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct GradientParams {
+    in_offset: u32,
+    height: u32,
+    width: u32,
+    out_offset: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct WarpParams {
+    height: u32,
+    width: u32,
+    i0_offset: u32,
+    i1_offset: u32,
+    grad_offset: u32,
+    flow_offset: u32,
+    out_offset: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct UpdateUParams {
+    height: u32,
+    width: u32,
+    lambda_theta: f32,
+    theta: f32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct UpdatePParams {
+    height: u32,
+    width: u32,
+    tau_over_theta: f32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct MedianParams {
+    in_offset: u32,
+    channels: u32,
+    height: u32,
+    width: u32,
+    out_offset: u32,
+    radius: u32,
+    _pad: [u32; 2],
+}
+
+/// Requires whole-tensor views (the TV-L1 shaders index from 0).
+fn whole(v: &View, label: &str) -> Result<()> {
+    if v.offset != 0 {
+        return Err(crate::Error::shape(format!("{label}: TV-L1 state buffers must be whole tensors")));
+    }
+    Ok(())
+}
+
+impl Ops<'_> {
+    /// One pyramid step of every channel: blur + 2x decimation, output ceil(n/2).
+    pub fn pyramid_down(&self, label: &str, input: View, shape: Shape3, output: View) -> Result<(Dispatch, Shape3)> {
+        let out = Shape3::new(shape.c, pyramid_down_size(shape.h), pyramid_down_size(shape.w));
+        input.require(shape.len(), label)?;
+        output.require(out.len(), label)?;
+        let params = PyramidParams {
+            in_offset: u(input.offset),
+            channels: u(shape.c),
+            in_height: u(shape.h),
+            in_width: u(shape.w),
+            out_offset: u(output.offset),
+            out_height: u(out.h),
+            out_width: u(out.w),
+            _pad: 0,
+        };
+        let d = self.record(
+            Shader::PyramidDown,
+            label,
+            &params,
+            &[&input.tensor.buffer, &output.tensor.buffer],
+            [tiles(out.w), tiles(out.h), u(out.c)],
+        )?;
+        Ok((d, out))
+    }
+
+    /// [dI/dx, dI/dy] of a one-channel h x w image.
+    pub fn image_gradient(&self, label: &str, image: View, h: usize, w: usize, output: View) -> Result<Dispatch> {
+        image.require(h * w, label)?;
+        output.require(2 * h * w, label)?;
+        let params =
+            GradientParams { in_offset: u(image.offset), height: u(h), width: u(w), out_offset: u(output.offset) };
+        self.record(
+            Shader::ImageGradient,
+            label,
+            &params,
+            &[&image.tensor.buffer, &output.tensor.buffer],
+            [tiles(w), tiles(h), 1],
+        )
+    }
+
+    /// TV-L1 linearisation around `flow` into `state` (4 x h x w, whole tensor).
+    #[allow(clippy::too_many_arguments)]
+    pub fn tvl1_warp(
+        &self,
+        label: &str,
+        h: usize,
+        w: usize,
+        i0: View,
+        i1: View,
+        grad1: View,
+        flow: View,
+        state: View,
+    ) -> Result<Dispatch> {
+        let n = h * w;
+        i0.require(n, label)?;
+        i1.require(n, label)?;
+        grad1.require(2 * n, label)?;
+        flow.require(2 * n, label)?;
+        state.require(4 * n, label)?;
+        let params = WarpParams {
+            height: u(h),
+            width: u(w),
+            i0_offset: u(i0.offset),
+            i1_offset: u(i1.offset),
+            grad_offset: u(grad1.offset),
+            flow_offset: u(flow.offset),
+            out_offset: u(state.offset),
+            _pad: 0,
+        };
+        self.record(
+            Shader::Tvl1Warp,
+            label,
+            &params,
+            &[&i0.tensor.buffer, &i1.tensor.buffer, &grad1.tensor.buffer, &flow.tensor.buffer, &state.tensor.buffer],
+            [tiles(w), tiles(h), 1],
+        )
+    }
+
+    /// TV-L1 primal step on `flow` in place (all three views whole tensors).
+    #[allow(clippy::too_many_arguments)]
+    pub fn tvl1_update_u(
+        &self,
+        label: &str,
+        h: usize,
+        w: usize,
+        state: View,
+        dual: View,
+        flow: View,
+        lambda: f32,
+        theta: f32,
+    ) -> Result<Dispatch> {
+        for v in [&state, &dual, &flow] {
+            whole(v, label)?;
+        }
+        state.require(4 * h * w, label)?;
+        dual.require(4 * h * w, label)?;
+        flow.require(2 * h * w, label)?;
+        let params = UpdateUParams { height: u(h), width: u(w), lambda_theta: lambda * theta, theta };
+        self.record(
+            Shader::Tvl1UpdateU,
+            label,
+            &params,
+            &[&state.tensor.buffer, &dual.tensor.buffer, &flow.tensor.buffer],
+            [tiles(w), tiles(h), 1],
+        )
+    }
+
+    /// TV-L1 dual step on `dual` in place (whole tensors).
+    #[allow(clippy::too_many_arguments)]
+    pub fn tvl1_update_p(
+        &self,
+        label: &str,
+        h: usize,
+        w: usize,
+        flow: View,
+        dual: View,
+        tau: f32,
+        theta: f32,
+    ) -> Result<Dispatch> {
+        whole(&flow, label)?;
+        whole(&dual, label)?;
+        flow.require(2 * h * w, label)?;
+        dual.require(4 * h * w, label)?;
+        let params = UpdatePParams { height: u(h), width: u(w), tau_over_theta: tau / theta, _pad: 0 };
+        self.record(
+            Shader::Tvl1UpdateP,
+            label,
+            &params,
+            &[&flow.tensor.buffer, &dual.tensor.buffer],
+            [tiles(w), tiles(h), 1],
+        )
+    }
+
+    /// Per-channel median over a (2r+1)^2 window (r <= 2).
+    pub fn median_filter(
+        &self,
+        label: &str,
+        input: View,
+        shape: Shape3,
+        radius: usize,
+        output: View,
+    ) -> Result<Dispatch> {
+        if radius > 2 {
+            return Err(crate::Error::shape(format!("{label}: median radius {radius}, at most 2")));
+        }
+        input.require(shape.len(), label)?;
+        output.require(shape.len(), label)?;
+        let params = MedianParams {
+            in_offset: u(input.offset),
+            channels: u(shape.c),
+            height: u(shape.h),
+            width: u(shape.w),
+            out_offset: u(output.offset),
+            radius: u(radius),
+            _pad: [0; 2],
+        };
+        self.record(
+            Shader::MedianFilter,
+            label,
+            &params,
+            &[&input.tensor.buffer, &output.tensor.buffer],
+            [tiles(shape.w), tiles(shape.h), u(shape.c)],
+        )
+    }
+}

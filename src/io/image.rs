@@ -1,0 +1,52 @@
+//! Frame loading: PNG or JPEG, 8- or 16-bit, grey or colour, to interleaved 8-bit RGB
+//! (16-bit samples are scaled to 8 bits), with errors naming the file.
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// An 8-bit RGB frame, interleaved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rgb8 {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<u8>,
+}
+
+pub fn load_rgb8(path: &Path) -> Result<Rgb8> {
+    let img = image::ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .decode()
+        .map_err(|e| Error::file(path, format!("cannot decode image: {e}")))?;
+    let rgb = img.to_rgb8();
+    let (w, h) = rgb.dimensions();
+    if w == 0 || h == 0 {
+        return Err(Error::file(path, "empty image"));
+    }
+    Ok(Rgb8 { width: w as usize, height: h as usize, data: rgb.into_raw() })
+}
+
+/// Bilinear resize of an 8-bit RGB frame (align_corners=False), used when a sequence's
+/// frames differ from the model's input size.
+pub fn resize_rgb8(img: &Rgb8, width: usize, height: usize) -> Rgb8 {
+    if (img.width, img.height) == (width, height) {
+        return img.clone();
+    }
+    let src = image::RgbImage::from_raw(img.width as u32, img.height as u32, img.data.clone())
+        .expect("buffer matches its size");
+    let out = image::imageops::resize(&src, width as u32, height as u32, image::imageops::FilterType::Triangle);
+    Rgb8 { width, height, data: out.into_raw() }
+}
+
+/// Writes an RGB8 PNG (through a temporary file).
+pub fn save_png_rgb8(path: &Path, width: usize, height: usize, data: &[u8]) -> Result<()> {
+    let mut bytes = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut bytes)
+        .write_image(data, width as u32, height as u32, image::ExtendedColorType::Rgb8)
+        .map_err(|e| Error::file(path, format!("PNG encoding failed: {e}")))?;
+    crate::io::flo::write_atomically(path, &bytes)
+}
+
+use image::ImageEncoder;

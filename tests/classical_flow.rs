@@ -1,0 +1,133 @@
+//! The weight-free flow: GPU vs CPU reference of the whole algorithm on small images, and
+//! recovery of known motions (sub-pixel translation, zoom) to within 0.1 px.
+
+mod common;
+
+use common::engine;
+use deepavo::flow::classical::{
+    classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu,
+};
+use deepavo::flow::FlowStage;
+
+/// A smooth multi-scale texture (sum of sinusoids), sampled at (x, y) in pixels.
+fn texture(x: f32, y: f32) -> f32 {
+    let mut v = 128.0;
+    for (k, (fx, fy, a)) in
+        [(0.11, 0.07, 40.0), (0.23, -0.19, 25.0), (0.05, 0.13, 35.0), (0.41, 0.37, 12.0)].iter().enumerate()
+    {
+        v += a * (fx * x + fy * y + k as f32).sin();
+    }
+    v
+}
+
+/// Grey frame of `texture` seen through the map (x, y) -> source position.
+fn render(w: usize, h: usize, map: impl Fn(f32, f32) -> (f32, f32)) -> Vec<u8> {
+    let mut px = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let (sx, sy) = map(x as f32, y as f32);
+            px.push(texture(sx, sy).round().clamp(0.0, 255.0) as u8);
+        }
+    }
+    px
+}
+
+/// Mean end-point error against a known flow, over pixels at least `margin` from the border.
+fn interior_epe(flow: &[f32], w: usize, h: usize, margin: usize, truth: impl Fn(f32, f32) -> (f32, f32)) -> f32 {
+    let n = w * h;
+    let (mut sum, mut count) = (0.0, 0);
+    for y in margin..h - margin {
+        for x in margin..w - margin {
+            let (tu, tv) = truth(x as f32, y as f32);
+            let i = y * w + x;
+            sum += (flow[i] - tu).hypot(flow[n + i] - tv);
+            count += 1;
+        }
+    }
+    sum / count as f32
+}
+
+#[test]
+fn gpu_matches_the_cpu_reference() {
+    let e = engine();
+    let (w, h) = (53, 41);
+    let config = ClassicalConfig { warps: 2, iterations: 10, ..Default::default() };
+    let a = render(w, h, |x, y| (x, y));
+    let b = render(w, h, |x, y| (x - 1.6, y + 0.7));
+    let want = classical_flow_cpu(
+        &config,
+        &frame_pyramid_cpu(&config, &grey_from_pixels(&a, w, h, 1).unwrap()).unwrap(),
+        &frame_pyramid_cpu(&config, &grey_from_pixels(&b, w, h, 1).unwrap()).unwrap(),
+    )
+    .unwrap();
+    let mut stage = ClassicalFlowGpu::new(e, &config, w, h, 1).unwrap();
+    stage.compute_pair(&e.ctx, &a, &b).unwrap();
+    let got = stage.flow().download(&e.ctx).unwrap();
+    let worst = got.iter().zip(&want.data).map(|(g, c)| (g - c).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 2e-3, "GPU and CPU flows differ by up to {worst} px (tolerance 2e-3 px)");
+}
+
+#[test]
+fn recovers_a_subpixel_translation() {
+    let e = engine();
+    let (w, h) = (160, 120);
+    let (tu, tv) = (2.35f32, -1.6f32);
+    let a = render(w, h, |x, y| (x, y));
+    // Frame 2 shows the texture moved by (tu, tv): I1(x) = I0(x - t).
+    let b = render(w, h, |x, y| (x - tu, y - tv));
+    let mut stage = ClassicalFlowGpu::new(e, &ClassicalConfig::default(), w, h, 1).unwrap();
+    stage.compute_pair(&e.ctx, &a, &b).unwrap();
+    let flow = stage.flow().download(&e.ctx).unwrap();
+    let epe = interior_epe(&flow, w, h, 8, |_, _| (tu, tv));
+    assert!(epe <= 0.1, "translation ({tu}, {tv}): interior EPE {epe} px > 0.1 px");
+}
+
+#[test]
+fn recovers_a_zoom() {
+    let e = engine();
+    let (w, h) = (160, 120);
+    let (cx, cy, s) = (83.0f32, 57.0f32, 1.04f32);
+    let a = render(w, h, |x, y| (x, y));
+    // Zoom by s about (cx, cy): the point at p in frame 1 appears at c + s (p - c).
+    let b = render(w, h, |x, y| (cx + (x - cx) / s, cy + (y - cy) / s));
+    let mut stage = ClassicalFlowGpu::new(e, &ClassicalConfig::default(), w, h, 1).unwrap();
+    stage.compute_pair(&e.ctx, &a, &b).unwrap();
+    let flow = stage.flow().download(&e.ctx).unwrap();
+    let epe = interior_epe(&flow, w, h, 10, |x, y| ((s - 1.0) * (x - cx), (s - 1.0) * (y - cy)));
+    assert!(epe <= 0.1, "zoom x{s}: interior EPE {epe} px > 0.1 px");
+}
+
+#[test]
+fn streaming_reuses_the_previous_frame() {
+    let e = engine();
+    let (w, h) = (64, 48);
+    let config = ClassicalConfig { warps: 2, iterations: 8, ..Default::default() };
+    let frames: Vec<Vec<u8>> = (0..3).map(|k| render(w, h, |x, y| (x - 1.1 * k as f32, y + 0.4 * k as f32))).collect();
+    let mut stream = ClassicalFlowGpu::new(e, &config, w, h, 1).unwrap();
+    let mut streamed = Vec::new();
+    for (k, f) in frames.iter().enumerate() {
+        let mut encoder = e.ctx.device.create_command_encoder(&Default::default());
+        let has_flow = stream.encode_frame(&e.ctx, &mut encoder, f).unwrap();
+        assert_eq!(has_flow, k > 0);
+        e.ctx.queue.submit([encoder.finish()]);
+        if has_flow {
+            streamed.push(stream.flow().download(&e.ctx).unwrap());
+        }
+    }
+    let mut pair = ClassicalFlowGpu::new(e, &config, w, h, 1).unwrap();
+    for k in 0..2 {
+        pair.compute_pair(&e.ctx, &frames[k], &frames[k + 1]).unwrap();
+        let fresh = pair.flow().download(&e.ctx).unwrap();
+        assert_eq!(fresh, streamed[k], "streamed flow of pair {k} differs from a fresh computation");
+    }
+}
+
+#[test]
+fn bad_frames_are_rejected() {
+    let e = engine();
+    let mut stage = ClassicalFlowGpu::new(e, &ClassicalConfig::default(), 64, 48, 3).unwrap();
+    let mut encoder = e.ctx.device.create_command_encoder(&Default::default());
+    let err = stage.encode_frame(&e.ctx, &mut encoder, &[0u8; 10]).unwrap_err().to_string();
+    assert!(err.contains("10 bytes") && err.contains("64x48"), "{err}");
+    assert!(ClassicalFlowGpu::new(e, &ClassicalConfig::default(), 5, 5, 1).is_err(), "too small an image");
+}

@@ -1,0 +1,96 @@
+//! The classical-flow shaders against their CPU twins on random inputs of awkward sizes.
+//! Tolerance: |gpu - cpu| <= 1e-4 + 1e-4 |cpu| (intensities in 0..255).
+
+mod common;
+
+use common::{assert_close, engine, Rng};
+use deepavo::cpu::{self, Tensor};
+use deepavo::gpu::{GpuTensor, Schedule};
+use deepavo::layers::Shape3;
+
+fn upload(t: &Tensor) -> GpuTensor {
+    GpuTensor::from_slice(&engine().ctx, &t.data, &[t.shape.c, t.shape.h, t.shape.w], "t").unwrap()
+}
+
+fn run(d: deepavo::gpu::Dispatch) {
+    let mut s = Schedule::new();
+    s.push(d);
+    s.run(&engine().ctx).unwrap();
+}
+
+const SIZES: [(usize, usize); 4] = [(1, 1), (13, 7), (37, 61), (96, 320)];
+
+#[test]
+fn pyramid_down_matches_cpu() {
+    let e = engine();
+    let mut rng = Rng::new(21);
+    for (c, (h, w)) in [(1, SIZES[1]), (1, SIZES[2]), (3, SIZES[3]), (2, (5, 2)), (1, SIZES[0])] {
+        let x = rng.tensor(Shape3::new(c, h, w), 0.0, 255.0);
+        let want = cpu::pyramid_down(&x);
+        let out = GpuTensor::zeros(&e.ctx, &[want.shape.len()], "o").unwrap();
+        let (d, shape) = e.ops().pyramid_down("pyr", upload(&x).view(), x.shape, out.view()).unwrap();
+        assert_eq!(shape, want.shape);
+        run(d);
+        assert_close(&format!("pyramid_down {c}x{h}x{w}"), &out.download(&e.ctx).unwrap(), &want.data, 1e-4, 1e-4);
+    }
+}
+
+#[test]
+fn image_gradient_matches_cpu() {
+    let e = engine();
+    let mut rng = Rng::new(22);
+    for (h, w) in SIZES {
+        let x = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+        let want = cpu::image_gradient(&x).unwrap();
+        let out = GpuTensor::zeros(&e.ctx, &[2, h, w], "o").unwrap();
+        run(e.ops().image_gradient("grad", upload(&x).view(), h, w, out.view()).unwrap());
+        assert_close(&format!("image_gradient {h}x{w}"), &out.download(&e.ctx).unwrap(), &want.data, 1e-4, 1e-4);
+    }
+}
+
+#[test]
+fn tvl1_steps_match_cpu() {
+    let e = engine();
+    let ops = e.ops();
+    let mut rng = Rng::new(23);
+    for (h, w) in [(13, 7), (37, 61), (9, 30)] {
+        let i0 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+        let i1 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+        let g1 = cpu::image_gradient(&i1).unwrap();
+        // Flows up to 4 px: some samples leave the image.
+        let mut flow = rng.tensor(Shape3::new(2, h, w), -4.0, 4.0);
+        let mut dual = rng.tensor(Shape3::new(4, h, w), -0.5, 0.5);
+        let state = cpu::tvl1_warp(&i0, &i1, &g1, &flow).unwrap();
+        let outside = (0..h * w).filter(|&i| state.data[3 * h * w + i] == 0.0).count();
+        assert!(outside > 0, "the case should push samples outside the image");
+
+        let (gi0, gi1, gg1, gflow, gdual) = (upload(&i0), upload(&i1), upload(&g1), upload(&flow), upload(&dual));
+        let gstate = GpuTensor::zeros(&e.ctx, &[4, h, w], "state").unwrap();
+        run(ops.tvl1_warp("warp", h, w, gi0.view(), gi1.view(), gg1.view(), gflow.view(), gstate.view()).unwrap());
+        let got_state = gstate.download(&e.ctx).unwrap();
+        assert_close(&format!("tvl1_warp {h}x{w}"), &got_state, &state.data, 1e-3, 1e-4);
+
+        // Primal and dual steps from identical (GPU-computed) state.
+        let state = Tensor::from_vec(state.shape, got_state);
+        cpu::tvl1_update_u(&state, &dual, &mut flow, 0.15, 0.3);
+        run(ops.tvl1_update_u("u", h, w, gstate.view(), gdual.view(), gflow.view(), 0.15, 0.3).unwrap());
+        assert_close(&format!("tvl1_update_u {h}x{w}"), &gflow.download(&e.ctx).unwrap(), &flow.data, 1e-4, 1e-4);
+        let flow = Tensor::from_vec(flow.shape, gflow.download(&e.ctx).unwrap());
+        cpu::tvl1_update_p(&flow, &mut dual, 0.25, 0.3);
+        run(ops.tvl1_update_p("p", h, w, gflow.view(), gdual.view(), 0.25, 0.3).unwrap());
+        assert_close(&format!("tvl1_update_p {h}x{w}"), &gdual.download(&e.ctx).unwrap(), &dual.data, 1e-5, 1e-4);
+    }
+}
+
+#[test]
+fn median_filter_matches_cpu() {
+    let e = engine();
+    let mut rng = Rng::new(24);
+    for (r, (h, w)) in [(2, SIZES[2]), (1, SIZES[1]), (2, (3, 2)), (0, (4, 5))] {
+        let x = rng.tensor(Shape3::new(2, h, w), -5.0, 5.0);
+        let want = cpu::median_filter(&x, r).unwrap();
+        let out = GpuTensor::zeros(&e.ctx, &[2, h, w], "o").unwrap();
+        run(e.ops().median_filter("median", upload(&x).view(), x.shape, r, out.view()).unwrap());
+        assert_close(&format!("median r{r} {h}x{w}"), &out.download(&e.ctx).unwrap(), &want.data, 0.0, 0.0);
+    }
+}
