@@ -54,6 +54,8 @@ pub(crate) struct Scene<'w> {
     n: usize,
     obj_start: Vec<u32>,
     obj_ids: Vec<u32>,
+    /// Highest object top per cell: a ray above it in the cell skips the cell's objects.
+    cell_top: Vec<f64>,
     road_start: Vec<u32>,
     road_ids: Vec<u32>,
     top: f64,
@@ -88,6 +90,7 @@ impl<'w> Scene<'w> {
         };
         let mut pairs = Vec::new();
         let mut top = f64::NEG_INFINITY;
+        let mut cell_top = vec![f64::NEG_INFINITY; n * n];
         for (id, o) in world.objects.iter().enumerate() {
             if o.hi.x < lo_w.x || o.hi.y < lo_w.y || o.lo.x > hi_w.x || o.lo.y > hi_w.y {
                 continue;
@@ -97,6 +100,7 @@ impl<'w> Scene<'w> {
             for cz in az..=bz {
                 for cx in ax..=bx {
                     pairs.push(((cz * n + cx) as u32, id as u32));
+                    cell_top[cz * n + cx] = cell_top[cz * n + cx].max(o.top);
                 }
             }
         }
@@ -121,7 +125,7 @@ impl<'w> Scene<'w> {
             }
         }
         let (road_start, road_ids) = csr(n * n, &pairs);
-        Scene { world, x0, z0, n, obj_start, obj_ids, road_start, road_ids, top }
+        Scene { world, x0, z0, n, obj_start, obj_ids, cell_top, road_start, road_ids, top }
     }
 
     fn cell_of(&self, p: DVec2) -> Option<usize> {
@@ -132,7 +136,6 @@ impl<'w> Scene<'w> {
     }
 
     /// The nearest road element to a ground point, and the distance of the second nearest.
-    #[inline(never)]
     pub fn road_info(&self, p: DVec2) -> RoadInfo {
         let mut info = RoadInfo { best: None, second: f64::INFINITY };
         let Some(cell) = self.cell_of(p) else { return info };
@@ -198,7 +201,14 @@ impl<'w> Scene<'w> {
         let mut slot = 0;
         while cx >= 0 && cz >= 0 && cx < n && cz < n && t_enter < t_best {
             let cell = (cz * n + cx) as usize;
-            let (a, b) = (self.obj_start[cell] as usize, self.obj_start[cell + 1] as usize);
+            let t_exit = next_x.min(next_z);
+            // The ray's lowest point in this cell.
+            let y_low = o.y + d.y * if d.y > 0.0 { t_enter } else { t_exit.min(t_best) };
+            let (a, b) = if y_low > self.cell_top[cell] {
+                (0, 0)
+            } else {
+                (self.obj_start[cell] as usize, self.obj_start[cell + 1] as usize)
+            };
             for &id in &self.obj_ids[a..b] {
                 if recent.contains(&id) {
                     continue;
@@ -210,7 +220,6 @@ impl<'w> Scene<'w> {
                     best = Some((t, id, face));
                 }
             }
-            let t_exit = next_x.min(next_z);
             if t_best <= t_exit {
                 break;
             }

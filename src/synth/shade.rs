@@ -43,7 +43,6 @@ pub(crate) fn shade(scene: &Scene, o: DVec3, d: DVec3, hit: &Hit, pixel_angle: f
     }
 }
 
-#[inline(never)]
 fn lit(world: &World, albedo: Vec3, n: DVec3, dist: f64) -> Vec3 {
     let light = AMBIENT * (0.8 + 0.2 * n.y) + SUN * n.dot(world.sun).max(0.0);
     let haze = (1.0 - (-dist / HAZE_DIST).exp()).max(smoothstep(0.8 * FAR, FAR, dist));
@@ -52,7 +51,6 @@ fn lit(world: &World, albedo: Vec3, n: DVec3, dist: f64) -> Vec3 {
 
 /// Sky at infinity: a gradient and clouds on directions, so sky pixels move by the camera
 /// rotation alone. Below the horizon it is the haze colour that far ground fades into.
-#[inline(never)]
 fn sky(world: &World, dn: DVec3, pixel_angle: f64) -> Vec3 {
     let e = dn.y;
     if e <= 0.0 {
@@ -74,7 +72,6 @@ fn step(x: f64, edge: f64, fp: f64) -> f64 {
     ((x - edge) / fp.max(1e-6) + 0.5).clamp(0.0, 1.0)
 }
 
-#[inline(never)]
 fn asphalt(x: f64, z: f64, seed: u64, fp: f64, tone: f64) -> Vec3 {
     // Freshly paved patches: darker and almost without texture, as on real roads.
     let fresh = smoothstep(0.62, 0.72, value2(x / 35.0, z / 35.0, seed + 9));
@@ -84,7 +81,6 @@ fn asphalt(x: f64, z: f64, seed: u64, fp: f64, tone: f64) -> Vec3 {
     Vec3::new(v as f32, v as f32, (v * 1.03) as f32)
 }
 
-#[inline(never)]
 fn pavers(u: f64, v: f64, fu: f64, fv: f64, seed: u64, base: Vec3) -> Vec3 {
     const TILE: f64 = 0.3;
     let joints = 1.0 - (1.0 - pulse(u, TILE, 0.05, fu)) * (1.0 - pulse(v, TILE, 0.05, fv));
@@ -105,7 +101,6 @@ fn offroad(x: f64, z: f64, seed: u64, fp: f64) -> Vec3 {
 /// parking strip, curb, paved sidewalk, verge), blended across zone edges by the footprint.
 /// `fp` is the pixel footprint across the view direction, `cos` the incidence cosine and
 /// `vh` the horizontal view direction: the footprint is `fp / cos` along `vh`.
-#[inline(never)]
 fn ground(scene: &Scene, p: DVec3, fp: f64, cos: f64, vh: DVec2) -> Vec3 {
     let world = scene.world;
     let prm = &world.params;
@@ -168,7 +163,6 @@ fn ground(scene: &Scene, p: DVec3, fp: f64, cos: f64, vh: DVec2) -> Vec3 {
     c
 }
 
-#[inline(never)]
 fn object(obj: &Object, p: DVec3, face: u8, fp: f64, cos: f64, dn: DVec3) -> Vec3 {
     let seed = obj.seed;
     // On vertical faces the footprint stretches horizontally by 1/cos.
@@ -278,7 +272,6 @@ fn cylinder_u(shape: &Shape, p: DVec3) -> f64 {
 /// (u, v) = position along the face and height above the ground, `width` x `height` the
 /// face size, (fu, fv) the footprint along u and v.
 #[allow(clippy::too_many_arguments)]
-#[inline(never)]
 fn facade(f: &Facade, seed: u64, u: f64, v: f64, width: f64, height: f64, fu: f64, fv: f64) -> Vec3 {
     let iso = (fu * fv).sqrt();
     let fmax = fu.max(fv);

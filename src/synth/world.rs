@@ -851,6 +851,8 @@ impl World {
                         let (p, t) = road.curve.point(mid);
                         let right = DVec2::new(-t.y, t.x);
                         let c = p + right * (side * (lanes + 0.5 * params.parking_width_m));
+                        // Parked with the traffic of their side: the left side faces us.
+                        let t = t * side;
                         let u = DVec2::new(t.x * yaw.cos() - t.y * yaw.sin(), t.x * yaw.sin() + t.y * yaw.cos());
                         let pts = box_points(c, u, 0.5 * car_len, 0.5 * car_w, 1.0);
                         if !index.fits(&roads, &pts, ri, lanes + 0.1, asphalt + 0.3, lanes + 0.15) {
