@@ -2,6 +2,7 @@
 //! WGSL compute shaders (wgpu), with a plain-Rust CPU reference of every op.
 
 pub mod cpu;
+pub mod dataset;
 pub mod error;
 pub mod eval;
 pub mod flow;
@@ -10,6 +11,7 @@ pub mod io;
 pub mod layers;
 pub mod model;
 pub mod odometry;
+pub mod pipeline;
 pub mod synth;
 
 pub use error::{Error, Result};

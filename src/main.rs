@@ -18,6 +18,10 @@ enum Command {
     Gpu(cli::gpu::GpuArgs),
     /// Dense optical flow between two frames (.flo, optional colour PNG and EPE).
     Flow(cli::flow::FlowArgs),
+    /// Run the whole pipeline on a KITTI-layout sequence and write its trajectory.
+    Run(cli::run::RunArgs),
+    /// Export the training set of KITTI-layout sequences (pooled flow quadrants + targets).
+    Features(cli::features::FeaturesArgs),
     /// Run the pose network on one flow field and print Δp (m) and Δφ (rad).
     Pose(cli::pose::PoseArgs),
     /// Inspect pose-network weight files.
@@ -34,7 +38,9 @@ fn main() {
     let result = match cli.command {
         Command::Gpu(args) => cli::gpu::run(args),
         Command::Flow(args) => cli::flow::run(args),
+        Command::Features(args) => cli::features::run(args),
         Command::Pose(args) => cli::pose::run(args),
+        Command::Run(args) => cli::run::run(args),
         Command::Weights(cmd) => cli::pose::run_weights(cmd),
         Command::Eval(args) => cli::eval::run(args),
         Command::Synth(args) => cli::synth::run(args),

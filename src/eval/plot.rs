@@ -109,6 +109,15 @@ pub fn write_plots(
     Ok(written)
 }
 
+/// Writes only the x-z trajectory figure to `path` (ground truth may be empty).
+pub fn write_path_plot(path: &Path, name: &str, gt: &[Pose], estimates: &[(&str, &[Pose])]) -> Result<PathBuf> {
+    ensure_font()?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    render(path.to_path_buf(), PATH_PLOT_SIZE, |root| draw_path(root, name, gt, estimates))
+}
+
 /// Writes the four error figures (`PREFIX_tl.png`, `_rl`, `_ts`, `_rs`) of a segment
 /// summary, e.g. the pooled one as the devkit's `avg` plots.
 pub fn write_error_plots(dir: &Path, prefix: &str, label: &str, summary: &SegmentSummary) -> Result<Vec<PathBuf>> {

@@ -67,9 +67,11 @@ impl Default for ClassicalConfig {
 }
 
 impl ClassicalConfig {
-    /// A faster setting for long sequences (fewer iterations, solves at half resolution).
-    pub fn fast() -> Self {
-        ClassicalConfig { warps: 3, iterations: 20, finest_level: 1, ..Default::default() }
+    /// The setting the odometry pipeline uses by default: solved down to a quarter of the
+    /// input resolution (the pose network's first layer averages 4x4 blocks anyway) with
+    /// fewer iterations, for long sequences.
+    pub fn odometry() -> Self {
+        ClassicalConfig { warps: 3, iterations: 15, finest_level: 2, ..Default::default() }
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -174,4 +176,50 @@ pub fn classical_flow_cpu(config: &ClassicalConfig, f0: &FramePyramid, f1: &Fram
 /// prepares it.
 pub fn grey_from_pixels(pixels: &[u8], width: usize, height: usize, channels: usize) -> Result<Tensor> {
     cpu::prepare_image(pixels, width, height, channels, cpu::PixelOrder::Grey, 1.0)
+}
+
+impl ClassicalConfig {
+    /// A one-line description (`key=value` pairs) stored in trained weights' metadata, so
+    /// inference uses the flow the model was trained on.
+    pub fn to_spec(&self) -> String {
+        format!(
+            "classical lambda={} theta={} tau={} warps={} iterations={} median_radius={} min_size={} max_levels={} finest_level={}",
+            self.lambda,
+            self.theta,
+            self.tau,
+            self.warps,
+            self.iterations,
+            self.median_radius,
+            self.min_size,
+            self.max_levels,
+            self.finest_level
+        )
+    }
+
+    /// Parses `to_spec` output; unknown keys or bad values are errors naming them.
+    pub fn from_spec(spec: &str) -> Result<Self> {
+        let mut parts = spec.split_whitespace();
+        if parts.next() != Some("classical") {
+            return Err(Error::Invalid(format!("flow spec '{spec}' does not start with 'classical'")));
+        }
+        let mut c = ClassicalConfig::default();
+        for kv in parts {
+            let (k, v) = kv.split_once('=').ok_or_else(|| Error::Invalid(format!("flow spec item '{kv}' is not key=value")))?;
+            let bad = || Error::Invalid(format!("flow spec: bad value '{v}' for '{k}'"));
+            match k {
+                "lambda" => c.lambda = v.parse().map_err(|_| bad())?,
+                "theta" => c.theta = v.parse().map_err(|_| bad())?,
+                "tau" => c.tau = v.parse().map_err(|_| bad())?,
+                "warps" => c.warps = v.parse().map_err(|_| bad())?,
+                "iterations" => c.iterations = v.parse().map_err(|_| bad())?,
+                "median_radius" => c.median_radius = v.parse().map_err(|_| bad())?,
+                "min_size" => c.min_size = v.parse().map_err(|_| bad())?,
+                "max_levels" => c.max_levels = v.parse().map_err(|_| bad())?,
+                "finest_level" => c.finest_level = v.parse().map_err(|_| bad())?,
+                _ => return Err(Error::Invalid(format!("flow spec: unknown key '{k}'"))),
+            }
+        }
+        c.validate()?;
+        Ok(c)
+    }
 }

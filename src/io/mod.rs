@@ -6,3 +6,5 @@ pub mod flow_color;
 pub mod image;
 pub mod kitti;
 pub mod kitti_flow;
+pub mod npy;
+pub mod sequence;

@@ -53,7 +53,7 @@ pub(crate) struct Scene<'w> {
     z0: f64,
     n: usize,
     obj_start: Vec<u32>,
-    obj_ids: Vec<u32>,
+    obj_items: Vec<Item>,
     /// Highest object top per cell: a ray above it in the cell skips the cell's objects.
     cell_top: Vec<f64>,
     road_start: Vec<u32>,
@@ -61,7 +61,18 @@ pub(crate) struct Scene<'w> {
     top: f64,
 }
 
-fn csr(n_cells: usize, pairs: &[(u32, u32)]) -> (Vec<u32>, Vec<u32>) {
+/// An object in a grid cell, with its bounding circle inline so that most ray tests touch
+/// nothing but this list.
+#[derive(Debug, Clone, Copy, Default)]
+struct Item {
+    cx: f64,
+    cz: f64,
+    r2: f64,
+    first: u32,
+    count: u32,
+}
+
+fn csr<T: Copy + Default>(n_cells: usize, pairs: &[(u32, T)]) -> (Vec<u32>, Vec<T>) {
     let mut start = vec![0u32; n_cells + 1];
     for &(cell, _) in pairs {
         start[cell as usize + 1] += 1;
@@ -70,7 +81,7 @@ fn csr(n_cells: usize, pairs: &[(u32, u32)]) -> (Vec<u32>, Vec<u32>) {
         start[i + 1] += start[i];
     }
     let mut fill = start.clone();
-    let mut ids = vec![0u32; pairs.len()];
+    let mut ids = vec![T::default(); pairs.len()];
     for &(cell, id) in pairs {
         ids[fill[cell as usize] as usize] = id;
         fill[cell as usize] += 1;
@@ -88,24 +99,25 @@ impl<'w> Scene<'w> {
             let b = ((hi - lo_w) / GRID_CELL).floor().min(DVec2::splat(n as f64 - 1.0));
             (a.x as usize, a.y as usize, b.x as usize, b.y as usize)
         };
-        let mut pairs = Vec::new();
+        let mut items = Vec::new();
         let mut top = f64::NEG_INFINITY;
         let mut cell_top = vec![f64::NEG_INFINITY; n * n];
-        for (id, o) in world.objects.iter().enumerate() {
-            if o.hi.x < lo_w.x || o.hi.y < lo_w.y || o.lo.x > hi_w.x || o.lo.y > hi_w.y {
+        for g in &world.groups {
+            if g.hi.x < lo_w.x || g.hi.y < lo_w.y || g.lo.x > hi_w.x || g.lo.y > hi_w.y {
                 continue;
             }
-            top = top.max(o.top);
-            let (ax, az, bx, bz) = cell_range(o.lo, o.hi);
+            top = top.max(g.top);
+            let (ax, az, bx, bz) = cell_range(g.lo, g.hi);
+            let item = Item { cx: g.circle.0.x, cz: g.circle.0.y, r2: g.circle.1, first: g.first, count: g.count };
             for cz in az..=bz {
                 for cx in ax..=bx {
-                    pairs.push(((cz * n + cx) as u32, id as u32));
-                    cell_top[cz * n + cx] = cell_top[cz * n + cx].max(o.top);
+                    items.push(((cz * n + cx) as u32, item));
+                    cell_top[cz * n + cx] = cell_top[cz * n + cx].max(g.top);
                 }
             }
         }
-        let (obj_start, obj_ids) = csr(n * n, &pairs);
-        pairs.clear();
+        let (obj_start, obj_items) = csr(n * n, &items);
+        let mut pairs = Vec::new();
         // A road element matters to a cell only within the corridor (plus margin) of it.
         let reach = world.params.corridor_half() + 1.0;
         let half_diag = GRID_CELL * std::f64::consts::FRAC_1_SQRT_2;
@@ -125,7 +137,7 @@ impl<'w> Scene<'w> {
             }
         }
         let (road_start, road_ids) = csr(n * n, &pairs);
-        Scene { world, x0, z0, n, obj_start, obj_ids, cell_top, road_start, road_ids, top }
+        Scene { world, x0, z0, n, obj_start, obj_items, cell_top, road_start, road_ids, top }
     }
 
     fn cell_of(&self, p: DVec2) -> Option<usize> {
@@ -195,8 +207,9 @@ impl<'w> Scene<'w> {
         let (sz, mut next_z, dtz) = setup(fz, cz, d.z);
         let mut best: Option<(f64, u32, u8)> = None;
         let mut t_best = t_end;
+        let dd = d.x * d.x + d.z * d.z;
         let mut t_enter = 0.0;
-        // Objects spanning several cells are tested once (a small mailbox of recent ids).
+        // Groups spanning several cells are tested once (a small mailbox of recent ones).
         let mut recent = [u32::MAX; 8];
         let mut slot = 0;
         while cx >= 0 && cz >= 0 && cx < n && cz < n && t_enter < t_best {
@@ -209,15 +222,30 @@ impl<'w> Scene<'w> {
             } else {
                 (self.obj_start[cell] as usize, self.obj_start[cell + 1] as usize)
             };
-            for &id in &self.obj_ids[a..b] {
-                if recent.contains(&id) {
+            for it in &self.obj_items[a..b] {
+                // Division-free rejects against the bounding circle: the ray's horizontal line
+                // misses it, it lies behind the origin, or it begins beyond the best hit.
+                let (qx, qz) = (o.x - it.cx, o.z - it.cz);
+                let along = qx * d.x + qz * d.z;
+                let cross = qx * d.z - qz * d.x;
+                let slack = it.r2 * dd - cross * cross;
+                if slack < 0.0 || (along > 0.0 && qx * qx + qz * qz > it.r2) {
                     continue;
                 }
-                recent[slot & 7] = id;
+                let beyond = -along - t_best * dd;
+                if beyond > 0.0 && beyond * beyond > slack {
+                    continue;
+                }
+                if recent.contains(&it.first) {
+                    continue;
+                }
+                recent[slot & 7] = it.first;
                 slot += 1;
-                if let Some((t, face)) = self.world.objects[id as usize].shape.intersect(o, d, t_best) {
-                    t_best = t;
-                    best = Some((t, id, face));
+                for id in it.first..it.first + it.count {
+                    if let Some((t, face)) = self.world.objects[id as usize].shape.intersect(o, d, t_best) {
+                        t_best = t;
+                        best = Some((t, id, face));
+                    }
                 }
             }
             if t_best <= t_exit {

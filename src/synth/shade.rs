@@ -62,7 +62,8 @@ fn sky(world: &World, dn: DVec3, pixel_angle: f64) -> Vec3 {
     let seed = world.seed ^ 0xC10D;
     let cloud = fbm2(dn.x * k, dn.z * k, seed, 2.0, 7, 0.55, fp);
     let cover = smoothstep(-0.1, 0.35, cloud) * smoothstep(0.0, 0.15, e);
-    let shade = 0.84 + 0.16 * smoothstep(-0.1, 0.5, fbm2(dn.x * k, dn.z * k, seed + 1, 1.0, 5, 0.5, fp));
+    // Thicker cloud is greyer.
+    let shade = 1.0 - 0.2 * smoothstep(0.2, 0.7, cloud);
     mix3(base, Vec3::splat(0.95 * shade as f32), 0.9 * cover)
 }
 
@@ -312,7 +313,8 @@ fn facade(f: &Facade, seed: u64, u: f64, v: f64, width: f64, height: f64, fu: f6
     if f.kind != FacadeKind::Glass {
         let margin = 0.6;
         let sp = f.win_sp;
-        let u0 = margin + 0.5 * ((width - 2.0 * margin).max(0.0) % sp);
+        let span = (width - 2.0 * margin).max(0.0);
+        let u0 = margin + 0.5 * (span - floor(span / sp) * sp);
         let m = 0.5 * (sp - f.win_w);
         let uu = u - u0;
         let first = if f.shop { f.floor_h } else { 0.0 };
@@ -327,7 +329,8 @@ fn facade(f: &Facade, seed: u64, u: f64, v: f64, width: f64, height: f64, fu: f6
         let wi = floor(uu / sp);
         let wj = floor((v - f.sill + 0.1) / f.floor_h);
         let lit = cell_jitter(wi, wj, seed ^ 0x77, sp.min(f.floor_h), fmax);
-        let rise = (((v - f.sill).rem_euclid(f.floor_h)) / f.win_h).clamp(0.0, 1.0);
+        let in_floor = v - f.sill - floor((v - f.sill) / f.floor_h) * f.floor_h;
+        let rise = (in_floor / f.win_h).clamp(0.0, 1.0);
         let pane = f.glass * (1.0 + 1.2 * lit + 0.6 * rise) as f32;
         wall = mix3(wall, f.trim, (frame - glass).max(0.0));
         wall = mix3(wall, pane, glass);

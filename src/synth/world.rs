@@ -170,6 +170,12 @@ impl Terrain {
         4.0 * self.amp - self.offset
     }
 
+    /// Bound on |dh/dx| and |dh/dz|: the spline's derivative is a convex combination of
+    /// control differences, each at most 2 amp per knot spacing.
+    fn max_slope(&self) -> f64 {
+        2.0 * self.amp * INV_SPACING
+    }
+
     /// The first t in (0, t_max] where o + t d meets the terrain (o above it). Walks the
     /// spline cells the ray crosses (a 2-D DDA) and solves one quadratic per cell.
     pub fn intersect(&self, o: DVec3, d: DVec3, t_max: f64) -> Option<f64> {
@@ -188,6 +194,10 @@ impl Terrain {
         let (mut ix, step_x, mut next_x, dt_x) = setup(o.x, d.x);
         let (mut iz, step_z, mut next_z, dt_z) = setup(o.z, d.z);
         let top = self.max_height();
+        // A ray rising faster than any terrain slope never meets it (the origin is above it).
+        if d.y >= self.max_slope() * (d.x.abs() + d.z.abs()) {
+            return None;
+        }
         let mut ta = 0.0;
         loop {
             if d.y >= 0.0 && o.y + ta * d.y > top {
@@ -436,13 +446,6 @@ impl Shape {
             Shape::Box { c, u, hu, hw, y0, y1 } => {
                 let q = DVec2::new(o.x - c.x, o.z - c.y);
                 let dh = DVec2::new(d.x, d.z);
-                // Division-free reject: the ray's horizontal line misses the footprint's
-                // circumcircle, or the box lies behind the ray's origin.
-                let r2 = hu * hu + hw * hw;
-                let cross = q.perp_dot(dh);
-                if cross * cross > r2 * dh.length_squared() || (q.dot(dh) > 0.0 && q.length_squared() > r2) {
-                    return None;
-                }
                 let w = DVec2::new(-u.y, u.x);
                 let axes = [(q.dot(u), dh.dot(u), -hu, hu), (o.y, d.y, y0, y1), (q.dot(w), dh.dot(w), -hw, hw)];
                 let (mut t0, mut t1, mut face) = (f64::NEG_INFINITY, t_max, 0u8);
@@ -553,6 +556,15 @@ impl Shape {
         }
     }
 
+    /// Bounding circle of the footprint: (centre, radius^2).
+    fn circle(&self) -> (DVec2, f64) {
+        match *self {
+            Shape::Box { c, hu, hw, .. } => (c, hu * hu + hw * hw),
+            Shape::Cylinder { c, r, .. } => (c, r * r),
+            Shape::Ellipsoid { c, rh, .. } => (DVec2::new(c.x, c.z), rh * rh),
+        }
+    }
+
     fn bounds(&self) -> (DVec2, DVec2, f64) {
         match *self {
             Shape::Box { c, u, hu, hw, y1, .. } => {
@@ -580,6 +592,62 @@ pub(crate) struct Object {
     pub top: f64,
 }
 
+/// A run of consecutive objects with the union of their bounds.
+#[derive(Debug, Clone)]
+pub(crate) struct Group {
+    pub first: u32,
+    pub count: u32,
+    pub lo: DVec2,
+    pub hi: DVec2,
+    pub top: f64,
+    /// Bounding circle (centre, radius^2) of the union.
+    pub circle: (DVec2, f64),
+}
+
+#[derive(Default)]
+struct Builder {
+    objects: Vec<Object>,
+    groups: Vec<Group>,
+    open: usize,
+}
+
+impl Builder {
+    fn add(&mut self, shape: Shape, material: Material, base: f64, seed: u64) {
+        let (lo, hi, top) = shape.bounds();
+        self.objects.push(Object { shape, material, base, seed, lo, hi, top });
+    }
+
+    /// Closes the group of the objects added since the last call.
+    fn close(&mut self) {
+        let parts = &self.objects[self.open..];
+        if parts.is_empty() {
+            return;
+        }
+        let lo = parts.iter().fold(DVec2::splat(f64::INFINITY), |a, o| a.min(o.lo));
+        let hi = parts.iter().fold(DVec2::splat(f64::NEG_INFINITY), |a, o| a.max(o.hi));
+        let top = parts.iter().fold(f64::NEG_INFINITY, |a, o| a.max(o.top));
+        let centre = 0.5 * (lo + hi);
+        // The tightest of the box-corner circle and the parts' own circles around the centre.
+        let r_box = (0.5 * (hi - lo)).length_squared();
+        let r_parts = parts
+            .iter()
+            .map(|o| {
+                let (c, r2) = o.shape.circle();
+                ((c - centre).length() + r2.sqrt()).powi(2)
+            })
+            .fold(0.0, f64::max);
+        self.groups.push(Group {
+            first: self.open as u32,
+            count: parts.len() as u32,
+            lo,
+            hi,
+            top,
+            circle: (centre, r_box.min(r_parts) * (1.0 + 1e-9) + 1e-9),
+        });
+        self.open = self.objects.len();
+    }
+}
+
 /// The world of one sequence.
 pub(crate) struct World {
     pub params: WorldParams,
@@ -587,6 +655,9 @@ pub(crate) struct World {
     pub terrain: Terrain,
     pub roads: Vec<Road>,
     pub objects: Vec<Object>,
+    /// Objects that belong together (a car's boxes, a lamp's pole, arm and head, a tree's
+    /// trunk and crown), consecutive in `objects`, tested through one bounding circle.
+    pub groups: Vec<Group>,
     /// Unit vector towards the sun.
     pub sun: DVec3,
 }
@@ -750,10 +821,7 @@ impl World {
         }
         let index = PlaceIndex::new(&roads);
         let mut objects: Vec<Object> = Vec::new();
-        let mut add = |shape: Shape, material: Material, base: f64, seed: u64| {
-            let (lo, hi, top) = shape.bounds();
-            objects.push(Object { shape, material, base, seed, lo, hi, top });
-        };
+        let mut b = Builder::default();
         let (lanes, asphalt, corridor) = (params.lanes_half(), params.asphalt_half(), params.corridor_half());
         let kerb = asphalt + params.curb_width_m;
         let (mut n_build, mut n_cars, mut n_poles, mut n_trees) = (0, 0, 0, 0);
@@ -776,20 +844,21 @@ impl World {
                             if r.chance(0.7) && index.clear(&roads, &disc_points(c, rh), asphalt + 0.5) {
                                 let base = h(c);
                                 let trunk = r.range(1.8, 3.2);
-                                add(
+                                b.add(
                                     Shape::Cylinder { c, r: r.range(0.15, 0.3), y0: base - 1.0, y1: base + trunk },
                                     Material::Bark,
                                     base,
                                     r.next_u64(),
                                 );
                                 let rv = r.range(2.0, 4.0);
-                                add(
+                                b.add(
                                     Shape::Ellipsoid { c: DVec3::new(c.x, base + trunk + 0.55 * rv, c.y), rh, rv },
                                     Material::Foliage(rgb(r.range(0.7, 1.1), r.range(0.85, 1.15), r.range(0.6, 1.0))),
                                     base,
                                     r.next_u64(),
                                 );
                                 n_trees += 1;
+                        b.close();
                             }
                             g += r.range(3.0, 7.0);
                         }
@@ -815,7 +884,7 @@ impl World {
                     if index.clear(&roads, &pts, corridor + 0.2) {
                         let ground = pts.iter().map(|&q| h(q)).fold(f64::INFINITY, f64::min);
                         let base = h(c);
-                        add(
+                        b.add(
                             Shape::Box {
                                 c,
                                 u: t,
@@ -829,6 +898,7 @@ impl World {
                             bseed,
                         );
                         n_build += 1;
+                        b.close();
                     }
                     s += width + if r.chance(0.3) { r.range(0.5, 4.0) } else { 0.0 };
                 }
@@ -860,7 +930,7 @@ impl World {
                         }
                         let base = pts.iter().map(|&q| h(q)).fold(f64::INFINITY, f64::min);
                         let cseed = r.next_u64();
-                        add(
+                        b.add(
                             Shape::Box {
                                 c,
                                 u,
@@ -873,13 +943,13 @@ impl World {
                             base,
                             cseed,
                         );
-                        add(
+                        b.add(
                             Shape::Box { c, u, hu: 0.5 * car_len, hw: 0.5 * car_w, y0: base + 0.32, y1: base + 0.95 },
                             Material::CarBody(colour),
                             base,
                             cseed,
                         );
-                        add(
+                        b.add(
                             Shape::Box {
                                 c: c - u * (0.06 * car_len),
                                 u,
@@ -893,6 +963,7 @@ impl World {
                             cseed,
                         );
                         n_cars += 1;
+                        b.close();
                     }
                 }
 
@@ -912,7 +983,7 @@ impl World {
                         continue;
                     }
                     let base = h(c);
-                    add(
+                    b.add(
                         Shape::Cylinder { c, r: prad, y0: base - 0.5, y1: base + pheight },
                         Material::Metal(rgb(0.42, 0.43, 0.45)),
                         base,
@@ -921,7 +992,7 @@ impl World {
                     if lamp {
                         // The arm reaches over the parking strip, above anything that drives there.
                         let toward = -right * side;
-                        add(
+                        b.add(
                             Shape::Box {
                                 c: c + toward * 0.9,
                                 u: t,
@@ -934,7 +1005,7 @@ impl World {
                             base,
                             pseed,
                         );
-                        add(
+                        b.add(
                             Shape::Box {
                                 c: c + toward * 1.7,
                                 u: t,
@@ -948,7 +1019,7 @@ impl World {
                             pseed,
                         );
                     } else {
-                        add(
+                        b.add(
                             Shape::Box {
                                 c: c - right * (side * 0.0),
                                 u: t,
@@ -963,6 +1034,7 @@ impl World {
                         );
                     }
                     n_poles += 1;
+                        b.close();
                 }
                 let mut s = r.range(0.0, 12.0);
                 while s < len {
@@ -985,19 +1057,20 @@ impl World {
                         continue;
                     }
                     let base = h(c);
-                    add(
+                    b.add(
                         Shape::Cylinder { c, r: 0.18, y0: base - 0.5, y1: base + trunk + 0.3 },
                         Material::Bark,
                         base,
                         tseed,
                     );
-                    add(
+                    b.add(
                         Shape::Ellipsoid { c: DVec3::new(c.x, base + trunk + 0.6 * rv, c.y), rh, rv },
                         Material::Foliage(rgb(0.9, 1.0, 0.8)),
                         base,
                         tseed ^ 1,
                     );
                     n_trees += 1;
+                        b.close();
                 }
             }
         }
@@ -1008,7 +1081,7 @@ impl World {
         params.trees = n_trees;
         let (az, el) = (params.sun_azimuth_deg.to_radians(), params.sun_elevation_deg.to_radians());
         let sun = DVec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos());
-        World { params, seed, terrain, roads, objects, sun }
+        World { params, seed, terrain, roads, objects: b.objects, groups: b.groups, sun }
     }
 }
 

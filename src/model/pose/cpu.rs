@@ -9,7 +9,35 @@ use crate::layers::Activation;
 
 /// Runs the network on one 2 x H x W flow field (H, W = the model's input size).
 pub fn forward_cpu(w: &PoseWeights, flow: &Tensor) -> Result<PoseOutput> {
-    let features = features_cpu(w, flow)?;
+    head_cpu(w, features_cpu(w, flow)?)
+}
+
+/// The four GAP-pooled quadrants, concatenated in the layout of
+/// `layers::quadrant_pool_layout`: everything of the flow the rest of the network sees.
+/// (The training set stores these instead of full flow fields.)
+pub fn quadrant_features_cpu(w: &PoseWeights, flow: &Tensor) -> Result<Vec<f32>> {
+    let (h, wd) = (w.config.input_height, w.config.input_width);
+    if flow.shape.c != 2 || flow.shape.h != h || flow.shape.w != wd {
+        return Err(Error::shape(format!("pose network takes a 2x{h}x{wd} flow, got {}", flow.shape)));
+    }
+    Ok(cpu::quadrant_pool(flow, &GAP)?.iter().flat_map(|q| q.data.iter().copied()).collect())
+}
+
+/// Runs the network from the GAP-pooled quadrants (`quadrant_features_cpu`).
+pub fn forward_from_quadrants_cpu(w: &PoseWeights, pooled: &[f32]) -> Result<PoseOutput> {
+    let geometry = PoseGeometry::new(w.config.input_height, w.config.input_width)?;
+    if pooled.len() != geometry.gap_len {
+        return Err(Error::shape(format!("{} pooled values, the network takes {}", pooled.len(), geometry.gap_len)));
+    }
+    let quadrants: Vec<Tensor> = geometry
+        .branches
+        .iter()
+        .map(|b| Tensor::from_vec(b.gap, pooled[b.gap_offset..b.gap_offset + b.gap.len()].to_vec()))
+        .collect();
+    head_cpu(w, branch_features(w, &quadrants)?)
+}
+
+fn head_cpu(w: &PoseWeights, features: Vec<f32>) -> Result<PoseOutput> {
     let mut x = features;
     for (i, layer) in w.head.iter().enumerate() {
         let act = if i + 1 == w.head.len() { Activation::None } else { Activation::Relu };
@@ -25,8 +53,13 @@ pub fn features_cpu(w: &PoseWeights, flow: &Tensor) -> Result<Vec<f32>> {
         return Err(Error::shape(format!("pose network takes a 2x{h}x{wd} flow, got {}", flow.shape)));
     }
     let geometry = PoseGeometry::new(h, wd)?;
-    let quadrants = cpu::quadrant_pool(flow, &GAP)?;
-    let mut features = Vec::with_capacity(geometry.feature_len);
+    let features = branch_features(w, &cpu::quadrant_pool(flow, &GAP)?)?;
+    debug_assert_eq!(features.len(), geometry.feature_len);
+    Ok(features)
+}
+
+fn branch_features(w: &PoseWeights, quadrants: &[Tensor]) -> Result<Vec<f32>> {
+    let mut features = Vec::new();
     for (q, branch) in w.branches.iter().enumerate() {
         let x = cpu::conv2d(&quadrants[q], &branch.conv1, &CONV1)?;
         let x = attend(&x, branch.gate1.as_ref(), branch.spatial1.as_ref())?;
@@ -37,7 +70,6 @@ pub fn features_cpu(w: &PoseWeights, flow: &Tensor) -> Result<Vec<f32>> {
         features.extend_from_slice(&fe1.data);
         features.extend_from_slice(&fe2.data);
     }
-    debug_assert_eq!(features.len(), geometry.feature_len);
     Ok(features)
 }
 

@@ -1,0 +1,75 @@
+//! `deepavo features`: the training set export (see `deepavo::dataset`).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use deepavo::dataset::export_sequence;
+use deepavo::flow::classical::ClassicalConfig;
+use deepavo::io::npy::{write_npy_f32, write_npy_f64};
+use deepavo::io::sequence::open_sequence;
+use deepavo::{Error, Result};
+
+use super::pose::{engine_for, Backend};
+
+#[derive(clap::Args)]
+pub struct FeaturesArgs {
+    /// KITTI-layout sequence folders (`.../sequences/XX`).
+    #[arg(required = true)]
+    pub seq_dirs: Vec<PathBuf>,
+    /// Output folder: XX.quadrants.npy (f32 [pairs, gap]), XX.targets.npy (f64 [pairs, 2]
+    /// = delta_p m, delta_phi rad) and XX.json per sequence.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Model input size HxW (frames are resized to it) [default: 186x614].
+    #[arg(long, default_value = "186x614")]
+    pub size: String,
+    /// Flow configuration (the `to_spec` line); stored in the export and, by the trainer,
+    /// in the model, so inference uses the same flow [default: ClassicalConfig::odometry()].
+    #[arg(long)]
+    pub flow: Option<String>,
+    /// Flow backend: the CPU reference is faster than lavapipe on machines without a GPU.
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    pub backend: Backend,
+}
+
+pub fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let bad = || Error::Invalid(format!("size '{s}': expected HxW, e.g. 186x614"));
+    let (h, w) = s.split_once('x').ok_or_else(bad)?;
+    Ok((h.parse().map_err(|_| bad())?, w.parse().map_err(|_| bad())?))
+}
+
+pub fn run(args: FeaturesArgs) -> Result<()> {
+    let (height, width) = parse_size(&args.size)?;
+    let flow = match &args.flow {
+        Some(spec) => ClassicalConfig::from_spec(spec)?,
+        None => ClassicalConfig::odometry(),
+    };
+    std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
+    let engine = engine_for(args.backend)?;
+    for dir in &args.seq_dirs {
+        let seq = open_sequence(dir)?;
+        let start = Instant::now();
+        let f = export_sequence(&seq, height, width, &flow, engine.as_ref(), |done, total| {
+            eprint!("\r{}: {done}/{total} frames", seq.name);
+        })?;
+        eprintln!();
+        let stem = args.out.join(&seq.name);
+        write_npy_f32(&stem.with_extension("quadrants.npy"), &[f.pairs, f.gap_len], &f.quadrants)?;
+        if let Some(t) = &f.targets {
+            write_npy_f64(&stem.with_extension("targets.npy"), &[f.pairs, 2], t)?;
+        }
+        let meta = serde_json::json!({
+            "sequence": seq.dir.display().to_string(),
+            "pairs": f.pairs,
+            "input_height": height,
+            "input_width": width,
+            "gap_len": f.gap_len,
+            "flow": flow.to_spec(),
+            "has_targets": f.targets.is_some(),
+        });
+        let text = serde_json::to_string_pretty(&meta).map_err(|e| Error::Invalid(e.to_string()))?;
+        deepavo::io::flo::write_atomically(&stem.with_extension("json"), text.as_bytes())?;
+        println!("{}: {} pairs in {:.1} s -> {}", seq.name, f.pairs, start.elapsed().as_secs_f64(), stem.display());
+    }
+    Ok(())
+}

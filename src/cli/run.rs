@@ -1,0 +1,211 @@
+//! `deepavo run SEQ_DIR`: images -> flow -> pose network -> trajectory, frame by frame.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use deepavo::eval::align::Align;
+use deepavo::eval::evaluate_sequence;
+use deepavo::eval::plot::write_path_plot;
+use deepavo::flow::classical::ClassicalConfig;
+use deepavo::io::image::{load_rgb8, resize_rgb8};
+use deepavo::io::kitti::{read_poses, Pose, PoseWriter};
+use deepavo::io::sequence::open_sequence;
+use deepavo::model::pose::PoseWeights;
+use deepavo::odometry::{Integrator, Step};
+use deepavo::pipeline::{CpuOdometer, GpuOdometer, Odometer};
+use deepavo::{Error, Result};
+
+use super::pose::{engine_for, Backend};
+
+/// The shipped model, used when --weights is not given.
+pub const DEFAULT_WEIGHTS: &str = "weights/deepavo-synth.safetensors";
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FlowChoice {
+    /// Weight-free coarse-to-fine TV-L1 (default).
+    Classical,
+}
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// A KITTI-layout sequence folder (`sequences/XX` with image_2/ or image_0/).
+    pub seq_dir: PathBuf,
+    /// Pose-network weights [default: weights/deepavo-synth.safetensors].
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Flow front end.
+    #[arg(long, value_enum, default_value_t = FlowChoice::Classical)]
+    pub flow: FlowChoice,
+    /// Where to write the KITTI poses [default: ./XX.txt]; written frame by frame.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write the x-z trajectory plot (PNG), with the ground truth when known.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Ground-truth poses [default: poses/XX.txt beside sequences/, if present].
+    #[arg(long)]
+    pub gt: Option<PathBuf>,
+    /// Process at most this many frames.
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// What a run produced, for `demo`.
+pub struct RunSummary {
+    pub poses_path: PathBuf,
+    pub frames: usize,
+    pub latencies_ms: Vec<f64>,
+    pub backend: String,
+    pub t_rel_percent: Option<f64>,
+    pub r_rel_deg_per_100m: Option<f64>,
+}
+
+pub fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let rank = (p / 100.0 * (sorted.len() - 1) as f64).round() as usize;
+    sorted[rank.min(sorted.len() - 1)]
+}
+
+/// The flow configuration a model was trained with (its `flow` metadata), or the default.
+pub fn flow_config_for(weights: &PoseWeights) -> Result<ClassicalConfig> {
+    match weights.metadata.get("flow") {
+        Some(spec) => ClassicalConfig::from_spec(spec),
+        None => Ok(ClassicalConfig::odometry()),
+    }
+}
+
+pub fn load_weights(path: Option<&Path>) -> Result<PoseWeights> {
+    let path = path.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(DEFAULT_WEIGHTS));
+    if !path.exists() {
+        return Err(Error::file(&path, "weights file not found (pass --weights, or train one: training/README.md)"));
+    }
+    PoseWeights::load(&path)
+}
+
+pub fn run(args: RunArgs) -> Result<()> {
+    run_sequence(&args).map(|_| ())
+}
+
+pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
+    let seq = open_sequence(&args.seq_dir)?;
+    let weights = load_weights(args.weights.as_deref())?;
+    let FlowChoice::Classical = args.flow;
+    let flow_config = flow_config_for(&weights)?;
+    let (h, w) = (weights.config.input_height, weights.config.input_width);
+    let engine = engine_for(args.backend)?;
+    let mut odometer: Box<dyn Odometer + '_> = match &engine {
+        Some(e) => Box::new(GpuOdometer::classical(e, &flow_config, &weights)?),
+        None => Box::new(CpuOdometer::new(&flow_config, &weights)?),
+    };
+    let frames: Vec<&PathBuf> = seq.frames.iter().take(args.max_frames.unwrap_or(usize::MAX)).collect();
+    let out_path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{}.txt", seq.name)));
+    if let Some(parent) = out_path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
+    let mut writer = PoseWriter::create(&out_path)?;
+    let mut integrator = Integrator::new();
+    let mut poses: Vec<Pose> = Vec::with_capacity(frames.len());
+    let mut latencies_ms = Vec::with_capacity(frames.len());
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        let bar = indicatif::ProgressBar::new(frames.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  ETA {eta}  {msg}")
+                .expect("valid template"),
+        );
+        bar
+    };
+    eprintln!(
+        "deepavo run: {} frames of {} on {}, model {}x{} ({})",
+        frames.len(),
+        seq.image_dir.display(),
+        odometer.describe(),
+        w,
+        h,
+        weights.config.attention.name()
+    );
+    let mut first_size = None;
+    for path in &frames {
+        let img = load_rgb8(path)?;
+        match first_size {
+            None => first_size = Some((img.width, img.height)),
+            Some(size) if size != (img.width, img.height) => {
+                return Err(Error::file(
+                    path.as_path(),
+                    format!("is {}x{}, the first frame is {}x{}", img.width, img.height, size.0, size.1),
+                ));
+            }
+            Some(_) => {}
+        }
+        let img = resize_rgb8(&img, w, h);
+        let start = Instant::now();
+        let step = odometer.push_frame(&img.data)?;
+        let pose = match step {
+            None => integrator.pose(),
+            Some(out) => {
+                latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);
+                integrator.step(Step { delta_p: out.delta_p_m as f64, delta_phi: out.delta_phi_rad as f64 })
+            }
+        };
+        writer.push(&pose)?;
+        poses.push(pose);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let mut sorted = latencies_ms.clone();
+    sorted.sort_by(f64::total_cmp);
+    println!("poses: {} ({} frames)", out_path.display(), poses.len());
+    println!(
+        "per-frame latency (flow + pose, ms): p50 {:.2}  p95 {:.2}  p99 {:.2}  on {}",
+        percentile(&sorted, 50.0),
+        percentile(&sorted, 95.0),
+        percentile(&sorted, 99.0),
+        odometer.describe()
+    );
+    let gt_path = args.gt.clone().or(seq.ground_truth.clone());
+    let mut summary = RunSummary {
+        poses_path: out_path,
+        frames: poses.len(),
+        latencies_ms,
+        backend: odometer.describe(),
+        t_rel_percent: None,
+        r_rel_deg_per_100m: None,
+    };
+    let gt = match &gt_path {
+        Some(p) => {
+            let mut gt = read_poses(p)?;
+            if gt.len() < poses.len() {
+                return Err(Error::file(p, format!("{} poses for {} frames", gt.len(), poses.len())));
+            }
+            gt.truncate(poses.len());
+            Some(gt)
+        }
+        None => None,
+    };
+    if let Some(gt) = &gt {
+        let report = evaluate_sequence(&seq.name, gt, &poses, Align::None)?;
+        summary.t_rel_percent = Some(report.kitti.t_rel_percent);
+        summary.r_rel_deg_per_100m = Some(report.kitti.r_rel_deg_per_100m);
+        println!(
+            "KITTI metric vs {}: t_rel {:.3} %  r_rel {:.3} deg/100 m  ({} segments)",
+            gt_path.as_ref().expect("gt path").display(),
+            report.kitti.t_rel_percent,
+            report.kitti.r_rel_deg_per_100m,
+            report.kitti.segments
+        );
+    }
+    if let Some(plot) = &args.plot {
+        let gt_slice: &[Pose] = gt.as_deref().unwrap_or(&[]);
+        write_path_plot(plot, &seq.name, gt_slice, &[("deepavo", &poses)])?;
+        println!("trajectory plot: {}", plot.display());
+    }
+    Ok(summary)
+}
