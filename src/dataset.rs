@@ -11,7 +11,9 @@ use rayon::prelude::*;
 
 use crate::cpu;
 use crate::error::{Error, Result};
-use crate::flow::classical::{classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu};
+use crate::flow::classical::{
+    classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu,
+};
 use crate::flow::FlowStage;
 use crate::gpu::{Engine, GpuTensor, Schedule};
 use crate::io::image::{load_rgb8, resize_rgb8};
@@ -30,11 +32,19 @@ pub struct SequenceFeatures {
     pub targets: Option<Vec<f64>>,
 }
 
-fn load_frame(path: &std::path::Path, width: usize, height: usize, first: &mut Option<(usize, usize)>) -> Result<Vec<u8>> {
+fn load_frame(
+    path: &std::path::Path,
+    width: usize,
+    height: usize,
+    first: &mut Option<(usize, usize)>,
+) -> Result<Vec<u8>> {
     let img = load_rgb8(path)?;
     if let Some(size) = *first {
         if size != (img.width, img.height) {
-            return Err(Error::file(path, format!("is {}x{}, the first frame is {}x{}", img.width, img.height, size.0, size.1)));
+            return Err(Error::file(
+                path,
+                format!("is {}x{}, the first frame is {}x{}", img.width, img.height, size.0, size.1),
+            ));
         }
     }
     *first = Some((img.width, img.height));
@@ -62,7 +72,14 @@ pub fn export_sequence(
             let mut stage = ClassicalFlowGpu::new(engine, flow, width, height, 3)?;
             let pooled = GpuTensor::zeros(&engine.ctx, &[geometry.gap_len], "dataset.quadrants")?;
             let mut pool = Schedule::new();
-            pool.push(engine.ops().quadrant_pool("dataset.quadrant_pool", &GAP, stage.flow(), height, width, pooled.view())?);
+            pool.push(engine.ops().quadrant_pool(
+                "dataset.quadrant_pool",
+                &GAP,
+                stage.flow(),
+                height,
+                width,
+                pooled.view(),
+            )?);
             let mut first = None;
             for (i, path) in seq.frames.iter().enumerate() {
                 let rgb = load_frame(path, width, height, &mut first)?;
@@ -87,8 +104,10 @@ pub fn export_sequence(
             let mut start = 0;
             while start < n {
                 let end = (start + chunk).min(n);
-                let frames: Vec<Vec<u8>> =
-                    seq.frames[start..end].iter().map(|p| load_frame(p, width, height, &mut first)).collect::<Result<_>>()?;
+                let frames: Vec<Vec<u8>> = seq.frames[start..end]
+                    .iter()
+                    .map(|p| load_frame(p, width, height, &mut first))
+                    .collect::<Result<_>>()?;
                 let pyramids = frames
                     .par_iter()
                     .map(|rgb| frame_pyramid_cpu(flow, &grey_from_pixels(rgb, width, height, 3)?))

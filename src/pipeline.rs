@@ -3,7 +3,9 @@
 //! no adapter exists. The trajectory integration is the caller's (`odometry`).
 
 use crate::error::{Error, Result};
-use crate::flow::classical::{classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu, FramePyramid};
+use crate::flow::classical::{
+    classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu, FramePyramid,
+};
 use crate::flow::FlowStage;
 use crate::gpu::Engine;
 use crate::model::pose::{forward_cpu, FlowSource, PoseGpu, PoseOutput, PoseWeights};
@@ -28,7 +30,12 @@ pub struct GpuOdometer<'e> {
 
 impl<'e> GpuOdometer<'e> {
     /// Builds the pipeline around any flow stage whose size is the model's input size.
-    pub fn new(engine: &'e Engine, flow: Box<dyn FlowStage + 'e>, flow_name: &str, weights: &PoseWeights) -> Result<Self> {
+    pub fn new(
+        engine: &'e Engine,
+        flow: Box<dyn FlowStage + 'e>,
+        flow_name: &str,
+        weights: &PoseWeights,
+    ) -> Result<Self> {
         let (w, h) = flow.size();
         weights.check_input(h, w, "the flow stage")?;
         let pose = PoseGpu::new(engine, weights, FlowSource::Gpu(flow.flow()))?;

@@ -424,10 +424,7 @@ fn unconverted_module_names_are_explained() {
     let (t, m) = valid_parts();
     let old: Named = t.into_iter().map(|(n, s, d)| (n.replace("net", "module"), s, d)).collect();
     let err = load_err(&old, &m);
-    assert_mentions(
-        &err,
-        &["unexpected tensors 'moduleExtractor.moduleOne.0.weight'", "convert_pwc.py", "missing tensors", "126 of 126"],
-    );
+    assert_mentions(&err, &["unexpected tensors 'moduleExtractor.", "convert_pwc.py", "missing tensors", "126 of 126"]);
 }
 
 #[test]

@@ -204,7 +204,8 @@ impl ClassicalConfig {
         }
         let mut c = ClassicalConfig::default();
         for kv in parts {
-            let (k, v) = kv.split_once('=').ok_or_else(|| Error::Invalid(format!("flow spec item '{kv}' is not key=value")))?;
+            let (k, v) =
+                kv.split_once('=').ok_or_else(|| Error::Invalid(format!("flow spec item '{kv}' is not key=value")))?;
             let bad = || Error::Invalid(format!("flow spec: bad value '{v}' for '{k}'"));
             match k {
                 "lambda" => c.lambda = v.parse().map_err(|_| bad())?,

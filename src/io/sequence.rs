@@ -31,7 +31,8 @@ pub fn open_sequence(dir: &Path) -> Result<Sequence> {
     if !dir.is_dir() {
         return Err(Error::file(dir, "sequence folder not found"));
     }
-    let image_dir = ["image_2", "image_0"].iter().map(|d| dir.join(d)).find(|d| d.is_dir()).unwrap_or(dir.to_path_buf());
+    let image_dir =
+        ["image_2", "image_0"].iter().map(|d| dir.join(d)).find(|d| d.is_dir()).unwrap_or(dir.to_path_buf());
     let mut frames: Vec<PathBuf> = std::fs::read_dir(&image_dir)
         .map_err(|e| Error::io(&image_dir, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))

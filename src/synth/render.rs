@@ -212,39 +212,38 @@ impl<'w> Scene<'w> {
         // Groups spanning several cells are tested once (a small mailbox of recent ones).
         let mut recent = [u32::MAX; 8];
         let mut slot = 0;
-        while cx >= 0 && cz >= 0 && cx < n && cz < n && t_enter < t_best {
+        // t_enter < t_best holds on every iteration: at the start (t_end > 0) and after each
+        // step (the loop leaves once t_best <= t_exit).
+        while (cx as u64) < n as u64 && (cz as u64) < n as u64 {
             let cell = (cz * n + cx) as usize;
-            let t_exit = next_x.min(next_z);
-            // The ray's lowest point in this cell.
-            let y_low = o.y + d.y * if d.y > 0.0 { t_enter } else { t_exit.min(t_best) };
-            let (a, b) = if y_low > self.cell_top[cell] {
-                (0, 0)
-            } else {
-                (self.obj_start[cell] as usize, self.obj_start[cell + 1] as usize)
-            };
-            for it in &self.obj_items[a..b] {
-                // Division-free rejects against the bounding circle: the ray's horizontal line
-                // misses it, it lies behind the origin, or it begins beyond the best hit.
-                let (qx, qz) = (o.x - it.cx, o.z - it.cz);
-                let along = qx * d.x + qz * d.z;
-                let cross = qx * d.z - qz * d.x;
-                let slack = it.r2 * dd - cross * cross;
-                if slack < 0.0 || (along > 0.0 && qx * qx + qz * qz > it.r2) {
-                    continue;
-                }
-                let beyond = -along - t_best * dd;
-                if beyond > 0.0 && beyond * beyond > slack {
-                    continue;
-                }
-                if recent.contains(&it.first) {
-                    continue;
-                }
-                recent[slot & 7] = it.first;
-                slot += 1;
-                for id in it.first..it.first + it.count {
-                    if let Some((t, face)) = self.world.objects[id as usize].shape.intersect(o, d, t_best) {
-                        t_best = t;
-                        best = Some((t, id, face));
+            let t_exit = if next_x < next_z { next_x } else { next_z };
+            let (a, b) = (self.obj_start[cell] as usize, self.obj_start[cell + 1] as usize);
+            // The ray's lowest point in this cell; above the cell's highest object it hits nothing.
+            if a != b && o.y + d.y * if d.y > 0.0 { t_enter } else { t_exit } <= self.cell_top[cell] {
+                for it in &self.obj_items[a..b] {
+                    // Division-free rejects against the bounding circle: the ray's horizontal
+                    // line misses it, it lies behind the origin, or it begins beyond the best hit.
+                    let (qx, qz) = (o.x - it.cx, o.z - it.cz);
+                    let along = qx * d.x + qz * d.z;
+                    let cross = qx * d.z - qz * d.x;
+                    let slack = it.r2 * dd - cross * cross;
+                    if slack < 0.0 || (along > 0.0 && qx * qx + qz * qz > it.r2) {
+                        continue;
+                    }
+                    let beyond = -along - t_best * dd;
+                    if beyond > 0.0 && beyond * beyond > slack {
+                        continue;
+                    }
+                    if recent.contains(&it.first) {
+                        continue;
+                    }
+                    recent[slot & 7] = it.first;
+                    slot += 1;
+                    for id in it.first..it.first + it.count {
+                        if let Some((t, face)) = self.world.objects[id as usize].shape.intersect(o, d, t_best) {
+                            t_best = t;
+                            best = Some((t, id, face));
+                        }
                     }
                 }
             }

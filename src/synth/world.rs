@@ -858,7 +858,7 @@ impl World {
                                     r.next_u64(),
                                 );
                                 n_trees += 1;
-                        b.close();
+                                b.close();
                             }
                             g += r.range(3.0, 7.0);
                         }
@@ -1034,7 +1034,7 @@ impl World {
                         );
                     }
                     n_poles += 1;
-                        b.close();
+                    b.close();
                 }
                 let mut s = r.range(0.0, 12.0);
                 while s < len {
@@ -1070,7 +1070,7 @@ impl World {
                         tseed ^ 1,
                     );
                     n_trees += 1;
-                        b.close();
+                    b.close();
                 }
             }
         }

@@ -7,9 +7,7 @@ mod geometry;
 mod gpu;
 mod weights;
 
-pub use cpu::{
-    features_cpu as forward_features_cpu, forward_cpu, forward_from_quadrants_cpu, quadrant_features_cpu,
-};
+pub use cpu::{features_cpu as forward_features_cpu, forward_cpu, forward_from_quadrants_cpu, quadrant_features_cpu};
 pub use geometry::{BranchGeometry, PoseGeometry, GAP};
 pub use gpu::{FlowSource, PoseGpu};
 pub use weights::{Attention, BranchWeights, PoseConfig, PoseWeights, MANIFEST};

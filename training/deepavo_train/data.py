@@ -1,0 +1,54 @@
+"""Training data: the `deepavo features` export of KITTI-layout sequences (pooled flow
+quadrants and (delta_p, delta_phi) targets per frame pair)."""
+
+import glob
+import json
+import os
+
+import numpy as np
+
+
+def load_sequences(folder, names=None):
+    """Returns (pooled [N, gap] f32, targets [N, 2] f64, meta of the first sequence, names)."""
+    metas = sorted(glob.glob(os.path.join(folder, "*.json")))
+    if names:
+        wanted = set(names)
+        metas = [m for m in metas if os.path.basename(m)[:-5] in wanted]
+    if not metas:
+        raise FileNotFoundError(f"no exported sequences (*.json) in {folder}" + (f" named {names}" if names else ""))
+    xs, ys, used, first = [], [], [], None
+    for m in metas:
+        with open(m) as f:
+            meta = json.load(f)
+        stem = m[:-5]
+        if not meta["has_targets"]:
+            raise ValueError(f"{m}: the sequence has no ground truth poses, cannot train on it")
+        if first is None:
+            first = meta
+        for key in ("input_height", "input_width", "flow"):
+            if meta[key] != first[key]:
+                raise ValueError(f"{m}: {key} = {meta[key]!r}, but {first[key]!r} in the other sequences")
+        xs.append(np.load(stem + ".quadrants.npy"))
+        ys.append(np.load(stem + ".targets.npy"))
+        used.append(os.path.basename(stem))
+    return np.concatenate(xs), np.concatenate(ys), first, used
+
+
+def mirror(pooled, targets, geo):
+    """Approximate horizontal mirror in pooled space (TL<->TR, BL<->BR, columns reversed,
+    u negated, delta_phi negated): flow augmentation for left/right balance."""
+    out = np.empty_like(pooled)
+    for q, p in ((0, 1), (1, 0), (2, 3), (3, 2)):
+        src, dst = geo[q], geo[p]
+        gh, gw = src["gap"]
+        block = pooled[:, src["offset"]:src["offset"] + 2 * gh * gw].reshape(-1, 2, gh, gw)[:, :, :, ::-1].copy()
+        block[:, 0] *= -1.0
+        dh, dw = dst["gap"]
+        if (dh, dw) != (gh, gw):  # odd sizes: crop or pad the mirrored grid
+            fixed = np.zeros((block.shape[0], 2, dh, dw), block.dtype)
+            fixed[:, :, :min(dh, gh), :min(dw, gw)] = block[:, :, :min(dh, gh), :min(dw, gw)]
+            block = fixed
+        out[:, dst["offset"]:dst["offset"] + 2 * dh * dw] = block.reshape(block.shape[0], -1)
+    t = targets.copy()
+    t[:, 1] *= -1.0
+    return out, t

@@ -1,0 +1,171 @@
+"""Train the DeepAVO pose network on `deepavo features` exports and write a deepavo-pose
+file. The paper's recipe is the default: loss mean(|dp^ - dp|^2 + alpha |dphi^ - dphi|^2)
+with alpha = 100, Adam (0.9, 0.99), lr 1e-4 halved every 15 epochs, batch 48, Xavier
+init, batch norm, dropout, early stopping on the validation split.
+
+    python3 -m deepavo_train.train --data DIR --train 00,01 --val 02 --out model.safetensors
+(run from training/)."""
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from . import data, export, model
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(description="Train the DeepAVO pose network (JAX, CPU).")
+    ap.add_argument("--data", required=True, help="folder of `deepavo features` exports")
+    ap.add_argument("--train", required=True, help="comma-separated sequence names for training")
+    ap.add_argument("--val", required=True, help="comma-separated sequence names for validation")
+    ap.add_argument("--out", required=True, help="output .safetensors")
+    ap.add_argument("--attention", default="cbam", choices=["cbam", "se", "none"])
+    ap.add_argument("--hidden", default="256,64", help="head hidden widths")
+    ap.add_argument("--epochs", type=int, default=70)
+    ap.add_argument("--batch", type=int, default=48)
+    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--lr-halving", type=int, default=15, help="halve the learning rate every N epochs")
+    ap.add_argument("--alpha", type=float, default=100.0)
+    ap.add_argument("--dropout", type=float, default=0.2)
+    ap.add_argument("--patience", type=int, default=10, help="early stopping: epochs without validation gain")
+    ap.add_argument("--mirror", action="store_true", help="flow augmentation: random horizontal mirror")
+    ap.add_argument("--noise", type=float, default=0.0, help="flow augmentation: Gaussian noise (px) on the pooled flow")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dtype", default="f16", choices=["f16", "f32"])
+    ap.add_argument("--max-train-samples", type=int, default=None)
+    return ap.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    t0 = time.time()
+    x_tr, y_tr, meta, train_names = data.load_sequences(args.data, args.train.split(","))
+    x_va, y_va, meta_va, val_names = data.load_sequences(args.data, args.val.split(","))
+    if (meta_va["input_height"], meta_va["input_width"], meta_va["flow"]) != (meta["input_height"], meta["input_width"], meta["flow"]):
+        raise SystemExit("error: validation sequences were exported with another size or flow than the training ones")
+    if args.max_train_samples:
+        x_tr, y_tr = x_tr[: args.max_train_samples], y_tr[: args.max_train_samples]
+    height, width = meta["input_height"], meta["input_width"]
+    geo = model.geometry(height, width)
+    # Normalisation (folded into the exported file): pooled flow / input_scale, targets standardised.
+    input_scale = float(np.sqrt(np.mean(x_tr.astype(np.float64) ** 2)) + 1e-6)
+    t_mean = y_tr.mean(axis=0) * np.array([1.0, 0.0])  # yaw is zero-mean by symmetry
+    # Floors keep a turn-free training set from blowing up the yaw scale.
+    t_std = np.maximum(y_tr.std(axis=0), [0.05, 0.005])
+    print(f"train {len(x_tr)} pairs ({','.join(train_names)}), val {len(x_va)} ({','.join(val_names)}), "
+          f"input {width}x{height}, attention {args.attention}; input scale {input_scale:.3f} px, "
+          f"dp mean {t_mean[0]:.3f} std {t_std[0]:.3f} m, dphi std {t_std[1]:.4f} rad", flush=True)
+
+    hidden = tuple(int(h) for h in args.hidden.split(",") if h)
+    key = jax.random.PRNGKey(args.seed)
+    key, init_key = jax.random.split(key)
+    params, state = model.init_params(init_key, height, width, args.attention, hidden)
+    steps_per_epoch = max(1, len(x_tr) // args.batch)
+    schedule = optax.exponential_decay(args.lr, transition_steps=args.lr_halving * steps_per_epoch,
+                                       decay_rate=0.5, staircase=True)
+    opt = optax.adam(schedule, b1=0.9, b2=0.99)
+    opt_state = opt.init(params)
+    mean_j, std_j = jnp.asarray(t_mean, jnp.float32), jnp.asarray(t_std, jnp.float32)
+
+    def loss_fn(params, state, xb, yb, train, key):
+        pred_n, new_state = model.forward(params, state, xb / input_scale, height, width, args.attention,
+                                          train=train, dropout=args.dropout, key=key)
+        pred = pred_n * std_j + mean_j
+        err = (pred - yb) ** 2
+        return jnp.mean(err[:, 0] + args.alpha * err[:, 1]), new_state
+
+    @jax.jit
+    def train_step(params, state, opt_state, xb, yb, key):
+        (loss, new_state), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, state, xb, yb, True, key)
+        updates, opt_state = opt.update(grads, opt_state, params)
+        state = {**state, **new_state}
+        return optax.apply_updates(params, updates), state, opt_state, loss
+
+    @jax.jit
+    def eval_loss(params, state, xb, yb):
+        return loss_fn(params, state, xb, yb, False, None)[0]
+
+    def evaluate(params, state, x, y):
+        total, n = 0.0, 0
+        for i in range(0, len(x), 256):
+            xb, yb = jnp.asarray(x[i:i + 256]), jnp.asarray(y[i:i + 256], jnp.float32)
+            total += float(eval_loss(params, state, xb, yb)) * len(xb)
+            n += len(xb)
+        return total / n
+
+    rng = np.random.default_rng(args.seed)
+    best = (np.inf, params, state, 0)
+    history = []
+    for epoch in range(1, args.epochs + 1):
+        e0 = time.time()
+        order = rng.permutation(len(x_tr))
+        losses = []
+        for s in range(steps_per_epoch):
+            idx = order[s * args.batch:(s + 1) * args.batch]
+            xb, yb = x_tr[idx], y_tr[idx]
+            if args.mirror:
+                flip = rng.random(len(idx)) < 0.5
+                if flip.any():
+                    xm, ym = data.mirror(xb[flip], yb[flip], geo)
+                    xb, yb = xb.copy(), yb.copy()
+                    xb[flip], yb[flip] = xm, ym
+            if args.noise > 0:
+                xb = xb + rng.normal(0, args.noise, xb.shape).astype(np.float32)
+            key, sub = jax.random.split(key)
+            params, state, opt_state, loss = train_step(params, state, opt_state, jnp.asarray(xb),
+                                                        jnp.asarray(yb, jnp.float32), sub)
+            losses.append(float(loss))
+        train_loss = float(np.mean(losses))
+        val_loss = evaluate(params, state, x_va, y_va)
+        history.append((epoch, train_loss, val_loss))
+        improved = val_loss < best[0]
+        if improved:
+            best = (val_loss, params, state, epoch)
+        dt = time.time() - e0
+        print(f"epoch {epoch:3d}  train {train_loss:.5f}  val {val_loss:.5f}{'  *' if improved else ''}  "
+              f"lr {float(schedule(epoch * steps_per_epoch)):.2e}  {dt:.1f} s ({len(order) / dt:.0f} samples/s)",
+              flush=True)
+        if epoch - best[3] >= args.patience:
+            print(f"early stop: no validation gain for {args.patience} epochs", flush=True)
+            break
+    val_loss, params, state, best_epoch = best
+    final_train = evaluate(params, state, x_tr, y_tr)
+    provenance = {
+        "provenance": "training/deepavo_train/train.py (JAX)",
+        "dataset": args.data,
+        "train_sequences": ",".join(train_names),
+        "val_sequences": ",".join(val_names),
+        "flow": meta["flow"],
+        "epochs": str(len(history)),
+        "best_epoch": str(best_epoch),
+        "alpha": repr(args.alpha),
+        "batch": str(args.batch),
+        "lr": repr(args.lr),
+        "dropout": repr(args.dropout),
+        "mirror": str(args.mirror),
+        "noise": repr(args.noise),
+        "train_loss": f"{final_train:.6g}",
+        "val_loss": f"{val_loss:.6g}",
+        "train_seconds": f"{time.time() - t0:.0f}",
+    }
+    extra = os.path.join(args.data, "synth_seeds.txt")
+    if os.path.exists(extra):
+        with open(extra) as f:
+            provenance["dataset_seeds"] = f.read().strip()
+    export.export(args.out, params, state, height, width, args.attention, input_scale, t_mean, t_std,
+                  metadata=provenance, dtype=args.dtype)
+    print(f"wrote {args.out}: best epoch {best_epoch}, train loss {final_train:.5f}, val loss {val_loss:.5f}, "
+          f"{time.time() - t0:.0f} s", flush=True)
+    return {"history": history, "val_loss": val_loss, "train_loss": final_train, "params": params, "state": state,
+            "input_scale": input_scale, "t_mean": t_mean, "t_std": t_std}
+
+
+if __name__ == "__main__":
+    main()

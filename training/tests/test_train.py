@@ -1,0 +1,74 @@
+"""Smoke test of the trainer on a tiny synthetic dataset made by the engine itself
+(`deepavo synth` -> `deepavo features`), one epoch, export, reload; and the parity of an
+exported file across the JAX model, the Rust CPU reference and the Rust GPU path."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+sys.path.insert(0, os.path.join(ROOT, "training"))
+
+from deepavo_train import model, train  # noqa: E402
+from deepavo_train.reference_numpy import avg_pool, quadrants, write_flo  # noqa: E402
+from safetensors.numpy import load_file, safe_open  # noqa: E402
+
+H, W = 64, 192
+
+
+def deepavo(*args):
+    exe = os.path.join(ROOT, "target", "release", "deepavo")
+    assert os.path.exists(exe), "build the engine first: cargo build --release"
+    env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
+    return subprocess.run([exe, *args], capture_output=True, text=True, check=True, env=env).stdout
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth")
+    deepavo("synth", "--out", str(root / "kitti"), "--sequences", "2", "--frames", "12", "--seed", "77",
+            "--width", "384", "--height", "128")
+    seqs = [str(root / "kitti" / "sequences" / s) for s in ("00", "01")]
+    deepavo("features", *seqs, "--out", str(root / "features"), "--size", f"{H}x{W}")
+    return root / "features"
+
+
+def test_one_epoch_trains_exports_and_reloads(dataset, tmp_path):
+    out = tmp_path / "m.safetensors"
+    result = train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(out),
+                         "--epochs", "1", "--batch", "4", "--hidden", "16"])
+    assert len(result["history"]) == 1 and np.isfinite(result["val_loss"])
+    with safe_open(str(out), "np") as f:
+        meta = f.metadata()
+    for key in ("train_sequences", "flow", "epochs", "alpha", "train_loss", "val_loss"):
+        assert key in meta, key
+    assert meta["flow"].startswith("classical ")
+    info = deepavo("weights", "info", str(out))
+    assert "attention:   cbam" in info and f"{W}x{H}" in info
+
+
+@pytest.mark.parametrize("attention", ["cbam", "none"])
+def test_exported_file_agrees_across_jax_rust_cpu_and_gpu(dataset, tmp_path, attention):
+    out = tmp_path / f"{attention}.safetensors"
+    train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(out), "--epochs", "1",
+                "--batch", "4", "--hidden", "16", "--attention", attention, "--dtype", "f32"])
+    # The exported (normalisation-folded) file, run by the JAX model with identity scaling.
+    t = load_file(str(out))
+    params = {k: v for k, v in t.items() if "running_" not in k}
+    state = {k: v for k, v in t.items() if "running_" in k}
+    rng = np.random.default_rng(5)
+    ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
+    flow = np.stack([(xs - W / 2) * 0.04 + rng.normal(0, 0.3, (H, W)), (ys - H / 2) * 0.04]).astype(np.float32)
+    write_flo(str(tmp_path / "f.flo"), flow)
+    pooled = np.concatenate([avg_pool(q.astype(np.float64), 4, 4, 2).reshape(-1) for q in quadrants(flow)])
+    pred, _ = model.forward(params, state, pooled[None].astype(np.float32), H, W, attention)
+    want = np.asarray(pred[0], np.float64)
+    for backend in ("cpu", "gpu"):
+        got = json.loads(deepavo("pose", "--weights", str(out), "--flow", str(tmp_path / "f.flo"), "--json",
+                                 "--backend", backend))
+        np.testing.assert_allclose([got["delta_p_m"], got["delta_phi_rad"]], want, rtol=1e-4, atol=1e-6,
+                                   err_msg=f"Rust {backend} vs JAX ({attention})")
