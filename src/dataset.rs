@@ -58,8 +58,17 @@ pub fn export_sequence(
     width: usize,
     flow: &ClassicalConfig,
     engine: Option<&Engine>,
+    stride: usize,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<SequenceFeatures> {
+    if stride == 0 {
+        return Err(Error::Invalid("frame stride must be at least 1".into()));
+    }
+    // Frame subsampling (the paper's HighSpeed+): every stride-th frame, as if driven
+    // stride times faster.
+    let mut seq = seq.clone();
+    seq.frames = seq.frames.iter().step_by(stride).cloned().collect();
+    let seq = &seq;
     let geometry = PoseGeometry::new(height, width)?;
     let n = seq.frames.len();
     if n < 2 {
@@ -138,7 +147,7 @@ pub fn export_sequence(
     let targets = match &seq.ground_truth {
         None => None,
         Some(p) => {
-            let poses = read_poses(p)?;
+            let poses: Vec<_> = read_poses(p)?.into_iter().step_by(stride).collect();
             if poses.len() < n {
                 return Err(Error::file(p, format!("{} poses for {n} frames", poses.len())));
             }

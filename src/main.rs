@@ -14,6 +14,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Per-frame latency of the pose network, the flow front ends and the full pipeline.
+    Bench(cli::bench::BenchArgs),
+    /// Render a synthetic sequence, run the pipeline on it with the shipped weights,
+    /// evaluate it and write the trajectory plot and a flow colour image.
+    Demo(cli::demo::DemoArgs),
     /// Print the GPU adapter the engine would use, its limits and optional features.
     Gpu(cli::gpu::GpuArgs),
     /// Dense optical flow between two frames (.flo, optional colour PNG and EPE).
@@ -36,6 +41,8 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Bench(args) => cli::bench::run(args),
+        Command::Demo(args) => cli::demo::run(args),
         Command::Gpu(args) => cli::gpu::run(args),
         Command::Flow(args) => cli::flow::run(args),
         Command::Features(args) => cli::features::run(args),

@@ -281,6 +281,7 @@ fn streaming_reuses_each_pyramid_and_gives_the_pair_flow() {
     assert_eq!(pyramid_convs, 18);
 
     let mut streamed = Vec::new();
+    let t0 = std::time::Instant::now();
     for (k, f) in frames.iter().enumerate() {
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         let pair = stream.push_frame(ctx, &mut encoder, f).unwrap();
@@ -294,6 +295,7 @@ fn streaming_reuses_each_pyramid_and_gives_the_pair_flow() {
         }
     }
     assert_eq!(stream.frames(), 4);
+    eprintln!("TIMING 4 gpu frames {:?}", t0.elapsed());
     // Each pair on its own (both pyramids computed), on a second network and on the same one after a reset.
     let mut fresh = PwcGpu::new(e, &weights, h, w).unwrap();
     for k in 0..3 {
@@ -303,7 +305,9 @@ fn streaming_reuses_each_pyramid_and_gives_the_pair_flow() {
     let again = stream.flow_pair(ctx, &frames[2], &frames[3]).unwrap();
     assert_eq!(again.data, streamed[2].data, "flow after reset differs");
     // And the streamed flow of the last pair is the CPU reference's.
+    let t0 = std::time::Instant::now();
     let want = forward_cpu(&weights, &frames[2], &frames[3], h, w).unwrap();
+    eprintln!("TIMING cpu pair {:?}", t0.elapsed());
     let mut r = Report::default();
     r.compare("streamed pair (2, 3) final flow", &streamed[2].data, &want.flow.data, TOL_CHAINED);
     r.finish("streaming");

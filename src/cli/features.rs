@@ -30,16 +30,25 @@ pub struct FeaturesArgs {
     /// Flow backend: the CPU reference is faster than lavapipe on machines without a GPU.
     #[arg(long, value_enum, default_value_t = Backend::Cpu)]
     pub backend: Backend,
+    /// Use every N-th frame (frame subsampling, the paper's HighSpeed+ augmentation); the
+    /// export is named XX_sN.
+    #[arg(long, default_value_t = 1)]
+    pub stride: usize,
 }
 
-pub fn parse_size(s: &str) -> Result<(usize, usize)> {
-    let bad = || Error::Invalid(format!("size '{s}': expected HxW, e.g. 186x614"));
-    let (h, w) = s.split_once('x').ok_or_else(bad)?;
-    Ok((h.parse().map_err(|_| bad())?, w.parse().map_err(|_| bad())?))
+/// Parses "AxB" into (A, B); `form` (e.g. "HxW") names the order in the error.
+pub fn parse_size(s: &str, form: &str) -> Result<(usize, usize)> {
+    let bad = || Error::Invalid(format!("size '{s}': expected {form} with positive integers"));
+    let (a, b) = s.split_once('x').ok_or_else(bad)?;
+    let (a, b): (usize, usize) = (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?);
+    if a == 0 || b == 0 {
+        return Err(bad());
+    }
+    Ok((a, b))
 }
 
 pub fn run(args: FeaturesArgs) -> Result<()> {
-    let (height, width) = parse_size(&args.size)?;
+    let (height, width) = parse_size(&args.size, "HxW")?;
     let flow = match &args.flow {
         Some(spec) => ClassicalConfig::from_spec(spec)?,
         None => ClassicalConfig::odometry(),
@@ -49,17 +58,19 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
     for dir in &args.seq_dirs {
         let seq = open_sequence(dir)?;
         let start = Instant::now();
-        let f = export_sequence(&seq, height, width, &flow, engine.as_ref(), |done, total| {
+        let f = export_sequence(&seq, height, width, &flow, engine.as_ref(), args.stride, |done, total| {
             eprint!("\r{}: {done}/{total} frames", seq.name);
         })?;
         eprintln!();
-        let stem = args.out.join(&seq.name);
+        let name = if args.stride == 1 { seq.name.clone() } else { format!("{}_s{}", seq.name, args.stride) };
+        let stem = args.out.join(&name);
         write_npy_f32(&stem.with_extension("quadrants.npy"), &[f.pairs, f.gap_len], &f.quadrants)?;
         if let Some(t) = &f.targets {
             write_npy_f64(&stem.with_extension("targets.npy"), &[f.pairs, 2], t)?;
         }
         let meta = serde_json::json!({
             "sequence": seq.dir.display().to_string(),
+            "stride": args.stride,
             "pairs": f.pairs,
             "input_height": height,
             "input_width": width,

@@ -34,6 +34,8 @@ pub struct GpuContext {
     pub info: AdapterSummary,
     pub features: OptionalFeatures,
     pub limits: wgpu::Limits,
+    /// Bytes of every buffer the engine created on this device (GPU memory report).
+    allocated: std::sync::atomic::AtomicU64,
 }
 
 impl std::fmt::Debug for GpuContext {
@@ -118,7 +120,17 @@ impl GpuContext {
             timestamp_query_inside_passes: wanted.contains(wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES),
             shader_f16: wanted.contains(wgpu::Features::SHADER_F16),
         };
-        Ok(GpuContext { device, queue, adapter, info, features, limits })
+        Ok(GpuContext { device, queue, adapter, info, features, limits, allocated: Default::default() })
+    }
+
+    /// Records `bytes` of new buffer memory.
+    pub(crate) fn note_allocation(&self, bytes: u64) {
+        self.allocated.fetch_add(bytes, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Bytes of GPU buffers created through the engine so far.
+    pub fn allocated_bytes(&self) -> u64 {
+        self.allocated.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Blocks until all submitted work has finished.

@@ -195,6 +195,7 @@ impl GpuPixels {
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        ctx.note_allocation(buffer.size());
         Ok(GpuPixels { width, height, channels, buffer })
     }
 
@@ -435,6 +436,7 @@ impl<'a> Ops<'a> {
             contents: bytemuck::bytes_of(params),
             usage: wgpu::BufferUsages::UNIFORM,
         });
+        self.ctx.note_allocation(uniform.size());
         let mut entries = vec![wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() }];
         for (i, b) in buffers.iter().enumerate() {
             entries.push(wgpu::BindGroupEntry { binding: i as u32 + 1, resource: b.as_entire_binding() });

@@ -189,6 +189,7 @@ impl Readback {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        ctx.note_allocation(buffer.size());
         Readback { buffer, len }
     }
 

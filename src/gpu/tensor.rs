@@ -29,6 +29,7 @@ impl GpuTensor {
             usage: USAGE,
             mapped_at_creation: false,
         });
+        ctx.note_allocation(buffer.size());
         Ok(GpuTensor { buffer, shape: shape.to_vec(), len })
     }
 
@@ -46,6 +47,7 @@ impl GpuTensor {
             contents: bytemuck::cast_slice(&padded),
             usage: USAGE,
         });
+        ctx.note_allocation(buffer.size());
         Ok(GpuTensor { buffer, shape: shape.to_vec(), len })
     }
 

@@ -21,7 +21,7 @@ use crate::layers::Shape3;
 pub(crate) const FAR: f64 = 450.0;
 /// The per-frame grid covers the square of this half size around the camera (m).
 const GRID_HALF: f64 = FAR + 10.0;
-const GRID_CELL: f64 = 8.0;
+const GRID_CELL: f64 = 12.0;
 
 /// What a ray hit.
 #[derive(Debug, Clone, Copy, PartialEq)]

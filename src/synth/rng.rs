@@ -66,17 +66,6 @@ pub(crate) fn hash2(x: i64, y: i64, seed: u64) -> u64 {
     fmix64((x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ seed)
 }
 
-/// Hash of a 3-D lattice point and a seed.
-#[inline]
-pub(crate) fn hash3(x: i64, y: i64, z: i64, seed: u64) -> u64 {
-    fmix64(
-        (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-            ^ (z as u64).wrapping_mul(0x1656_67B1_9E37_79F9)
-            ^ seed,
-    )
-}
-
 /// A hash mapped to [0, 1).
 #[inline]
 pub(crate) fn unit64(h: u64) -> f64 {

@@ -9,11 +9,25 @@
 
 use glam::Vec3;
 
-use super::rng::{hash2, hash3, unit64};
+use super::rng::{hash2, unit64};
 
-/// Octaves fade out between `FADE_HI` and `FADE_LO` footprints per wavelength.
-const FADE_HI: f64 = 6.0;
-const FADE_LO: f64 = 3.0;
+/// Lattice hash of value noise: the per-axis parts are shared by a cell's corners and one
+/// multiply-xorshift finishes each corner; ample for noise, and noise is the inner loop.
+#[inline(always)]
+fn lattice(hx: u64, hy: u64) -> f64 {
+    let h = (hx ^ hy).wrapping_mul(0x2545_F491_4F6C_DD1D);
+    ((h ^ (h >> 29)) >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+const LX: u64 = 0x9E37_79B9_7F4A_7C15;
+const LY: u64 = 0xC2B2_AE3D_27D4_EB4F;
+const LZ: u64 = 0x1656_67B1_9E37_79F9;
+
+/// Octaves fade out between `FADE_HI` and `FADE_LO` footprints per wavelength: well above
+/// the Nyquist limit of 2, because bilinear resampling (as in a flow warp) of content near
+/// that limit is far from exact.
+const FADE_HI: f64 = 8.0;
+const FADE_LO: f64 = 4.0;
 
 /// `x.floor()` without the libm call the baseline x86-64 target makes of it (no SSE4.1);
 /// exact for |x| < 2^52, far beyond any coordinate here.
@@ -55,11 +69,13 @@ fn lod_ratio(ratio: f64) -> f64 {
 pub(crate) fn value2(x: f64, y: f64, seed: u64) -> f64 {
     let (fx, fy) = (floor(x), floor(y));
     let (tx, ty) = (x - fx, y - fy);
-    let (ix, iy) = (fx as i64, fy as i64);
-    let a = unit64(hash2(ix, iy, seed));
-    let b = unit64(hash2(ix + 1, iy, seed));
-    let c = unit64(hash2(ix, iy + 1, seed));
-    let d = unit64(hash2(ix + 1, iy + 1, seed));
+    let hx0 = (fx as i64 as u64).wrapping_mul(LX);
+    let hx1 = hx0.wrapping_add(LX);
+    let ks = seed.wrapping_mul(LZ);
+    let hy = (fy as i64 as u64).wrapping_mul(LY);
+    let (hy0, hy1) = (hy ^ ks, hy.wrapping_add(LY) ^ ks);
+    let (a, b) = (lattice(hx0, hy0), lattice(hx1, hy0));
+    let (c, d) = (lattice(hx0, hy1), lattice(hx1, hy1));
     let (sx, sy) = (tx * tx * (3.0 - 2.0 * tx), ty * ty * (3.0 - 2.0 * ty));
     let top = a + (b - a) * sx;
     let bottom = c + (d - c) * sx;
@@ -71,10 +87,16 @@ pub(crate) fn value2(x: f64, y: f64, seed: u64) -> f64 {
 pub(crate) fn value3(x: f64, y: f64, z: f64, seed: u64) -> f64 {
     let (fx, fy, fz) = (floor(x), floor(y), floor(z));
     let (tx, ty, tz) = (x - fx, y - fy, z - fz);
-    let (ix, iy, iz) = (fx as i64, fy as i64, fz as i64);
+    let (ix, iy, iz) = (fx as i64 as u64, fy as i64 as u64, fz as i64 as u64);
     let s = |t: f64| t * t * (3.0 - 2.0 * t);
     let (sx, sy, sz) = (s(tx), s(ty), s(tz));
-    let v = |dx: i64, dy: i64, dz: i64| unit64(hash3(ix + dx, iy + dy, iz + dz, seed));
+    let ks = seed.wrapping_mul(0xD6E8_FEB8_6659_FD93);
+    let v = |dx: u64, dy: u64, dz: u64| {
+        lattice(
+            ix.wrapping_add(dx).wrapping_mul(LX),
+            iy.wrapping_add(dy).wrapping_mul(LY) ^ iz.wrapping_add(dz).wrapping_mul(LZ) ^ ks,
+        )
+    };
     let l = |a: f64, b: f64, t: f64| a + (b - a) * t;
     let z0 = l(l(v(0, 0, 0), v(1, 0, 0), sx), l(v(0, 1, 0), v(1, 1, 0), sx), sy);
     let z1 = l(l(v(0, 0, 1), v(1, 0, 1), sx), l(v(0, 1, 1), v(1, 1, 1), sx), sy);

@@ -820,7 +820,6 @@ impl World {
             push(c.clone(), 0.0);
         }
         let index = PlaceIndex::new(&roads);
-        let mut objects: Vec<Object> = Vec::new();
         let mut b = Builder::default();
         let (lanes, asphalt, corridor) = (params.lanes_half(), params.asphalt_half(), params.corridor_half());
         let kerb = asphalt + params.curb_width_m;

@@ -1,0 +1,127 @@
+//! `deepavo demo`: the whole pipeline on a fresh machine with nothing downloaded —
+//! render a synthetic sequence (seed not used in training), run it with the shipped
+//! weights and the weight-free flow, evaluate against its ground truth, write the
+//! trajectory plot and a flow colour image.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use deepavo::flow::classical::{classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalFlowGpu};
+use deepavo::flow::FlowStage;
+use deepavo::io::flo::FlowField;
+use deepavo::io::flow_color::flow_to_rgb;
+use deepavo::io::image::{load_rgb8, resize_rgb8, save_png_rgb8};
+use deepavo::synth::{generate_with_progress, SynthConfig};
+use deepavo::{Error, Result};
+
+use super::pose::{engine_for, Backend};
+use super::run::{flow_config_for, load_weights, run_sequence, FlowChoice, RunArgs};
+
+/// Seed of the demo sequence; the shipped model's training seeds are 1000-1008
+/// (training/README.md) and its evaluation seeds 9000-9001.
+pub const DEMO_SEED: u64 = 4242;
+
+#[derive(clap::Args)]
+pub struct DemoArgs {
+    /// Folder for everything the demo writes [default: a new folder in the system temp dir].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Frames of the synthetic sequence (10 Hz).
+    #[arg(long, default_value_t = 200)]
+    pub frames: usize,
+    /// Pose weights [default: weights/deepavo-synth.safetensors].
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
+}
+
+pub fn run(args: DemoArgs) -> Result<()> {
+    let t0 = Instant::now();
+    let weights_path = args.weights.clone();
+    let weights = load_weights(weights_path.as_deref())?;
+    let (h, w) = (weights.config.input_height, weights.config.input_width);
+    let out =
+        args.out.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("deepavo-demo-{}", std::process::id())));
+    if out.exists() && std::fs::read_dir(&out).map_err(|e| Error::io(&out, e))?.next().is_some() {
+        return Err(Error::file(&out, "demo folder exists and is not empty; pick another --out"));
+    }
+    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    let kitti = out.join("kitti");
+    println!(
+        "1/4 rendering a {}-frame synthetic sequence (seed {DEMO_SEED}, {w}x{h}) into {}",
+        args.frames,
+        kitti.display()
+    );
+    let config = SynthConfig { frames: args.frames, seed: DEMO_SEED, width: w, height: h, ..Default::default() };
+    let summary = generate_with_progress(&config, &kitti, |p| {
+        if p.frames_done % 50 == 0 || p.frames_done == p.frames {
+            eprint!("\r    frame {}/{}", p.frames_done, p.frames);
+        }
+    })?;
+    eprintln!();
+    let s = &summary.sequences[0];
+    println!("    {:.0} m, speed {:.1}..{:.1} m/s", s.path_length_m, s.speed_min_mps, s.speed_max_mps);
+
+    println!("2/4 running flow + pose network frame by frame");
+    let seq_dir = kitti.join("sequences").join("00");
+    let run_args = RunArgs {
+        seq_dir: seq_dir.clone(),
+        weights: weights_path,
+        flow: FlowChoice::Classical,
+        out: Some(out.join("estimate_00.txt")),
+        plot: Some(out.join("trajectory_00.png")),
+        gt: None,
+        max_frames: None,
+        backend: args.backend,
+        quiet: false,
+    };
+    let result = run_sequence(&run_args)?;
+
+    let k = (args.frames / 2).min(args.frames.saturating_sub(2));
+    println!("3/4 flow colour image of frames {k} -> {}", k + 1);
+    let frame = |i: usize| -> Result<Vec<u8>> {
+        Ok(resize_rgb8(&load_rgb8(&seq_dir.join("image_2").join(format!("{i:06}.png")))?, w, h).data)
+    };
+    let (a, b) = (frame(k)?, frame(k + 1)?);
+    let flow_config = flow_config_for(&weights)?;
+    let flow = match engine_for(args.backend)? {
+        Some(engine) => {
+            let mut stage = ClassicalFlowGpu::new(&engine, &flow_config, w, h, 3)?;
+            stage.compute_pair(&engine.ctx, &a, &b)?;
+            stage.flow().download(&engine.ctx)?
+        }
+        None => {
+            let p0 = frame_pyramid_cpu(&flow_config, &grey_from_pixels(&a, w, h, 3)?)?;
+            let p1 = frame_pyramid_cpu(&flow_config, &grey_from_pixels(&b, w, h, 3)?)?;
+            classical_flow_cpu(&flow_config, &p0, &p1)?.data
+        }
+    };
+    let field = FlowField::from_tensor(deepavo::cpu::Tensor::from_vec(deepavo::layers::Shape3::new(2, h, w), flow));
+    let (rgb, scale) = flow_to_rgb(&field, None);
+    let flow_png = out.join(format!("flow_{k:06}.png"));
+    save_png_rgb8(&flow_png, w, h, &rgb)?;
+
+    println!("4/4 summary");
+    let mut lat = result.latencies_ms.clone();
+    lat.sort_by(f64::total_cmp);
+    println!("    backend                 {}", result.backend);
+    println!("    frames                  {}", result.frames);
+    println!(
+        "    latency p50 / p95 (ms)  {:.1} / {:.1}",
+        super::run::percentile(&lat, 50.0),
+        super::run::percentile(&lat, 95.0)
+    );
+    match (result.t_rel_percent, result.r_rel_deg_per_100m) {
+        (Some(t), Some(r)) if t.is_finite() => {
+            println!("    t_rel / r_rel           {t:.2} % / {r:.2} deg/100 m (KITTI metric)")
+        }
+        _ => println!("    t_rel / r_rel           n/a (the path is shorter than the metric's 100 m segments)"),
+    }
+    println!("    estimate                {}", result.poses_path.display());
+    println!("    ground truth            {}", kitti.join("poses").join("00.txt").display());
+    println!("    trajectory plot         {}", out.join("trajectory_00.png").display());
+    println!("    flow colour image       {} (full saturation at {scale:.1} px)", flow_png.display());
+    println!("    total time              {:.0} s", t0.elapsed().as_secs_f64());
+    Ok(())
+}
