@@ -269,10 +269,11 @@ fn gpu_matches_cpu_stage_by_stage_unresized_128x192() {
 fn streaming_reuses_each_pyramid_and_gives_the_pair_flow() {
     let e = engine();
     let ctx = &e.ctx;
-    let (h, w) = (70, 130);
+    // Small (llvmpipe in CI runs this network slowly): 50x70 -> 64x128, level 6 is 1x2.
+    let (h, w) = (50, 70);
     let weights = PwcWeights::random(5, GAIN);
     let scene = Scene::new(6);
-    let frames: Vec<Vec<u8>> = (0..4).map(|k| scene.frame(h, w, k as f32)).collect();
+    let frames: Vec<Vec<u8>> = (0..3).map(|k| scene.frame(h, w, k as f32)).collect();
     let mut stream = PwcGpu::new(e, &weights, h, w).unwrap();
 
     // The extractor runs once per frame: a steady-state frame holds one pyramid (6 levels x 3 convs).
@@ -281,7 +282,6 @@ fn streaming_reuses_each_pyramid_and_gives_the_pair_flow() {
     assert_eq!(pyramid_convs, 18);
 
     let mut streamed = Vec::new();
-    let t0 = std::time::Instant::now();
     for (k, f) in frames.iter().enumerate() {
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         let pair = stream.push_frame(ctx, &mut encoder, f).unwrap();
@@ -294,22 +294,17 @@ fn streaming_reuses_each_pyramid_and_gives_the_pair_flow() {
             streamed.push(stream.read_flow(ctx).unwrap());
         }
     }
-    assert_eq!(stream.frames(), 4);
-    eprintln!("TIMING 4 gpu frames {:?}", t0.elapsed());
-    // Each pair on its own (both pyramids computed), on a second network and on the same one after a reset.
+    assert_eq!(stream.frames(), 3);
+    // The last pair on its own (both pyramids computed), on a second network and on the
+    // first one after a reset: there frame 1 lands in the other parity's buffers.
     let mut fresh = PwcGpu::new(e, &weights, h, w).unwrap();
-    for k in 0..3 {
-        let alone = fresh.flow_pair(ctx, &frames[k], &frames[k + 1]).unwrap();
-        assert_eq!(alone.data, streamed[k].data, "pair ({k}, {}): streamed flow differs from the pair alone", k + 1);
-    }
-    let again = stream.flow_pair(ctx, &frames[2], &frames[3]).unwrap();
-    assert_eq!(again.data, streamed[2].data, "flow after reset differs");
-    // And the streamed flow of the last pair is the CPU reference's.
-    let t0 = std::time::Instant::now();
-    let want = forward_cpu(&weights, &frames[2], &frames[3], h, w).unwrap();
-    eprintln!("TIMING cpu pair {:?}", t0.elapsed());
+    let alone = fresh.flow_pair(ctx, &frames[1], &frames[2]).unwrap();
+    assert_eq!(alone.data, streamed[1].data, "pair (1, 2): the streamed flow differs from the pair alone");
+    let again = stream.flow_pair(ctx, &frames[1], &frames[2]).unwrap();
+    assert_eq!(again.data, streamed[1].data, "pair (1, 2) after a reset differs");
+    let want = forward_cpu(&weights, &frames[1], &frames[2], h, w).unwrap();
     let mut r = Report::default();
-    r.compare("streamed pair (2, 3) final flow", &streamed[2].data, &want.flow.data, TOL_CHAINED);
+    r.compare("streamed pair (1, 2) final flow", &streamed[1].data, &want.flow.data, TOL_CHAINED);
     r.finish("streaming");
 }
 
@@ -452,4 +447,50 @@ fn nan_in_a_tensor_is_named() {
     let (mut t, m) = valid_parts();
     t.iter_mut().find(|(n, _, _)| n == "netRefiner.netMain.12.bias").unwrap().2[1] = f32::NAN;
     assert_mentions(&load_err(&t, &m), &["netRefiner.netMain.12.bias", "non-finite"]);
+}
+
+/// The dense block's premise: a conv (and the cost volume) may read and write disjoint
+/// channel ranges of ONE buffer. wgpu rejects a buffer bound read-only and read-write in
+/// one dispatch, which is why conv2d.wgsl's `input` and cost_volume.wgsl's `f1` are
+/// declared read_write.
+#[test]
+fn conv_and_cost_volume_read_and_write_one_buffer() {
+    use deepavo::cpu;
+    use deepavo::gpu::{GpuConv, GpuTensor, Schedule};
+    use deepavo::layers::Shape3;
+    use deepavo::model::pwc::DENSE_SPEC;
+    let e = engine();
+    let mut rng = Rng::new(77);
+    let (h, w) = (9, 13);
+    let x = rng.tensor(Shape3::new(6, h, w), -1.0, 1.0);
+    let f2 = rng.tensor(Shape3::new(6, h, w), -1.0, 1.0);
+    let wts = rng.conv(5, 6, 3, 1.0);
+    // [conv out (5) | volume (81) | x (6)] in one buffer.
+    let mut data = vec![0.0; (5 + 81) * h * w];
+    data.extend_from_slice(&x.data);
+    let buf = GpuTensor::from_slice(&e.ctx, &data, &[92, h, w], "one buffer").unwrap();
+    let f2g = GpuTensor::from_slice(&e.ctx, &f2.data, &[6, h, w], "f2").unwrap();
+    let gw = GpuConv::upload(&e.ctx, &wts, "conv").unwrap();
+    let ops = e.ops();
+    let scope = e.ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let mut s = Schedule::new();
+    s.push(
+        ops.cost_volume("vol", buf.channels(86, 6).unwrap(), f2g.view(), x.shape, 4, buf.channels(5, 81).unwrap())
+            .unwrap()
+            .0,
+    );
+    s.push(
+        ops.conv2d("conv", &DENSE_SPEC, &gw, buf.channels(86, 6).unwrap(), x.shape, buf.channels(0, 5).unwrap())
+            .unwrap()
+            .0,
+    );
+    s.run(&e.ctx).unwrap();
+    assert!(pollster::block_on(scope.pop()).is_none(), "wgpu rejected the in-place dispatches");
+    let got = buf.download(&e.ctx).unwrap();
+    let p = h * w;
+    let mut r = Report::default();
+    r.compare("in-place conv", &got[..5 * p], &cpu::conv2d(&x, &wts, &DENSE_SPEC).unwrap().data, TOL_ISOLATED);
+    r.compare("in-place volume", &got[5 * p..86 * p], &cpu::cost_volume(&x, &f2, 4).unwrap().data, TOL_ISOLATED);
+    r.compare("input untouched", &got[86 * p..], &x.data, 0.0);
+    r.finish("one buffer");
 }

@@ -64,13 +64,12 @@ fn wall_stats(mut ms: Vec<f64>) -> (f64, f64, f64) {
     (percentile(&ms, 50.0), percentile(&ms, 95.0), percentile(&ms, 99.0))
 }
 
+/// Total GPU ms of one frame, and ms per stage and per shader.
+type Profile = (f64, BTreeMap<String, f64>, BTreeMap<String, f64>);
+
 /// GPU time per stage: dispatch labels look like `pose.tl.fe1.conv`; the stage is the
 /// first `depth` dot-separated parts.
-fn profile(
-    engine: &Engine,
-    schedules: &[&Schedule],
-    depth: usize,
-) -> Result<Option<(f64, BTreeMap<String, f64>, BTreeMap<String, f64>)>> {
+fn profile(engine: &Engine, schedules: &[&Schedule], depth: usize) -> Result<Option<Profile>> {
     let mut merged = Schedule::new();
     for s in schedules {
         merged.extend((*s).clone());
@@ -206,14 +205,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-fn timing(
-    name: &str,
-    p50: f64,
-    p95: f64,
-    p99: f64,
-    prof: Option<(f64, BTreeMap<String, f64>, BTreeMap<String, f64>)>,
-    dispatches: usize,
-) -> Timing {
+fn timing(name: &str, p50: f64, p95: f64, p99: f64, prof: Option<Profile>, dispatches: usize) -> Timing {
     let (gpu_ms, by_stage, by_shader) = match prof {
         Some((g, s, sh)) => (Some(g), s, sh),
         None => (None, BTreeMap::new(), BTreeMap::new()),

@@ -69,6 +69,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         seq_dir: seq_dir.clone(),
         weights: weights_path,
         flow: FlowChoice::Classical,
+        flow_weights: None,
         out: Some(out.join("estimate_00.txt")),
         plot: Some(out.join("trajectory_00.png")),
         gt: None,

@@ -9,12 +9,15 @@ use deepavo::gpu::Engine;
 use deepavo::io::flo::{read_flo, write_flo, FlowField};
 use deepavo::io::flow_color::flow_to_rgb;
 use deepavo::io::image::{load_rgb8, save_png_rgb8};
+use deepavo::model::pwc::{PwcGpu, PwcWeights};
 use deepavo::{Error, Result};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Method {
     /// Weight-free coarse-to-fine TV-L1 (the default).
     Classical,
+    /// PWC-Net with the official weights converted by weights_format/convert_pwc.py (--weights).
+    Pwc,
 }
 
 #[derive(clap::Args)]
@@ -25,6 +28,9 @@ pub struct FlowArgs {
     pub img2: PathBuf,
     #[arg(long, value_enum, default_value_t = Method::Classical)]
     pub method: Method,
+    /// PWC-Net weights (safetensors, weights_format/pwcnet.md); required with --method pwc.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
     /// Output flow (.flo).
     #[arg(long)]
     pub out: PathBuf,
@@ -92,12 +98,24 @@ pub fn run(args: FlowArgs) -> Result<()> {
         finest_level: args.finest_level,
         ..Default::default()
     };
-    let Method::Classical = args.method;
-    let mut stage = ClassicalFlowGpu::new(&engine, &config, a.width, a.height, 3)?;
     let start = Instant::now();
-    stage.compute_pair(&engine.ctx, &a.data, &b.data)?;
+    let flow = match args.method {
+        Method::Classical => {
+            let mut stage = ClassicalFlowGpu::new(&engine, &config, a.width, a.height, 3)?;
+            stage.compute_pair(&engine.ctx, &a.data, &b.data)?;
+            stage.flow().download(&engine.ctx)?
+        }
+        Method::Pwc => {
+            let path = args
+                .weights
+                .as_ref()
+                .ok_or_else(|| Error::Invalid("--method pwc needs --weights PWC.safetensors".into()))?;
+            let weights = PwcWeights::load(path)?;
+            let mut net = PwcGpu::new(&engine, &weights, a.height, a.width)?;
+            net.flow_pair(&engine.ctx, &a.data, &b.data)?.data
+        }
+    };
     let elapsed = start.elapsed();
-    let flow = stage.flow().download(&engine.ctx)?;
     let field = FlowField::from_tensor(deepavo::cpu::Tensor::from_vec(
         deepavo::layers::Shape3::new(2, a.height, a.width),
         flow,

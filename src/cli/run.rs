@@ -11,6 +11,7 @@ use deepavo::io::image::{load_rgb8, resize_rgb8};
 use deepavo::io::kitti::{read_poses, Pose, PoseWriter};
 use deepavo::io::sequence::open_sequence;
 use deepavo::model::pose::PoseWeights;
+use deepavo::model::pwc::{PwcGpu, PwcWeights};
 use deepavo::odometry::{Integrator, Step};
 use deepavo::pipeline::{CpuOdometer, GpuOdometer, Odometer};
 use deepavo::{Error, Result};
@@ -24,6 +25,8 @@ pub const DEFAULT_WEIGHTS: &str = "weights/deepavo-synth.safetensors";
 pub enum FlowChoice {
     /// Weight-free coarse-to-fine TV-L1 (default).
     Classical,
+    /// PWC-Net (needs --flow-weights; GPU backend only).
+    Pwc,
 }
 
 #[derive(clap::Args)]
@@ -36,6 +39,9 @@ pub struct RunArgs {
     /// Flow front end.
     #[arg(long, value_enum, default_value_t = FlowChoice::Classical)]
     pub flow: FlowChoice,
+    /// PWC-Net weights for --flow pwc (weights_format/pwcnet.md).
+    #[arg(long)]
+    pub flow_weights: Option<PathBuf>,
     /// Where to write the KITTI poses [default: ./XX.txt]; written frame by frame.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -96,13 +102,23 @@ pub fn run(args: RunArgs) -> Result<()> {
 pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let seq = open_sequence(&args.seq_dir)?;
     let weights = load_weights(args.weights.as_deref())?;
-    let FlowChoice::Classical = args.flow;
     let flow_config = flow_config_for(&weights)?;
     let (h, w) = (weights.config.input_height, weights.config.input_width);
     let engine = engine_for(args.backend)?;
-    let mut odometer: Box<dyn Odometer + '_> = match &engine {
-        Some(e) => Box::new(GpuOdometer::classical(e, &flow_config, &weights)?),
-        None => Box::new(CpuOdometer::new(&flow_config, &weights)?),
+    let mut odometer: Box<dyn Odometer + '_> = match (&engine, args.flow) {
+        (Some(e), FlowChoice::Classical) => Box::new(GpuOdometer::classical(e, &flow_config, &weights)?),
+        (Some(e), FlowChoice::Pwc) => {
+            let path = args
+                .flow_weights
+                .as_ref()
+                .ok_or_else(|| Error::Invalid("--flow pwc needs --flow-weights PWC.safetensors".into()))?;
+            let net = PwcGpu::new(e, &PwcWeights::load(path)?, h, w)?;
+            Box::new(GpuOdometer::new(e, Box::new(net), "pwc", &weights)?)
+        }
+        (None, FlowChoice::Classical) => Box::new(CpuOdometer::new(&flow_config, &weights)?),
+        (None, FlowChoice::Pwc) => {
+            return Err(Error::Invalid("--flow pwc runs on the GPU backend only (no adapter was found)".into()));
+        }
     };
     let frames: Vec<&PathBuf> = seq.frames.iter().take(args.max_frames.unwrap_or(usize::MAX)).collect();
     let out_path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{}.txt", seq.name)));

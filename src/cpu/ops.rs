@@ -292,7 +292,7 @@ pub fn resize_bilinear(input: &Tensor, out_h: usize, out_w: usize, channel_scale
     let src = |d: usize, n_in: usize, n_out: usize| ((d as f32 + 0.5) * n_in as f32 / n_out as f32 - 0.5).max(0.0);
     let mut out = Tensor::zeros(Shape3::new(c, out_h, out_w));
     for ch in 0..c {
-        let scale = if ch < 2 { channel_scale[ch] } else { 1.0 };
+        let scale = channel_scale.get(ch).copied().unwrap_or(1.0);
         for oy in 0..out_h {
             let sy = src(oy, h, out_h);
             let y0 = (sy as usize).min(h - 1);

@@ -3,7 +3,7 @@
 //! down) that stays on the GPU for the pose network.
 //!
 //! - `classical`: weight-free coarse-to-fine TV-L1 (the default, no weights needed).
-//! - PWC-Net (`crate::model::pwc`) when its weights are given.
+//! - PWC-Net (`crate::model::pwc::PwcGpu`) when its weights are given.
 
 pub mod classical;
 
@@ -23,4 +23,19 @@ pub trait FlowStage {
     fn flow(&self) -> View<'_>;
     /// Forgets the previous frame (the next frame starts a new sequence).
     fn reset(&mut self);
+}
+
+impl FlowStage for crate::model::pwc::PwcGpu {
+    fn size(&self) -> (usize, usize) {
+        (self.geometry().width, self.geometry().height)
+    }
+    fn encode_frame(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, pixels: &[u8]) -> Result<bool> {
+        self.push_frame(ctx, encoder, pixels)
+    }
+    fn flow(&self) -> View<'_> {
+        crate::model::pwc::PwcGpu::flow(self)
+    }
+    fn reset(&mut self) {
+        crate::model::pwc::PwcGpu::reset(self)
+    }
 }

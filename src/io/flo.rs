@@ -63,10 +63,10 @@ fn parse_flo(bytes: &[u8]) -> std::result::Result<FlowField, String> {
     }
     let mut flow = Tensor::zeros(Shape3::new(2, h, w));
     let mut valid = vec![true; w * h];
-    for i in 0..w * h {
+    for (i, known_at) in valid.iter_mut().enumerate() {
         let (u, v) = (f32_at(12 + 8 * i), f32_at(16 + 8 * i));
         let known = u.is_finite() && v.is_finite() && u.abs() <= UNKNOWN_THRESHOLD && v.abs() <= UNKNOWN_THRESHOLD;
-        valid[i] = known;
+        *known_at = known;
         flow.data[i] = if known { u } else { 0.0 };
         flow.data[w * h + i] = if known { v } else { 0.0 };
     }

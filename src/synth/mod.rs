@@ -58,7 +58,8 @@ pub const MAX_SPEED: f64 = motion::MAX_SPEED;
 pub const DEFAULT_EXPOSURE_JITTER: f64 = 0.04;
 pub const DEFAULT_NOISE: f64 = 1.5;
 pub const MAX_SEQUENCES: usize = 100;
-pub const MAX_FRAMES: usize = 1_000_000;
+/// 2.8 hours at 10 Hz; the world is built for the whole route up front.
+pub const MAX_FRAMES: usize = 100_000;
 pub const MIN_WIDTH: usize = 64;
 pub const MIN_HEIGHT: usize = 32;
 pub const MAX_WIDTH: usize = 8192;
@@ -164,7 +165,8 @@ impl Intrinsics {
 
     /// The 3x4 projection matrix K [I | (-fx b, 0, 0)] of a camera `baseline` metres to the right.
     pub fn projection(&self, baseline: f64) -> [f64; 12] {
-        [self.fx, 0.0, self.cx, -self.fx * baseline, 0.0, self.fy, self.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+        // `0.0 -` keeps a zero baseline +0 (KITTI files never print -0).
+        [self.fx, 0.0, self.cx, 0.0 - self.fx * baseline, 0.0, self.fy, self.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
     }
 }
 
@@ -308,7 +310,11 @@ impl Sequence {
         let r0t = c0.r.transpose();
         self.cams
             .iter()
-            .map(|c| {
+            .enumerate()
+            .map(|(i, c)| {
+                if i == 0 {
+                    return Pose::IDENTITY;
+                }
                 let r = r0t * c.r;
                 let t = r0t * (c.c - c0.c);
                 Pose([

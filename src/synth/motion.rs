@@ -134,9 +134,9 @@ impl Route {
             *s += len;
         };
         let mut r0 = Rng::derive(seed, STREAM_ROUTE, 0);
-        let first = r0.range(150.0, 400.0);
-        route.cruise.push((0.0, cruise_speed(&mut r0)));
-        push(&mut route, &mut pos, &mut h, &mut s, first, 0.0, 0.0);
+        let (cruise, first) = cruise_and_length(&mut r0);
+        route.cruise.push((0.0, cruise));
+        push(&mut route, &mut pos, &mut h, &mut s, first.max(150.0), 0.0, 0.0);
         let mut k = 1;
         while s < needed {
             let mut r = Rng::derive(seed, STREAM_ROUTE, k);
@@ -178,9 +178,9 @@ impl Route {
                 push(&mut route, &mut pos, &mut h, &mut s, len, radius, sweep);
             }
             // The straight that follows, maybe with a crossing street and a stop.
-            let len = r.range(60.0, 380.0);
+            let (cruise, len) = cruise_and_length(&mut r);
             let start = s;
-            route.cruise.push((start, cruise_speed(&mut r)));
+            route.cruise.push((start, cruise));
             if event >= 0.75 || r.chance(0.3) {
                 let at = r.range(25.0, (len - 25.0).max(26.0)).min(len - 1.0);
                 let x = pos + tangent(h) * at + left(h) * lane_off;
@@ -201,12 +201,13 @@ impl Route {
     }
 }
 
-/// Cruise speed of a straight: town, arterial road or fast road.
-fn cruise_speed(r: &mut Rng) -> f64 {
+/// Cruise speed and length of a straight: town street, arterial road or fast road (long
+/// enough to reach its speed).
+fn cruise_and_length(r: &mut Rng) -> (f64, f64) {
     match r.uniform() {
-        x if x < 0.45 => r.range(8.0, 14.0),
-        x if x < 0.8 => r.range(14.0, 20.0),
-        _ => r.range(20.0, MAX_SPEED),
+        x if x < 0.45 => (r.range(8.0, 14.0), r.range(60.0, 300.0)),
+        x if x < 0.8 => (r.range(14.0, 20.0), r.range(120.0, 450.0)),
+        _ => (r.range(21.0, MAX_SPEED + 1.0), r.range(350.0, 1000.0)),
     }
 }
 

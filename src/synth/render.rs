@@ -1,8 +1,8 @@
 //! Ray casting: one ray per pixel through the pixel centre against the terrain and the
 //! objects near the camera (found through a uniform grid built per frame), then shading,
 //! exposure, sensor noise and quantisation; and the ground-truth flow, by projecting each
-//! pixel's 3-D point into the next camera and casting the next camera's ray through the
-//! projection to test visibility.
+//! pixel's 3-D point into the next camera and asking whether anything lies on the next
+//! camera's ray in front of it (a shadow-ray query, exact against the same geometry).
 
 use glam::{DVec2, DVec3};
 use rayon::prelude::*;
@@ -61,8 +61,8 @@ pub(crate) struct Scene<'w> {
     top: f64,
 }
 
-/// An object in a grid cell, with its bounding circle inline so that most ray tests touch
-/// nothing but this list.
+/// A group of objects (`count` from `first`) in a grid cell, with its bounding circle
+/// inline so that most ray tests touch nothing but this list.
 #[derive(Debug, Clone, Copy, Default)]
 struct Item {
     cx: f64,
@@ -102,7 +102,8 @@ impl<'w> Scene<'w> {
         let mut items = Vec::new();
         let mut top = f64::NEG_INFINITY;
         let mut cell_top = vec![f64::NEG_INFINITY; n * n];
-        for g in &world.groups {
+        for gid in world.groups_near(lo_w, hi_w) {
+            let g = &world.groups[gid as usize];
             if g.hi.x < lo_w.x || g.hi.y < lo_w.y || g.lo.x > hi_w.x || g.lo.y > hi_w.y {
                 continue;
             }
@@ -173,16 +174,22 @@ impl<'w> Scene<'w> {
         let ground = self.world.terrain.intersect(o, d, t_far);
         let mut best = ground.unwrap_or(t_far);
         let mut surface = if ground.is_some() { Surface::Ground } else { Surface::Sky };
-        if let Some((t, id, face)) = self.cast_objects(o, d, best) {
+        if let Some((t, id, face)) = self.cast_objects(o, d, best, false) {
             best = t;
             surface = Surface::Object { id, face };
         }
         Hit { t: if surface == Surface::Sky { f64::INFINITY } else { best }, surface }
     }
 
-    /// The nearest object hit before `t_limit`: a 2-D DDA through the grid cells in ray
-    /// order, stopping once a hit lies within the cell being left.
-    fn cast_objects(&self, o: DVec3, d: DVec3, t_limit: f64) -> Option<(f64, u32, u8)> {
+    /// True when anything lies on the ray o + t d for 0 < t < t_limit (a shadow-ray query:
+    /// it stops at the first hit found, nearest or not).
+    pub fn blocked(&self, o: DVec3, d: DVec3, t_limit: f64) -> bool {
+        self.world.terrain.intersect(o, d, t_limit).is_some() || self.cast_objects(o, d, t_limit, true).is_some()
+    }
+
+    /// The nearest object hit before `t_limit` (with `any`, the first one found): a 2-D DDA
+    /// through the grid cells in ray order, stopping once a hit lies within the cell being left.
+    fn cast_objects(&self, o: DVec3, d: DVec3, t_limit: f64, any: bool) -> Option<(f64, u32, u8)> {
         let mut t_end = t_limit;
         if d.y > 0.0 {
             t_end = t_end.min((self.top - o.y) / d.y);
@@ -243,6 +250,9 @@ impl<'w> Scene<'w> {
                         if let Some((t, face)) = self.world.objects[id as usize].shape.intersect(o, d, t_best) {
                             t_best = t;
                             best = Some((t, id, face));
+                            if any {
+                                return best;
+                            }
                         }
                     }
                 }
@@ -345,7 +355,9 @@ pub(crate) fn render(world: &World, cam: &Cam, k: &Intrinsics, finish: &Finish) 
 }
 
 /// Relative depth tolerance of the visibility test: a point is visible in the next frame
-/// when the next camera's ray through its projection hits within this of it.
+/// when nothing lies on the next camera's ray through its projection closer than this
+/// fraction before it (the point's own surface, reached at its depth up to rounding, is not
+/// an occluder).
 const VISIBLE_REL: f64 = 1e-4;
 
 /// Ground-truth flow from frame (cam0, depth0) to cam1: each pixel's 3-D point (a direction
@@ -371,13 +383,15 @@ pub(crate) fn flow(world: &World, k: &Intrinsics, cam0: &Cam, depth0: &[f64], ca
                     if !(x1 >= 0.0 && x1 <= (w - 1) as f64 && y1 >= 0.0 && y1 <= (h - 1) as f64) {
                         return None;
                     }
-                    let hit = scene.cast(cam1.c, ray_dir(cam1, k, x1, y1));
+                    let d1 = ray_dir(cam1, k, x1, y1);
+                    let t_far = FAR / d1.length();
+                    // Beyond FAR the next frame shows haze: not visible, as the renderer has it.
                     let visible = if sky {
-                        hit.surface == Surface::Sky
+                        !scene.blocked(cam1.c, d1, t_far)
                     } else {
-                        hit.t.is_finite() && (hit.t - q.z).abs() <= VISIBLE_REL * q.z
+                        q.z <= t_far && !scene.blocked(cam1.c, d1, q.z * (1.0 - VISIBLE_REL))
                     };
-                    visible.then(|| ((x1 - x as f64) as f32, (y1 - y as f64) as f32))
+                    visible.then_some(((x1 - x as f64) as f32, (y1 - y as f64) as f32))
                 })
                 .collect()
         })

@@ -45,7 +45,7 @@ pub(crate) fn shade(scene: &Scene, o: DVec3, d: DVec3, hit: &Hit, pixel_angle: f
 
 fn lit(world: &World, albedo: Vec3, n: DVec3, dist: f64) -> Vec3 {
     let light = AMBIENT * (0.8 + 0.2 * n.y) + SUN * n.dot(world.sun).max(0.0);
-    let haze = (1.0 - (-dist / HAZE_DIST).exp()).max(smoothstep(0.8 * FAR, FAR, dist));
+    let haze = (1.0 - (-dist * (1.0 / HAZE_DIST)).exp()).max(smoothstep(0.8 * FAR, FAR, dist));
     mix3(albedo * light as f32, HORIZON, haze)
 }
 
@@ -60,22 +60,22 @@ fn sky(world: &World, dn: DVec3, pixel_angle: f64) -> Vec3 {
     let k = 1.0 / (e + 0.1);
     let fp = pixel_angle * k * (1.0 + k);
     let seed = world.seed ^ 0xC10D;
-    let cloud = fbm2(dn.x * k, dn.z * k, seed, 2.0, 7, 0.55, fp);
+    let cloud = fbm2(dn.x * k, dn.z * k, seed, 2.0, 5, 0.55, fp);
     let cover = smoothstep(-0.1, 0.35, cloud) * smoothstep(0.0, 0.15, e);
     // Thicker cloud is greyer.
     let shade = 1.0 - 0.2 * smoothstep(0.2, 0.7, cloud);
     mix3(base, Vec3::splat(0.95 * shade as f32), 0.9 * cover)
 }
 
-/// Box-filtered step from 0 below `edge` to 1 above.
+/// Box-filtered step from 0 below `edge` to 1 above, for footprint 1 / `inv_fp`.
 #[inline]
-fn step(x: f64, edge: f64, fp: f64) -> f64 {
-    ((x - edge) / fp.max(1e-6) + 0.5).clamp(0.0, 1.0)
+fn step(x: f64, edge: f64, inv_fp: f64) -> f64 {
+    ((x - edge) * inv_fp + 0.5).clamp(0.0, 1.0)
 }
 
 fn asphalt(x: f64, z: f64, seed: u64, fp: f64, tone: f64) -> Vec3 {
     // Freshly paved patches: darker and almost without texture, as on real roads.
-    let fresh = smoothstep(0.62, 0.72, value2(x / 35.0, z / 35.0, seed + 9));
+    let fresh = smoothstep(0.62, 0.72, value2(x * (1.0 / 35.0), z * (1.0 / 35.0), seed + 9));
     let stain = fbm2(x, z, seed + 1, 16.0, 3, 0.5, fp);
     let grain = fbm2(x, z, seed + 2, 1.0, 7, 0.72, fp);
     let v = (tone - 0.06 * fresh) * (1.0 + 0.14 * stain + 0.38 * (1.0 - 0.85 * fresh) * grain);
@@ -85,14 +85,14 @@ fn asphalt(x: f64, z: f64, seed: u64, fp: f64, tone: f64) -> Vec3 {
 fn pavers(u: f64, v: f64, fu: f64, fv: f64, seed: u64, base: Vec3) -> Vec3 {
     const TILE: f64 = 0.3;
     let joints = 1.0 - (1.0 - pulse(u, TILE, 0.05, fu)) * (1.0 - pulse(v, TILE, 0.05, fv));
-    let jit = cell_jitter(floor(u / TILE), floor(v / TILE), seed, TILE, fu.max(fv));
+    let jit = cell_jitter(floor(u * (1.0 / TILE)), floor(v * (1.0 / TILE)), seed, TILE, fu.max(fv));
     let grain = fbm2(u, v, seed + 3, 2.0, 8, 0.6, (fu * fv).sqrt());
     let tile = base * (1.0 + 0.3 * jit + 0.18 * grain) as f32;
     mix3(tile, base * 0.55, joints)
 }
 
 fn offroad(x: f64, z: f64, seed: u64, fp: f64) -> Vec3 {
-    let dirt = smoothstep(0.4, 0.7, value2(x / 17.0, z / 17.0, seed + 11));
+    let dirt = smoothstep(0.4, 0.7, value2(x * (1.0 / 17.0), z * (1.0 / 17.0), seed + 11));
     let n = fbm2(x, z, seed + 12, 4.0, 9, 0.62, fp);
     let c = mix3(Vec3::new(0.2, 0.28, 0.11), Vec3::new(0.36, 0.31, 0.22), dirt);
     c * (1.0 + 0.45 * n) as f32
@@ -119,16 +119,17 @@ fn ground(scene: &Scene, p: DVec3, fp: f64, cos: f64, vh: DVec2) -> Vec3 {
     let corridor = prm.corridor_half();
     let a = q.dist;
     let along = q.along + s0;
-    let w_park = step(a, lanes, fl);
-    let w_curb = step(a, asphalt_half, fl);
-    let w_side = step(a, kerb, fl);
-    let w_off = step(a, corridor, fl);
+    let inv_fl = 1.0 / fl.max(1e-6);
+    let w_park = step(a, lanes, inv_fl);
+    let w_curb = step(a, asphalt_half, inv_fl);
+    let w_side = step(a, kerb, inv_fl);
+    let w_off = step(a, corridor, inv_fl);
     let tone = 0.27 + 0.08 * (world.seed % 7) as f64 / 6.0;
     let mut c = Vec3::ZERO;
     if w_park < 1.0 {
         let mut road = asphalt(p.x, p.z, seed, fp_iso, tone);
         // Markings, faded out where the point also lies on another road's asphalt.
-        let keep = 1.0 - step(-info.second, -(asphalt_half + 1.0), fl);
+        let keep = 1.0 - step(-info.second, -(asphalt_half + 1.0), inv_fl);
         if keep > 0.0 {
             let lat = q.lat;
             let lw = prm.lane_width_m;
@@ -276,42 +277,9 @@ fn cylinder_u(shape: &Shape, p: DVec3) -> f64 {
 fn facade(f: &Facade, seed: u64, u: f64, v: f64, width: f64, height: f64, fu: f64, fv: f64) -> Vec3 {
     let iso = (fu * fv).sqrt();
     let fmax = fu.max(fv);
-    let mut wall = match f.kind {
-        FacadeKind::Brick => {
-            let row = floor(v / 0.075);
-            let off = if (row as i64) & 1 == 1 { 0.12 } else { 0.0 };
-            let rows = lod(0.075, fv);
-            let mh = pulse(v, 0.075, 0.16, fv);
-            let mv = 0.05 + rows * (pulse(u + off, 0.24, 0.05, fu) - 0.05);
-            let mortar = 1.0 - (1.0 - mh) * (1.0 - mv);
-            let jit = rows * cell_jitter(floor((u + off) / 0.24), row, seed, 0.075, fmax);
-            let grime = fbm2(u, v, seed, 3.0, 6, 0.5, iso);
-            let brick = f.wall * (1.0 + 0.35 * jit + 0.12 * grime) as f32;
-            mix3(brick, Vec3::splat(0.62), mortar)
-        }
-        FacadeKind::Plaster => {
-            let streak = (value2(u / 0.9, v / 6.0, seed ^ 5) - 0.5) * lod(0.9, fu);
-            f.wall * (1.0 + 0.08 * fbm2(u, v, seed, 2.0, 9, 0.62, iso) + 0.12 * streak) as f32
-        }
-        FacadeKind::Panels => {
-            let (pw, ph) = (1.8, f.floor_h);
-            let seam = 1.0 - (1.0 - pulse(u, pw, 0.03 / pw, fu)) * (1.0 - pulse(v, ph, 0.03 / ph, fv));
-            let jit = cell_jitter(floor(u / pw), floor(v / ph), seed, pw.min(ph), fmax);
-            let panel = f.wall * (1.0 + 0.16 * jit + 0.08 * fbm2(u, v, seed, 1.0, 7, 0.6, iso)) as f32;
-            mix3(panel, f.wall * 0.5, seam)
-        }
-        FacadeKind::Glass => {
-            let (pw, ph) = (1.5, 0.5 * f.floor_h);
-            let mullion = 1.0 - (1.0 - pulse(u, pw, 0.07 / pw, fu)) * (1.0 - pulse(v, ph, 0.1 / ph, fv));
-            let jit = cell_jitter(floor(u / pw), floor(v / ph), seed, pw.min(ph), fmax);
-            let spandrel = pulse(v, f.floor_h, 0.6 / f.floor_h, fv);
-            let pane = f.wall * (1.0 + 0.5 * jit + 0.5 * smoothstep(0.0, height, v)) as f32;
-            let pane = mix3(pane, f.wall * 0.6 + Vec3::splat(0.05), spandrel);
-            mix3(pane, Vec3::splat(0.28), mullion)
-        }
-    };
-    if f.kind != FacadeKind::Glass {
-        let margin = 0.6;
+    // Window masks first: where a pane covers the whole footprint the wall is not needed.
+    let margin = 0.6;
+    let windows = (f.kind != FacadeKind::Glass).then(|| {
         let sp = f.win_sp;
         let span = (width - 2.0 * margin).max(0.0);
         let u0 = margin + 0.5 * (span - floor(span / sp) * sp);
@@ -332,6 +300,48 @@ fn facade(f: &Facade, seed: u64, u: f64, v: f64, width: f64, height: f64, fu: f6
         let in_floor = v - f.sill - floor((v - f.sill) / f.floor_h) * f.floor_h;
         let rise = (in_floor / f.win_h).clamp(0.0, 1.0);
         let pane = f.glass * (1.0 + 1.2 * lit + 0.6 * rise) as f32;
+        (glass, frame, pane, in_u)
+    });
+    let covered = windows.is_some_and(|w| w.0 >= 1.0);
+    let mut wall = if covered {
+        Vec3::ZERO
+    } else {
+        match f.kind {
+            FacadeKind::Brick => {
+                let row = floor(v * (1.0 / 0.075));
+                let off = if (row as i64) & 1 == 1 { 0.12 } else { 0.0 };
+                let rows = lod(0.075, fv);
+                let mh = pulse(v, 0.075, 0.16, fv);
+                let mv = 0.05 + rows * (pulse(u + off, 0.24, 0.05, fu) - 0.05);
+                let mortar = 1.0 - (1.0 - mh) * (1.0 - mv);
+                let jit = rows * cell_jitter(floor((u + off) * (1.0 / 0.24)), row, seed, 0.075, fmax);
+                let grime = fbm2(u, v, seed, 3.0, 6, 0.5, iso);
+                let brick = f.wall * (1.0 + 0.35 * jit + 0.12 * grime) as f32;
+                mix3(brick, Vec3::splat(0.62), mortar)
+            }
+            FacadeKind::Plaster => {
+                let streak = (value2(u * (1.0 / 0.9), v * (1.0 / 6.0), seed ^ 5) - 0.5) * lod(0.9, fu);
+                f.wall * (1.0 + 0.08 * fbm2(u, v, seed, 2.0, 9, 0.62, iso) + 0.12 * streak) as f32
+            }
+            FacadeKind::Panels => {
+                let (pw, ph) = (1.8, f.floor_h);
+                let seam = 1.0 - (1.0 - pulse(u, pw, 0.03 / pw, fu)) * (1.0 - pulse(v, ph, 0.03 / ph, fv));
+                let jit = cell_jitter(floor(u / pw), floor(v / ph), seed, pw.min(ph), fmax);
+                let panel = f.wall * (1.0 + 0.16 * jit + 0.08 * fbm2(u, v, seed, 1.0, 7, 0.6, iso)) as f32;
+                mix3(panel, f.wall * 0.5, seam)
+            }
+            FacadeKind::Glass => {
+                let (pw, ph) = (1.5, 0.5 * f.floor_h);
+                let mullion = 1.0 - (1.0 - pulse(u, pw, 0.07 / pw, fu)) * (1.0 - pulse(v, ph, 0.1 / ph, fv));
+                let jit = cell_jitter(floor(u / pw), floor(v / ph), seed, pw.min(ph), fmax);
+                let spandrel = pulse(v, f.floor_h, 0.6 / f.floor_h, fv);
+                let pane = f.wall * (1.0 + 0.5 * jit + 0.5 * smoothstep(0.0, height, v)) as f32;
+                let pane = mix3(pane, f.wall * 0.6 + Vec3::splat(0.05), spandrel);
+                mix3(pane, Vec3::splat(0.28), mullion)
+            }
+        }
+    };
+    if let Some((glass, frame, pane, in_u)) = windows {
         wall = mix3(wall, f.trim, (frame - glass).max(0.0));
         wall = mix3(wall, pane, glass);
         if f.shop {

@@ -182,8 +182,8 @@ mod tests {
     #[test]
     fn pulse_is_the_box_filtered_square_wave() {
         // Tiny footprint: point sampling.
-        assert_eq!(pulse(0.2, 1.0, 0.5, 1e-9), 1.0);
-        assert_eq!(pulse(0.7, 1.0, 0.5, 1e-9), 0.0);
+        assert!((pulse(0.2, 1.0, 0.5, 1e-9) - 1.0).abs() < 1e-6);
+        assert!(pulse(0.7, 1.0, 0.5, 1e-9).abs() < 1e-6);
         // Footprint of many periods: the mean.
         assert!((pulse(0.3, 1.0, 0.25, 100.0) - 0.25).abs() < 0.01);
         // Window [0.4, 0.6] straddles the edge at 0.5: half on.

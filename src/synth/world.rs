@@ -16,16 +16,19 @@ use super::rng::{hash2, unit64, Rng};
 use super::texture::{floor, value2};
 
 /// Knot spacing of the terrain spline (m).
+pub static MISS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 pub(crate) const TERRAIN_SPACING: f64 = 80.0;
 const INV_SPACING: f64 = 1.0 / TERRAIN_SPACING;
+/// Cell size of the coarse index of object groups (m).
+pub(crate) const BUCKET: f64 = 64.0;
 /// Cell size of the index used while placing objects (m).
 const PLACE_CELL: f64 = 32.0;
 /// The placement index answers distances up to this (m).
 const PLACE_REACH: f64 = 24.0;
 
 /// Purposes for [`Rng::derive`] streams.
-const STREAM_OBJECTS: u64 = 0x0B1E_C7;
-const STREAM_STYLE: u64 = 0x57_11E;
+const STREAM_OBJECTS: u64 = 0x000B_1EC7;
+const STREAM_STYLE: u64 = 0x0005_711E;
 
 /// The world parameters of one sequence, as written to `meta.json`.
 #[derive(Debug, Clone, Serialize)]
@@ -141,16 +144,24 @@ impl Terrain {
         let table = &self.cells[axis as usize];
         match usize::try_from(i - self.base[axis as usize]).ok().and_then(|k| table.get(k)) {
             Some(&c) => c,
-            None => self.cell_hashed(axis, i),
+            None => {
+                MISS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if MISS.load(std::sync::atomic::Ordering::Relaxed) < 5 {
+                    eprintln!("miss axis {axis} i {i} base {:?} len {}", self.base, table.len());
+                }
+                self.cell_hashed(axis, i)
+            }
         }
     }
 
+    /// Height and slope of one axis' spline at v.
+    #[inline]
     fn axis(&self, axis: i64, v: f64) -> (f64, f64) {
-        let u = v / TERRAIN_SPACING;
+        let u = v * INV_SPACING;
         let i = floor(u);
         let t = u - i;
         let (a0, a1, a2) = self.cell(axis, i as i64);
-        (a0 + a1 * t + a2 * t * t, (a1 + 2.0 * a2 * t) / TERRAIN_SPACING)
+        (a0 + a1 * t + a2 * t * t, (a1 + 2.0 * a2 * t) * INV_SPACING)
     }
 
     pub fn height(&self, x: f64, z: f64) -> f64 {
@@ -658,6 +669,9 @@ pub(crate) struct World {
     /// Objects that belong together (a car's boxes, a lamp's pole, arm and head, a tree's
     /// trunk and crown), consecutive in `objects`, tested through one bounding circle.
     pub groups: Vec<Group>,
+    /// Group ids by coarse square cell of size [`BUCKET`], so a frame gathers the groups near
+    /// its camera without scanning the whole world.
+    buckets: HashMap<(i64, i64), Vec<u32>>,
     /// Unit vector towards the sun.
     pub sun: DVec3,
 }
@@ -1019,14 +1033,7 @@ impl World {
                         );
                     } else {
                         b.add(
-                            Shape::Box {
-                                c: c - right * (side * 0.0),
-                                u: t,
-                                hu: 0.03,
-                                hw: 0.32,
-                                y0: base + pheight - 0.64,
-                                y1: base + pheight,
-                            },
+                            Shape::Box { c, u: t, hu: 0.03, hw: 0.32, y0: base + pheight - 0.64, y1: base + pheight },
                             Material::Sign(sign_style),
                             base,
                             pseed,
@@ -1080,7 +1087,34 @@ impl World {
         params.trees = n_trees;
         let (az, el) = (params.sun_azimuth_deg.to_radians(), params.sun_elevation_deg.to_radians());
         let sun = DVec3::new(el.cos() * az.sin(), el.sin(), el.cos() * az.cos());
-        World { params, seed, terrain, roads, objects: b.objects, groups: b.groups, sun }
+        let mut buckets: HashMap<(i64, i64), Vec<u32>> = HashMap::new();
+        for (i, g) in b.groups.iter().enumerate() {
+            let (lo, hi) = ((g.lo / BUCKET).floor(), (g.hi / BUCKET).floor());
+            for bx in lo.x as i64..=hi.x as i64 {
+                for bz in lo.y as i64..=hi.y as i64 {
+                    buckets.entry((bx, bz)).or_default().push(i as u32);
+                }
+            }
+        }
+        World { params, seed, terrain, roads, objects: b.objects, groups: b.groups, buckets, sun }
+    }
+}
+
+impl World {
+    /// Ids of the groups whose bounds may overlap the rectangle lo..hi, ascending.
+    pub fn groups_near(&self, lo: DVec2, hi: DVec2) -> Vec<u32> {
+        let (a, b) = ((lo / BUCKET).floor(), (hi / BUCKET).floor());
+        let mut ids = Vec::new();
+        for bx in a.x as i64..=b.x as i64 {
+            for bz in a.y as i64..=b.y as i64 {
+                if let Some(v) = self.buckets.get(&(bx, bz)) {
+                    ids.extend_from_slice(v);
+                }
+            }
+        }
+        ids.sort_unstable();
+        ids.dedup();
+        ids
     }
 }
 

@@ -87,11 +87,12 @@ pub fn assert_close(what: &str, gpu: &[f32], cpu: &[f32], atol: f32, rtol: f32) 
     for (i, (&g, &c)) in gpu.iter().zip(cpu).enumerate() {
         let err = (g - c).abs();
         let allowed = atol + rtol * c.abs();
-        if !(err <= allowed) {
+        // NaN counts as a failure and as the worst element.
+        if err.is_nan() || err > allowed {
             failures += 1;
         }
         let excess = if allowed > 0.0 { err / allowed } else { err };
-        if !(excess <= worst.1) {
+        if excess.is_nan() || excess > worst.1 {
             worst = (i, excess, err);
         }
     }

@@ -40,6 +40,8 @@ def parse_args(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dtype", default="f16", choices=["f16", "f32"])
     ap.add_argument("--max-train-samples", type=int, default=None)
+    ap.add_argument("--max-minutes", type=float, default=None,
+                    help="time budget: stop after the epoch that passes it and export the best epoch")
     return ap.parse_args(argv)
 
 
@@ -135,6 +137,9 @@ def main(argv=None):
         if epoch - best[3] >= args.patience:
             print(f"early stop: no validation gain for {args.patience} epochs", flush=True)
             break
+        if args.max_minutes is not None and time.time() - t0 > 60 * args.max_minutes:
+            print(f"time budget of {args.max_minutes} min reached", flush=True)
+            break
     val_loss, params, state, best_epoch = best
     final_train = evaluate(params, state, x_tr, y_tr)
     provenance = {
@@ -154,6 +159,7 @@ def main(argv=None):
         "train_loss": f"{final_train:.6g}",
         "val_loss": f"{val_loss:.6g}",
         "train_seconds": f"{time.time() - t0:.0f}",
+        "max_minutes": repr(args.max_minutes),
     }
     extra = os.path.join(args.data, "synth_seeds.txt")
     if os.path.exists(extra):
