@@ -52,12 +52,20 @@ pub(crate) struct Scene<'w> {
     x0: f64,
     z0: f64,
     n: usize,
-    obj_start: Vec<u32>,
+    /// Per cell: its range of `obj_items` and the highest object top in it.
+    cells: Vec<Cell>,
     obj_items: Vec<Item>,
-    /// Highest object top per cell: a ray above it in the cell skips the cell's objects.
-    cell_top: Vec<f64>,
     road_start: Vec<u32>,
     road_ids: Vec<u32>,
+    top: f64,
+}
+
+/// A grid cell: items `start..end` and the highest top among them (a ray above that in the
+/// cell skips the cell's objects). One struct, so the DDA's step touches one cache line.
+#[derive(Debug, Clone, Copy)]
+struct Cell {
+    start: u32,
+    end: u32,
     top: f64,
 }
 
@@ -118,6 +126,9 @@ impl<'w> Scene<'w> {
             }
         }
         let (obj_start, obj_items) = csr(n * n, &items);
+        let cells = (0..n * n)
+            .map(|i| Cell { start: obj_start[i], end: obj_start[i + 1], top: cell_top[i] })
+            .collect();
         let mut pairs = Vec::new();
         // A road element matters to a cell only within the corridor (plus margin) of it.
         let reach = world.params.corridor_half() + 1.0;
@@ -138,7 +149,7 @@ impl<'w> Scene<'w> {
             }
         }
         let (road_start, road_ids) = csr(n * n, &pairs);
-        Scene { world, x0, z0, n, obj_start, obj_items, cell_top, road_start, road_ids, top }
+        Scene { world, x0, z0, n, cells, obj_items, road_start, road_ids, top }
     }
 
     fn cell_of(&self, p: DVec2) -> Option<usize> {
@@ -224,9 +235,10 @@ impl<'w> Scene<'w> {
         while (cx as u64) < n as u64 && (cz as u64) < n as u64 {
             let cell = (cz * n + cx) as usize;
             let t_exit = if next_x < next_z { next_x } else { next_z };
-            let (a, b) = (self.obj_start[cell] as usize, self.obj_start[cell + 1] as usize);
+            let Cell { start, end, top } = self.cells[cell];
+            let (a, b) = (start as usize, end as usize);
             // The ray's lowest point in this cell; above the cell's highest object it hits nothing.
-            if a != b && o.y + d.y * if d.y > 0.0 { t_enter } else { t_exit } <= self.cell_top[cell] {
+            if a != b && o.y + d.y * if d.y > 0.0 { t_enter } else { t_exit } <= top {
                 for it in &self.obj_items[a..b] {
                     // Division-free rejects against the bounding circle: the ray's horizontal
                     // line misses it, it lies behind the origin, or it begins beyond the best hit.
@@ -321,36 +333,26 @@ pub(crate) fn render(world: &World, cam: &Cam, k: &Intrinsics, finish: &Finish) 
     let pixel_angle = 1.0 / k.fx.min(k.fy);
     let gain = finish.gain as f32;
     let noise = (finish.noise / 255.0) as f32;
-    let rows: Vec<(Vec<u8>, Vec<u8>, Vec<f64>)> = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            let mut rgb = Vec::with_capacity(3 * w);
-            let mut grey = Vec::with_capacity(w);
-            let mut depth = Vec::with_capacity(w);
+    let mut raw = Raw { rgb: vec![0; 3 * w * h], grey: vec![0; w * h], depth: vec![0.0; w * h] };
+    raw.rgb
+        .par_chunks_mut(3 * w)
+        .zip(raw.grey.par_chunks_mut(w))
+        .zip(raw.depth.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, ((rgb, grey), depth))| {
             for x in 0..w {
                 let d = ray_dir(cam, k, x as f64, y as f64);
                 let hit = scene.cast(cam.c, d);
                 let c = shade(&scene, cam.c, d, &hit, pixel_angle) * gain;
                 let lum = 0.299 * c.x + 0.587 * c.y + 0.114 * c.z;
                 let n = if noise > 0.0 { gauss4(fmix64(hash2(x as i64, y as i64, finish.seed))) } else { [0.0; 4] };
-                rgb.extend_from_slice(&[
-                    quantise(c.x + noise * n[0]),
-                    quantise(c.y + noise * n[1]),
-                    quantise(c.z + noise * n[2]),
-                ]);
-                grey.push(quantise(lum + noise * n[3]));
-                depth.push(hit.t);
+                rgb[3 * x] = quantise(c.x + noise * n[0]);
+                rgb[3 * x + 1] = quantise(c.y + noise * n[1]);
+                rgb[3 * x + 2] = quantise(c.z + noise * n[2]);
+                grey[x] = quantise(lum + noise * n[3]);
+                depth[x] = hit.t;
             }
-            (rgb, grey, depth)
-        })
-        .collect();
-    let mut raw = Raw { rgb: Vec::with_capacity(3 * w * h), grey: Vec::with_capacity(w * h), depth: Vec::new() };
-    raw.depth.reserve(w * h);
-    for (rgb, grey, depth) in rows {
-        raw.rgb.extend_from_slice(&rgb);
-        raw.grey.extend_from_slice(&grey);
-        raw.depth.extend_from_slice(&depth);
-    }
+        });
     raw
 }
 
@@ -367,46 +369,38 @@ pub(crate) fn flow(world: &World, k: &Intrinsics, cam0: &Cam, depth0: &[f64], ca
     let scene = Scene::new(world, DVec2::new(cam1.c.x, cam1.c.z));
     let (w, h) = (k.width, k.height);
     let r1t = cam1.r.transpose();
-    let rows: Vec<Vec<Option<(f32, f32)>>> = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            (0..w)
-                .map(|x| {
-                    let t0 = depth0[y * w + x];
-                    let d0 = ray_dir(cam0, k, x as f64, y as f64);
-                    let sky = !t0.is_finite();
-                    let q = if sky { r1t * d0 } else { r1t * (cam0.c + d0 * t0 - cam1.c) };
-                    if q.z <= 1e-3 * q.length() {
-                        return None;
-                    }
-                    let (x1, y1) = (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy);
-                    if !(x1 >= 0.0 && x1 <= (w - 1) as f64 && y1 >= 0.0 && y1 <= (h - 1) as f64) {
-                        return None;
-                    }
-                    let d1 = ray_dir(cam1, k, x1, y1);
-                    let t_far = FAR / d1.length();
-                    // Beyond FAR the next frame shows haze: not visible, as the renderer has it.
-                    let visible = if sky {
-                        !scene.blocked(cam1.c, d1, t_far)
-                    } else {
-                        q.z <= t_far && !scene.blocked(cam1.c, d1, q.z * (1.0 - VISIBLE_REL))
-                    };
-                    visible.then_some(((x1 - x as f64) as f32, (y1 - y as f64) as f32))
-                })
-                .collect()
-        })
-        .collect();
     let mut tensor = Tensor::zeros(Shape3::new(2, h, w));
     let mut valid = vec![false; w * h];
-    for (y, row) in rows.into_iter().enumerate() {
-        for (x, f) in row.into_iter().enumerate() {
-            if let Some((u, v)) = f {
-                let i = y * w + x;
-                tensor.data[i] = u;
-                tensor.data[w * h + i] = v;
-                valid[i] = true;
+    let (us, vs) = tensor.data.split_at_mut(w * h);
+    us.par_chunks_mut(w).zip(vs.par_chunks_mut(w)).zip(valid.par_chunks_mut(w)).enumerate().for_each(
+        |(y, ((us, vs), valid))| {
+            for x in 0..w {
+                let t0 = depth0[y * w + x];
+                let d0 = ray_dir(cam0, k, x as f64, y as f64);
+                let sky = !t0.is_finite();
+                let q = if sky { r1t * d0 } else { r1t * (cam0.c + d0 * t0 - cam1.c) };
+                if q.z <= 1e-3 * q.length() {
+                    continue;
+                }
+                let (x1, y1) = (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy);
+                if !(x1 >= 0.0 && x1 <= (w - 1) as f64 && y1 >= 0.0 && y1 <= (h - 1) as f64) {
+                    continue;
+                }
+                let d1 = ray_dir(cam1, k, x1, y1);
+                let t_far = FAR / d1.length();
+                // Beyond FAR the next frame shows haze: not visible, as the renderer has it.
+                let visible = if sky {
+                    !scene.blocked(cam1.c, d1, t_far)
+                } else {
+                    q.z <= t_far && !scene.blocked(cam1.c, d1, q.z * (1.0 - VISIBLE_REL))
+                };
+                if visible {
+                    us[x] = (x1 - x as f64) as f32;
+                    vs[x] = (y1 - y as f64) as f32;
+                    valid[x] = true;
+                }
             }
-        }
-    }
+        },
+    );
     FlowField { flow: tensor, valid }
 }

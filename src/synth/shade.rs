@@ -45,7 +45,10 @@ pub(crate) fn shade(scene: &Scene, o: DVec3, d: DVec3, hit: &Hit, pixel_angle: f
 
 fn lit(world: &World, albedo: Vec3, n: DVec3, dist: f64) -> Vec3 {
     let light = AMBIENT * (0.8 + 0.2 * n.y) + SUN * n.dot(world.sun).max(0.0);
-    let haze = (1.0 - (-dist * (1.0 / HAZE_DIST)).exp()).max(smoothstep(0.8 * FAR, FAR, dist));
+    // 1 - exp(-x) for x = dist / HAZE_DIST <= FAR / HAZE_DIST = 0.41, by its Taylor series:
+    // the next term, x^5 / 120, stays under 1e-4.
+    let x = dist * (1.0 / HAZE_DIST);
+    let haze = (x * (1.0 - x * (0.5 - x * (1.0 / 6.0 - x * (1.0 / 24.0))))).max(smoothstep(0.8 * FAR, FAR, dist));
     mix3(albedo * light as f32, HORIZON, haze)
 }
 
@@ -77,7 +80,7 @@ fn asphalt(x: f64, z: f64, seed: u64, fp: f64, tone: f64) -> Vec3 {
     // Freshly paved patches: darker and almost without texture, as on real roads.
     let fresh = smoothstep(0.62, 0.72, value2(x * (1.0 / 35.0), z * (1.0 / 35.0), seed + 9));
     let stain = fbm2(x, z, seed + 1, 16.0, 3, 0.5, fp);
-    let grain = fbm2(x, z, seed + 2, 1.0, 7, 0.72, fp);
+    let grain = fbm2(x, z, seed + 2, 1.0, 6, 0.72, fp);
     let v = (tone - 0.06 * fresh) * (1.0 + 0.14 * stain + 0.38 * (1.0 - 0.85 * fresh) * grain);
     Vec3::new(v as f32, v as f32, (v * 1.03) as f32)
 }
@@ -86,14 +89,14 @@ fn pavers(u: f64, v: f64, fu: f64, fv: f64, seed: u64, base: Vec3) -> Vec3 {
     const TILE: f64 = 0.3;
     let joints = 1.0 - (1.0 - pulse(u, TILE, 0.05, fu)) * (1.0 - pulse(v, TILE, 0.05, fv));
     let jit = cell_jitter(floor(u * (1.0 / TILE)), floor(v * (1.0 / TILE)), seed, TILE, fu.max(fv));
-    let grain = fbm2(u, v, seed + 3, 2.0, 8, 0.6, (fu * fv).sqrt());
+    let grain = fbm2(u, v, seed + 3, 2.0, 6, 0.6, (fu * fv).sqrt());
     let tile = base * (1.0 + 0.3 * jit + 0.18 * grain) as f32;
     mix3(tile, base * 0.55, joints)
 }
 
 fn offroad(x: f64, z: f64, seed: u64, fp: f64) -> Vec3 {
     let dirt = smoothstep(0.4, 0.7, value2(x * (1.0 / 17.0), z * (1.0 / 17.0), seed + 11));
-    let n = fbm2(x, z, seed + 12, 4.0, 9, 0.62, fp);
+    let n = fbm2(x, z, seed + 12, 4.0, 7, 0.62, fp);
     let c = mix3(Vec3::new(0.2, 0.28, 0.11), Vec3::new(0.36, 0.31, 0.22), dirt);
     c * (1.0 + 0.45 * n) as f32
 }
@@ -174,7 +177,7 @@ fn object(obj: &Object, p: DVec3, face: u8, fp: f64, cos: f64, dn: DVec3) -> Vec
     match &obj.material {
         Material::Facade(f) => {
             if face == FACE_TOP {
-                return f.roof * (1.0 + 0.2 * fbm2(p.x, p.z, seed, 4.0, 8, 0.6, fp / cos.max(0.03))) as f32;
+                return f.roof * (1.0 + 0.2 * fbm2(p.x, p.z, seed, 4.0, 6, 0.6, fp / cos.max(0.03))) as f32;
             }
             let (u, width, _) = obj.shape.box_face_coords(p, face);
             let height = match obj.shape {
@@ -254,7 +257,7 @@ fn object(obj: &Object, p: DVec3, face: u8, fp: f64, cos: f64, dn: DVec3) -> Vec
             Vec3::new(0.3, 0.22, 0.15) * (0.75 + 0.5 * n) as f32
         }
         Material::Foliage(tint) => {
-            let n = fbm3([p.x, p.y, p.z], seed, 1.2, 8, 0.65, fp / cos.max(0.1));
+            let n = fbm3([p.x, p.y, p.z], seed, 1.2, 6, 0.65, fp / cos.max(0.1));
             let holes = smoothstep(-0.5, -0.2, n);
             *tint * Vec3::new(0.13, 0.24, 0.07) * (0.35 + 0.65 * holes as f32) * (1.0 + 0.9 * n) as f32
         }
@@ -321,7 +324,7 @@ fn facade(f: &Facade, seed: u64, u: f64, v: f64, width: f64, height: f64, fu: f6
             }
             FacadeKind::Plaster => {
                 let streak = (value2(u * (1.0 / 0.9), v * (1.0 / 6.0), seed ^ 5) - 0.5) * lod(0.9, fu);
-                f.wall * (1.0 + 0.08 * fbm2(u, v, seed, 2.0, 9, 0.62, iso) + 0.12 * streak) as f32
+                f.wall * (1.0 + 0.08 * fbm2(u, v, seed, 2.0, 7, 0.62, iso) + 0.12 * streak) as f32
             }
             FacadeKind::Panels => {
                 let (pw, ph) = (1.8, f.floor_h);

@@ -16,7 +16,6 @@ use super::rng::{hash2, unit64, Rng};
 use super::texture::{floor, value2};
 
 /// Knot spacing of the terrain spline (m).
-pub static MISS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 pub(crate) const TERRAIN_SPACING: f64 = 80.0;
 const INV_SPACING: f64 = 1.0 / TERRAIN_SPACING;
 /// Cell size of the coarse index of object groups (m).
@@ -133,6 +132,9 @@ impl Terrain {
         (unit64(hash2(i, axis, self.seed)) * 2.0 - 1.0) * self.amp
     }
 
+    /// Out of line and cold: inlined, the compiler computes it speculatively on every lookup.
+    #[cold]
+    #[inline(never)]
     fn cell_hashed(&self, axis: i64, i: i64) -> (f64, f64, f64) {
         let (c0, c1, c2) = (self.control(axis, i - 1), self.control(axis, i), self.control(axis, i + 1));
         (0.5 * (c0 + c1), c1 - c0, 0.5 * (c0 - 2.0 * c1 + c2))
@@ -144,13 +146,7 @@ impl Terrain {
         let table = &self.cells[axis as usize];
         match usize::try_from(i - self.base[axis as usize]).ok().and_then(|k| table.get(k)) {
             Some(&c) => c,
-            None => {
-                MISS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                if MISS.load(std::sync::atomic::Ordering::Relaxed) < 5 {
-                    eprintln!("miss axis {axis} i {i} base {:?} len {}", self.base, table.len());
-                }
-                self.cell_hashed(axis, i)
-            }
+            None => self.cell_hashed(axis, i),
         }
     }
 
