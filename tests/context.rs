@@ -27,3 +27,24 @@ fn no_adapter_is_a_clear_error() {
     assert!(stderr.contains("apt-get install mesa-vulkan-drivers"), "stderr does not say how to get one: {stderr}");
     assert!(!stderr.contains("panicked"), "stderr: {stderr}");
 }
+
+#[test]
+fn without_an_adapter_the_cli_falls_back_to_the_cpu_reference() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let out = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .args(["pose", "--json", "--weights"])
+        .arg(data.join("pose_golden_cbam.safetensors"))
+        .arg("--flow")
+        .arg(data.join("pose_golden_flow.flo"))
+        .env("WGPU_ADAPTER_NAME", "no-such-adapter")
+        .output()
+        .expect("run deepavo");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "stderr: {stderr}");
+    assert!(stderr.contains("CPU reference backend"), "no notice of the fallback: {stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON output");
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("pose_golden_expected.json")).unwrap()).unwrap();
+    let (got, want) = (v["delta_p_m"].as_f64().unwrap(), expected["delta_p_m"].as_f64().unwrap());
+    assert!((got - want).abs() <= 1e-4 * want.abs(), "CPU fallback gave {got}, numpy {want}");
+}

@@ -368,7 +368,7 @@ impl Sequence {
     fn depth(&self, i: usize) -> Vec<f64> {
         let k = &self.intrinsics;
         let cam = &self.cams[i];
-        let scene = render::Scene::new(&self.world, glam::DVec2::new(cam.c.x, cam.c.z));
+        let scene = render::Scene::new(&self.world, cam, k);
         (0..k.height)
             .into_par_iter()
             .flat_map_iter(|y| {

@@ -8,7 +8,7 @@ use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 
 use super::motion::Cam;
-use super::rng::{fmix64, hash2};
+use super::rng::hash2;
 use super::shade::shade;
 use super::texture::floor;
 use super::world::{RoadQuery, World};
@@ -58,6 +58,123 @@ pub(crate) struct Scene<'w> {
     road_start: Vec<u32>,
     road_ids: Vec<u32>,
     top: f64,
+    fan: Fan,
+}
+
+/// The object groups in front of the camera by the horizontal direction they subtend from
+/// it: bins over u = tan(azimuth) in the camera's yaw frame, each bin's groups sorted by
+/// horizontal distance. Every ray cast here (primary rays, and the flow's visibility rays
+/// from the next camera) starts at the camera, so a ray needs only its bin's groups up to
+/// its current best hit, and a rising ray stops once it is above all that remain. This is
+/// several times cheaper than walking the grid; the grid remains for rays outside the fan.
+struct Fan {
+    origin: DVec3,
+    /// Horizontal unit vectors: the camera's forward direction and a perpendicular.
+    fwd: DVec2,
+    side: DVec2,
+    u0: f64,
+    inv_bin: f64,
+    bins: usize,
+    start: Vec<u32>,
+    items: Vec<FanItem>,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct FanItem {
+    /// Horizontal distance from the camera to the group's bounding circle.
+    near: f64,
+    top: f64,
+    /// Highest top of this and all farther groups of the bin.
+    rest_top: f64,
+    cx: f64,
+    cz: f64,
+    r2: f64,
+    first: u32,
+    count: u32,
+}
+
+impl Fan {
+    /// `groups`: the groups of the scene. The fan covers the directions of every pixel of
+    /// the camera (with a margin of two bins); a bin is two pixels wide.
+    fn new(world: &World, groups: &[u32], cam: &Cam, k: &Intrinsics) -> Fan {
+        let f = cam.r.z_axis;
+        let fwd = DVec2::new(f.x, f.z).normalize_or(DVec2::Y);
+        let side = DVec2::new(fwd.y, -fwd.x);
+        let u_of = |d: DVec3| {
+            let h = DVec2::new(d.x, d.z);
+            h.dot(side) / h.dot(fwd)
+        };
+        let (mut u_lo, mut u_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let (w, h) = ((k.width - 1) as f64, (k.height - 1) as f64);
+        for i in 0..=16 {
+            let s = i as f64 / 16.0;
+            for (x, y) in [(s * w, 0.0), (s * w, h), (0.0, s * h), (w, s * h)] {
+                let u = u_of(ray_dir(cam, k, x, y));
+                u_lo = u_lo.min(u);
+                u_hi = u_hi.max(u);
+            }
+        }
+        let bin = 2.0 / k.fx;
+        let (u0, u1) = (u_lo - 2.0 * bin, u_hi + 2.0 * bin);
+        let bins = ((u1 - u0) / bin).ceil().max(1.0) as usize;
+        let inv_bin = 1.0 / bin;
+        let origin = cam.c;
+        let oh = DVec2::new(origin.x, origin.z);
+        // (near, group id, first bin, last bin), nearest first.
+        let mut spans = Vec::new();
+        const EDGE: f64 = std::f64::consts::FRAC_PI_2 - 1e-6;
+        for &gid in groups {
+            let g = &world.groups[gid as usize];
+            let q = g.circle.0 - oh;
+            let (dist, r) = (q.length(), g.circle.1.sqrt());
+            let (lo, hi) = if dist <= r * (1.0 + 1e-9) + 1e-9 {
+                (0, bins - 1)
+            } else {
+                let theta = q.dot(side).atan2(q.dot(fwd));
+                let alpha = (r / dist).asin();
+                let (t0, t1) = (theta - alpha, theta + alpha);
+                if t1 <= -EDGE || t0 >= EDGE {
+                    continue;
+                }
+                // Widened a little against rounding in tan and in the rays' u.
+                let (a, b) = (t0.max(-EDGE).tan(), t1.min(EDGE).tan());
+                let (a, b) = (a - 1e-9 * (1.0 + a.abs()), b + 1e-9 * (1.0 + b.abs()));
+                let (lo, hi) = (floor((a - u0) * inv_bin), floor((b - u0) * inv_bin));
+                if hi < 0.0 || lo >= bins as f64 {
+                    continue;
+                }
+                (lo.max(0.0) as usize, (hi as usize).min(bins - 1))
+            };
+            spans.push(((dist - r).max(0.0), gid, lo, hi));
+        }
+        spans.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut pairs = Vec::new();
+        for &(near, gid, lo, hi) in &spans {
+            let g = &world.groups[gid as usize];
+            let item = FanItem {
+                near,
+                top: g.top,
+                rest_top: g.top,
+                cx: g.circle.0.x,
+                cz: g.circle.0.y,
+                r2: g.circle.1,
+                first: g.first,
+                count: g.count,
+            };
+            for b in lo..=hi {
+                pairs.push((b as u32, item));
+            }
+        }
+        let (start, mut items) = csr(bins, &pairs);
+        for b in 0..bins {
+            let mut rest = f64::NEG_INFINITY;
+            for it in items[start[b] as usize..start[b + 1] as usize].iter_mut().rev() {
+                rest = rest.max(it.top);
+                it.rest_top = rest;
+            }
+        }
+        Fan { origin, fwd, side, u0, inv_bin, bins, start, items }
+    }
 }
 
 /// A grid cell: items `start..end` and the highest top among them (a ray above that in the
@@ -98,7 +215,9 @@ fn csr<T: Copy + Default>(n_cells: usize, pairs: &[(u32, T)]) -> (Vec<u32>, Vec<
 }
 
 impl<'w> Scene<'w> {
-    pub fn new(world: &'w World, centre: DVec2) -> Self {
+    /// The scene around camera `cam` (intrinsics `k` bound the fan of directions).
+    pub fn new(world: &'w World, cam: &Cam, k: &Intrinsics) -> Self {
+        let centre = DVec2::new(cam.c.x, cam.c.z);
         let n = (2.0 * GRID_HALF / GRID_CELL).ceil() as usize;
         let (x0, z0) = (centre.x - GRID_HALF, centre.y - GRID_HALF);
         let (lo_w, hi_w) = (DVec2::new(x0, z0), DVec2::new(x0, z0) + DVec2::splat(n as f64 * GRID_CELL));
@@ -110,11 +229,13 @@ impl<'w> Scene<'w> {
         let mut items = Vec::new();
         let mut top = f64::NEG_INFINITY;
         let mut cell_top = vec![f64::NEG_INFINITY; n * n];
-        for gid in world.groups_near(lo_w, hi_w) {
+        let mut groups = world.groups_near(lo_w, hi_w);
+        groups.retain(|&gid| {
             let g = &world.groups[gid as usize];
-            if g.hi.x < lo_w.x || g.hi.y < lo_w.y || g.lo.x > hi_w.x || g.lo.y > hi_w.y {
-                continue;
-            }
+            !(g.hi.x < lo_w.x || g.hi.y < lo_w.y || g.lo.x > hi_w.x || g.lo.y > hi_w.y)
+        });
+        for &gid in &groups {
+            let g = &world.groups[gid as usize];
             top = top.max(g.top);
             let (ax, az, bx, bz) = cell_range(g.lo, g.hi);
             let item = Item { cx: g.circle.0.x, cz: g.circle.0.y, r2: g.circle.1, first: g.first, count: g.count };
@@ -149,7 +270,8 @@ impl<'w> Scene<'w> {
             }
         }
         let (road_start, road_ids) = csr(n * n, &pairs);
-        Scene { world, x0, z0, n, cells, obj_items, road_start, road_ids, top }
+        let fan = Fan::new(world, &groups, cam, k);
+        Scene { world, x0, z0, n, cells, obj_items, road_start, road_ids, top, fan }
     }
 
     fn cell_of(&self, p: DVec2) -> Option<usize> {
@@ -195,12 +317,80 @@ impl<'w> Scene<'w> {
     /// True when anything lies on the ray o + t d for 0 < t < t_limit (a shadow-ray query:
     /// it stops at the first hit found, nearest or not).
     pub fn blocked(&self, o: DVec3, d: DVec3, t_limit: f64) -> bool {
-        self.world.terrain.intersect(o, d, t_limit).is_some() || self.cast_objects(o, d, t_limit, true).is_some()
+        self.world.terrain.meets_before(o, d, t_limit) || self.cast_objects(o, d, t_limit, true).is_some()
     }
 
     /// The nearest object hit before `t_limit` (with `any`, the first one found): a 2-D DDA
     /// through the grid cells in ray order, stopping once a hit lies within the cell being left.
     fn cast_objects(&self, o: DVec3, d: DVec3, t_limit: f64, any: bool) -> Option<(f64, u32, u8)> {
+        match self.cast_fan(o, d, t_limit, any) {
+            Some(hit) => hit,
+            None => self.cast_grid(o, d, t_limit, any),
+        }
+    }
+
+    /// [`Self::cast_objects`] through the fan; None when the ray is not one of the fan's
+    /// (another origin, or a direction outside it).
+    #[allow(clippy::option_option)]
+    fn cast_fan(&self, o: DVec3, d: DVec3, t_limit: f64, any: bool) -> Option<Option<(f64, u32, u8)>> {
+        let fan = &self.fan;
+        if o != fan.origin {
+            return None;
+        }
+        let dh = DVec2::new(d.x, d.z);
+        let ahead = dh.dot(fan.fwd);
+        if ahead <= 0.0 {
+            return None;
+        }
+        let bin = floor((dh.dot(fan.side) / ahead - fan.u0) * fan.inv_bin);
+        if !(bin >= 0.0 && bin < fan.bins as f64) {
+            return None;
+        }
+        let bin = bin as usize;
+        let mut t_best = t_limit;
+        if d.y > 0.0 {
+            t_best = t_best.min((self.top - o.y) / d.y);
+        }
+        let dd = dh.length_squared();
+        let inv_h = 1.0 / dd.sqrt();
+        let mut best = None;
+        for it in &fan.items[fan.start[bin] as usize..fan.start[bin + 1] as usize] {
+            let t_near = it.near * inv_h;
+            if t_near >= t_best {
+                break;
+            }
+            if d.y > 0.0 {
+                // Rising: above this group when reaching it, it misses; above all the
+                // farther ones too, everything left misses.
+                let y = o.y + d.y * t_near;
+                if y > it.rest_top {
+                    break;
+                }
+                if y > it.top {
+                    continue;
+                }
+            }
+            // The ray's horizontal line misses the group's bounding circle.
+            let (qx, qz) = (o.x - it.cx, o.z - it.cz);
+            let cross = qx * d.z - qz * d.x;
+            if cross * cross > it.r2 * dd {
+                continue;
+            }
+            for id in it.first..it.first + it.count {
+                if let Some((t, face)) = self.world.objects[id as usize].shape.intersect(o, d, t_best) {
+                    t_best = t;
+                    best = Some((t, id, face));
+                    if any {
+                        return Some(best);
+                    }
+                }
+            }
+        }
+        Some(best)
+    }
+
+    /// [`Self::cast_objects`] by walking the grid.
+    fn cast_grid(&self, o: DVec3, d: DVec3, t_limit: f64, any: bool) -> Option<(f64, u32, u8)> {
         let mut t_end = t_limit;
         if d.y > 0.0 {
             t_end = t_end.min((self.top - o.y) / d.y);
@@ -288,7 +478,7 @@ impl<'w> Scene<'w> {
 /// Ray direction (camera z component 1) through image point (x, y) of a camera.
 #[inline]
 pub(crate) fn ray_dir(cam: &Cam, k: &Intrinsics, x: f64, y: f64) -> DVec3 {
-    cam.r * DVec3::new((x - k.cx) / k.fx, (y - k.cy) / k.fy, 1.0)
+    cam.r * DVec3::new((x - k.cx) * (1.0 / k.fx), (y - k.cy) * (1.0 / k.fy), 1.0)
 }
 
 /// Exposure and sensor noise of one frame.
@@ -328,7 +518,7 @@ fn quantise(v: f32) -> u8 {
 
 /// Renders one frame: colour, grey and z-depth.
 pub(crate) fn render(world: &World, cam: &Cam, k: &Intrinsics, finish: &Finish) -> Raw {
-    let scene = Scene::new(world, DVec2::new(cam.c.x, cam.c.z));
+    let scene = Scene::new(world, cam, k);
     let (w, h) = (k.width, k.height);
     let pixel_angle = 1.0 / k.fx.min(k.fy);
     let gain = finish.gain as f32;
@@ -345,7 +535,7 @@ pub(crate) fn render(world: &World, cam: &Cam, k: &Intrinsics, finish: &Finish) 
                 let hit = scene.cast(cam.c, d);
                 let c = shade(&scene, cam.c, d, &hit, pixel_angle) * gain;
                 let lum = 0.299 * c.x + 0.587 * c.y + 0.114 * c.z;
-                let n = if noise > 0.0 { gauss4(fmix64(hash2(x as i64, y as i64, finish.seed))) } else { [0.0; 4] };
+                let n = if noise > 0.0 { gauss4(hash2(x as i64, y as i64, finish.seed)) } else { [0.0; 4] };
                 rgb[3 * x] = quantise(c.x + noise * n[0]);
                 rgb[3 * x + 1] = quantise(c.y + noise * n[1]);
                 rgb[3 * x + 2] = quantise(c.z + noise * n[2]);
@@ -366,7 +556,7 @@ const VISIBLE_REL: f64 = 1e-4;
 /// for sky) projected into cam1; unknown where it leaves [0, W-1] x [0, H-1], falls behind
 /// the camera or is occluded.
 pub(crate) fn flow(world: &World, k: &Intrinsics, cam0: &Cam, depth0: &[f64], cam1: &Cam) -> FlowField {
-    let scene = Scene::new(world, DVec2::new(cam1.c.x, cam1.c.z));
+    let scene = Scene::new(world, cam1, k);
     let (w, h) = (k.width, k.height);
     let r1t = cam1.r.transpose();
     let mut tensor = Tensor::zeros(Shape3::new(2, h, w));
@@ -403,4 +593,38 @@ pub(crate) fn flow(world: &World, k: &Intrinsics, cam0: &Cam, depth0: &[f64], ca
         },
     );
     FlowField { flow: tensor, valid }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{Sequence, SynthConfig};
+
+    /// The fan is an acceleration structure only: it must find exactly the hits of the grid
+    /// walk, for primary rays and for the visibility rays of the flow.
+    #[test]
+    fn fan_and_grid_find_the_same_hits() {
+        let config = SynthConfig { frames: 30, seed: 4, width: 160, height: 48, ..Default::default() };
+        let seq = Sequence::new(&config, 0).unwrap();
+        let k = seq.intrinsics;
+        let mut checked = 0;
+        for i in [0, 12, 29] {
+            let cam = &seq.cams[i];
+            let scene = Scene::new(&seq.world, cam, &k);
+            for y in 0..k.height {
+                for x in 0..k.width {
+                    let d = ray_dir(cam, &k, x as f64 + 0.25, y as f64 + 0.5);
+                    let limit = FAR / d.length();
+                    let fan = scene.cast_fan(cam.c, d, limit, false).expect("pixel ray outside the fan");
+                    assert_eq!(fan, scene.cast_grid(cam.c, d, limit, false), "frame {i} pixel ({x}, {y})");
+                    for frac in [0.3, 0.9] {
+                        let any = scene.cast_fan(cam.c, d, limit * frac, true).unwrap().is_some();
+                        assert_eq!(any, scene.cast_grid(cam.c, d, limit * frac, true).is_some());
+                    }
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 3 * 160 * 48);
+    }
 }

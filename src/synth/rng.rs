@@ -69,7 +69,7 @@ pub(crate) fn hash2(x: i64, y: i64, seed: u64) -> u64 {
 /// A hash mapped to [0, 1).
 #[inline]
 pub(crate) fn unit64(h: u64) -> f64 {
-    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    ((h >> 11) as i64) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
 #[cfg(test)]

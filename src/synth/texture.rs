@@ -16,7 +16,19 @@ use super::rng::{hash2, unit64};
 #[inline(always)]
 fn lattice(hx: u64, hy: u64) -> f64 {
     let h = (hx ^ hy).wrapping_mul(0x2545_F491_4F6C_DD1D);
-    ((h ^ (h >> 29)) >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    // Through i64 (exact below 2^53): one instruction, where u64 -> f64 takes several.
+    (((h ^ (h >> 29)) >> 11) as i64) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// A lattice cell of x: (index, x - index) with the fraction in [0, 1]. Round-to-nearest of
+/// x - 1/2 by the 1.5 * 2^52 trick: two additions, no saturating conversion. At exact
+/// integers the index may be one lower (fraction 1), which leaves value noise continuous.
+#[inline(always)]
+fn cell_of(x: f64) -> (i64, f64) {
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    let r = (x - 0.5) + MAGIC;
+    let i = (r.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
+    (i, x - (r - MAGIC))
 }
 
 const LX: u64 = 0x9E37_79B9_7F4A_7C15;
@@ -29,16 +41,15 @@ const LZ: u64 = 0x1656_67B1_9E37_79F9;
 const FADE_HI: f64 = 8.0;
 const FADE_LO: f64 = 4.0;
 
-/// `x.floor()` without the libm call the baseline x86-64 target makes of it (no SSE4.1);
-/// exact for |x| < 2^52, far beyond any coordinate here.
+/// A floor for cell indices: an integer k with x - k in [0, 1] (k = floor(x) except that at
+/// exact integers it may be x - 1). Round-to-nearest of x - 1/2 by adding and subtracting
+/// 1.5 * 2^52: no libm call (the baseline x86-64 target has no SSE4.1 round) and no
+/// saturating conversion. Every use here only needs a cell and a fraction in [0, 1], and
+/// stays continuous at the cell boundaries either way. Valid for |x| < 2^51.
 #[inline(always)]
 pub(crate) fn floor(x: f64) -> f64 {
-    let t = x as i64 as f64;
-    if t > x {
-        t - 1.0
-    } else {
-        t
-    }
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    ((x - 0.5) + MAGIC) - MAGIC
 }
 
 #[inline]
@@ -67,12 +78,11 @@ fn lod_ratio(ratio: f64) -> f64 {
 /// Smooth value noise in [0, 1] on the unit lattice.
 #[inline]
 pub(crate) fn value2(x: f64, y: f64, seed: u64) -> f64 {
-    let (fx, fy) = (floor(x), floor(y));
-    let (tx, ty) = (x - fx, y - fy);
-    let hx0 = (fx as i64 as u64).wrapping_mul(LX);
+    let ((ix, tx), (iy, ty)) = (cell_of(x), cell_of(y));
+    let hx0 = (ix as u64).wrapping_mul(LX);
     let hx1 = hx0.wrapping_add(LX);
     let ks = seed.wrapping_mul(LZ);
-    let hy = (fy as i64 as u64).wrapping_mul(LY);
+    let hy = (iy as u64).wrapping_mul(LY);
     let (hy0, hy1) = (hy ^ ks, hy.wrapping_add(LY) ^ ks);
     let (a, b) = (lattice(hx0, hy0), lattice(hx1, hy0));
     let (c, d) = (lattice(hx0, hy1), lattice(hx1, hy1));
@@ -85,9 +95,8 @@ pub(crate) fn value2(x: f64, y: f64, seed: u64) -> f64 {
 /// Smooth 3-D value noise in [0, 1] on the unit lattice.
 #[inline]
 pub(crate) fn value3(x: f64, y: f64, z: f64, seed: u64) -> f64 {
-    let (fx, fy, fz) = (floor(x), floor(y), floor(z));
-    let (tx, ty, tz) = (x - fx, y - fy, z - fz);
-    let (ix, iy, iz) = (fx as i64 as u64, fy as i64 as u64, fz as i64 as u64);
+    let ((ix, tx), (iy, ty), (iz, tz)) = (cell_of(x), cell_of(y), cell_of(z));
+    let (ix, iy, iz) = (ix as u64, iy as u64, iz as u64);
     let s = |t: f64| t * t * (3.0 - 2.0 * t);
     let (sx, sy, sz) = (s(tx), s(ty), s(tz));
     let ks = seed.wrapping_mul(0xD6E8_FEB8_6659_FD93);

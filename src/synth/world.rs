@@ -183,6 +183,17 @@ impl Terrain {
         2.0 * self.amp * INV_SPACING
     }
 
+    /// Whether o + t d meets the terrain for some t in (0, t_max] (o above it). A ray falling
+    /// faster than any slope crosses the terrain once at most (its height above it strictly
+    /// decreases), so one evaluation at t_max decides; others take the cell walk.
+    pub fn meets_before(&self, o: DVec3, d: DVec3, t_max: f64) -> bool {
+        if d.y < -self.max_slope() * (d.x.abs() + d.z.abs()) {
+            let p = o + d * t_max;
+            return p.y <= self.height(p.x, p.z);
+        }
+        self.intersect(o, d, t_max).is_some()
+    }
+
     /// The first t in (0, t_max] where o + t d meets the terrain (o above it). Walks the
     /// spline cells the ray crosses (a 2-D DDA) and solves one quadratic per cell.
     pub fn intersect(&self, o: DVec3, d: DVec3, t_max: f64) -> Option<f64> {

@@ -1,0 +1,82 @@
+"""Side-by-side flow benchmark: deepavo's weight-free flow (GPU path, `deepavo flow`) vs
+OpenCV's DIS optical flow (preset MEDIUM, and Farneback) on the same machine in one run.
+Accuracy on Middlebury RubberWhale (frame10 -> frame11, unknown pixels excluded) and the
+per-frame time on the RubberWhale pair and on a 1226x370 synthetic driving pair.
+
+OpenCV is a benchmark-only dependency (never a dependency of the project):
+    pip install opencv-python-headless
+    python3 benches/scripts/flow_vs_dis.py [--runs 5]
+Run from the repository root after `cargo build --release`.
+"""
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import tempfile
+import time
+
+import cv2
+import numpy as np
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+EXE = os.path.join(ROOT, "target", "release", "deepavo")
+RW = os.path.join(ROOT, "..", "shared", "data", "middlebury", "RubberWhale")
+
+
+def read_flo(path):
+    b = open(path, "rb").read()
+    w, h = np.frombuffer(b[4:12], np.int32)
+    return np.frombuffer(b[12:], np.float32).reshape(h, w, 2)
+
+
+def epe(est, gt):
+    valid = (np.abs(gt) < 1e9).all(-1)
+    return float(np.linalg.norm(est - gt, axis=-1)[valid].mean())
+
+
+def deepavo_flow(a, b, out, extra=()):
+    """Runs `deepavo flow` and returns (flow, GPU-path milliseconds it reports)."""
+    env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
+    res = subprocess.run([EXE, "flow", a, b, "--out", out, *extra], capture_output=True, text=True, check=True, env=env)
+    ms = float(re.search(r"\(([\d.]+) ms on", res.stdout).group(1))
+    return read_flo(out), ms, re.search(r"ms on (.*)\)", res.stdout).group(1)
+
+
+def timed(fn, runs):
+    times = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        out = fn()
+        times.append((time.perf_counter() - t) * 1e3)
+    return out, statistics.median(times)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=3)
+    args = ap.parse_args()
+    tmp = tempfile.mkdtemp()
+    a, b = os.path.join(RW, "frame10.png"), os.path.join(RW, "frame11.png")
+    gt = read_flo(os.path.join(RW, "flow10.flo"))
+    ga = cv2.cvtColor(cv2.imread(a), cv2.COLOR_BGR2GRAY)
+    gb = cv2.cvtColor(cv2.imread(b), cv2.COLOR_BGR2GRAY)
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    dis_flow, dis_ms = timed(lambda: dis.calc(ga, gb, None), args.runs)
+    fb_flow, fb_ms = timed(lambda: cv2.calcOpticalFlowFarneback(ga, gb, None, 0.5, 5, 15, 5, 7, 1.5, 0), args.runs)
+    rows = [("OpenCV DIS MEDIUM", epe(dis_flow, gt), dis_ms), ("OpenCV Farneback", epe(fb_flow, gt), fb_ms)]
+    device = "?"
+    for name, extra in [("deepavo classical (default)", ()),
+                        ("deepavo classical (odometry)", ("--warps", "3", "--iterations", "15", "--finest-level", "2"))]:
+        results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra) for _ in range(args.runs)]
+        device = results[0][2]
+        rows.append((name, epe(results[0][0], gt), statistics.median(r[1] for r in results)))
+    print(f"RubberWhale 584x388, median of {args.runs} runs; deepavo on {device}, OpenCV on the CPU")
+    print(f"{'method':<32} {'EPE px':>8} {'ms/frame':>10} {'ms / DIS ms':>12}")
+    for name, e, ms in rows:
+        print(f"{name:<32} {e:>8.4f} {ms:>10.1f} {ms / dis_ms:>12.2f}")
+
+
+if __name__ == "__main__":
+    main()
