@@ -237,7 +237,10 @@ fn flow_agrees_with_poses_and_depth() {
                 continue;
             }
             let (x1, y1) = (k.fx * q[0] / q[2] + k.cx, k.fy * q[1] / q[2] + k.cy);
-            let inside = x1 >= 0.0 && x1 <= (w - 1) as f64 && y1 >= 0.0 && y1 <= (h - 1) as f64;
+            // The generator counts projections within 1e-6 px of the border as on it.
+            let (xm, ym) = ((w - 1) as f64, (h - 1) as f64);
+            let inside = x1 >= -1e-6 && x1 <= xm + 1e-6 && y1 >= -1e-6 && y1 <= ym + 1e-6;
+            let (x1, y1) = (x1.clamp(0.0, xm), y1.clamp(0.0, ym));
             if flow.valid[i] {
                 let e = ((x1 - x - flow.flow.data[i] as f64).powi(2)
                     + (y1 - y - flow.flow.data[w * h + i] as f64).powi(2))

@@ -33,10 +33,10 @@ pub struct SynthArgs {
     #[arg(long)]
     pub force: bool,
     /// Standard deviation of the per-frame log exposure gain (0 = constant exposure).
-    #[arg(long, default_value_t = synth::DEFAULT_EXPOSURE_JITTER)]
+    #[arg(long, default_value_t = synth::DEFAULT_EXPOSURE_JITTER, allow_negative_numbers = true)]
     pub exposure_jitter: f64,
     /// Standard deviation of the sensor noise in grey levels (0 = none).
-    #[arg(long, default_value_t = synth::DEFAULT_NOISE)]
+    #[arg(long, default_value_t = synth::DEFAULT_NOISE, allow_negative_numbers = true)]
     pub noise: f64,
 }
 

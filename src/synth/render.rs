@@ -247,9 +247,7 @@ impl<'w> Scene<'w> {
             }
         }
         let (obj_start, obj_items) = csr(n * n, &items);
-        let cells = (0..n * n)
-            .map(|i| Cell { start: obj_start[i], end: obj_start[i + 1], top: cell_top[i] })
-            .collect();
+        let cells = (0..n * n).map(|i| Cell { start: obj_start[i], end: obj_start[i + 1], top: cell_top[i] }).collect();
         let mut pairs = Vec::new();
         // A road element matters to a cell only within the corridor (plus margin) of it.
         let reach = world.params.corridor_half() + 1.0;
@@ -551,6 +549,9 @@ pub(crate) fn render(world: &World, cam: &Cam, k: &Intrinsics, finish: &Finish) 
 /// fraction before it (the point's own surface, reached at its depth up to rounding, is not
 /// an occluder).
 const VISIBLE_REL: f64 = 1e-4;
+/// Projections this close outside the image (pixels) count as on its edge: rounding must not
+/// make the border of a standing camera's flow unknown.
+const EDGE: f64 = 1e-6;
 
 /// Ground-truth flow from frame (cam0, depth0) to cam1: each pixel's 3-D point (a direction
 /// for sky) projected into cam1; unknown where it leaves [0, W-1] x [0, H-1], falls behind
@@ -573,9 +574,11 @@ pub(crate) fn flow(world: &World, k: &Intrinsics, cam0: &Cam, depth0: &[f64], ca
                     continue;
                 }
                 let (x1, y1) = (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy);
-                if !(x1 >= 0.0 && x1 <= (w - 1) as f64 && y1 >= 0.0 && y1 <= (h - 1) as f64) {
+                let (xm, ym) = ((w - 1) as f64, (h - 1) as f64);
+                if !(x1 >= -EDGE && x1 <= xm + EDGE && y1 >= -EDGE && y1 <= ym + EDGE) {
                     continue;
                 }
+                let (x1, y1) = (x1.clamp(0.0, xm), y1.clamp(0.0, ym));
                 let d1 = ray_dir(cam1, k, x1, y1);
                 let t_far = FAR / d1.length();
                 // Beyond FAR the next frame shows haze: not visible, as the renderer has it.

@@ -27,7 +27,9 @@ pub(crate) fn shade(scene: &Scene, o: DVec3, d: DVec3, hit: &Hit, pixel_angle: f
         Surface::Ground => {
             let p = o + d * hit.t;
             let dist = hit.t * len;
-            let n = world.terrain.normal(p.x, p.z);
+            // Lit as level ground: slopes stay under 4 % (a tilt under 2.3 degrees), and the
+            // gradient would cost two spline evaluations per pixel for no visible change.
+            let n = DVec3::Y;
             let vh = DVec2::new(dn.x, dn.z).normalize_or_zero();
             let albedo = ground(scene, p, dist * pixel_angle, n.dot(dn).abs(), vh);
             lit(world, albedo, n, dist)

@@ -168,11 +168,6 @@ impl Terrain {
         DVec2::new(self.axis(0, x).1, self.axis(1, z).1)
     }
 
-    pub fn normal(&self, x: f64, z: f64) -> DVec3 {
-        let g = self.gradient(x, z);
-        DVec3::new(-g.x, 1.0, -g.y).normalize()
-    }
-
     fn max_height(&self) -> f64 {
         4.0 * self.amp - self.offset
     }
@@ -190,6 +185,10 @@ impl Terrain {
         if d.y < -self.max_slope() * (d.x.abs() + d.z.abs()) {
             let p = o + d * t_max;
             return p.y <= self.height(p.x, p.z);
+        }
+        // Above the highest the terrain can be all the way: no meeting.
+        if o.y.min(o.y + d.y * t_max) > self.max_height() {
+            return false;
         }
         self.intersect(o, d, t_max).is_some()
     }
