@@ -169,7 +169,7 @@ fn equal_scale_ranges(points: &[(f64, f64)], pixels: (u32, u32)) -> (std::ops::R
 fn thin(points: &[(f64, f64)], min_step: f64) -> Vec<(f64, f64)> {
     let mut kept: Vec<(f64, f64)> = Vec::with_capacity(points.len());
     for (i, &p) in points.iter().enumerate() {
-        let far = kept.last().map_or(true, |&(x, y)| (p.0 - x).hypot(p.1 - y) >= min_step);
+        let far = kept.last().is_none_or(|&(x, y)| (p.0 - x).hypot(p.1 - y) >= min_step);
         if far || i + 1 == points.len() {
             kept.push(p);
         }
