@@ -6,7 +6,7 @@ mod common;
 use std::collections::HashMap;
 use std::path::Path;
 
-use common::{assert_close, engine, Rng};
+use common::{assert_close, assert_mentions, engine, loader_error, Named, Rng};
 use deepavo::cpu::Tensor;
 use deepavo::layers::Shape3;
 use deepavo::model::pose::{forward_cpu, Attention, FlowSource, PoseConfig, PoseGpu, PoseWeights};
@@ -103,27 +103,13 @@ fn save_and_load_round_trip_in_every_dtype() {
 
 // ---- loader errors: each names the tensor or key and what was expected ----
 
-type Named = Vec<(String, Vec<usize>, Vec<f32>)>;
-
 fn valid_parts() -> (Named, HashMap<String, String>) {
     let w = PoseWeights::random(config(64, 130, Attention::Cbam), &[32], 11).unwrap();
     (w.named_tensors(), w.file_metadata())
 }
 
 fn load_err(tensors: &Named, meta: &HashMap<String, String>) -> String {
-    let bytes = serialize(tensors, meta.clone(), StoredDtype::F32).unwrap();
-    match PoseWeights::from_bytes(&bytes, Path::new("bad.safetensors")) {
-        Ok(_) => panic!("the loader accepted an invalid file"),
-        Err(e) => e.to_string(),
-    }
-}
-
-#[track_caller]
-fn assert_mentions(err: &str, parts: &[&str]) {
-    for p in parts {
-        assert!(err.contains(p), "error does not mention '{p}': {err}");
-    }
-    assert!(err.contains("bad.safetensors"), "error does not name the file: {err}");
+    loader_error(tensors, meta, PoseWeights::from_bytes)
 }
 
 #[test]

@@ -12,7 +12,7 @@ mod common;
 use std::collections::HashMap;
 use std::path::Path;
 
-use common::{engine, Rng};
+use common::{assert_mentions, engine, loader_error, Named, Rng};
 use deepavo::cpu::Tensor;
 use deepavo::model::pwc::{
     decoder_cpu, decoder_feature_channels, forward_cpu, refine_cpu, upscale_cpu, FrameSlot, PwcCpuOutput, PwcGpu,
@@ -325,27 +325,13 @@ fn frames_of_the_wrong_size_and_early_downloads_are_rejected() {
 
 // ---- weights file ----
 
-type Named = Vec<(String, Vec<usize>, Vec<f32>)>;
-
 fn valid_parts() -> (Named, HashMap<String, String>) {
     let w = PwcWeights::random(3, GAIN);
     (w.named_tensors(), w.file_metadata())
 }
 
 fn load_err(tensors: &Named, meta: &HashMap<String, String>) -> String {
-    let bytes = serialize(tensors, meta.clone(), StoredDtype::F32).unwrap();
-    match PwcWeights::from_bytes(&bytes, Path::new("bad.safetensors")) {
-        Ok(_) => panic!("the loader accepted an invalid file"),
-        Err(e) => e.to_string(),
-    }
-}
-
-#[track_caller]
-fn assert_mentions(err: &str, parts: &[&str]) {
-    for p in parts {
-        assert!(err.contains(p), "error does not mention '{p}': {err}");
-    }
-    assert!(err.contains("bad.safetensors"), "error does not name the file: {err}");
+    loader_error(tensors, meta, PwcWeights::from_bytes)
 }
 
 #[test]

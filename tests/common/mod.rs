@@ -106,3 +106,29 @@ pub fn assert_close(what: &str, gpu: &[f32], cpu: &[f32], atol: f32, rtol: f32) 
         worst.2
     );
 }
+
+/// Named f32 tensors as a weights file holds them: (name, shape, values).
+pub type Named = Vec<(String, Vec<usize>, Vec<f32>)>;
+
+/// Serializes `tensors` + `meta` as "bad.safetensors" and returns the loader's error
+/// message; panics if the loader accepts the file.
+pub fn loader_error<T>(
+    tensors: &Named,
+    meta: &std::collections::HashMap<String, String>,
+    load: impl Fn(&[u8], &std::path::Path) -> deepavo::Result<T>,
+) -> String {
+    let bytes = deepavo::model::serialize(tensors, meta.clone(), deepavo::model::StoredDtype::F32).unwrap();
+    match load(&bytes, std::path::Path::new("bad.safetensors")) {
+        Ok(_) => panic!("the loader accepted an invalid file"),
+        Err(e) => e.to_string(),
+    }
+}
+
+/// Asserts a loader error mentions every part and names the file.
+#[track_caller]
+pub fn assert_mentions(err: &str, parts: &[&str]) {
+    for p in parts {
+        assert!(err.contains(p), "error does not mention '{p}': {err}");
+    }
+    assert!(err.contains("bad.safetensors"), "error does not name the file: {err}");
+}
