@@ -20,8 +20,34 @@ fn texture(x: f32, y: f32) -> f32 {
     v
 }
 
+/// A non-periodic texture: value noise (hashed lattice values, bilinearly interpolated)
+/// at 32, 12 and 5 px, so coarse pyramid levels keep structure and no shift is ambiguous.
+fn noise_texture(x: f32, y: f32) -> f32 {
+    let lattice = |i: i64, j: i64, octave: i64| {
+        let mut z = (i.wrapping_mul(73_856_093) ^ j.wrapping_mul(19_349_663) ^ octave.wrapping_mul(83_492_791)) as u64;
+        z = (z ^ (z >> 33)).wrapping_mul(0xff51_afd7_ed55_8ccd);
+        z = (z ^ (z >> 33)).wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+        (z >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+    };
+    let mut v = 128.0;
+    for (octave, (cell, amplitude)) in [(32.0f32, 120.0f32), (12.0, 70.0), (5.0, 40.0)].iter().enumerate() {
+        let (gx, gy) = (x / cell, y / cell);
+        let (i, j) = (gx.floor() as i64, gy.floor() as i64);
+        let (ax, ay) = (gx - gx.floor(), gy - gy.floor());
+        let o = octave as i64;
+        let top = (1.0 - ax) * lattice(i, j, o) + ax * lattice(i + 1, j, o);
+        let bottom = (1.0 - ax) * lattice(i, j + 1, o) + ax * lattice(i + 1, j + 1, o);
+        v += amplitude * ((1.0 - ay) * top + ay * bottom);
+    }
+    v
+}
+
 /// Grey frame of `texture` seen through the map (x, y) -> source position.
 fn render(w: usize, h: usize, map: impl Fn(f32, f32) -> (f32, f32)) -> Vec<u8> {
+    render_with(texture, w, h, map)
+}
+
+fn render_with(texture: fn(f32, f32) -> f32, w: usize, h: usize, map: impl Fn(f32, f32) -> (f32, f32)) -> Vec<u8> {
     let mut px = Vec::with_capacity(w * h);
     for y in 0..h {
         for x in 0..w {
@@ -130,4 +156,53 @@ fn bad_frames_are_rejected() {
     let err = stage.encode_frame(&e.ctx, &mut encoder, &[0u8; 10]).unwrap_err().to_string();
     assert!(err.contains("10 bytes") && err.contains("64x48"), "{err}");
     assert!(ClassicalFlowGpu::new(e, &ClassicalConfig::default(), 5, 5, 1).is_err(), "too small an image");
+}
+
+#[test]
+fn recovers_a_large_translation() {
+    // 41 px is 5.2 px on the coarsest level of a 4-level pyramid, beyond what the
+    // linearised solver reaches from zero; the discrete search (reach 4 (8 + 4) = 48 px
+    // over levels 3 and 2) must bring it in.
+    let e = engine();
+    let (w, h) = (200, 150);
+    let (tu, tv) = (41.3f32, -17.6f32);
+    let a = render_with(noise_texture, w, h, |x, y| (x, y));
+    let b = render_with(noise_texture, w, h, |x, y| (x - tu, y - tv));
+    let epe_with = |config: ClassicalConfig| {
+        let mut stage = ClassicalFlowGpu::new(e, &config, w, h, 1).unwrap();
+        stage.compute_pair(&e.ctx, &a, &b).unwrap();
+        let flow = stage.flow().download(&e.ctx).unwrap();
+        // Pixels whose match lies outside frame 2 have no answer: keep 45 px away.
+        interior_epe(&flow, w, h, 45, |_, _| (tu, tv))
+    };
+    let config = ClassicalConfig { max_levels: 4, ..Default::default() };
+    let epe = epe_with(config.clone());
+    assert!(epe <= 0.1, "translation ({tu}, {tv}): interior EPE {epe} px > 0.1 px");
+    let without = epe_with(ClassicalConfig { search_radius: 0, ..config });
+    assert!(without > 1.0, "without the search the EPE is {without} px: the case does not need the search");
+}
+
+#[test]
+fn flow_spec_round_trips_and_old_specs_keep_their_meaning() {
+    for config in [
+        ClassicalConfig::default(),
+        ClassicalConfig::odometry(),
+        ClassicalConfig { search_radius: 0, ..Default::default() },
+    ] {
+        assert_eq!(ClassicalConfig::from_spec(&config.to_spec()).unwrap(), config);
+    }
+    // Models trained before the search existed carry specs without its keys: no search.
+    let old = "classical lambda=0.15 theta=0.3 tau=0.25 warps=3 iterations=15 median_radius=2 min_size=10 max_levels=8 finest_level=2";
+    let parsed = ClassicalConfig::from_spec(old).unwrap();
+    assert_eq!(parsed.search_radius, 0);
+    assert_eq!(parsed.iterations, 15);
+    for (bad, needle) in [
+        ("classical search_radius=7", "invalid classical flow parameters"),
+        ("classical search_patch=0", "invalid classical flow parameters"),
+        ("classical search_radius=x", "'search_radius'"),
+        ("classical speed=1", "unknown key 'speed'"),
+    ] {
+        let err = ClassicalConfig::from_spec(bad).unwrap_err().to_string();
+        assert!(err.contains(needle), "{bad}: '{err}' should mention {needle}");
+    }
 }

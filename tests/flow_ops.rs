@@ -94,3 +94,82 @@ fn median_filter_matches_cpu() {
         assert_close(&format!("median r{r} {h}x{w}"), &out.download(&e.ctx).unwrap(), &want.data, 0.0, 0.0);
     }
 }
+
+/// A smooth random texture (sum of random sinusoids) rendered moved by (tu, tv):
+/// image(x) = texture(x - t).
+fn moved_texture(seed: u64, h: usize, w: usize, tu: f32, tv: f32) -> Tensor {
+    let mut rng = Rng::new(seed);
+    let waves: Vec<[f32; 4]> = (0..6)
+        .map(|_| [rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(0.0, 6.3), rng.uniform(10.0, 30.0)])
+        .collect();
+    let mut t = Tensor::zeros(Shape3::new(1, h, w));
+    for y in 0..h {
+        for x in 0..w {
+            let (sx, sy) = (x as f32 - tu, y as f32 - tv);
+            *t.at_mut(0, y, x) =
+                128.0 + waves.iter().map(|[fx, fy, ph, a]| a * (fx * sx + fy * sy + ph).sin()).sum::<f32>();
+        }
+    }
+    t
+}
+
+#[test]
+fn flow_search_matches_cpu() {
+    // The search is an argmin: the GPU must pick the same offset. Costs are summed in the
+    // same order on both sides; a pixel whose two best costs agree to the last bits could
+    // still flip, so up to 0.5 % of pixels may differ, and only by whole offsets.
+    let e = engine();
+    let ops = e.ops();
+    let mut rng = Rng::new(25);
+    for (radius, patch, (h, w)) in [(4, 2, (37, 61)), (1, 1, (13, 7)), (6, 2, (9, 30)), (3, 1, (48, 40))] {
+        let i0 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+        let i1 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+        let flow = rng.tensor(Shape3::new(2, h, w), -4.0, 4.0);
+        let want = cpu::flow_search(&i0, &i1, &flow, radius, patch).unwrap();
+        let out = GpuTensor::zeros(&e.ctx, &[2, h, w], "o").unwrap();
+        let (gi0, gi1, gflow) = (upload(&i0), upload(&i1), upload(&flow));
+        run(ops.flow_search("search", h, w, gi0.view(), gi1.view(), gflow.view(), radius, patch, out.view()).unwrap());
+        let got = out.download(&e.ctx).unwrap();
+        let n = h * w;
+        let mut differing = 0;
+        for i in 0..n {
+            let (du, dv) = (got[i] - want.data[i], got[n + i] - want.data[n + i]);
+            if du.abs() > 1e-4 || dv.abs() > 1e-4 {
+                differing += 1;
+                assert!(
+                    (du - du.round()).abs() < 1e-4 && (dv - dv.round()).abs() < 1e-4,
+                    "r{radius} p{patch} {h}x{w}: pixel {i} differs by ({du}, {dv}), not a whole offset"
+                );
+            }
+        }
+        assert!(
+            differing * 200 <= n,
+            "r{radius} p{patch} {h}x{w}: {differing} of {n} pixels chose another offset than the CPU"
+        );
+        let moved = (0..2 * n).filter(|&i| (want.data[i] - flow.data[i]).abs() > 0.5).count();
+        assert!(moved > 0, "the case should move some pixels");
+    }
+}
+
+#[test]
+fn flow_search_finds_a_shift_within_its_radius() {
+    // Frame 2 is frame 1 moved by (4.5, -3) px; starting from u = (1.5, 0) the search must
+    // add exactly (3, -3) wherever the patches stay inside both images, and keep the flow
+    // where it is already right.
+    let (h, w) = (40, 52);
+    let (tu, tv) = (4.5f32, -3.0f32);
+    let i0 = moved_texture(26, h, w, 0.0, 0.0);
+    let i1 = moved_texture(26, h, w, tu, tv);
+    let mut start = Tensor::zeros(Shape3::new(2, h, w));
+    for i in 0..h * w {
+        start.data[i] = 1.5;
+    }
+    let found = cpu::flow_search(&i0, &i1, &start, 4, 2).unwrap();
+    let exact = cpu::flow_search(&i0, &i1, &found, 4, 2).unwrap();
+    for y in 8..h - 8 {
+        for x in 6..w - 12 {
+            assert_eq!((found.at(0, y, x), found.at(1, y, x)), (tu, tv), "pixel ({x}, {y})");
+            assert_eq!((exact.at(0, y, x), exact.at(1, y, x)), (tu, tv), "pixel ({x}, {y}) moved off the match");
+        }
+    }
+}

@@ -49,6 +49,9 @@ pub struct FlowArgs {
     /// Classical flow: solve down to this pyramid level only (0 = full resolution).
     #[arg(long, default_value_t = 0)]
     pub finest_level: usize,
+    /// Classical flow: radius of the discrete search at the coarse levels (0 = off).
+    #[arg(long, default_value_t = ClassicalConfig::default().search_radius)]
+    pub search_radius: usize,
 }
 
 /// Mean end-point error over the pixels known in `gt`, and the share above 3 px.
@@ -96,6 +99,7 @@ pub fn run(args: FlowArgs) -> Result<()> {
         iterations: args.iterations,
         warps: args.warps,
         finest_level: args.finest_level,
+        search_radius: args.search_radius,
         ..Default::default()
     };
     let start = Instant::now();

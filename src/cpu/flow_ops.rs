@@ -176,3 +176,68 @@ pub fn median_filter(input: &Tensor, radius: usize) -> Result<Tensor> {
     }
     Ok(out)
 }
+
+/// Discrete matching step for large displacements: for every pixel p, tries the integer
+/// offsets d in [-radius, radius]^2 around its current flow u and keeps u + d with the
+/// lowest zero-mean SAD between the (2 patch + 1)^2 patch of `i0` at p and that of `i1`
+/// at p + u + d (bilinear, sample coordinates clamped to the image). The patch mean is
+/// removed so exposure changes do not bias the choice. Ties keep the shorter offset (then
+/// the first in row-major order), so flat regions keep their flow.
+///
+/// All candidates of one pixel share u's fractional part, so their patches are windows of
+/// one (2 (radius + patch) + 1)^2 grid of `i1` samples taken once.
+pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch: usize) -> Result<Tensor> {
+    let Shape3 { h, w, .. } = i0.shape;
+    for (name, t, c) in [("i0", i0, 1), ("i1", i1, 1), ("flow", flow, 2)] {
+        if t.shape != Shape3::new(c, h, w) {
+            return Err(Error::shape(format!("flow_search: {name} is {} for a {h}x{w} image", t.shape)));
+        }
+    }
+    if patch == 0 {
+        // A one-pixel zero-mean patch is always 0: every offset would tie.
+        return Err(Error::shape("flow_search: patch radius 0 has no zero-mean cost; use 1 or more".to_string()));
+    }
+    let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    let (r, pr) = (radius as isize, patch as isize);
+    let side = (2 * pr + 1) as usize;
+    let area = (side * side) as f32;
+    let reach = r + pr;
+    let grid_side = (2 * reach + 1) as usize;
+    let mut out = flow.clone();
+    let mut p0 = vec![0.0f32; side * side];
+    let mut grid = vec![0.0f32; grid_side * grid_side];
+    for y in 0..h {
+        for x in 0..w {
+            for (k, (qy, qx)) in (-pr..=pr).flat_map(|qy| (-pr..=pr).map(move |qx| (qy, qx))).enumerate() {
+                p0[k] = i0.at(0, clampi(y as isize + qy, h), clampi(x as isize + qx, w));
+            }
+            let mean0 = p0.iter().sum::<f32>() / area;
+            let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
+            for gy in 0..grid_side {
+                let sy = ((y as isize + gy as isize - reach) as f32 + v).clamp(0.0, (h - 1) as f32);
+                for gx in 0..grid_side {
+                    let sx = ((x as isize + gx as isize - reach) as f32 + u).clamp(0.0, (w - 1) as f32);
+                    grid[gy * grid_side + gx] = bilinear(i1, 0, sx, sy);
+                }
+            }
+            // Best so far: (cost, dx, dy, |d|^2).
+            let mut best = (f32::INFINITY, 0isize, 0isize, 0isize);
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    // The patch of candidate d starts at grid cell (dx + r, dy + r).
+                    let (cx, cy) = ((dx + r) as usize, (dy + r) as usize);
+                    let window = |k: usize| grid[(cy + k / side) * grid_side + cx + k % side];
+                    let mean1 = (0..side * side).map(window).sum::<f32>() / area;
+                    let cost: f32 = (0..side * side).map(|k| ((p0[k] - mean0) - (window(k) - mean1)).abs()).sum();
+                    let length2 = dx * dx + dy * dy;
+                    if cost < best.0 || (cost == best.0 && length2 < best.3) {
+                        best = (cost, dx, dy, length2);
+                    }
+                }
+            }
+            *out.at_mut(0, y, x) = u + best.1 as f32;
+            *out.at_mut(1, y, x) = v + best.2 as f32;
+        }
+    }
+    Ok(out)
+}

@@ -12,10 +12,20 @@
 //! Per frame (streamed, reused by the next pair): grey conversion, a binomial image pyramid
 //! (levels until the short side would drop below `min_size`), and the image gradient of
 //! each level. Per pair, from the coarsest level down: upsample the flow (bilinear, values
-//! x2), then `warps` times: linearise the data term at the current flow (`tvl1_warp`),
-//! run `iterations` primal/dual steps (`tvl1_update_u`, `tvl1_update_p`) and median-filter
-//! the flow (5x5). Large displacements: 6 levels at 1226x370 put a 150 px border motion at
-//! under 5 px on the coarsest level.
+//! x2); on the coarse levels (index >= `search_min_level`) a discrete search
+//! (`flow_search`: every integer offset within `search_radius` of the current flow,
+//! zero-mean SAD over a 5x5 patch, best one kept) followed by a median filter; then
+//! `warps` times: linearise the data term at the current flow (`tvl1_warp`), run
+//! `iterations` primal/dual steps (`tvl1_update_u`, `tvl1_update_p`) and median-filter the
+//! flow (5x5).
+//!
+//! Large displacements: coarse-to-fine alone is not enough. Driving at 15-20 m/s moves the
+//! near facades and the road corners by 40-140 px between frames, and TV regularisation
+//! shrinks the motion of such thin, fast regions at the coarse levels toward their slower
+//! surroundings, a little more with every iteration. The search re-finds it at each coarse
+//! level; its reach doubles per level (radius 4 on levels 2-4 of a 614x186 image covers
+//! 4 (4 + 8 + 16) = 112 px). On synthetic driving pairs it cuts the mean end-point error
+//! from 8.7 to 5.3 px (README), and few TV iterations per warp keep what it found.
 //!
 //! `finest_level` > 0 stops the solver that many levels above full resolution and
 //! upsamples the result (cheaper; the pose network's GAP averages 4x4 anyway).
@@ -48,6 +58,14 @@ pub struct ClassicalConfig {
     pub max_levels: usize,
     /// Solve down to this level only (0 = full resolution), then upsample.
     pub finest_level: usize,
+    /// Discrete search radius (pixels of the level) tried around the upsampled flow before
+    /// the warps of each searched level (0 = off).
+    pub search_radius: usize,
+    /// Radius of the zero-mean SAD patch of the search.
+    pub search_patch: usize,
+    /// Levels at or above this index are searched (the coarse ones: the search's reach
+    /// doubles with every level, and fine levels are left to the variational solver).
+    pub search_min_level: usize,
 }
 
 impl Default for ClassicalConfig {
@@ -62,6 +80,9 @@ impl Default for ClassicalConfig {
             min_size: 10,
             max_levels: 8,
             finest_level: 0,
+            search_radius: 4,
+            search_patch: 2,
+            search_min_level: 2,
         }
     }
 }
@@ -71,7 +92,7 @@ impl ClassicalConfig {
     /// input resolution (the pose network's first layer averages 4x4 blocks anyway) with
     /// fewer iterations, for long sequences.
     pub fn odometry() -> Self {
-        ClassicalConfig { warps: 3, iterations: 15, finest_level: 2, ..Default::default() }
+        ClassicalConfig { warps: 3, iterations: 5, finest_level: 2, ..Default::default() }
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -82,12 +103,19 @@ impl ClassicalConfig {
             && self.warps > 0
             && self.iterations > 0
             && self.median_radius <= 2
+            && self.search_radius <= crate::gpu::MAX_SEARCH_RADIUS
+            && (1..=crate::gpu::MAX_SEARCH_PATCH).contains(&self.search_patch)
             && self.min_size >= 2
             && self.max_levels > self.finest_level;
         if !ok {
             return Err(Error::Invalid(format!("invalid classical flow parameters {self:?}")));
         }
         Ok(())
+    }
+
+    /// Whether pyramid level `level` starts with the discrete search.
+    pub fn searches_level(&self, level: usize) -> bool {
+        self.search_radius > 0 && level >= self.search_min_level
     }
 
     /// (height, width) of each pyramid level, finest first.
@@ -150,6 +178,12 @@ pub fn classical_flow_cpu(config: &ClassicalConfig, f0: &FramePyramid, f1: &Fram
                 cpu::resize_bilinear(&coarse, h, w, scale)?
             }
         };
+        if config.searches_level(l) {
+            u = cpu::flow_search(&f0.levels[l], &f1.levels[l], &u, config.search_radius, config.search_patch)?;
+            if config.median_radius > 0 {
+                u = cpu::median_filter(&u, config.median_radius)?;
+            }
+        }
         let mut dual = Tensor::zeros(Shape3::new(4, h, w));
         for _ in 0..config.warps {
             let state = cpu::tvl1_warp(&f0.levels[l], &f1.levels[l], &f1.gradients[l], &u)?;
@@ -183,7 +217,7 @@ impl ClassicalConfig {
     /// inference uses the flow the model was trained on.
     pub fn to_spec(&self) -> String {
         format!(
-            "classical lambda={} theta={} tau={} warps={} iterations={} median_radius={} min_size={} max_levels={} finest_level={}",
+            "classical lambda={} theta={} tau={} warps={} iterations={} median_radius={} min_size={} max_levels={} finest_level={} search_radius={} search_patch={} search_min_level={}",
             self.lambda,
             self.theta,
             self.tau,
@@ -192,7 +226,10 @@ impl ClassicalConfig {
             self.median_radius,
             self.min_size,
             self.max_levels,
-            self.finest_level
+            self.finest_level,
+            self.search_radius,
+            self.search_patch,
+            self.search_min_level
         )
     }
 
@@ -202,7 +239,8 @@ impl ClassicalConfig {
         if parts.next() != Some("classical") {
             return Err(Error::Invalid(format!("flow spec '{spec}' does not start with 'classical'")));
         }
-        let mut c = ClassicalConfig::default();
+        // Specs written before the search existed have no search keys: they mean "off".
+        let mut c = ClassicalConfig { search_radius: 0, ..Default::default() };
         for kv in parts {
             let (k, v) =
                 kv.split_once('=').ok_or_else(|| Error::Invalid(format!("flow spec item '{kv}' is not key=value")))?;
@@ -217,6 +255,9 @@ impl ClassicalConfig {
                 "min_size" => c.min_size = v.parse().map_err(|_| bad())?,
                 "max_levels" => c.max_levels = v.parse().map_err(|_| bad())?,
                 "finest_level" => c.finest_level = v.parse().map_err(|_| bad())?,
+                "search_radius" => c.search_radius = v.parse().map_err(|_| bad())?,
+                "search_patch" => c.search_patch = v.parse().map_err(|_| bad())?,
+                "search_min_level" => c.search_min_level = v.parse().map_err(|_| bad())?,
                 _ => return Err(Error::Invalid(format!("flow spec: unknown key '{k}'"))),
             }
         }

@@ -48,6 +48,23 @@ struct WarpParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
+struct SearchParams {
+    height: u32,
+    width: u32,
+    radius: u32,
+    patch: u32,
+    i0_offset: u32,
+    i1_offset: u32,
+    flow_offset: u32,
+    out_offset: u32,
+}
+
+/// Largest search radius and patch radius `flow_search.wgsl` has room for.
+pub const MAX_SEARCH_RADIUS: usize = 6;
+pub const MAX_SEARCH_PATCH: usize = 2;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
 struct UpdateUParams {
     height: u32,
     width: u32,
@@ -247,6 +264,49 @@ impl Ops<'_> {
             &params,
             &[&input.tensor.buffer, &output.tensor.buffer],
             [tiles(shape.w), tiles(shape.h), u(shape.c)],
+        )
+    }
+
+    /// Discrete search around `flow` (see `cpu::flow_search`), written to `output`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn flow_search(
+        &self,
+        label: &str,
+        height: usize,
+        width: usize,
+        i0: View,
+        i1: View,
+        flow: View,
+        radius: usize,
+        patch: usize,
+        output: View,
+    ) -> Result<Dispatch> {
+        if radius > MAX_SEARCH_RADIUS || !(1..=MAX_SEARCH_PATCH).contains(&patch) {
+            return Err(crate::Error::shape(format!(
+                "{label}: search radius {radius} / patch {patch}: at most {MAX_SEARCH_RADIUS} / 1 to {MAX_SEARCH_PATCH}"
+            )));
+        }
+        let plane = height * width;
+        i0.require(plane, label)?;
+        i1.require(plane, label)?;
+        flow.require(2 * plane, label)?;
+        output.require(2 * plane, label)?;
+        let params = SearchParams {
+            height: u(height),
+            width: u(width),
+            radius: u(radius),
+            patch: u(patch),
+            i0_offset: u(i0.offset),
+            i1_offset: u(i1.offset),
+            flow_offset: u(flow.offset),
+            out_offset: u(output.offset),
+        };
+        self.record(
+            Shader::FlowSearch,
+            label,
+            &params,
+            &[&i0.tensor.buffer, &i1.tensor.buffer, &flow.tensor.buffer, &output.tensor.buffer],
+            [tiles(width), tiles(height), 1],
         )
     }
 }

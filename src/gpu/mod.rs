@@ -8,6 +8,7 @@ mod schedule;
 mod tensor;
 
 pub use context::{AdapterSummary, GpuContext, OptionalFeatures};
+pub use flow_ops::{MAX_SEARCH_PATCH, MAX_SEARCH_RADIUS};
 pub use ops::{GpuChannelGate, GpuConv, GpuConvTranspose, GpuLinear, GpuPixels, GpuSpatialGate, Ops};
 pub use registry::{Kernels, Shader, SHADERS};
 pub(crate) use schedule::read_mapped;

@@ -35,6 +35,7 @@ pub enum Shader {
     Tvl1UpdateU,
     Tvl1UpdateP,
     MedianFilter,
+    FlowSearch,
 }
 
 pub struct ShaderSpec {
@@ -78,6 +79,7 @@ pub const SHADERS: &[ShaderSpec] = &[
     spec!(Tvl1UpdateU, "tvl1_update_u.wgsl", [U, R, R, W]),
     spec!(Tvl1UpdateP, "tvl1_update_p.wgsl", [U, R, W]),
     spec!(MedianFilter, "median_filter.wgsl", [U, R, W]),
+    spec!(FlowSearch, "flow_search.wgsl", [U, R, R, R, W]),
 ];
 
 impl Shader {

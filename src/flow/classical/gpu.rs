@@ -123,6 +123,30 @@ impl ClassicalFlowGpu {
                     )?;
                     sched.push(d);
                 }
+                if config.searches_level(l) {
+                    sched.push(ops.flow_search(
+                        &format!("classical.l{l}.search"),
+                        h,
+                        w,
+                        f0.levels[l].view(),
+                        f1.levels[l].view(),
+                        b.flow[current].view(),
+                        config.search_radius,
+                        config.search_patch,
+                        b.flow[1 - current].view(),
+                    )?);
+                    current = 1 - current;
+                    if config.median_radius > 0 {
+                        sched.push(ops.median_filter(
+                            &format!("classical.l{l}.search.median"),
+                            b.flow[current].view(),
+                            Shape3::new(2, h, w),
+                            config.median_radius,
+                            b.flow[1 - current].view(),
+                        )?);
+                        current = 1 - current;
+                    }
+                }
                 for k in 0..config.warps {
                     let flow = &b.flow[current];
                     sched.push(ops.tvl1_warp(

@@ -1,0 +1,107 @@
+// Discrete matching step of the classical flow, for large displacements: each pixel tries
+// the integer offsets d in [-radius, radius]^2 around its current flow u and keeps u + d
+// with the lowest zero-mean SAD between its (2 patch + 1)^2 patch in the first image and
+// the patch at p + u + d in the second (bilinear, sample coordinates clamped to the image).
+// Ties keep the shorter offset, then the first in row-major order. All candidates share
+// u's fractional part, so the second image is sampled once on a grid covering every
+// candidate's patch. Summation order matches the CPU twin (`cpu::flow_search`).
+
+const MAX_PATCH_SIDE: u32 = 5u;   // patch <= 2
+const MAX_GRID_SIDE: u32 = 17u;   // 2 (radius + patch) + 1 with radius <= 6
+
+struct Params {
+    height: u32, width: u32, radius: u32, patch_radius: u32,
+    i0_offset: u32, i1_offset: u32, flow_offset: u32, out_offset: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> i0: array<f32>;          // first image
+@group(0) @binding(2) var<storage, read> i1: array<f32>;          // second image
+@group(0) @binding(3) var<storage, read> flow: array<f32>;        // u, 2 x H x W
+@group(0) @binding(4) var<storage, read_write> result: array<f32>; // u + best d, 2 x H x W
+
+fn sample_i1(sx: f32, sy: f32) -> f32 {
+    let x0 = u32(floor(sx));
+    let y0 = u32(floor(sy));
+    let x1 = min(x0 + 1u, p.width - 1u);
+    let y1 = min(y0 + 1u, p.height - 1u);
+    let ax = sx - floor(sx);
+    let ay = sy - floor(sy);
+    let o = p.i1_offset;
+    let a = i1[o + y0 * p.width + x0];
+    let b = i1[o + y0 * p.width + x1];
+    let c = i1[o + y1 * p.width + x0];
+    let d = i1[o + y1 * p.width + x1];
+    return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
+}
+
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let x = gid.x;
+    let y = gid.y;
+    if x >= p.width || y >= p.height { return; }
+    let plane = p.height * p.width;
+    let pix = y * p.width + x;
+    let r = i32(p.radius);
+    let pr = i32(p.patch_radius);
+    let side = u32(2 * pr + 1);
+    let count = side * side;
+    let area = f32(count);
+    let reach = r + pr;
+    let grid_side = u32(2 * reach + 1);
+    let last_x = i32(p.width) - 1;
+    let last_y = i32(p.height) - 1;
+
+    var p0: array<f32, 25>;
+    var sum0 = 0.0;
+    for (var k = 0u; k < count; k++) {
+        let qy = i32(k / side) - pr;
+        let qx = i32(k % side) - pr;
+        let yy = u32(clamp(i32(y) + qy, 0, last_y));
+        let xx = u32(clamp(i32(x) + qx, 0, last_x));
+        p0[k] = i0[p.i0_offset + yy * p.width + xx];
+        sum0 += p0[k];
+    }
+    let mean0 = sum0 / area;
+
+    let u = flow[p.flow_offset + pix];
+    let v = flow[p.flow_offset + plane + pix];
+    var grid: array<f32, 289>;
+    for (var gy = 0u; gy < grid_side; gy++) {
+        let sy = clamp(f32(i32(y) + i32(gy) - reach) + v, 0.0, f32(last_y));
+        for (var gx = 0u; gx < grid_side; gx++) {
+            let sx = clamp(f32(i32(x) + i32(gx) - reach) + u, 0.0, f32(last_x));
+            grid[gy * grid_side + gx] = sample_i1(sx, sy);
+        }
+    }
+
+    var best_cost = 3.4e38;
+    var best_dx = 0;
+    var best_dy = 0;
+    var best_len2 = 0;
+    for (var dy = -r; dy <= r; dy++) {
+        for (var dx = -r; dx <= r; dx++) {
+            let cx = u32(dx + r);
+            let cy = u32(dy + r);
+            var sum1 = 0.0;
+            for (var k = 0u; k < count; k++) {
+                sum1 += grid[(cy + k / side) * grid_side + cx + k % side];
+            }
+            let mean1 = sum1 / area;
+            var cost = 0.0;
+            for (var k = 0u; k < count; k++) {
+                let b = grid[(cy + k / side) * grid_side + cx + k % side];
+                cost += abs((p0[k] - mean0) - (b - mean1));
+            }
+            let len2 = dx * dx + dy * dy;
+            if cost < best_cost || (cost == best_cost && len2 < best_len2) {
+                best_cost = cost;
+                best_dx = dx;
+                best_dy = dy;
+                best_len2 = len2;
+            }
+        }
+    }
+    result[p.out_offset + pix] = u + f32(best_dx);
+    result[p.out_offset + plane + pix] = v + f32(best_dy);
+}
