@@ -68,7 +68,7 @@ def main():
     rows = [("OpenCV DIS MEDIUM", epe(dis_flow, gt), dis_ms), ("OpenCV Farneback", epe(fb_flow, gt), fb_ms)]
     device = "?"
     for name, extra in [("deepavo classical (default)", ()),
-                        ("deepavo classical (odometry)", ("--warps", "3", "--iterations", "15", "--finest-level", "2"))]:
+                        ("deepavo classical (odometry)", ("--warps", "3", "--iterations", "5", "--finest-level", "2"))]:
         results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra) for _ in range(args.runs)]
         device = results[0][2]
         rows.append((name, epe(results[0][0], gt), statistics.median(r[1] for r in results)))

@@ -20,7 +20,7 @@ pub struct FeaturesArgs {
     /// = delta_p m, delta_phi rad) and XX.json per sequence.
     #[arg(long)]
     pub out: PathBuf,
-    /// Model input size HxW (frames are resized to it) [default: 186x614].
+    /// Model input size HxW (frames are resized to it).
     #[arg(long, default_value = "186x614")]
     pub size: String,
     /// Flow configuration (the `to_spec` line); stored in the export and, by the trainer,

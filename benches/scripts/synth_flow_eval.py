@@ -1,0 +1,93 @@
+"""Accuracy of the weight-free flow on synthetic driving against the exact ground truth,
+per speed bucket: mean end-point error and the share of pixels above 3 px.
+
+Renders one sequence with `deepavo synth --gt-flow` (614x186, the shipped model's input
+size), runs `deepavo flow` (GPU path) on every `--every`-th pair with each setting below,
+and prints one table row per (setting, speed bucket). Only numpy is needed; with OpenCV
+installed (`pip install opencv-python-headless`, a benchmark-only dependency) the same
+pairs also go through OpenCV's DIS optical flow (preset MEDIUM) for comparison.
+    python3 benches/scripts/synth_flow_eval.py [--frames 400] [--every 10] [--seed 9100]
+Run from the repository root after `cargo build --release`.
+"""
+
+import argparse
+import collections
+import json
+import os
+import subprocess
+import tempfile
+
+import numpy as np
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+EXE = os.path.join(ROOT, "target", "release", "deepavo")
+
+# The CLI flags of each setting; "odometry" mirrors ClassicalConfig::odometry().
+SETTINGS = {
+    "default": [],
+    "odometry": ["--warps", "3", "--iterations", "5", "--finest-level", "2"],
+    "odometry-no-search": ["--warps", "3", "--iterations", "5", "--finest-level", "2", "--search-radius", "0"],
+}
+
+
+def read_flo(path):
+    b = open(path, "rb").read()
+    w, h = np.frombuffer(b[4:12], np.int32)
+    return np.frombuffer(b[12:], np.float32).reshape(h, w, 2)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=400)
+    ap.add_argument("--every", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=9100)
+    ap.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated subset of: " + ", ".join(SETTINGS))
+    args = ap.parse_args()
+    names = args.settings.split(",")
+    try:
+        import cv2
+        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        names.append("OpenCV DIS MEDIUM")
+    except ImportError:
+        cv2 = None
+    env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
+    with tempfile.TemporaryDirectory() as tmp:
+        data = os.path.join(tmp, "synth")
+        subprocess.run([EXE, "synth", "--out", data, "--sequences", "1", "--frames", str(args.frames),
+                        "--seed", str(args.seed), "--width", "614", "--height", "186", "--gt-flow"],
+                       check=True, capture_output=True, env=env)
+        version = json.load(open(os.path.join(data, "meta.json")))["version"]
+        poses = np.loadtxt(os.path.join(data, "poses", "00.txt")).reshape(-1, 3, 4)
+        speed = np.linalg.norm(np.diff(poses[:, :, 3], axis=0), axis=1) * 10.0  # 10 Hz
+        rows = collections.defaultdict(list)
+        out = os.path.join(tmp, "est.flo")
+        for f in range(0, len(speed), args.every):
+            a = os.path.join(data, "sequences", "00", "image_2", f"{f:06d}.png")
+            b = os.path.join(data, "sequences", "00", "image_2", f"{f + 1:06d}.png")
+            gt = read_flo(os.path.join(data, "flow", "00", f"{f:06d}.flo"))
+            valid = (np.abs(gt) < 1e9).all(-1)
+            for name in names:
+                if name in SETTINGS:
+                    subprocess.run([EXE, "flow", a, b, "--out", out, *SETTINGS[name]], check=True,
+                                   capture_output=True, env=env)
+                    est = read_flo(out)
+                else:
+                    grey = [cv2.cvtColor(cv2.imread(p), cv2.COLOR_BGR2GRAY) for p in (a, b)]
+                    est = dis.calc(grey[0], grey[1], None)
+                err = np.linalg.norm(est - gt, axis=-1)[valid]
+                rows[(name, min(int(speed[f] // 5), 4))].append((err.mean(), (err > 3).mean()))
+    print(f"synthetic driving, seed {args.seed}, generator version {version}, every {args.every}th pair")
+    print("setting | speed m/s | pairs | mean EPE px | > 3 px %")
+    for name in names:
+        for bucket in range(5):
+            v = np.array(rows.get((name, bucket), []))
+            if len(v):
+                lo = 5 * bucket
+                label = f"{lo}-{lo + 5}" if bucket < 4 else f">= {lo}"
+                print(f"{name} | {label} | {len(v)} | {v[:, 0].mean():.2f} | {100 * v[:, 1].mean():.1f}")
+        v = np.array([r for (n, _), rs in rows.items() if n == name for r in rs])
+        print(f"{name} | all | {len(v)} | {v[:, 0].mean():.2f} | {100 * v[:, 1].mean():.1f}")
+
+
+if __name__ == "__main__":
+    main()
