@@ -206,3 +206,30 @@ fn flow_spec_round_trips_and_old_specs_keep_their_meaning() {
         assert!(err.contains(needle), "{bad}: '{err}' should mention {needle}");
     }
 }
+
+#[test]
+fn gpu_matches_the_cpu_reference_on_a_real_pair_with_the_odometry_setting() {
+    // Models are trained on CPU-reference flow and run on GPU flow, so the two must agree on
+    // real images with the shipped setting (search included). The search is an argmin: a
+    // pixel whose two best patch costs agree to the last bits may pick another offset on
+    // the GPU, so the bound is on the mean and on the share of pixels off by > 0.01 px.
+    let e = engine();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/middlebury/RubberWhale");
+    let load = |name: &str| deepavo::io::image::load_rgb8(&dir.join(name)).unwrap();
+    let (a, b) = (load("frame10.png"), load("frame11.png"));
+    let (w, h) = (a.width, a.height);
+    let config = ClassicalConfig::odometry();
+    let pyramid = |img: &deepavo::io::image::Rgb8| {
+        frame_pyramid_cpu(&config, &grey_from_pixels(&img.data, w, h, 3).unwrap()).unwrap()
+    };
+    let want = classical_flow_cpu(&config, &pyramid(&a), &pyramid(&b)).unwrap();
+    let mut stage = ClassicalFlowGpu::new(e, &config, w, h, 3).unwrap();
+    stage.compute_pair(&e.ctx, &a.data, &b.data).unwrap();
+    let got = stage.flow().download(&e.ctx).unwrap();
+    let diffs: Vec<f32> = got.iter().zip(&want.data).map(|(g, c)| (g - c).abs()).collect();
+    let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
+    let off = diffs.iter().filter(|&&d| d > 0.01).count() as f32 / diffs.len() as f32;
+    eprintln!("odometry setting, RubberWhale: mean |GPU - CPU| {mean} px, {off} of values > 0.01 px");
+    assert!(mean <= 1e-3, "mean |GPU - CPU| = {mean} px (tolerance 1e-3 px)");
+    assert!(off <= 0.005, "{:.3} % of flow values differ by > 0.01 px (tolerance 0.5 %)", 100.0 * off);
+}

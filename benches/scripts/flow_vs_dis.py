@@ -1,7 +1,9 @@
 """Side-by-side flow benchmark: deepavo's weight-free flow (GPU path, `deepavo flow`) vs
 OpenCV's DIS optical flow (preset MEDIUM, and Farneback) on the same machine in one run.
 Accuracy on Middlebury RubberWhale (frame10 -> frame11, unknown pixels excluded) and the
-per-frame time on the RubberWhale pair and on a 1226x370 synthetic driving pair.
+per-frame time on the RubberWhale pair and on a 1226x370 synthetic driving pair (KITTI's
+size, rendered by `deepavo synth`; the default setting is left out there unless
+`--default-at-kitti-size`, it takes a minute per frame on llvmpipe).
 
 OpenCV is a benchmark-only dependency (never a dependency of the project):
     pip install opencv-python-headless
@@ -53,9 +55,17 @@ def timed(fn, runs):
     return out, statistics.median(times)
 
 
+# deepavo settings: the default, ClassicalConfig::odometry(), and the latter without the search.
+ODOMETRY = ("--warps", "3", "--iterations", "5", "--finest-level", "2")
+SETTINGS = [("deepavo classical (default)", ()),
+            ("deepavo classical (odometry)", ODOMETRY),
+            ("deepavo classical (odometry, no search)", ODOMETRY + ("--search-radius", "0"))]
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--default-at-kitti-size", action="store_true")
     args = ap.parse_args()
     tmp = tempfile.mkdtemp()
     a, b = os.path.join(RW, "frame10.png"), os.path.join(RW, "frame11.png")
@@ -67,15 +77,34 @@ def main():
     fb_flow, fb_ms = timed(lambda: cv2.calcOpticalFlowFarneback(ga, gb, None, 0.5, 5, 15, 5, 7, 1.5, 0), args.runs)
     rows = [("OpenCV DIS MEDIUM", epe(dis_flow, gt), dis_ms), ("OpenCV Farneback", epe(fb_flow, gt), fb_ms)]
     device = "?"
-    for name, extra in [("deepavo classical (default)", ()),
-                        ("deepavo classical (odometry)", ("--warps", "3", "--iterations", "5", "--finest-level", "2"))]:
+    for name, extra in SETTINGS:
         results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra) for _ in range(args.runs)]
         device = results[0][2]
         rows.append((name, epe(results[0][0], gt), statistics.median(r[1] for r in results)))
     print(f"RubberWhale 584x388, median of {args.runs} runs; deepavo on {device}, OpenCV on the CPU")
-    print(f"{'method':<32} {'EPE px':>8} {'ms/frame':>10} {'ms / DIS ms':>12}")
+    print(f"{'method':<40} {'EPE px':>8} {'ms/frame':>10} {'ms / DIS ms':>12}")
     for name, e, ms in rows:
-        print(f"{name:<32} {e:>8.4f} {ms:>10.1f} {ms / dis_ms:>12.2f}")
+        print(f"{name:<40} {e:>8.4f} {ms:>10.1f} {ms / dis_ms:>12.2f}")
+
+    # Speed at KITTI's size on a synthetic driving pair.
+    env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
+    data = os.path.join(tmp, "kitti_size")
+    subprocess.run([EXE, "synth", "--out", data, "--sequences", "1", "--frames", "2", "--seed", "4242",
+                    "--width", "1226", "--height", "370"], check=True, capture_output=True, env=env)
+    a, b = (os.path.join(data, "sequences", "00", "image_2", f"{i:06d}.png") for i in (0, 1))
+    ga = cv2.cvtColor(cv2.imread(a), cv2.COLOR_BGR2GRAY)
+    gb = cv2.cvtColor(cv2.imread(b), cv2.COLOR_BGR2GRAY)
+    _, dis_ms = timed(lambda: dis.calc(ga, gb, None), args.runs)
+    rows = [("OpenCV DIS MEDIUM", dis_ms)]
+    for name, extra in SETTINGS:
+        if extra == () and not args.default_at_kitti_size:
+            continue
+        results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra) for _ in range(args.runs)]
+        rows.append((name, statistics.median(r[1] for r in results)))
+    print(f"\nsynthetic driving pair 1226x370, median of {args.runs} runs; deepavo on {device}, OpenCV on the CPU")
+    print(f"{'method':<40} {'ms/frame':>10} {'ms / DIS ms':>12}")
+    for name, ms in rows:
+        print(f"{name:<40} {ms:>10.1f} {ms / dis_ms:>12.2f}")
 
 
 if __name__ == "__main__":
