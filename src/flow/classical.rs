@@ -25,7 +25,8 @@
 //! surroundings, a little more with every iteration. The search re-finds it at each coarse
 //! level; its reach doubles per level (radius 4 on levels 2-4 of a 614x186 image covers
 //! 4 (4 + 8 + 16) = 112 px). On synthetic driving pairs it cuts the mean end-point error
-//! from 8.7 to 5.3 px (README), and few TV iterations per warp keep what it found.
+//! of the odometry setting from 8.7 to 6.0 px (README, `benches/scripts/synth_flow_eval.py`),
+//! and few TV iterations per warp keep what it found.
 //!
 //! `finest_level` > 0 stops the solver that many levels above full resolution and
 //! upsamples the result (cheaper; the pose network's GAP averages 4x4 anyway).
@@ -89,8 +90,9 @@ impl Default for ClassicalConfig {
 
 impl ClassicalConfig {
     /// The setting the odometry pipeline uses by default: solved down to a quarter of the
-    /// input resolution (the pose network's first layer averages 4x4 blocks anyway) with
-    /// fewer iterations, for long sequences.
+    /// input resolution (the pose network's first layer averages 4x4 blocks anyway), with
+    /// the coarse-level search and only 5 TV iterations per warp (more of them shrink the
+    /// large motions the search found; also cheaper on long sequences).
     pub fn odometry() -> Self {
         ClassicalConfig { warps: 3, iterations: 5, finest_level: 2, ..Default::default() }
     }
