@@ -6,8 +6,8 @@
 // u's fractional part, so the second image is sampled once on a grid covering every
 // candidate's patch. Summation order matches the CPU twin (`cpu::flow_search`).
 
-const MAX_PATCH_SIDE: u32 = 5u;   // patch <= 2
-const MAX_GRID_SIDE: u32 = 17u;   // 2 (radius + patch) + 1 with radius <= 6
+const MAX_PATCH_SIDE: u32 = 5u;   // 2 patch + 1 with patch <= MAX_SEARCH_PATCH (src/gpu/flow_ops.rs)
+const MAX_GRID_SIDE: u32 = 17u;   // 2 (radius + patch) + 1 with radius <= MAX_SEARCH_RADIUS
 
 struct Params {
     height: u32, width: u32, radius: u32, patch_radius: u32,
@@ -52,7 +52,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let last_x = i32(p.width) - 1;
     let last_y = i32(p.height) - 1;
 
-    var p0: array<f32, 25>;
+    var p0: array<f32, MAX_PATCH_SIDE * MAX_PATCH_SIDE>;
     var sum0 = 0.0;
     for (var k = 0u; k < count; k++) {
         let qy = i32(k / side) - pr;
@@ -66,7 +66,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 
     let u = flow[p.flow_offset + pix];
     let v = flow[p.flow_offset + plane + pix];
-    var grid: array<f32, 289>;
+    var grid: array<f32, MAX_GRID_SIDE * MAX_GRID_SIDE>;
     for (var gy = 0u; gy < grid_side; gy++) {
         let sy = clamp(f32(i32(y) + i32(gy) - reach) + v, 0.0, f32(last_y));
         for (var gx = 0u; gx < grid_side; gx++) {

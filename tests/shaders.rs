@@ -47,3 +47,18 @@ fn a_broken_shader_fails_with_nagas_message() {
     assert!(err.contains("broken.wgsl"), "error does not name the shader: {err}");
     assert!(err.contains("f32") || err.contains("type"), "error does not carry naga's message: {err}");
 }
+
+#[test]
+fn flow_search_arrays_fit_the_rust_limits() {
+    // The shader's private arrays are sized by its MAX_* constants; the op entry refuses
+    // radii beyond MAX_SEARCH_*. The two must describe the same bound.
+    use deepavo::gpu::{Shader, MAX_SEARCH_PATCH, MAX_SEARCH_RADIUS};
+    let source = Shader::FlowSearch.spec().source;
+    let constant = |name: &str| -> usize {
+        let line = source.lines().find(|l| l.starts_with(&format!("const {name}: u32 = "))).expect(name);
+        let value = line.split('=').nth(1).unwrap().trim().split('u').next().unwrap();
+        value.parse().unwrap_or_else(|_| panic!("{name}: cannot read '{line}'"))
+    };
+    assert_eq!(constant("MAX_PATCH_SIDE"), 2 * MAX_SEARCH_PATCH + 1);
+    assert_eq!(constant("MAX_GRID_SIDE"), 2 * (MAX_SEARCH_RADIUS + MAX_SEARCH_PATCH) + 1);
+}
