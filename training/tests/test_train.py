@@ -72,3 +72,24 @@ def test_exported_file_agrees_across_jax_rust_cpu_and_gpu(dataset, tmp_path, att
                                  "--backend", backend))
         np.testing.assert_allclose([got["delta_p_m"], got["delta_phi_rad"]], want, rtol=1e-4, atol=1e-6,
                                    err_msg=f"Rust {backend} vs JAX ({attention})")
+
+
+def test_evaluate_on_features_matches_deepavo_run(dataset, tmp_path):
+    """The fast trajectory check (JAX on the exported quadrants) gives the trajectory of the
+    full engine pipeline (`deepavo run`: images -> flow -> pose network -> integration)."""
+    from deepavo_train import evaluate
+
+    weights = tmp_path / "m.safetensors"
+    train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(weights), "--epochs", "1",
+                "--batch", "4", "--hidden", "16", "--dtype", "f32"])
+    kitti = dataset.parent / "kitti"
+    run_out = tmp_path / "run" / "01.txt"
+    deepavo("run", str(kitti / "sequences" / "01"), "--weights", str(weights), "--out", str(run_out), "--quiet")
+    exe = os.path.join(ROOT, "target", "release", "deepavo")
+    rc = evaluate.main(["--weights", str(weights), "--data", str(dataset), "--sequences", "01",
+                        "--gt-dir", str(kitti / "poses"), "--out", str(tmp_path / "fast"), "--deepavo", exe])
+    assert rc == 0
+    want, got = np.loadtxt(run_out), np.loadtxt(tmp_path / "fast" / "01.txt")
+    assert want.shape == got.shape == (12, 12)
+    assert np.abs(want[-1, [3, 11]]).max() > 0.1, "the trajectory must move for the comparison to mean anything"
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)

@@ -1,0 +1,97 @@
+"""Trajectory check of a trained file on `deepavo features` exports: the JAX model runs on
+the exported quadrants (seconds instead of the minutes `deepavo run` needs to recompute the
+flow), the steps are integrated exactly as the engine does (src/odometry.rs) and written in
+KITTI format, and `deepavo eval` computes the official metric. The exported quadrants are
+the flow the network sees, so this is the full pipeline's result up to float rounding; the
+published figures still come from `deepavo run`.
+
+    python3 -m deepavo_train.evaluate --weights W --data DIR --sequences 00,01 \
+        --gt-dir GT/poses --out RESULTS [--deepavo ../target/release/deepavo]
+(run from training/)."""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+import jax.numpy as jnp
+from safetensors.numpy import load_file
+
+from . import data, model
+
+
+def load_model(path):
+    """(params, state, height, width, attention) from a deepavo-pose file."""
+    with open(path, "rb") as f:
+        header_len = int.from_bytes(f.read(8), "little")
+        meta = json.loads(f.read(header_len)).get("__metadata__", {})
+    tensors = load_file(path)
+    try:
+        height, width = int(meta["input_height"]), int(meta["input_width"])
+        attention = meta["attention"]
+    except KeyError as e:
+        raise SystemExit(f"error: {path}: metadata has no {e.args[0]!r}; is it a deepavo-pose file?")
+    params, state = {}, {}
+    for name, t in tensors.items():
+        target = state if name.endswith(("running_mean", "running_var")) else params
+        target[name] = jnp.asarray(t.astype(np.float32))
+    return params, state, height, width, attention, meta
+
+
+def predict(params, state, pooled, height, width, attention, batch=256):
+    out = []
+    for i in range(0, len(pooled), batch):
+        y, _ = model.forward(params, state, jnp.asarray(pooled[i:i + batch]), height, width, attention)
+        out.append(np.asarray(y, np.float64))
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def integrate(steps):
+    """KITTI rows (3x4 poses) from (delta_p, delta_phi) steps, as src/odometry.rs integrates."""
+    phi = x = z = 0.0
+    rows = [[1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]]
+    for dp, dphi in steps:
+        phi += dphi
+        s, c = np.sin(phi), np.cos(phi)
+        x -= dp * s
+        z += dp * c
+        rows.append([c, 0.0, -s, x, 0.0, 1.0, 0.0, 0.0, s, 0.0, c, z])
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="Trajectory metric of a trained file on exported features.")
+    ap.add_argument("--weights", required=True)
+    ap.add_argument("--data", required=True, help="folder of `deepavo features` exports")
+    ap.add_argument("--sequences", required=True, help="comma-separated sequence names")
+    ap.add_argument("--gt-dir", required=True, help="folder of the ground truth poses (XX.txt)")
+    ap.add_argument("--out", required=True, help="folder for the estimated trajectories")
+    ap.add_argument("--deepavo", default=os.path.join("..", "target", "release", "deepavo"))
+    args = ap.parse_args(argv)
+    params, state, height, width, attention, meta = load_model(args.weights)
+    os.makedirs(args.out, exist_ok=True)
+    names = args.sequences.split(",")
+    for name in names:
+        pooled, targets, seq_meta, _ = data.load_sequences(args.data, [name])
+        if (seq_meta["input_height"], seq_meta["input_width"]) != (height, width):
+            raise SystemExit(f"error: {args.data}/{name}: exported at {seq_meta['input_width']}x"
+                             f"{seq_meta['input_height']}, the model takes {width}x{height}")
+        if "flow" in meta and meta["flow"] != seq_meta["flow"]:
+            print(f"warning: {name}: exported with flow {seq_meta['flow']!r}, the model was trained on "
+                  f"{meta['flow']!r}", file=sys.stderr)
+        steps = predict(params, state, pooled, height, width, attention)
+        err = steps - targets
+        print(f"{name}: {len(steps)} steps, dp bias {err[:, 0].mean():+.4f} m rms {np.sqrt((err[:, 0] ** 2).mean()):.4f}, "
+              f"dphi bias {err[:, 1].mean():+.2e} rad rms {np.sqrt((err[:, 1] ** 2).mean()):.2e}", flush=True)
+        with open(os.path.join(args.out, f"{name}.txt"), "w") as f:
+            for r in integrate(steps):
+                f.write(" ".join(f"{v:.9e}" for v in r) + "\n")
+    cmd = [args.deepavo, "eval", "--gt-dir", args.gt_dir, "--est-dir", args.out, "--sequences", ",".join(names)]
+    return subprocess.call(cmd)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
