@@ -37,6 +37,9 @@ def parse_args(argv=None):
     ap.add_argument("--patience", type=int, default=10, help="early stopping: epochs without validation gain")
     ap.add_argument("--mirror", action="store_true", help="flow augmentation: random horizontal mirror")
     ap.add_argument("--noise", type=float, default=0.0, help="flow augmentation: Gaussian noise (px) on the pooled flow")
+    ap.add_argument("--ema", type=float, default=0.0,
+                    help="validate and export an exponential moving average of the weights with this decay "
+                         "per step (e.g. 0.999; 0 = off)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dtype", default="f16", choices=["f16", "f32"])
     ap.add_argument("--max-train-samples", type=int, default=None)
@@ -102,7 +105,23 @@ def main(argv=None):
             n += len(xb)
         return total / n
 
+    @jax.jit
+    def ema_update(avg, params):
+        return jax.tree_util.tree_map(lambda a, p: args.ema * a + (1.0 - args.ema) * p, avg, params)
+
+    @jax.jit
+    def bn_refresh(params, state, xb):
+        _, new_state = model.forward(params, state, xb / input_scale, height, width, args.attention, train=True)
+        return {**state, **new_state}
+
+    def averaged_state(params, state):
+        """Batch-norm running statistics recomputed for the averaged weights (24 batches)."""
+        for _ in range(24):
+            state = bn_refresh(params, state, jnp.asarray(x_tr[rng.integers(0, len(x_tr), 256)]))
+        return state
+
     rng = np.random.default_rng(args.seed)
+    averaged = params
     best = (np.inf, params, state, 0)
     history = []
     for epoch in range(1, args.epochs + 1):
@@ -123,13 +142,16 @@ def main(argv=None):
             key, sub = jax.random.split(key)
             params, state, opt_state, loss = train_step(params, state, opt_state, jnp.asarray(xb),
                                                         jnp.asarray(yb, jnp.float32), sub)
+            if args.ema > 0:
+                averaged = ema_update(averaged, params)
             losses.append(float(loss))
         train_loss = float(np.mean(losses))
-        val_loss = evaluate(params, state, x_va, y_va)
+        candidate, cand_state = (averaged, averaged_state(averaged, state)) if args.ema > 0 else (params, state)
+        val_loss = evaluate(candidate, cand_state, x_va, y_va)
         history.append((epoch, train_loss, val_loss))
         improved = val_loss < best[0]
         if improved:
-            best = (val_loss, params, state, epoch)
+            best = (val_loss, candidate, cand_state, epoch)
         dt = time.time() - e0
         print(f"epoch {epoch:3d}  train {train_loss:.5f}  val {val_loss:.5f}{'  *' if improved else ''}  "
               f"lr {float(schedule(epoch * steps_per_epoch)):.2e}  {dt:.1f} s ({len(order) / dt:.0f} samples/s)",
@@ -156,6 +178,7 @@ def main(argv=None):
         "dropout": repr(args.dropout),
         "mirror": str(args.mirror),
         "noise": repr(args.noise),
+        "ema": repr(args.ema),
         "train_loss": f"{final_train:.6g}",
         "val_loss": f"{val_loss:.6g}",
         "train_seconds": f"{time.time() - t0:.0f}",

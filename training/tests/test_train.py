@@ -93,3 +93,13 @@ def test_evaluate_on_features_matches_deepavo_run(dataset, tmp_path):
     assert want.shape == got.shape == (12, 12)
     assert np.abs(want[-1, [3, 11]]).max() > 0.1, "the trajectory must move for the comparison to mean anything"
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+
+
+def test_weight_averaging_trains_and_records_itself(dataset, tmp_path):
+    out = tmp_path / "ema.safetensors"
+    result = train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(out), "--epochs", "2",
+                         "--batch", "4", "--hidden", "16", "--ema", "0.9", "--mirror"])
+    assert len(result["history"]) == 2 and np.isfinite(result["val_loss"])
+    with safe_open(str(out), "np") as f:
+        meta = f.metadata()
+    assert meta["ema"] == "0.9" and meta["mirror"] == "True"
