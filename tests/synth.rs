@@ -296,6 +296,7 @@ fn bad_arguments_give_clear_errors_and_write_nothing() {
         (small(0, 1), "--frames"),
         (SynthConfig { sequences: 0, ..small(2, 1) }, "--sequences"),
         (SynthConfig { sequences: 101, ..small(2, 1) }, "--sequences"),
+        (SynthConfig { first_id: 99, sequences: 2, ..small(2, 1) }, "--first-id"),
         (SynthConfig { width: 321, ..small(2, 1) }, "--width"),
         (SynthConfig { height: 97, ..small(2, 1) }, "--height"),
         (SynthConfig { width: 32, ..small(2, 1) }, "--width"),
@@ -338,4 +339,23 @@ fn bad_arguments_give_clear_errors_and_write_nothing() {
     assert!(seq.render_frame(2).is_err());
     assert!(seq.ground_truth_flow(1).is_err());
     assert!(Sequence::new(&small(2, 1), 1).is_err());
+}
+
+#[test]
+fn first_id_renames_the_sequences_and_keeps_their_worlds() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let config = SynthConfig { sequences: 2, ..small(2, 31) };
+    generate(&config, &a).unwrap();
+    generate(&SynthConfig { first_id: 12, ..config }, &b).unwrap();
+    let (fa, fb) = (files(&a), files(&b));
+    let paths = |id: &str| [format!("sequences/{id}/image_2/000001.png"), format!("poses/{id}.txt")].map(PathBuf::from);
+    for (from, to) in [("00", "12"), ("01", "13")] {
+        for (pa, pb) in paths(from).iter().zip(paths(to).iter()) {
+            assert!(fa[pa] == fb[pb], "{} differs from {}", pb.display(), pa.display());
+        }
+    }
+    assert!(!b.join("sequences/00").exists(), "--first-id 12 still wrote sequence 00");
+    let meta = String::from_utf8(fb[&PathBuf::from("meta.json")].clone()).unwrap();
+    assert!(meta.contains("\"first_id\": 12") && meta.contains("\"id\": \"13\""), "{meta}");
 }

@@ -13,6 +13,10 @@ pub struct SynthArgs {
     /// Number of sequences (named 00, 01, ...).
     #[arg(long, default_value_t = 1)]
     pub sequences: usize,
+    /// Name of the first sequence: with --first-id 12 they are 12, 13, ... (names only:
+    /// the worlds come from --seed and the position in this run).
+    #[arg(long, default_value_t = 0)]
+    pub first_id: usize,
     /// Frames per sequence (10 Hz).
     #[arg(long, default_value_t = 100)]
     pub frames: usize,
@@ -43,6 +47,7 @@ pub struct SynthArgs {
 pub fn run(args: SynthArgs) -> deepavo::Result<()> {
     let config = SynthConfig {
         sequences: args.sequences,
+        first_id: args.first_id,
         frames: args.frames,
         seed: args.seed,
         width: args.width,

@@ -73,6 +73,10 @@ const STREAM_NOISE: u64 = 0x4015E;
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthConfig {
     pub sequences: usize,
+    /// Name of the first sequence (the rest count up from it); names only, the worlds
+    /// depend on the seed and the position in this run, so more worlds can be rendered
+    /// into another folder under new names.
+    pub first_id: usize,
     pub frames: usize,
     pub seed: u64,
     pub width: usize,
@@ -92,6 +96,7 @@ impl Default for SynthConfig {
     fn default() -> Self {
         SynthConfig {
             sequences: 1,
+            first_id: 0,
             frames: 100,
             seed: 0,
             width: DEFAULT_WIDTH,
@@ -110,6 +115,14 @@ impl SynthConfig {
         let bad = |m: String| Err(Error::Invalid(format!("synth: {m}")));
         if self.sequences == 0 || self.sequences > MAX_SEQUENCES {
             return bad(format!("--sequences must be 1..={MAX_SEQUENCES} (two-digit names), got {}", self.sequences));
+        }
+        if self.first_id + self.sequences > MAX_SEQUENCES {
+            return bad(format!(
+                "--first-id {} with --sequences {} names sequences past {} (two-digit names)",
+                self.first_id,
+                self.sequences,
+                MAX_SEQUENCES - 1
+            ));
         }
         if self.frames == 0 || self.frames > MAX_FRAMES {
             return bad(format!("--frames must be 1..={MAX_FRAMES} (six-digit names), got {}", self.frames));
@@ -221,6 +234,7 @@ pub struct Progress {
 /// its flow is independent of every other frame, so any subset can be produced in any order.
 pub struct Sequence {
     index: usize,
+    first_id: usize,
     seed: u64,
     world: World,
     route: Route,
@@ -266,6 +280,7 @@ impl Sequence {
             .collect();
         Ok(Sequence {
             index,
+            first_id: config.first_id,
             seed,
             world,
             route,
@@ -277,9 +292,9 @@ impl Sequence {
         })
     }
 
-    /// The KITTI sequence name: "00", "01", ...
+    /// The KITTI sequence name: "00", "01", ... counted from the configuration's `first_id`.
     pub fn id(&self) -> String {
-        format!("{:02}", self.index)
+        format!("{:02}", self.first_id + self.index)
     }
 
     pub fn frames(&self) -> usize {
@@ -471,6 +486,7 @@ pub fn generate_with_progress(
         version: GENERATOR_VERSION,
         seed: config.seed,
         sequences: config.sequences,
+        first_id: config.first_id,
         frames: config.frames,
         intrinsics: Intrinsics::kitti(config.width, config.height),
         camera_height_m: CAMERA_HEIGHT,
@@ -495,6 +511,7 @@ struct Meta<'a> {
     version: &'static str,
     seed: u64,
     sequences: usize,
+    first_id: usize,
     frames: usize,
     intrinsics: Intrinsics,
     camera_height_m: f64,
