@@ -70,6 +70,8 @@ def main(argv=None):
     ap.add_argument("--gt-dir", required=True, help="folder of the ground truth poses (XX.txt)")
     ap.add_argument("--out", required=True, help="folder for the estimated trajectories")
     ap.add_argument("--deepavo", default=os.path.join("..", "target", "release", "deepavo"))
+    ap.add_argument("--use-true", choices=["distance", "yaw"], default=None,
+                    help="error decomposition: replace the predicted distance (or yaw) with the ground truth")
     args = ap.parse_args(argv)
     params, state, height, width, attention, meta = load_model(args.weights)
     os.makedirs(args.out, exist_ok=True)
@@ -84,8 +86,13 @@ def main(argv=None):
                   f"{meta['flow']!r}", file=sys.stderr)
         steps = predict(params, state, pooled, height, width, attention)
         err = steps - targets
+        if args.use_true:
+            col = 0 if args.use_true == "distance" else 1
+            steps[:, col] = targets[:, col]
+        lag1 = np.corrcoef(err[1:, 1], err[:-1, 1])[0, 1] if len(err) > 2 else float("nan")
         print(f"{name}: {len(steps)} steps, dp bias {err[:, 0].mean():+.4f} m rms {np.sqrt((err[:, 0] ** 2).mean()):.4f}, "
-              f"dphi bias {err[:, 1].mean():+.2e} rad rms {np.sqrt((err[:, 1] ** 2).mean()):.2e}", flush=True)
+              f"dphi bias {err[:, 1].mean():+.2e} rad rms {np.sqrt((err[:, 1] ** 2).mean()):.2e} "
+              f"(frame-to-frame correlation of the yaw error {lag1:.2f})", flush=True)
         with open(os.path.join(args.out, f"{name}.txt"), "w") as f:
             for r in integrate(steps):
                 f.write(" ".join(f"{v:.9e}" for v in r) + "\n")
