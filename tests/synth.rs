@@ -297,6 +297,7 @@ fn bad_arguments_give_clear_errors_and_write_nothing() {
         (SynthConfig { sequences: 0, ..small(2, 1) }, "--sequences"),
         (SynthConfig { sequences: 101, ..small(2, 1) }, "--sequences"),
         (SynthConfig { first_id: 99, sequences: 2, ..small(2, 1) }, "--first-id"),
+        (SynthConfig { first_id: usize::MAX, ..small(2, 1) }, "--first-id"),
         (SynthConfig { width: 321, ..small(2, 1) }, "--width"),
         (SynthConfig { height: 97, ..small(2, 1) }, "--height"),
         (SynthConfig { width: 32, ..small(2, 1) }, "--width"),

@@ -13,8 +13,8 @@ pub struct SynthArgs {
     /// Number of sequences (named 00, 01, ...).
     #[arg(long, default_value_t = 1)]
     pub sequences: usize,
-    /// Name of the first sequence: with --first-id 12 they are 12, 13, ... (names only:
-    /// the worlds come from --seed and the position in this run).
+    /// Name of the first sequence: with --first-id 12 they are 12, 13, ... Names only: the
+    /// worlds come from --seed and the position in this run, so new worlds need another --seed.
     #[arg(long, default_value_t = 0)]
     pub first_id: usize,
     /// Frames per sequence (10 Hz).

@@ -73,9 +73,9 @@ const STREAM_NOISE: u64 = 0x4015E;
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthConfig {
     pub sequences: usize,
-    /// Name of the first sequence (the rest count up from it); names only, the worlds
-    /// depend on the seed and the position in this run, so more worlds can be rendered
-    /// into another folder under new names.
+    /// Name of the first sequence (the rest count up from it). Names only: the worlds come
+    /// from the seed and the position in this run, so new worlds need another seed (the same
+    /// seed with `first_id` 12 renders the worlds of 00, 01, ... again, named 12, 13, ...).
     pub first_id: usize,
     pub frames: usize,
     pub seed: u64,
@@ -116,7 +116,7 @@ impl SynthConfig {
         if self.sequences == 0 || self.sequences > MAX_SEQUENCES {
             return bad(format!("--sequences must be 1..={MAX_SEQUENCES} (two-digit names), got {}", self.sequences));
         }
-        if self.first_id + self.sequences > MAX_SEQUENCES {
+        if self.first_id > MAX_SEQUENCES - self.sequences {
             return bad(format!(
                 "--first-id {} with --sequences {} names sequences past {} (two-digit names)",
                 self.first_id,

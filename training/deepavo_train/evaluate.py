@@ -2,8 +2,11 @@
 the exported quadrants (seconds instead of the minutes `deepavo run` needs to recompute the
 flow), the steps are integrated exactly as the engine does (src/odometry.rs) and written in
 KITTI format, and `deepavo eval` computes the official metric. The exported quadrants are
-the flow the network sees, so this is the full pipeline's result up to float rounding; the
-published figures still come from `deepavo run`.
+the flow the network sees, so this is `deepavo run --backend cpu`'s result up to float
+rounding when the export used the model's flow configuration and the CPU backend
+(`deepavo features`' default); a GPU flow can differ slightly. Ground truth is looked up as
+GT_DIR/NAME.txt, so evaluate full-rate exports (not the XX_s2 ones). The published figures
+still come from `deepavo run`.
 
     python3 -m deepavo_train.evaluate --weights W --data DIR --sequences 00,01 \
         --gt-dir GT/poses --out RESULTS [--deepavo ../target/release/deepavo]
@@ -24,20 +27,37 @@ from . import data, model
 
 
 def load_model(path):
-    """(params, state, height, width, attention) from a deepavo-pose file."""
-    with open(path, "rb") as f:
-        header_len = int.from_bytes(f.read(8), "little")
-        meta = json.loads(f.read(header_len)).get("__metadata__", {})
-    tensors = load_file(path)
+    """(params, state, height, width, attention, metadata) from a deepavo-pose file. Files
+    this JAX model cannot run exactly (another batch-norm epsilon, a batch norm in the
+    spatial gate) are refused rather than evaluated wrongly."""
+    try:
+        with open(path, "rb") as f:
+            header_len = int.from_bytes(f.read(8), "little")
+            meta = json.loads(f.read(header_len)).get("__metadata__", {})
+        tensors = load_file(path)
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"error: {path}: cannot read a safetensors file ({e})")
+    if meta.get("format") != "deepavo-pose":
+        raise SystemExit(f"error: {path}: metadata format is {meta.get('format')!r}, expected 'deepavo-pose'")
     try:
         height, width = int(meta["input_height"]), int(meta["input_width"])
         attention = meta["attention"]
     except KeyError as e:
-        raise SystemExit(f"error: {path}: metadata has no {e.args[0]!r}; is it a deepavo-pose file?")
+        raise SystemExit(f"error: {path}: metadata has no {e.args[0]!r}")
+    if float(meta.get("bn_eps", "1e-5")) != 1e-5:
+        raise SystemExit(f"error: {path}: bn_eps = {meta['bn_eps']}; this evaluator's model uses 1e-5 "
+                         "(use `deepavo run` for this file)")
+    if any(".spatial.bn." in name for name in tensors):
+        raise SystemExit(f"error: {path}: has a batch norm in the spatial gate, which this evaluator's model "
+                         "does not implement (use `deepavo run` for this file)")
     params, state = {}, {}
     for name, t in tensors.items():
         target = state if name.endswith(("running_mean", "running_var")) else params
         target[name] = jnp.asarray(t.astype(np.float32))
+    for name in [n for n in params if n.endswith(".weight")]:
+        bias = name[: -len("weight")] + "bias"
+        if bias not in params:  # optional biases are zeros (weights_format/README.md)
+            params[bias] = jnp.zeros(params[name].shape[0], jnp.float32)
     return params, state, height, width, attention, meta
 
 
@@ -75,9 +95,14 @@ def main(argv=None):
     args = ap.parse_args(argv)
     params, state, height, width, attention, meta = load_model(args.weights)
     os.makedirs(args.out, exist_ok=True)
-    names = args.sequences.split(",")
+    names = [n for n in args.sequences.split(",") if n]
+    if not os.path.exists(args.deepavo):
+        raise SystemExit(f"error: {args.deepavo}: no deepavo binary (cargo build --release, or pass --deepavo)")
     for name in names:
-        pooled, targets, seq_meta, _ = data.load_sequences(args.data, [name])
+        try:
+            pooled, targets, seq_meta, _ = data.load_sequences(args.data, [name])
+        except (FileNotFoundError, ValueError) as e:
+            raise SystemExit(f"error: {e}")
         if (seq_meta["input_height"], seq_meta["input_width"]) != (height, width):
             raise SystemExit(f"error: {args.data}/{name}: exported at {seq_meta['input_width']}x"
                              f"{seq_meta['input_height']}, the model takes {width}x{height}")

@@ -38,8 +38,9 @@ def parse_args(argv=None):
     ap.add_argument("--mirror", action="store_true", help="flow augmentation: random horizontal mirror")
     ap.add_argument("--noise", type=float, default=0.0, help="flow augmentation: Gaussian noise (px) on the pooled flow")
     ap.add_argument("--ema", type=float, default=0.0,
-                    help="validate and export an exponential moving average of the weights with this decay "
-                         "per step (e.g. 0.999; 0 = off)")
+                    help="validate, select and export an exponential moving average of the weights with this "
+                         "decay per step (e.g. 0.998; 0 = off; starts from the initial weights). The epoch line's "
+                         "train loss is the raw weights', its val loss the average's")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dtype", default="f16", choices=["f16", "f32"])
     ap.add_argument("--max-train-samples", type=int, default=None)
@@ -50,6 +51,8 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
+    if not 0.0 <= args.ema < 1.0:
+        raise SystemExit(f"error: --ema must be in [0, 1), got {args.ema}")
     t0 = time.time()
     x_tr, y_tr, meta, train_names = data.load_sequences(args.data, args.train.split(","))
     x_va, y_va, meta_va, val_names = data.load_sequences(args.data, args.val.split(","))
@@ -115,7 +118,9 @@ def main(argv=None):
         return {**state, **new_state}
 
     def averaged_state(params, state):
-        """Batch-norm running statistics recomputed for the averaged weights (24 batches)."""
+        """Batch-norm running statistics re-estimated for the averaged weights: 24 batches of 256
+        clean training pairs, momentum 0.1 from the current statistics (0.9^24 = 8 % of them
+        remain). Draws from the training generator, so --ema also changes the shuffling."""
         for _ in range(24):
             state = bn_refresh(params, state, jnp.asarray(x_tr[rng.integers(0, len(x_tr), 256)]))
         return state

@@ -13,7 +13,7 @@ import pytest
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 sys.path.insert(0, os.path.join(ROOT, "training"))
 
-from deepavo_train import model, train  # noqa: E402
+from deepavo_train import data, model, train  # noqa: E402
 from deepavo_train.reference_numpy import avg_pool, quadrants, write_flo  # noqa: E402
 from safetensors.numpy import load_file, safe_open  # noqa: E402
 
@@ -84,7 +84,8 @@ def test_evaluate_on_features_matches_deepavo_run(dataset, tmp_path):
                 "--batch", "4", "--hidden", "16", "--dtype", "f32"])
     kitti = dataset.parent / "kitti"
     run_out = tmp_path / "run" / "01.txt"
-    deepavo("run", str(kitti / "sequences" / "01"), "--weights", str(weights), "--out", str(run_out), "--quiet")
+    deepavo("run", str(kitti / "sequences" / "01"), "--weights", str(weights), "--out", str(run_out), "--quiet",
+            "--backend", "cpu")
     exe = os.path.join(ROOT, "target", "release", "deepavo")
     rc = evaluate.main(["--weights", str(weights), "--data", str(dataset), "--sequences", "01",
                         "--gt-dir", str(kitti / "poses"), "--out", str(tmp_path / "fast"), "--deepavo", exe])
@@ -100,6 +101,14 @@ def test_weight_averaging_trains_and_records_itself(dataset, tmp_path):
     result = train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(out), "--epochs", "2",
                          "--batch", "4", "--hidden", "16", "--ema", "0.9", "--mirror"])
     assert len(result["history"]) == 2 and np.isfinite(result["val_loss"])
+    # The reported validation loss is the exported (averaged) weights' with their statistics.
+    x_va, y_va, _, _ = data.load_sequences(str(dataset), ["01"])
+    pred, _ = model.forward(result["params"], result["state"], x_va / result["input_scale"], H, W, "cbam")
+    pred = np.asarray(pred, np.float64) * result["t_std"] + result["t_mean"]
+    err = (pred - y_va) ** 2
+    np.testing.assert_allclose(np.mean(err[:, 0] + 100.0 * err[:, 1]), result["val_loss"], rtol=1e-4)
+    with pytest.raises(SystemExit, match="--ema"):
+        train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(out), "--ema", "1"])
     with safe_open(str(out), "np") as f:
         meta = f.metadata()
     assert meta["ema"] == "0.9" and meta["mirror"] == "True"
