@@ -5,6 +5,7 @@ normalisation into the first conv of every branch (input scale) and the last lay
 import os
 import sys
 
+import jax.numpy as jnp
 import numpy as np
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
@@ -23,6 +24,30 @@ def fold_normalisation(params, state, input_scale, target_mean, target_std):
     t[f"head.fc{last}.weight"] = t[f"head.fc{last}.weight"] * std[:, None]
     t[f"head.fc{last}.bias"] = t[f"head.fc{last}.bias"] * std + mean
     return t
+
+
+def unfold_normalisation(path, params, state, input_scale, target_mean, target_std):
+    """The inverse of fold_normalisation for fine-tuning: the file's tensors as training
+    parameters (names and shapes must match `params` / `state`)."""
+    from safetensors.numpy import load_file
+
+    t = {k: np.asarray(v, np.float64) for k, v in load_file(path).items()}
+    missing = sorted((set(params) | set(state)) - set(t))
+    extra = sorted(set(t) - set(params) - set(state))
+    if missing or extra:
+        raise SystemExit(f"error: {path}: does not match the model being trained "
+                         f"(missing {missing[:4]}, unexpected {extra[:4]})")
+    for q in range(4):
+        t[f"branch{q}.conv1.weight"] = t[f"branch{q}.conv1.weight"] * input_scale
+    last = max(int(k[len("head.fc"):].split(".")[0]) for k in t if k.startswith("head.fc"))
+    std, mean = np.asarray(target_std, np.float64), np.asarray(target_mean, np.float64)
+    t[f"head.fc{last}.weight"] = t[f"head.fc{last}.weight"] / std[:, None]
+    t[f"head.fc{last}.bias"] = (t[f"head.fc{last}.bias"] - mean) / std
+    for name, ref in list(params.items()) + list(state.items()):
+        if t[name].shape != tuple(ref.shape):
+            raise SystemExit(f"error: {path}: {name} has shape {t[name].shape}, the model needs {tuple(ref.shape)}")
+    cast = lambda names: {k: jnp.asarray(t[k], jnp.float32) for k in names}  # noqa: E731
+    return cast(params), cast(state)
 
 
 def export(path, params, state, height, width, attention, input_scale, target_mean, target_std,

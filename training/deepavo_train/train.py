@@ -41,6 +41,9 @@ def parse_args(argv=None):
                     help="validate, select and export an exponential moving average of the weights with this "
                          "decay per step (e.g. 0.998; 0 = off; starts from the initial weights). The epoch line's "
                          "train loss is the raw weights', its val loss the average's")
+    ap.add_argument("--init", default=None,
+                    help="start from this exported file (fine-tuning; same input size, attention and head); "
+                         "its folded normalisation is undone with this training set's statistics")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dtype", default="f16", choices=["f16", "f32"])
     ap.add_argument("--max-train-samples", type=int, default=None)
@@ -75,6 +78,9 @@ def main(argv=None):
     key = jax.random.PRNGKey(args.seed)
     key, init_key = jax.random.split(key)
     params, state = model.init_params(init_key, height, width, args.attention, hidden)
+    if args.init:
+        params, state = export.unfold_normalisation(args.init, params, state, input_scale, t_mean, t_std)
+        print(f"initialised from {args.init}", flush=True)
     steps_per_epoch = max(1, len(x_tr) // args.batch)
     schedule = optax.exponential_decay(args.lr, transition_steps=args.lr_halving * steps_per_epoch,
                                        decay_rate=0.5, staircase=True)
@@ -184,6 +190,7 @@ def main(argv=None):
         "mirror": str(args.mirror),
         "noise": repr(args.noise),
         "ema": repr(args.ema),
+        "init": str(args.init),
         "train_loss": f"{final_train:.6g}",
         "val_loss": f"{val_loss:.6g}",
         "train_seconds": f"{time.time() - t0:.0f}",

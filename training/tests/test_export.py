@@ -109,3 +109,28 @@ def test_the_rust_engine_agrees_with_the_numpy_reference(tmp_path, attention):
     )
     got = json.loads(out.stdout)
     np.testing.assert_allclose([got["delta_p_m"], got["delta_phi_rad"]], want, rtol=1e-4, atol=1e-6)
+
+
+def test_fine_tuning_init_undoes_the_folded_normalisation(tmp_path):
+    """export folds input scale and target statistics in; --init's unfold takes them out."""
+    import jax
+
+    from deepavo_train import export, model
+
+    params, state = model.init_params(jax.random.PRNGKey(3), H, W, "cbam", (16,))
+    rng = np.random.default_rng(4)
+    params = {k: v + rng.normal(0, 0.05, v.shape).astype(np.float32) for k, v in params.items()}
+    state = {k: v + np.abs(rng.normal(0, 0.1, v.shape)).astype(np.float32) for k, v in state.items()}
+    scale, mean, std = 7.5, np.array([1.2, 0.0]), np.array([0.9, 0.011])
+    path = str(tmp_path / "m.safetensors")
+    export.export(path, params, state, H, W, "cbam", scale, mean, std, dtype="f32")
+    folded = load_file(path)
+    assert not np.allclose(folded["head.fc1.bias"], params["head.fc1.bias"], atol=1e-3), "nothing was folded"
+    back_p, back_s = export.unfold_normalisation(path, params, state, scale, mean, std)
+    for k in params:
+        np.testing.assert_allclose(back_p[k], params[k], rtol=1e-5, atol=1e-6, err_msg=k)
+    for k in state:
+        np.testing.assert_allclose(back_s[k], state[k], rtol=1e-5, atol=1e-6, err_msg=k)
+    other, _ = model.init_params(jax.random.PRNGKey(3), H, W, "none", (16,))
+    with pytest.raises(SystemExit, match="does not match"):
+        export.unfold_normalisation(path, other, state, scale, mean, std)
