@@ -92,6 +92,8 @@ def main(argv=None):
     ap.add_argument("--deepavo", default=os.path.join("..", "target", "release", "deepavo"))
     ap.add_argument("--use-true", choices=["distance", "yaw"], default=None,
                     help="error decomposition: replace the predicted distance (or yaw) with the ground truth")
+    ap.add_argument("--blocks", type=int, default=0,
+                    help="also print the true and predicted mean step per block of this many frames")
     args = ap.parse_args(argv)
     params, state, height, width, attention, meta = load_model(args.weights)
     os.makedirs(args.out, exist_ok=True)
@@ -111,6 +113,10 @@ def main(argv=None):
                   f"{meta['flow']!r}", file=sys.stderr)
         steps = predict(params, state, pooled, height, width, attention)
         err = steps - targets
+        for a in range(0, len(steps), args.blocks) if args.blocks > 0 else []:
+            t, p = targets[a:a + args.blocks].mean(0), steps[a:a + args.blocks].mean(0)
+            print(f"  frames {a}-{a + len(targets[a:a + args.blocks])}: dphi true {t[1]:+.5f} predicted {p[1]:+.5f} rad, "
+                  f"dp true {t[0]:.3f} predicted {p[0]:.3f} m")
         if args.use_true:
             col = 0 if args.use_true == "distance" else 1
             steps[:, col] = targets[:, col]
