@@ -13,7 +13,6 @@ still come from `deepavo run`.
 (run from training/)."""
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -21,6 +20,7 @@ import sys
 import numpy as np
 
 import jax.numpy as jnp
+from safetensors import safe_open
 from safetensors.numpy import load_file
 
 from . import data, model
@@ -31,11 +31,10 @@ def load_model(path):
     this JAX model cannot run exactly (another batch-norm epsilon, a batch norm in the
     spatial gate) are refused rather than evaluated wrongly."""
     try:
-        with open(path, "rb") as f:
-            header_len = int.from_bytes(f.read(8), "little")
-            meta = json.loads(f.read(header_len)).get("__metadata__", {})
+        with safe_open(path, "np") as f:
+            meta = f.metadata() or {}
         tensors = load_file(path)
-    except (OSError, ValueError) as e:
+    except Exception as e:  # safetensors raises its own error types for malformed files
         raise SystemExit(f"error: {path}: cannot read a safetensors file ({e})")
     if meta.get("format") != "deepavo-pose":
         raise SystemExit(f"error: {path}: metadata format is {meta.get('format')!r}, expected 'deepavo-pose'")

@@ -13,17 +13,25 @@ sys.path.insert(0, os.path.join(ROOT, "weights_format"))
 from export_pose import write_pose_file  # noqa: E402
 
 
+def _rescale(t, input_scale, target_mean, target_std, inverse=False):
+    """Folds (or, inverse, unfolds) the normalisation in the float64 tensors `t`, in place."""
+    std, mean = np.asarray(target_std, np.float64), np.asarray(target_mean, np.float64)
+    last = max(int(k[len("head.fc"):].split(".")[0]) for k in t if k.startswith("head.fc"))
+    w, b = f"head.fc{last}.weight", f"head.fc{last}.bias"
+    for q in range(4):
+        c = f"branch{q}.conv1.weight"
+        t[c] = t[c] * input_scale if inverse else t[c] / input_scale
+    if inverse:
+        t[w], t[b] = t[w] / std[:, None], (t[b] - mean) / std
+    else:
+        t[w], t[b] = t[w] * std[:, None], t[b] * std + mean
+    return t
+
+
 def fold_normalisation(params, state, input_scale, target_mean, target_std):
     """The network was trained on pooled/input_scale and predicts (y - mean)/std."""
-    t = {k: np.asarray(v, dtype=np.float64) for k, v in params.items()}
-    t.update({k: np.asarray(v, dtype=np.float64) for k, v in state.items()})
-    for q in range(4):
-        t[f"branch{q}.conv1.weight"] = t[f"branch{q}.conv1.weight"] / input_scale
-    last = max(int(k[len("head.fc"):].split(".")[0]) for k in t if k.startswith("head.fc"))
-    std, mean = np.asarray(target_std, np.float64), np.asarray(target_mean, np.float64)
-    t[f"head.fc{last}.weight"] = t[f"head.fc{last}.weight"] * std[:, None]
-    t[f"head.fc{last}.bias"] = t[f"head.fc{last}.bias"] * std + mean
-    return t
+    t = {k: np.asarray(v, dtype=np.float64) for k, v in {**params, **state}.items()}
+    return _rescale(t, input_scale, target_mean, target_std)
 
 
 def unfold_normalisation(path, params, state, input_scale, target_mean, target_std):
@@ -37,17 +45,11 @@ def unfold_normalisation(path, params, state, input_scale, target_mean, target_s
     if missing or extra:
         raise SystemExit(f"error: {path}: does not match the model being trained "
                          f"(missing {missing[:4]}, unexpected {extra[:4]})")
-    for q in range(4):
-        t[f"branch{q}.conv1.weight"] = t[f"branch{q}.conv1.weight"] * input_scale
-    last = max(int(k[len("head.fc"):].split(".")[0]) for k in t if k.startswith("head.fc"))
-    std, mean = np.asarray(target_std, np.float64), np.asarray(target_mean, np.float64)
-    t[f"head.fc{last}.weight"] = t[f"head.fc{last}.weight"] / std[:, None]
-    t[f"head.fc{last}.bias"] = (t[f"head.fc{last}.bias"] - mean) / std
-    for name, ref in list(params.items()) + list(state.items()):
+    for name, ref in {**params, **state}.items():
         if t[name].shape != tuple(ref.shape):
             raise SystemExit(f"error: {path}: {name} has shape {t[name].shape}, the model needs {tuple(ref.shape)}")
-    cast = lambda names: {k: jnp.asarray(t[k], jnp.float32) for k in names}  # noqa: E731
-    return cast(params), cast(state)
+    _rescale(t, input_scale, target_mean, target_std, inverse=True)
+    return ({k: jnp.asarray(t[k], jnp.float32) for k in params}, {k: jnp.asarray(t[k], jnp.float32) for k in state})
 
 
 def export(path, params, state, height, width, attention, input_scale, target_mean, target_std,
