@@ -9,7 +9,8 @@ import numpy as np
 
 
 def load_sequences(folder, names=None):
-    """Returns (pooled [N, gap] f32, targets [N, 2] f64, meta of the first sequence, names)."""
+    """Returns (pooled [N, gap] f32, targets [N, 2] f64, meta of the first sequence, names,
+    pairs per sequence), the sequences concatenated in frame order."""
     metas = sorted(glob.glob(os.path.join(folder, "*.json")))
     if names:
         wanted = set(names)
@@ -31,7 +32,17 @@ def load_sequences(folder, names=None):
         xs.append(np.load(stem + ".quadrants.npy"))
         ys.append(np.load(stem + ".targets.npy"))
         used.append(os.path.basename(stem))
-    return np.concatenate(xs), np.concatenate(ys), first, used
+    return np.concatenate(xs), np.concatenate(ys), first, used, [len(y) for y in ys]
+
+
+def window_starts(lengths, k, step=1):
+    """First indices of the windows of k consecutive pairs that lie inside one sequence
+    (sequences concatenated in the order of `lengths`), every `step`-th start."""
+    starts, offset = [], 0
+    for n in lengths:
+        starts.append(offset + np.arange(0, n - k + 1, step))
+        offset += n
+    return np.concatenate(starts) if starts else np.zeros(0, np.int64)
 
 
 def mirror(pooled, targets, geo):

@@ -101,7 +101,7 @@ def main(argv=None):
         raise SystemExit(f"error: {args.deepavo}: no deepavo binary (cargo build --release, or pass --deepavo)")
     for name in names:
         try:
-            pooled, targets, seq_meta, _ = data.load_sequences(args.data, [name])
+            pooled, targets, seq_meta, _, _ = data.load_sequences(args.data, [name])
         except (FileNotFoundError, ValueError) as e:
             raise SystemExit(f"error: {e}")
         if (seq_meta["input_height"], seq_meta["input_width"]) != (height, width):

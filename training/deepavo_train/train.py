@@ -1,7 +1,8 @@
 """Train the DeepAVO pose network on `deepavo features` exports and write a deepavo-pose
 file. The paper's recipe is the default: loss mean(|dp^ - dp|^2 + alpha |dphi^ - dphi|^2)
 with alpha = 100, Adam (0.9, 0.99), lr 1e-4 halved every 15 epochs, batch 48, Xavier
-init, batch norm, dropout, early stopping on the validation split.
+init, batch norm, dropout, early stopping on the validation split. `--window K` replaces the
+per-pair loss with K x (mean error over K consecutive pairs)^2 per window.
 
     python3 -m deepavo_train.train --data DIR --train 00,01 --val 02 --out model.safetensors
 (run from training/)."""
@@ -33,6 +34,12 @@ def parse_args(argv=None):
     ap.add_argument("--lr", type=float, default=1e-4)
     ap.add_argument("--lr-halving", type=int, default=15, help="halve the learning rate every N epochs")
     ap.add_argument("--alpha", type=float, default=100.0)
+    ap.add_argument("--window", type=int, default=1,
+                    help="loss on the error summed over K consecutive pairs of one sequence: K x (mean error "
+                         "over the window)^2, so an error that persists over the window (a missed bend, a scale "
+                         "bias) costs K times what the same error costs as frame-to-frame noise; 1 = the "
+                         "paper's per-pair loss. A batch is --batch / K windows; validation uses "
+                         "non-overlapping windows")
     ap.add_argument("--dropout", type=float, default=0.2)
     ap.add_argument("--patience", type=int, default=10, help="early stopping: epochs without validation gain")
     ap.add_argument("--mirror", action="store_true", help="flow augmentation: random horizontal mirror")
@@ -56,13 +63,26 @@ def main(argv=None):
     args = parse_args(argv)
     if not 0.0 <= args.ema < 1.0:
         raise SystemExit(f"error: --ema must be in [0, 1), got {args.ema}")
+    k = args.window
+    if k < 1 or args.batch % k != 0:
+        raise SystemExit(f"error: --window must be >= 1 and divide --batch ({args.batch}), got {k}")
     t0 = time.time()
-    x_tr, y_tr, meta, train_names = data.load_sequences(args.data, args.train.split(","))
-    x_va, y_va, meta_va, val_names = data.load_sequences(args.data, args.val.split(","))
+    x_tr, y_tr, meta, train_names, len_tr = data.load_sequences(args.data, args.train.split(","))
+    x_va, y_va, meta_va, val_names, len_va = data.load_sequences(args.data, args.val.split(","))
     if (meta_va["input_height"], meta_va["input_width"], meta_va["flow"]) != (meta["input_height"], meta["input_width"], meta["flow"]):
         raise SystemExit("error: validation sequences were exported with another size or flow than the training ones")
     if args.max_train_samples:
         x_tr, y_tr = x_tr[: args.max_train_samples], y_tr[: args.max_train_samples]
+        ends = np.minimum(np.cumsum(len_tr), len(x_tr))
+        len_tr = list(np.diff(ends, prepend=0))
+    train_starts = data.window_starts(len_tr, k)
+    val_windows = data.window_starts(len_va, k, step=k)
+    if len(train_starts) == 0 or len(val_windows) == 0:
+        raise SystemExit(f"error: --window {k}: no {'training' if len(train_starts) == 0 else 'validation'} "
+                         f"sequence has {k} consecutive pairs")
+    # Validation on whole windows only (all of it when k = 1).
+    val_idx = (val_windows[:, None] + np.arange(k)).reshape(-1)
+    x_va, y_va = x_va[val_idx], y_va[val_idx]
     height, width = meta["input_height"], meta["input_width"]
     geo = model.geometry(height, width)
     # Normalisation (folded into the exported file): pooled flow / input_scale, targets standardised.
@@ -92,7 +112,8 @@ def main(argv=None):
         pred_n, new_state = model.forward(params, state, xb / input_scale, height, width, args.attention,
                                           train=train, dropout=args.dropout, key=key)
         pred = pred_n * std_j + mean_j
-        err = (pred - yb) ** 2
+        # Rows come in windows of k consecutive pairs; k = 1 is the per-pair loss.
+        err = k * jnp.mean((pred - yb).reshape(-1, k, 2), axis=1) ** 2
         return jnp.mean(err[:, 0] + args.alpha * err[:, 1]), new_state
 
     @jax.jit
@@ -107,9 +128,10 @@ def main(argv=None):
         return loss_fn(params, state, xb, yb, False, None)[0]
 
     def evaluate(params, state, x, y):
-        total, n = 0.0, 0
-        for i in range(0, len(x), 256):
-            xb, yb = jnp.asarray(x[i:i + 256]), jnp.asarray(y[i:i + 256], jnp.float32)
+        """Mean loss over x, y made of whole windows of k pairs."""
+        total, n, chunk = 0.0, 0, max(1, 256 // k) * k
+        for i in range(0, len(x), chunk):
+            xb, yb = jnp.asarray(x[i:i + chunk]), jnp.asarray(y[i:i + chunk], jnp.float32)
             total += float(eval_loss(params, state, xb, yb)) * len(xb)
             n += len(xb)
         return total / n
@@ -135,15 +157,18 @@ def main(argv=None):
     averaged = params
     best = (np.inf, params, state, 0)
     history = []
+    windows_per_batch = args.batch // k
     for epoch in range(1, args.epochs + 1):
         e0 = time.time()
-        order = rng.permutation(len(x_tr))
+        # An epoch is as many pairs as the training set has, in random windows (pairs when k = 1).
+        order = train_starts[rng.permutation(len(train_starts))]
+        order = np.resize(order, steps_per_epoch * windows_per_batch)
         losses = []
         for s in range(steps_per_epoch):
-            idx = order[s * args.batch:(s + 1) * args.batch]
+            idx = (order[s * windows_per_batch:(s + 1) * windows_per_batch, None] + np.arange(k)).reshape(-1)
             xb, yb = x_tr[idx], y_tr[idx]
             if args.mirror:
-                flip = rng.random(len(idx)) < 0.5
+                flip = np.repeat(rng.random(windows_per_batch) < 0.5, k)
                 if flip.any():
                     xm, ym = data.mirror(xb[flip], yb[flip], geo)
                     xb, yb = xb.copy(), yb.copy()
@@ -165,7 +190,7 @@ def main(argv=None):
             best = (val_loss, candidate, cand_state, epoch)
         dt = time.time() - e0
         print(f"epoch {epoch:3d}  train {train_loss:.5f}  val {val_loss:.5f}{'  *' if improved else ''}  "
-              f"lr {float(schedule(epoch * steps_per_epoch)):.2e}  {dt:.1f} s ({len(order) / dt:.0f} samples/s)",
+              f"lr {float(schedule(epoch * steps_per_epoch)):.2e}  {dt:.1f} s ({steps_per_epoch * args.batch / dt:.0f} samples/s)",
               flush=True)
         if epoch - best[3] >= args.patience:
             print(f"early stop: no validation gain for {args.patience} epochs", flush=True)
@@ -174,7 +199,8 @@ def main(argv=None):
             print(f"time budget of {args.max_minutes} min reached", flush=True)
             break
     val_loss, params, state, best_epoch = best
-    final_train = evaluate(params, state, x_tr, y_tr)
+    train_idx = (data.window_starts(len_tr, k, step=k)[:, None] + np.arange(k)).reshape(-1)
+    final_train = evaluate(params, state, x_tr[train_idx], y_tr[train_idx])
     provenance = {
         "provenance": "training/deepavo_train/train.py (JAX)",
         "dataset": args.data,
@@ -184,6 +210,7 @@ def main(argv=None):
         "epochs": str(len(history)),
         "best_epoch": str(best_epoch),
         "alpha": repr(args.alpha),
+        "window": str(k),
         "batch": str(args.batch),
         "lr": repr(args.lr),
         "dropout": repr(args.dropout),

@@ -102,7 +102,7 @@ def test_weight_averaging_trains_and_records_itself(dataset, tmp_path):
                          "--batch", "4", "--hidden", "16", "--ema", "0.9", "--mirror"])
     assert len(result["history"]) == 2 and np.isfinite(result["val_loss"])
     # The reported validation loss is the exported (averaged) weights' with their statistics.
-    x_va, y_va, _, _ = data.load_sequences(str(dataset), ["01"])
+    x_va, y_va, _, _, _ = data.load_sequences(str(dataset), ["01"])
     pred, _ = model.forward(result["params"], result["state"], x_va / result["input_scale"], H, W, "cbam")
     pred = np.asarray(pred, np.float64) * result["t_std"] + result["t_mean"]
     err = (pred - y_va) ** 2
@@ -112,3 +112,34 @@ def test_weight_averaging_trains_and_records_itself(dataset, tmp_path):
     with safe_open(str(out), "np") as f:
         meta = f.metadata()
     assert meta["ema"] == "0.9" and meta["mirror"] == "True"
+
+
+def test_window_starts_stay_inside_one_sequence():
+    np.testing.assert_array_equal(data.window_starts([5, 3, 1], 3), [0, 1, 2, 5])
+    np.testing.assert_array_equal(data.window_starts([5, 3, 1], 2, step=2), [0, 2, 5])
+    np.testing.assert_array_equal(data.window_starts([4], 1), np.arange(4))
+
+
+def test_window_loss_trains_and_reports_the_windowed_validation_loss(dataset, tmp_path):
+    out = tmp_path / "win.safetensors"
+    k = 2
+    result = train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(out), "--epochs", "1",
+                         "--batch", "4", "--hidden", "16", "--window", str(k), "--alpha", "1000"])
+    assert np.isfinite(result["val_loss"])
+    # Validation = non-overlapping windows of 01 (11 pairs -> 5 windows), loss k x (mean error)^2 per window.
+    x_va, y_va, _, _, lengths = data.load_sequences(str(dataset), ["01"])
+    assert lengths == [11]
+    pred, _ = model.forward(result["params"], result["state"], x_va[:10] / result["input_scale"], H, W, "cbam")
+    pred = np.asarray(pred, np.float64) * result["t_std"] + result["t_mean"]
+    mean_err = (pred - y_va[:10]).reshape(5, k, 2).mean(axis=1)
+    want = np.mean(k * mean_err[:, 0] ** 2 + 1000.0 * k * mean_err[:, 1] ** 2)
+    np.testing.assert_allclose(want, result["val_loss"], rtol=1e-4)
+    with safe_open(str(out), "np") as f:
+        assert f.metadata()["window"] == "2"
+    for bad in ("3", "0"):
+        with pytest.raises(SystemExit, match="--window"):
+            train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(out), "--batch", "4",
+                        "--window", bad])
+    with pytest.raises(SystemExit, match="no training sequence has 12 consecutive pairs"):
+        train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(out), "--batch", "12",
+                    "--window", "12"])
