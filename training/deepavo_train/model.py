@@ -115,6 +115,23 @@ def batch_norm(x, params, state, prefix, train, momentum=0.1, eps=1e-5):
 
 def forward(params, state, pooled, height, width, attention="cbam", train=False, dropout=0.0, key=None):
     """pooled: [B, gap_len] (the engine's quadrant layout). Returns ([B, 2], new bn state)."""
+    h, new_state = trunk(params, state, pooled, height, width, attention, train)
+    return head(params, h, train, dropout, key), new_state
+
+
+def feature_offsets(height, width):
+    """Per quadrant, where its fe1 and fe2 blocks start in the trunk's feature vector."""
+    out, offset = [], 0
+    for g in geometry(height, width):
+        n1 = int(np.prod(g["fe1"]))
+        out.append((offset, offset + n1))
+        offset += n1 + int(np.prod(g["fe2"]))
+    return out
+
+
+def trunk(params, state, pooled, height, width, attention="cbam", train=False):
+    """The four branches: [B, feature_length] (fe1, fe2 of TL, then of TR, BL, BR, each in
+    (C, H, W) order) and the new bn state."""
     geo = geometry(height, width)
     feats, new_state = [], {}
     for q, g in enumerate(geo):
@@ -133,7 +150,10 @@ def forward(params, state, pooled, height, width, attention="cbam", train=False,
                 x = spatial_gate(x, params, f"{p}.att{s}.spatial")
             x = avg_pool(x, pk, ps, pp)
             feats.append(x.reshape(x.shape[0], -1))  # (C, H, W) order
-    h = jnp.concatenate(feats, axis=1)
+    return jnp.concatenate(feats, axis=1), new_state
+
+
+def head(params, h, train=False, dropout=0.0, key=None):
     layers = sorted(int(k[len("head.fc"):].split(".")[0]) for k in params if k.startswith("head.fc") and k.endswith("weight"))
     for i in layers:
         h = h @ params[f"head.fc{i}.weight"].T + params[f"head.fc{i}.bias"]
@@ -143,4 +163,4 @@ def forward(params, state, pooled, height, width, attention="cbam", train=False,
                 key, sub = jax.random.split(key)
                 keep = jax.random.bernoulli(sub, 1 - dropout, h.shape)
                 h = jnp.where(keep, h / (1 - dropout), 0.0)
-    return h, new_state
+    return h

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from . import data, export, model
+from . import data, export, model, warmstart
 
 
 def parse_args(argv=None):
@@ -51,6 +51,11 @@ def parse_args(argv=None):
     ap.add_argument("--init", default=None,
                     help="start from this exported file (fine-tuning; same input size, attention and head); "
                          "its folded normalisation is undone with this training set's statistics")
+    ap.add_argument("--warm-start", default="none", choices=["none", "linear"],
+                    help="linear: start from a ridge regression on box-averaged flow built into the network "
+                         "(conv1 channels 0-3 and part of the head, deepavo_train/warmstart.py), with the "
+                         "ridge lambda chosen on the validation split; the warm start is epoch 0 of the "
+                         "early stopping, and --epochs 0 exports it as it is")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dtype", default="f16", choices=["f16", "f32"])
     ap.add_argument("--max-train-samples", type=int, default=None)
@@ -63,6 +68,8 @@ def main(argv=None):
     args = parse_args(argv)
     if not 0.0 <= args.ema < 1.0:
         raise SystemExit(f"error: --ema must be in [0, 1), got {args.ema}")
+    if args.warm_start != "none" and args.init:
+        raise SystemExit("error: --warm-start and --init both set the starting weights; give one")
     k = args.window
     if k < 1 or args.batch % k != 0:
         raise SystemExit(f"error: --window must be >= 1 and divide --batch ({args.batch}), got {k}")
@@ -101,6 +108,10 @@ def main(argv=None):
     if args.init:
         params, state = export.unfold_normalisation(args.init, params, state, input_scale, t_mean, t_std)
         print(f"initialised from {args.init}", flush=True)
+    if args.warm_start == "linear":
+        params, state = warmstart.fit(params, state, x_tr, (y_tr - t_mean) / t_std, x_va, (y_va - t_mean) / t_std,
+                                      height, width, args.attention, input_scale,
+                                      log=lambda m: print(m, flush=True))
     steps_per_epoch = max(1, len(x_tr) // args.batch)
     schedule = optax.exponential_decay(args.lr, transition_steps=args.lr_halving * steps_per_epoch,
                                        decay_rate=0.5, staircase=True)
@@ -156,6 +167,9 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed)
     averaged = params
     best = (np.inf, params, state, 0)
+    if args.warm_start != "none":
+        best = (evaluate(params, state, x_va, y_va), params, state, 0)
+        print(f"epoch   0  (warm start)  val {best[0]:.5f}", flush=True)
     history = []
     windows_per_batch = args.batch // k
     for epoch in range(1, args.epochs + 1):
@@ -218,6 +232,7 @@ def main(argv=None):
         "noise": repr(args.noise),
         "ema": repr(args.ema),
         "init": str(args.init),
+        "warm_start": args.warm_start,
         "train_loss": f"{final_train:.6g}",
         "val_loss": f"{val_loss:.6g}",
         "train_seconds": f"{time.time() - t0:.0f}",
