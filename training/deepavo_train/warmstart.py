@@ -7,11 +7,12 @@ the file format's own layers, so training starts from it:
 
 - conv1 channels 0-3 of every branch are +u, -u, +v, -v averaged over the centre 3x3 taps,
   with identity batch norm. ReLU(z) - ReLU(-z) = z, so the pooled fe1 cells of a +/- pair
-  carry the (normalised) mean flow of their region unchanged. Their channel-attention gate
+  carry the (normalised) mean flow of their region, and their sum its mean magnitude
+  (|z| before pooling). Their channel-attention gate
   is made constant (fc2 rows 0 with a large bias) and the spatial gate too (conv weights 0);
   the other 60 channels and all of conv2 keep their random initialisation.
-- A ridge regression (one lambda per output, chosen on the validation split) from the 320
-  u/v cells of the four branches to the normalised targets.
+- A ridge regression (one lambda per output, chosen on the validation split) from the fe1
+  cells of these channels (4 x 40 per branch at 614x186) to the normalised targets.
 - The head carries it through its ReLU layers in +/- pairs: an eighth of each hidden layer's
   units per output sign; the other units stay random, and the read-out ignores them (zero
   weights) until fine-tuning uses them.
@@ -28,7 +29,7 @@ from . import model
 PAIRS = ((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))  # conv1 channels 0-3: (flow channel, sign)
 CHANNEL_GATE_BIAS = 5.0  # sigmoid(2 x 5) = 0.99995 for the +/- channels
 SPATIAL_GATE_BIAS = 3.0  # a constant spatial gate sigmoid(3) = 0.95 that still passes gradients
-LAMBDAS = (1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)  # per pair, on standardised columns
+LAMBDAS = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)  # per pair, on standardised columns
 
 
 def design_first_stage(params, attention):
@@ -55,13 +56,10 @@ def design_first_stage(params, attention):
 
 
 def linear_columns(height, width):
-    """Trunk feature columns of the (+, -) pairs: [cells, 2] for u cells then v cells, all quadrants."""
+    """Trunk feature columns of conv1 channels 0-3 (their fe1 cells), all quadrants."""
     cols = []
     for g, (off1, _) in zip(model.geometry(height, width), model.feature_offsets(height, width)):
-        cells = g["fe1"][1] * g["fe1"][2]
-        for flow_channel in (0, 1):
-            plus, minus = 2 * flow_channel, 2 * flow_channel + 1
-            cols.extend((off1 + plus * cells + i, off1 + minus * cells + i) for i in range(cells))
+        cols.extend(range(off1, off1 + len(PAIRS) * g["fe1"][1] * g["fe1"][2]))
     return np.array(cols)
 
 
@@ -91,7 +89,7 @@ def fit(params, state, x_tr, yn_tr, x_va, yn_va, height, width, attention, input
         out = []
         for i in range(0, len(x), 512):
             f = np.asarray(features(params, state, jnp.asarray(x[i:i + 512])), np.float64)
-            out.append(f[:, cols[:, 0]] - f[:, cols[:, 1]])
+            out.append(f[:, cols])
         return np.concatenate(out)
 
     z_tr, z_va = cells(x_tr), cells(x_va)
@@ -116,7 +114,7 @@ def fit(params, state, x_tr, yn_tr, x_va, yn_va, height, width, attention, input
 
 
 def write_head(params, cols, weights, intercepts):
-    """Head layers carrying z_o = weights[o] . (f+ - f-) + intercepts[o] in +/- pairs."""
+    """Head layers carrying z_o = weights[o] . features[cols] + intercepts[o] in +/- pairs."""
     p = {k: np.array(v, np.float32) for k, v in params.items()}
     layers = sorted(int(k[len("head.fc"):].split(".")[0]) for k in p if k.startswith("head.fc") and k.endswith("weight"))
     if len(layers) < 2:
@@ -140,8 +138,7 @@ def write_head(params, cols, weights, intercepts):
             for sign, rows in ((1.0, plus), (-1.0, minus)):
                 w[rows] = 0.0
                 if prev is None:
-                    w[np.ix_(rows, cols[:, 0])] = sign * weights[o]
-                    w[np.ix_(rows, cols[:, 1])] = -sign * weights[o]
+                    w[np.ix_(rows, cols)] = sign * weights[o]
                     b[rows] = sign * intercepts[o]
                 else:
                     pp, pm = prev[o]
