@@ -113,9 +113,12 @@ def batch_norm(x, params, state, prefix, train, momentum=0.1, eps=1e-5):
     return y * params[f"{prefix}.weight"][None, :, None, None] + params[f"{prefix}.bias"][None, :, None, None], new
 
 
-def forward(params, state, pooled, height, width, attention="cbam", train=False, dropout=0.0, key=None):
-    """pooled: [B, gap_len] (the engine's quadrant layout). Returns ([B, 2], new bn state)."""
-    h, new_state = trunk(params, state, pooled, height, width, attention, train)
+def forward(params, state, pooled, height, width, attention="cbam", train=False, dropout=0.0, key=None,
+            batch_stats=None):
+    """pooled: [B, gap_len] (the engine's quadrant layout). Returns ([B, 2], new bn state).
+    batch_stats: batch norm on batch statistics (default: when training); False keeps the
+    running statistics fixed while training."""
+    h, new_state = trunk(params, state, pooled, height, width, attention, train if batch_stats is None else batch_stats)
     return head(params, h, train, dropout, key), new_state
 
 

@@ -56,6 +56,9 @@ def parse_args(argv=None):
                          "(conv1 channels 0-3 and part of the head, deepavo_train/warmstart.py), with the "
                          "ridge lambda chosen on the validation split; the warm start is epoch 0 of the "
                          "early stopping, and --epochs 0 exports it as it is")
+    ap.add_argument("--freeze-bn", action="store_true",
+                    help="batch norm keeps its running statistics while training (fine-tuning: the warm "
+                         "start's read-out was fitted for them); with --ema they are not re-estimated")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dtype", default="f16", choices=["f16", "f32"])
     ap.add_argument("--max-train-samples", type=int, default=None)
@@ -121,7 +124,8 @@ def main(argv=None):
 
     def loss_fn(params, state, xb, yb, train, key):
         pred_n, new_state = model.forward(params, state, xb / input_scale, height, width, args.attention,
-                                          train=train, dropout=args.dropout, key=key)
+                                          train=train, dropout=args.dropout, key=key,
+                                          batch_stats=train and not args.freeze_bn)
         pred = pred_n * std_j + mean_j
         # Rows come in windows of k consecutive pairs; k = 1 is the per-pair loss.
         err = k * jnp.mean((pred - yb).reshape(-1, k, 2), axis=1) ** 2
@@ -159,7 +163,10 @@ def main(argv=None):
     def averaged_state(params, state):
         """Batch-norm running statistics re-estimated for the averaged weights: 24 batches of 256
         clean training pairs, momentum 0.1 from the current statistics (0.9^24 = 8 % of them
-        remain). Draws from the training generator, so --ema also changes the shuffling."""
+        remain). Draws from the training generator, so --ema also changes the shuffling.
+        With --freeze-bn the statistics stay as they are."""
+        if args.freeze_bn:
+            return state
         for _ in range(24):
             state = bn_refresh(params, state, jnp.asarray(x_tr[rng.integers(0, len(x_tr), 256)]))
         return state
@@ -233,6 +240,7 @@ def main(argv=None):
         "ema": repr(args.ema),
         "init": str(args.init),
         "warm_start": args.warm_start,
+        "freeze_bn": str(args.freeze_bn),
         "train_loss": f"{final_train:.6g}",
         "val_loss": f"{val_loss:.6g}",
         "train_seconds": f"{time.time() - t0:.0f}",

@@ -67,3 +67,18 @@ def test_warm_start_and_init_are_exclusive(tmp_path):
     with pytest.raises(SystemExit, match="--warm-start"):
         train.main(["--data", str(tmp_path), "--train", "00", "--val", "01", "--out", str(tmp_path / "m.safetensors"),
                     "--warm-start", "linear", "--init", str(tmp_path / "none.safetensors")])
+
+
+def test_frozen_batch_norm_trains_on_the_running_statistics():
+    import jax
+
+    params, state = model.init_params(jax.random.PRNGKey(0), H, W, "cbam", (16,))
+    state = {k: v + 0.5 for k, v in state.items()}  # running statistics unlike any batch's
+    n_gap = sum(2 * g["gap"][0] * g["gap"][1] for g in model.geometry(H, W))
+    x = np.random.default_rng(1).normal(0, 1, (6, n_gap)).astype(np.float32)
+    frozen, new = model.forward(params, state, x, H, W, "cbam", train=True, batch_stats=False)
+    evaluated, _ = model.forward(params, state, x, H, W, "cbam")
+    batch, moved = model.forward(params, state, x, H, W, "cbam", train=True)
+    assert new == {} and moved != {}
+    np.testing.assert_allclose(frozen, evaluated, rtol=1e-6)
+    assert not np.allclose(batch, evaluated, rtol=1e-3)
