@@ -51,11 +51,11 @@ def test_one_epoch_trains_exports_and_reloads(dataset, tmp_path):
     assert "attention:   cbam" in info and f"{W}x{H}" in info
 
 
-@pytest.mark.parametrize("attention", ["cbam", "none"])
-def test_exported_file_agrees_across_jax_rust_cpu_and_gpu(dataset, tmp_path, attention):
+@pytest.mark.parametrize("attention,warm", [("cbam", "none"), ("none", "none"), ("cbam", "linear")])
+def test_exported_file_agrees_across_jax_rust_cpu_and_gpu(dataset, tmp_path, attention, warm):
     out = tmp_path / f"{attention}.safetensors"
     train.main(["--data", str(dataset), "--train", "00", "--val", "01", "--out", str(out), "--epochs", "1",
-                "--batch", "4", "--hidden", "16", "--attention", attention, "--dtype", "f32"])
+                "--batch", "4", "--hidden", "16", "--attention", attention, "--dtype", "f32", "--warm-start", warm])
     # The exported (normalisation-folded) file, run by the JAX model with identity scaling.
     t = load_file(str(out))
     params = {k: v for k, v in t.items() if "running_" not in k}
