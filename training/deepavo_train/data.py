@@ -14,6 +14,9 @@ def load_sequences(folder, names=None):
     metas = sorted(glob.glob(os.path.join(folder, "*.json")))
     if names:
         wanted = set(names)
+        missing = sorted(wanted - {os.path.basename(m)[:-5] for m in metas})
+        if missing:
+            raise FileNotFoundError(f"{folder}: no exported sequence named {', '.join(missing)} (no XX.json)")
         metas = [m for m in metas if os.path.basename(m)[:-5] in wanted]
     if not metas:
         raise FileNotFoundError(f"no exported sequences (*.json) in {folder}" + (f" named {names}" if names else ""))

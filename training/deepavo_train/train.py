@@ -10,6 +10,7 @@ per-pair loss with K x (mean error over K consecutive pairs)^2 per window.
 import argparse
 import json
 import os
+import sys
 import time
 
 import numpy as np
@@ -55,7 +56,8 @@ def parse_args(argv=None):
                     help="linear: start from a ridge regression on box-averaged flow built into the network "
                          "(conv1 channels 0-3 and part of the head, deepavo_train/warmstart.py), with the "
                          "ridge lambda chosen on the validation split; the warm start is epoch 0 of the "
-                         "early stopping, and --epochs 0 exports it as it is")
+                         "early stopping, and --epochs 0 exports it as it is. Fine-tune it with --freeze-bn "
+                         "and --dropout 0 (both otherwise feed noise into its read-out)")
     ap.add_argument("--freeze-bn", action="store_true",
                     help="batch norm keeps its running statistics while training (fine-tuning: the warm "
                          "start's read-out was fitted for them); with --ema they are not re-estimated")
@@ -73,12 +75,26 @@ def main(argv=None):
         raise SystemExit(f"error: --ema must be in [0, 1), got {args.ema}")
     if args.warm_start != "none" and args.init:
         raise SystemExit("error: --warm-start and --init both set the starting weights; give one")
+    if args.batch < 1:
+        raise SystemExit(f"error: --batch must be >= 1, got {args.batch}")
+    try:
+        hidden = tuple(int(h) for h in args.hidden.split(",") if h)
+    except ValueError:
+        raise SystemExit(f"error: --hidden must be comma-separated layer widths, got {args.hidden!r}")
+    if args.warm_start == "linear" and (not hidden or min(hidden) < 8):
+        raise SystemExit(f"error: --warm-start linear needs hidden layers of at least 8 units, got --hidden {args.hidden!r}")
+    if args.freeze_bn and args.warm_start == "none" and not args.init:
+        print("warning: --freeze-bn without --warm-start or --init keeps the initial batch-norm statistics (0, 1)",
+              file=sys.stderr)
     k = args.window
     if k < 1 or args.batch % k != 0:
         raise SystemExit(f"error: --window must be >= 1 and divide --batch ({args.batch}), got {k}")
     t0 = time.time()
-    x_tr, y_tr, meta, train_names, len_tr = data.load_sequences(args.data, args.train.split(","))
-    x_va, y_va, meta_va, val_names, len_va = data.load_sequences(args.data, args.val.split(","))
+    try:
+        x_tr, y_tr, meta, train_names, len_tr = data.load_sequences(args.data, args.train.split(","))
+        x_va, y_va, meta_va, val_names, len_va = data.load_sequences(args.data, args.val.split(","))
+    except (FileNotFoundError, ValueError) as e:
+        raise SystemExit(f"error: {e}")
     if (meta_va["input_height"], meta_va["input_width"], meta_va["flow"]) != (meta["input_height"], meta["input_width"], meta["flow"]):
         raise SystemExit("error: validation sequences were exported with another size or flow than the training ones")
     if args.max_train_samples:
@@ -89,7 +105,8 @@ def main(argv=None):
     val_windows = data.window_starts(len_va, k, step=k)
     if len(train_starts) == 0 or len(val_windows) == 0:
         raise SystemExit(f"error: --window {k}: no {'training' if len(train_starts) == 0 else 'validation'} "
-                         f"sequence has {k} consecutive pairs")
+                         f"sequence has {k} consecutive pairs"
+                         + (" (after --max-train-samples)" if args.max_train_samples and len(train_starts) == 0 else ""))
     # Validation on whole windows only (all of it when k = 1).
     val_idx = (val_windows[:, None] + np.arange(k)).reshape(-1)
     x_va, y_va = x_va[val_idx], y_va[val_idx]
@@ -104,7 +121,6 @@ def main(argv=None):
           f"input {width}x{height}, attention {args.attention}; input scale {input_scale:.3f} px, "
           f"dp mean {t_mean[0]:.3f} std {t_std[0]:.3f} m, dphi std {t_std[1]:.4f} rad", flush=True)
 
-    hidden = tuple(int(h) for h in args.hidden.split(",") if h)
     key = jax.random.PRNGKey(args.seed)
     key, init_key = jax.random.split(key)
     params, state = model.init_params(init_key, height, width, args.attention, hidden)
@@ -174,9 +190,11 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed)
     averaged = params
     best = (np.inf, params, state, 0)
-    if args.warm_start != "none":
+    if args.warm_start != "none" or args.init:
+        # The starting weights compete in the early stopping: a fine-tune that only hurts keeps them.
         best = (evaluate(params, state, x_va, y_va), params, state, 0)
-        print(f"epoch   0  (warm start)  val {best[0]:.5f}", flush=True)
+        print(f"epoch   0  ({'warm start' if args.warm_start != 'none' else 'initial file'})  val {best[0]:.5f}",
+              flush=True)
     history = []
     windows_per_batch = args.batch // k
     for epoch in range(1, args.epochs + 1):
@@ -234,6 +252,10 @@ def main(argv=None):
         "window": str(k),
         "batch": str(args.batch),
         "lr": repr(args.lr),
+        "lr_halving": str(args.lr_halving),
+        "patience": str(args.patience),
+        "hidden": args.hidden,
+        "seed": str(args.seed),
         "dropout": repr(args.dropout),
         "mirror": str(args.mirror),
         "noise": repr(args.noise),

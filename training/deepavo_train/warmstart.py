@@ -7,8 +7,8 @@ the file format's own layers, so training starts from it:
 
 - conv1 channels 0-3 of every branch are +u, -u, +v, -v averaged over the centre 3x3 taps,
   with identity batch norm. ReLU(z) - ReLU(-z) = z, so the pooled fe1 cells of a +/- pair
-  carry the (normalised) mean flow of their region, and their sum its mean magnitude
-  (|z| before pooling). Their channel-attention gate
+  carry the (normalised) mean flow of their region, and their sum the mean of |z|, the
+  batch-normalised deviation from the channel mean. Their channel-attention gate
   is made constant (fc2 rows 0 with a large bias) and the spatial gate too (conv weights 0);
   the other 60 channels and all of conv2 keep their random initialisation.
 - A ridge regression (one lambda per output, chosen on the validation split) from the fe1
@@ -108,8 +108,10 @@ def fit(params, state, x_tr, yn_tr, x_va, yn_va, height, width, attention, input
     # The network's own forward must now be the regression.
     got, _ = model.forward(params, state, jnp.asarray(x_va[:256]) / input_scale, height, width, attention)
     want = z_va[:256] @ np.stack(weights).T + np.array(intercepts)
-    if not np.allclose(np.asarray(got, np.float64), want, rtol=1e-3, atol=1e-3 * (np.abs(want).max() + 1e-6)):
-        raise RuntimeError("warm start: the network's forward does not reproduce the regression")
+    got = np.asarray(got, np.float64)
+    if not np.allclose(got, want, rtol=1e-3, atol=1e-3 * (np.abs(want).max() + 1e-6)):
+        raise RuntimeError(f"warm start: the network's forward does not reproduce the regression (largest "
+                           f"difference {np.abs(got - want).max():.3g} on targets up to {np.abs(want).max():.3g})")
     return params, state
 
 
