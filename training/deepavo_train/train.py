@@ -81,8 +81,8 @@ def main(argv=None):
         hidden = tuple(int(h) for h in args.hidden.split(",") if h)
     except ValueError:
         raise SystemExit(f"error: --hidden must be comma-separated layer widths, got {args.hidden!r}")
-    if args.warm_start == "linear" and (not hidden or min(hidden) < 8):
-        raise SystemExit(f"error: --warm-start linear needs hidden layers of at least 8 units, got --hidden {args.hidden!r}")
+    if args.warm_start == "linear":
+        warmstart.require_head(hidden)
     if args.freeze_bn and args.warm_start == "none" and not args.init:
         print("warning: --freeze-bn without --warm-start or --init keeps the initial batch-norm statistics (0, 1)",
               file=sys.stderr)

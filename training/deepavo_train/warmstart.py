@@ -115,12 +115,17 @@ def fit(params, state, x_tr, yn_tr, x_va, yn_va, height, width, attention, input
     return params, state
 
 
+def require_head(hidden):
+    """The read-out needs hidden layers with room for 2 outputs x 2 signs x (width // 8) units."""
+    if not hidden or min(hidden) < 8:
+        raise SystemExit(f"error: --warm-start linear needs hidden layers of at least 8 units, got {list(hidden)}")
+
+
 def write_head(params, cols, weights, intercepts):
     """Head layers carrying z_o = weights[o] . features[cols] + intercepts[o] in +/- pairs."""
     p = {k: np.array(v, np.float32) for k, v in params.items()}
     layers = sorted(int(k[len("head.fc"):].split(".")[0]) for k in p if k.startswith("head.fc") and k.endswith("weight"))
-    if len(layers) < 2:
-        raise SystemExit("error: --warm-start linear needs at least one hidden layer")
+    require_head([p[f"head.fc{i}.weight"].shape[0] for i in layers[:-1]])
     prev = None  # per output o: (plus units, minus units) of the previous layer
     for i in layers:
         w, b = p[f"head.fc{i}.weight"], p[f"head.fc{i}.bias"]
@@ -131,8 +136,6 @@ def write_head(params, cols, weights, intercepts):
                 w[o, plus], w[o, minus] = 1.0 / len(plus), -1.0 / len(plus)
             break
         pairs = w.shape[0] // 8
-        if pairs < 1:
-            raise SystemExit(f"error: --warm-start linear needs hidden layers of at least 8 units, got {w.shape[0]}")
         units = []
         for o in range(2):
             plus = np.arange(2 * o * pairs, (2 * o + 1) * pairs)
