@@ -12,11 +12,13 @@ ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 sys.path.insert(0, os.path.join(ROOT, "weights_format"))
 from export_pose import write_pose_file  # noqa: E402
 
+from . import model  # noqa: E402
+
 
 def _rescale(t, input_scale, target_mean, target_std, inverse=False):
     """Folds (or, inverse, unfolds) the normalisation in the float64 tensors `t`, in place."""
     std, mean = np.asarray(target_std, np.float64), np.asarray(target_mean, np.float64)
-    last = max(int(k[len("head.fc"):].split(".")[0]) for k in t if k.startswith("head.fc"))
+    last = model.head_layers(t)[-1]
     w, b = f"head.fc{last}.weight", f"head.fc{last}.bias"
     for q in range(4):
         c = f"branch{q}.conv1.weight"

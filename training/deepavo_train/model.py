@@ -122,14 +122,18 @@ def forward(params, state, pooled, height, width, attention="cbam", train=False,
     return head(params, h, train, dropout, key), new_state
 
 
-def feature_offsets(height, width):
-    """Per quadrant, where its fe1 and fe2 blocks start in the trunk's feature vector."""
+def fe1_offsets(height, width):
+    """Per quadrant, where its fe1 block starts in the trunk's feature vector (fe2 follows it)."""
     out, offset = [], 0
     for g in geometry(height, width):
-        n1 = int(np.prod(g["fe1"]))
-        out.append((offset, offset + n1))
-        offset += n1 + int(np.prod(g["fe2"]))
+        out.append(offset)
+        offset += int(np.prod(g["fe1"]) + np.prod(g["fe2"]))
     return out
+
+
+def head_layers(params):
+    """Indices i of the head's head.fc{i} layers, in order."""
+    return sorted(int(k[len("head.fc"):].split(".")[0]) for k in params if k.startswith("head.fc") and k.endswith("weight"))
 
 
 def trunk(params, state, pooled, height, width, attention="cbam", train=False):
@@ -157,7 +161,7 @@ def trunk(params, state, pooled, height, width, attention="cbam", train=False):
 
 
 def head(params, h, train=False, dropout=0.0, key=None):
-    layers = sorted(int(k[len("head.fc"):].split(".")[0]) for k in params if k.startswith("head.fc") and k.endswith("weight"))
+    layers = head_layers(params)
     for i in layers:
         h = h @ params[f"head.fc{i}.weight"].T + params[f"head.fc{i}.bias"]
         if i != layers[-1]:

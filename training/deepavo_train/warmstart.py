@@ -58,7 +58,7 @@ def design_first_stage(params, attention):
 def linear_columns(height, width):
     """Trunk feature columns of conv1 channels 0-3 (their fe1 cells), all quadrants."""
     cols = []
-    for g, (off1, _) in zip(model.geometry(height, width), model.feature_offsets(height, width)):
+    for g, off1 in zip(model.geometry(height, width), model.fe1_offsets(height, width)):
         cols.extend(range(off1, off1 + len(PAIRS) * g["fe1"][1] * g["fe1"][2]))
     return np.array(cols)
 
@@ -124,7 +124,7 @@ def require_head(hidden):
 def write_head(params, cols, weights, intercepts):
     """Head layers carrying z_o = weights[o] . features[cols] + intercepts[o] in +/- pairs."""
     p = {k: np.array(v, np.float32) for k, v in params.items()}
-    layers = sorted(int(k[len("head.fc"):].split(".")[0]) for k in p if k.startswith("head.fc") and k.endswith("weight"))
+    layers = model.head_layers(p)
     require_head([p[f"head.fc{i}.weight"].shape[0] for i in layers[:-1]])
     prev = None  # per output o: (plus units, minus units) of the previous layer
     for i in layers:

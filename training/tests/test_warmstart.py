@@ -17,6 +17,7 @@ from deepavo_train.reference_numpy import avg_pool, conv2d  # noqa: E402
 from safetensors.numpy import safe_open  # noqa: E402
 
 H, W = 50, 90  # odd quadrant sizes
+N_GAP = sum(2 * g["gap"][0] * g["gap"][1] for g in model.geometry(H, W))
 
 
 def box_cells(pooled):
@@ -42,8 +43,7 @@ def write_sequence(folder, name, pooled, targets):
 @pytest.mark.parametrize("attention", ["cbam", "se", "none"])
 def test_linear_warm_start_recovers_a_linear_target(tmp_path, attention):
     rng = np.random.default_rng(3)
-    n_gap = sum(2 * g["gap"][0] * g["gap"][1] for g in model.geometry(H, W))
-    pooled = {s: rng.normal(0, 3, (n, n_gap)) for s, n in (("00", 900), ("01", 300))}
+    pooled = {s: rng.normal(0, 3, (n, N_GAP)) for s, n in (("00", 900), ("01", 300))}
     cells = {s: np.stack([box_cells(p) for p in pooled[s]]) for s in pooled}
     coef = rng.normal(0, 1, (cells["00"].shape[1], 2)) * [0.02, 0.0005]
     for s in pooled:
@@ -74,8 +74,7 @@ def test_frozen_batch_norm_trains_on_the_running_statistics():
 
     params, state = model.init_params(jax.random.PRNGKey(0), H, W, "cbam", (16,))
     state = {k: v + 0.5 for k, v in state.items()}  # running statistics unlike any batch's
-    n_gap = sum(2 * g["gap"][0] * g["gap"][1] for g in model.geometry(H, W))
-    x = np.random.default_rng(1).normal(0, 1, (6, n_gap)).astype(np.float32)
+    x = np.random.default_rng(1).normal(0, 1, (6, N_GAP)).astype(np.float32)
     frozen, new = model.forward(params, state, x, H, W, "cbam", train=True, batch_stats=False)
     evaluated, _ = model.forward(params, state, x, H, W, "cbam")
     batch, moved = model.forward(params, state, x, H, W, "cbam", train=True)
