@@ -1,16 +1,27 @@
-//! `deepavo bench`: per-frame latency of the pose network, each flow front end and the full
-//! pipeline on the GPU. Wall time per submitted frame always (median, p95, p99); GPU time
-//! per stage and per shader from timestamp queries where the adapter has them; GPU memory
-//! the engine allocated; the paper's 12 ms target beside the figures.
+//! `deepavo bench`: per-frame latency of the pose network, PWC-Net, the classical flow and
+//! the full pipeline, on the GPU or on the CPU backend. Wall time per frame always (median,
+//! p95, p99); on the GPU also the time of every dispatch from timestamp queries where the
+//! adapter has them, which gives the per-layer table (ms and GFLOP/s = 2·M·N·K / time) and the
+//! per-stage and per-shader sums; on the CPU the pose network's layers are timed one by one.
+//! `--conv` times single convolutions instead (the per-layer comparison with ONNX Runtime in
+//! `benches/scripts/pose_vs_ort.py`).
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::time::Instant;
 
-use deepavo::flow::classical::{ClassicalConfig, ClassicalFlowGpu};
+use deepavo::cpu::{self, ConvWeights, Tensor};
+use deepavo::flow::classical::{
+    classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu,
+};
 use deepavo::flow::FlowStage;
-use deepavo::gpu::{Engine, Profiler, Schedule};
-use deepavo::model::pose::{Attention, FlowSource, PoseConfig, PoseGpu, PoseWeights};
-use deepavo::pipeline::{GpuOdometer, Odometer};
+use deepavo::gpu::{Engine, GpuConv, GpuTensor, Profiler, Schedule};
+use deepavo::layers::{Activation, Conv2dSpec, Shape3};
+use deepavo::model::pose::{
+    forward_cpu, Attention, FlowSource, PoseConfig, PoseGeometry, PoseGpu, PoseWeights, CONV1, CONV2,
+};
+use deepavo::model::pwc::{self, PwcGpu, PwcWeights};
+use deepavo::pipeline::{CpuOdometer, GpuOdometer, Odometer};
 use deepavo::{Error, Result};
 use serde::Serialize;
 
@@ -18,18 +29,55 @@ use super::features::parse_size;
 use super::run::percentile;
 
 const TARGET_MS: f64 = 12.0;
+/// Upper bound of --frames and --slow-frames.
+const MAX_FRAMES: usize = 100_000;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BenchBackend {
+    /// The GPU adapter (no adapter is an error).
+    Gpu,
+    /// The CPU backend (the reference ops on rayon + a GEMM).
+    Cpu,
+}
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// Frame size WxH.
-    #[arg(long, default_value = "1226x370")]
-    pub size: String,
-    /// Timed frames per measurement (after 3 warm-up frames).
+    /// Frame size WxH [default: 1226x370, or the input size of --weights].
+    #[arg(long)]
+    pub size: Option<String>,
+    /// Timed frames per measurement (after warm-up frames), at most 100000.
     #[arg(long, default_value_t = 30)]
     pub frames: usize,
+    /// Timed frames of the slow entries (PWC-Net, the full classical flow), at most 100000.
+    #[arg(long, default_value_t = 3)]
+    pub slow_frames: usize,
+    /// Which implementation to time.
+    #[arg(long, value_enum, default_value_t = BenchBackend::Gpu)]
+    pub backend: BenchBackend,
+    /// Time this pose-network file (its input size) instead of random weights shaped like
+    /// the shipped model's (CBAM, head 256-64).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Entries to run, comma-separated: pose, pwc, flow, pipeline.
+    #[arg(long, default_value = "pose,pwc,flow,pipeline")]
+    pub only: String,
+    /// Time single convolutions instead: IC,H,W,OC,K,STRIDE,PAD,DILATION (repeatable; random
+    /// weights, LeakyReLU 0.1).
+    #[arg(long)]
+    pub conv: Vec<String>,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// One layer (GPU: one dispatch) of an entry.
+#[derive(Serialize)]
+struct Layer {
+    name: String,
+    ms: f64,
+    flops: u64,
+    gflop_per_s: Option<f64>,
 }
 
 #[derive(Serialize)]
@@ -43,19 +91,69 @@ struct Timing {
     /// GPU ms per stage (dispatch-label prefix) and per shader.
     gpu_ms_by_stage: BTreeMap<String, f64>,
     gpu_ms_by_shader: BTreeMap<String, f64>,
-    dispatches: usize,
+    /// Dispatches per frame (GPU backend only).
+    dispatches: Option<usize>,
+    /// Floating-point operations per frame where counted (convs and fully connected layers).
+    flops: Option<u64>,
+    layers: Vec<Layer>,
+}
+
+impl Timing {
+    fn new(name: &str, ms: Vec<f64>) -> Self {
+        let (p50, p95, p99) = wall_stats(ms);
+        Timing {
+            name: name.to_string(),
+            wall_ms_p50: p50,
+            wall_ms_p95: p95,
+            wall_ms_p99: p99,
+            gpu_ms: None,
+            gpu_ms_by_stage: BTreeMap::new(),
+            gpu_ms_by_shader: BTreeMap::new(),
+            dispatches: None,
+            flops: None,
+            layers: Vec::new(),
+        }
+    }
+
+    /// Adds the GPU profile of the frame's schedules (stage = first `depth` label parts).
+    fn with_gpu(mut self, engine: &Engine, schedules: &[&Schedule], depth: usize) -> Result<Self> {
+        let mut merged = Schedule::new();
+        for s in schedules {
+            merged.extend((*s).clone());
+        }
+        self.dispatches = Some(merged.len());
+        let flops: u64 = merged.dispatches.iter().map(|d| d.flops).sum();
+        self.flops = (flops > 0).then_some(flops);
+        let Some(profiler) = Profiler::new(&engine.ctx, merged.len()) else { return Ok(self) };
+        let ns = profiler.run(&engine.ctx, &merged)?;
+        for (d, t) in merged.dispatches.iter().zip(&ns) {
+            let ms = t / 1e6;
+            let stage: Vec<&str> = d.label.split('.').take(depth).collect();
+            *self.gpu_ms_by_stage.entry(stage.join(".")).or_insert(0.0) += ms;
+            *self.gpu_ms_by_shader.entry(d.shader.spec().file.to_string()).or_insert(0.0) += ms;
+            self.layers.push(layer(&d.label, ms, d.flops));
+        }
+        self.gpu_ms = Some(ns.iter().sum::<f64>() / 1e6);
+        Ok(self)
+    }
+}
+
+fn layer(name: &str, ms: f64, flops: u64) -> Layer {
+    let gflop_per_s = (flops > 0 && ms > 0.0).then(|| flops as f64 / (ms * 1e6));
+    Layer { name: name.to_string(), ms, flops, gflop_per_s }
 }
 
 #[derive(Serialize)]
 struct Report {
     adapter: String,
-    backend: String,
+    backend: BenchBackend,
     device_type: String,
     width: usize,
     height: usize,
     frames: usize,
     target_ms: f64,
-    gpu_memory_bytes: u64,
+    /// GPU memory allocated by the engine (GPU backend only).
+    gpu_memory_bytes: Option<u64>,
     timings: Vec<Timing>,
 }
 
@@ -64,25 +162,9 @@ fn wall_stats(mut ms: Vec<f64>) -> (f64, f64, f64) {
     (percentile(&ms, 50.0), percentile(&ms, 95.0), percentile(&ms, 99.0))
 }
 
-/// Total GPU ms of one frame, and ms per stage and per shader.
-type Profile = (f64, BTreeMap<String, f64>, BTreeMap<String, f64>);
-
-/// GPU time per stage: dispatch labels look like `pose.tl.fe1.conv`; the stage is the
-/// first `depth` dot-separated parts.
-fn profile(engine: &Engine, schedules: &[&Schedule], depth: usize) -> Result<Option<Profile>> {
-    let mut merged = Schedule::new();
-    for s in schedules {
-        merged.extend((*s).clone());
-    }
-    let Some(profiler) = Profiler::new(&engine.ctx, merged.len()) else { return Ok(None) };
-    let ns = profiler.run(&engine.ctx, &merged)?;
-    let (mut by_stage, mut by_shader) = (BTreeMap::new(), BTreeMap::new());
-    for (d, t) in merged.dispatches.iter().zip(&ns) {
-        let stage: Vec<&str> = d.label.split('.').take(depth).collect();
-        *by_stage.entry(stage.join(".")).or_insert(0.0) += t / 1e6;
-        *by_shader.entry(d.shader.spec().file.to_string()).or_insert(0.0) += t / 1e6;
-    }
-    Ok(Some((ns.iter().sum::<f64>() / 1e6, by_stage, by_shader)))
+fn median_ms(n: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    let ms = time_frames(n, |_| f())?;
+    Ok(wall_stats(ms).0)
 }
 
 /// A textured test frame pair (a smooth pattern shifted and zoomed), RGB8.
@@ -106,118 +188,318 @@ fn frames(width: usize, height: usize) -> [Vec<u8>; 2] {
     [make(1.0, 0.0), make(1.03, 2.0)]
 }
 
+/// Wall ms of `n` frames after min(n, 3) warm-up frames (pipelines, caches, pools).
 fn time_frames(n: usize, mut f: impl FnMut(usize) -> Result<()>) -> Result<Vec<f64>> {
-    for i in 0..3 {
+    let warm = n.min(3);
+    for i in 0..warm {
         f(i)?;
     }
     let mut ms = Vec::with_capacity(n);
     for i in 0..n {
         let t = Instant::now();
-        f(i + 3)?;
+        f(i + warm)?;
         ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
     Ok(ms)
 }
 
-pub fn run(args: BenchArgs) -> Result<()> {
-    let (width, height) = parse_size(&args.size, "WxH")?;
-    if args.frames == 0 {
-        return Err(Error::Invalid("--frames must be at least 1".into()));
+/// A parsed `--conv IC,H,W,OC,K,STRIDE,PAD,DILATION`.
+fn parse_conv(s: &str) -> Result<(Shape3, usize, Conv2dSpec)> {
+    let bad = || Error::Invalid(format!("--conv '{s}': expected IC,H,W,OC,K,STRIDE,PAD,DILATION, positive integers (PAD >= 0) up to 8192"));
+    let v: Vec<usize> = s.split(',').map(|x| x.trim().parse::<usize>().map_err(|_| bad())).collect::<Result<_>>()?;
+    if v.len() != 8 || v.iter().enumerate().any(|(i, &x)| (x == 0 && i != 6) || x > 8192) {
+        return Err(bad());
     }
-    let engine = Engine::new()?;
-    let ctx = &engine.ctx;
-    let mut timings = Vec::new();
-    let config = PoseConfig { input_height: height, input_width: width, attention: Attention::Cbam };
-    let weights = PoseWeights::random(config, &[256, 64], 1)?;
-    let [f0, f1] = frames(width, height);
+    let spec = Conv2dSpec::new(v[4], v[5], v[6], v[7], Activation::LeakyRelu(0.1));
+    let shape = Shape3::new(v[0], v[1], v[2]);
+    spec.out_size(shape.h).and(spec.out_size(shape.w)).map_err(|e| Error::Invalid(format!("--conv '{s}': {e}")))?;
+    if shape.len() > 1 << 26 || v[3] * v[0] * v[4] * v[4] > 1 << 26 {
+        return Err(Error::Invalid(format!("--conv '{s}': input or weights over 2^26 values")));
+    }
+    Ok((shape, v[3], spec))
+}
 
-    // Pose network alone, flow already on the GPU.
-    {
-        let pose = PoseGpu::new(&engine, &weights, FlowSource::Host)?;
-        let flow: Vec<f32> = (0..2 * width * height).map(|i| ((i % 97) as f32 - 48.0) * 0.1).collect();
-        pose.run_host(ctx, &flow)?;
-        let ms = time_frames(args.frames, |_| pose.run(ctx).map(|_| ()))?;
-        let (p50, p95, p99) = wall_stats(ms);
-        let prof = profile(&engine, &[pose.schedule()], 2)?;
-        timings.push(timing("pose network (cbam)", p50, p95, p99, prof, pose.schedule().len()));
+/// Deterministic weights for timing (the values do not change the time).
+fn timing_conv(in_c: usize, out_c: usize, k: usize) -> ConvWeights {
+    let n = out_c * in_c * k * k;
+    let a = (3.0 / (in_c * k * k) as f32).sqrt();
+    ConvWeights {
+        out_channels: out_c,
+        in_channels: in_c,
+        kernel: k,
+        weight: (0..n).map(|i| a * (((i * 7919) % 2001) as f32 / 1000.0 - 1.0)).collect(),
+        bias: (0..out_c).map(|i| 0.01 * i as f32).collect(),
     }
-    // Each flow front end alone, then the full pipeline.
-    for (name, cfg) in [
-        ("classical flow (odometry)", ClassicalConfig::odometry()),
-        ("classical flow (full)", ClassicalConfig::default()),
-    ] {
-        let mut stage = ClassicalFlowGpu::new(&engine, &cfg, width, height, 3)?;
-        let ms = time_frames(args.frames, |i| {
-            let mut encoder = ctx.device.create_command_encoder(&Default::default());
-            stage.encode_frame(ctx, &mut encoder, if i % 2 == 0 { &f0 } else { &f1 })?;
-            ctx.queue.submit([encoder.finish()]);
-            ctx.wait()
-        })?;
-        let (p50, p95, p99) = wall_stats(ms);
-        let (frame, pair) = stage.schedules();
-        let prof = profile(&engine, &[frame, pair], 3)?;
-        timings.push(timing(name, p50, p95, p99, prof, frame.len() + pair.len()));
+}
+
+fn timing_tensor(shape: Shape3) -> Tensor {
+    Tensor::from_vec(shape, (0..shape.len()).map(|i| ((i * 104729) % 2003) as f32 / 1001.0 - 1.0).collect())
+}
+
+/// `--conv`: one entry per convolution.
+fn bench_convs(args: &BenchArgs, engine: Option<&Engine>) -> Result<Vec<Timing>> {
+    let mut out = Vec::new();
+    for c in &args.conv {
+        let (shape, oc, spec) = parse_conv(c)?;
+        let w = timing_conv(shape.c, oc, spec.kernel);
+        let x = timing_tensor(shape);
+        let out_shape = Shape3::new(oc, spec.out_size(shape.h)?, spec.out_size(shape.w)?);
+        let flops = 2 * (out_shape.len() * shape.c * spec.kernel * spec.kernel) as u64;
+        let name = format!("conv {c}");
+        let mut t = match engine {
+            None => Timing::new(&name, time_frames(args.frames, |_| cpu::conv2d(&x, &w, &spec).map(|_| ()))?),
+            Some(engine) => {
+                let ctx = &engine.ctx;
+                let input = GpuTensor::from_slice(ctx, &x.data, &[shape.len()], "bench.conv.input")?;
+                let output = GpuTensor::zeros(ctx, &[out_shape.len()], "bench.conv.output")?;
+                let gw = GpuConv::upload(ctx, &w, "bench.conv")?;
+                let (d, _) = engine.ops().conv2d("bench.conv", &spec, &gw, input.view(), shape, output.view())?;
+                let mut schedule = Schedule::new();
+                schedule.push(d);
+                let ms = time_frames(args.frames, |_| {
+                    let mut encoder = ctx.device.create_command_encoder(&Default::default());
+                    schedule.encode(&mut encoder);
+                    ctx.queue.submit([encoder.finish()]);
+                    ctx.wait()
+                })?;
+                Timing::new(&name, ms).with_gpu(engine, &[&schedule], 2)?
+            }
+        };
+        t.flops = Some(flops);
+        t.layers = vec![layer(&name, t.gpu_ms.unwrap_or(t.wall_ms_p50), flops)];
+        out.push(t);
     }
-    {
-        let mut odo = GpuOdometer::classical(&engine, &ClassicalConfig::odometry(), &weights)?;
-        let ms = time_frames(args.frames, |i| odo.push_frame(if i % 2 == 0 { &f0 } else { &f1 }).map(|_| ()))?;
-        let (p50, p95, p99) = wall_stats(ms);
-        timings.push(timing("full pipeline (odometry flow + pose)", p50, p95, p99, None, 0));
+    Ok(out)
+}
+
+/// The pose network's layers one by one on the CPU backend (convs and fully connected).
+fn pose_layers_cpu(weights: &PoseWeights, frames: usize) -> Result<Vec<Layer>> {
+    let g = PoseGeometry::new(weights.config.input_height, weights.config.input_width)?;
+    let runs = frames.clamp(1, 10);
+    let mut layers = Vec::new();
+    for (q, (b, bg)) in weights.branches.iter().zip(&g.branches).enumerate() {
+        let name = ["tl", "tr", "bl", "br"][q];
+        for (label, w, spec, shape, out) in [
+            ("fe1", &b.conv1, &CONV1, bg.gap, bg.conv1),
+            ("fe2", &b.conv2, &CONV2, bg.pool1, bg.conv2),
+        ] {
+            let x = timing_tensor(shape);
+            let ms = median_ms(runs, || cpu::conv2d(&x, w, spec).map(|_| ()))?;
+            let flops = 2 * (out.len() * shape.c * spec.kernel * spec.kernel) as u64;
+            layers.push(layer(&format!("pose.{name}.{label}.conv"), ms, flops));
+        }
     }
+    let mut x = vec![0.5f32; g.feature_len];
+    for (i, fc) in weights.head.iter().enumerate() {
+        let ms = median_ms(runs, || cpu::linear(&x, fc, Activation::Relu).map(|_| ()))?;
+        layers.push(layer(&format!("pose.head.fc{i}"), ms, 2 * (fc.in_features * fc.out_features) as u64));
+        x = vec![0.5f32; fc.out_features];
+    }
+    Ok(layers)
+}
+
+pub fn run(args: BenchArgs) -> Result<()> {
+    for (name, n) in [("--frames", args.frames), ("--slow-frames", args.slow_frames)] {
+        if n == 0 || n > MAX_FRAMES {
+            return Err(Error::Invalid(format!("{name} {n}: expected 1 to {MAX_FRAMES}")));
+        }
+    }
+    let weights = match &args.weights {
+        Some(path) => Some(PoseWeights::load(path)?),
+        None => None,
+    };
+    let (width, height) = match (&args.size, &weights) {
+        (Some(s), Some(w)) => {
+            let (wd, h) = parse_size(s, "WxH")?;
+            if (wd, h) != (w.config.input_width, w.config.input_height) {
+                return Err(Error::Invalid(format!(
+                    "--size {s}: the pose file {} takes {}x{} (WxH); leave --size out to use it",
+                    args.weights.as_ref().expect("weights given").display(),
+                    w.config.input_width,
+                    w.config.input_height
+                )));
+            }
+            (wd, h)
+        }
+        (Some(s), None) => parse_size(s, "WxH")?,
+        (None, Some(w)) => (w.config.input_width, w.config.input_height),
+        (None, None) => (1226, 370),
+    };
+    let entries: Vec<&str> = args.only.split(',').map(str::trim).collect();
+    for e in &entries {
+        if !["pose", "pwc", "flow", "pipeline"].contains(e) {
+            return Err(Error::Invalid(format!("--only: unknown entry '{e}' (pose, pwc, flow, pipeline)")));
+        }
+    }
+    let want = |e: &str| entries.contains(&e);
+    let engine = match args.backend {
+        BenchBackend::Gpu => Some(Engine::new()?),
+        BenchBackend::Cpu => None,
+    };
+    let mut timings = Vec::new();
+    if !args.conv.is_empty() {
+        timings = bench_convs(&args, engine.as_ref())?;
+    } else {
+        let weights = match weights {
+            Some(w) => w,
+            None => {
+                let config = PoseConfig { input_height: height, input_width: width, attention: Attention::Cbam };
+                PoseWeights::random(config, &[256, 64], 1)?
+            }
+        };
+        let pose_name = format!("pose network ({})", weights.config.attention.name());
+        let [f0, f1] = frames(width, height);
+        let frame = |i: usize| if i % 2 == 0 { &f0 } else { &f1 };
+        let flow_host: Vec<f32> = (0..2 * width * height).map(|i| ((i % 97) as f32 - 48.0) * 0.1).collect();
+        let flow_configs = [
+            ("classical flow (odometry)", ClassicalConfig::odometry(), args.frames),
+            ("classical flow (full)", ClassicalConfig::default(), args.slow_frames),
+        ];
+        match &engine {
+            Some(engine) => {
+                let ctx = &engine.ctx;
+                if want("pose") {
+                    let pose = PoseGpu::new(engine, &weights, FlowSource::Host)?;
+                    pose.run_host(ctx, &flow_host)?;
+                    let ms = time_frames(args.frames, |_| pose.run(ctx).map(|_| ()))?;
+                    timings.push(Timing::new(&pose_name, ms).with_gpu(engine, &[pose.schedule()], 2)?);
+                }
+                if want("pwc") {
+                    let pw = PwcWeights::random(1, 1.4);
+                    let mut net = PwcGpu::new(engine, &pw, height, width)?;
+                    let ms = time_frames(args.slow_frames, |i| {
+                        net.run_frame(ctx, frame(i))?;
+                        ctx.wait()
+                    })?;
+                    timings.push(
+                        Timing::new("pwc-net (random weights, official shapes)", ms).with_gpu(
+                            engine,
+                            &[net.frame_schedule()],
+                            2,
+                        )?,
+                    );
+                }
+                if want("flow") {
+                    for (name, cfg, n) in &flow_configs {
+                        let mut stage = ClassicalFlowGpu::new(engine, cfg, width, height, 3)?;
+                        let ms = time_frames(*n, |i| {
+                            let mut encoder = ctx.device.create_command_encoder(&Default::default());
+                            stage.encode_frame(ctx, &mut encoder, frame(i))?;
+                            ctx.queue.submit([encoder.finish()]);
+                            ctx.wait()
+                        })?;
+                        let (fs, pair) = stage.schedules();
+                        timings.push(Timing::new(name, ms).with_gpu(engine, &[fs, pair], 3)?);
+                    }
+                }
+                if want("pipeline") {
+                    let flow = ClassicalFlowGpu::new(engine, &ClassicalConfig::odometry(), width, height, 3)?;
+                    let flow_dispatches = flow.schedules().0.len() + flow.schedules().1.len();
+                    let mut odo = GpuOdometer::new(engine, Box::new(flow), "classical", &weights)?;
+                    let ms = time_frames(args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
+                    let mut t = Timing::new("full pipeline (odometry flow + pose)", ms);
+                    t.dispatches = Some(flow_dispatches + odo.pose().schedule().len());
+                    timings.push(t);
+                }
+            }
+            None => {
+                if want("pose") {
+                    let flow = Tensor::from_vec(Shape3::new(2, height, width), flow_host.clone());
+                    let ms = time_frames(args.frames, |_| forward_cpu(&weights, &flow).map(|_| ()))?;
+                    let mut t = Timing::new(&pose_name, ms);
+                    t.layers = pose_layers_cpu(&weights, args.frames)?;
+                    t.flops = Some(t.layers.iter().map(|l| l.flops).sum());
+                    timings.push(t);
+                }
+                if want("pwc") {
+                    let pw = PwcWeights::random(1, 1.4);
+                    let ms = time_frames(args.slow_frames, |i| {
+                        pwc::forward_cpu(&pw, frame(i), frame(i + 1), height, width).map(|_| ())
+                    })?;
+                    timings.push(Timing::new("pwc-net (random weights, official shapes; both pyramids per pair)", ms));
+                }
+                if want("flow") {
+                    for (name, cfg, n) in &flow_configs {
+                        let mut previous = frame_pyramid_cpu(cfg, &grey_from_pixels(&f1, width, height, 3)?)?;
+                        let ms = time_frames(*n, |i| {
+                            let next = frame_pyramid_cpu(cfg, &grey_from_pixels(frame(i), width, height, 3)?)?;
+                            classical_flow_cpu(cfg, &previous, &next)?;
+                            previous = next;
+                            Ok(())
+                        })?;
+                        timings.push(Timing::new(name, ms));
+                    }
+                }
+                if want("pipeline") {
+                    let mut odo = CpuOdometer::new(&ClassicalConfig::odometry(), &weights)?;
+                    let ms = time_frames(args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
+                    timings.push(Timing::new("full pipeline (odometry flow + pose)", ms));
+                }
+            }
+        }
+    }
+    let (adapter, device_type) = match &engine {
+        Some(e) => (e.ctx.info.name.clone(), e.ctx.info.device_type.clone()),
+        None => (format!("CPU backend, {} rayon threads", rayon::current_num_threads()), "Cpu".to_string()),
+    };
     let report = Report {
-        adapter: ctx.info.name.clone(),
-        backend: ctx.info.backend.clone(),
-        device_type: ctx.info.device_type.clone(),
+        adapter,
+        backend: args.backend,
+        device_type,
         width,
         height,
         frames: args.frames,
         target_ms: TARGET_MS,
-        gpu_memory_bytes: ctx.allocated_bytes(),
+        gpu_memory_bytes: engine.as_ref().map(|e| e.ctx.allocated_bytes()),
         timings,
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(e.to_string()))?);
-        return Ok(());
+        let text = serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(e.to_string()))?;
+        return super::write_stdout(&format!("{text}\n"));
     }
-    println!("deepavo bench: {}x{} frames, {} timed frames each, on {}", width, height, args.frames, ctx.describe());
-    println!("GPU memory allocated by the engine: {:.1} MiB", report.gpu_memory_bytes as f64 / (1 << 20) as f64);
-    println!("{:<40} {:>10} {:>10} {:>10} {:>10} {:>8}   target", "stage", "wall p50", "p95", "p99", "GPU ms", "disp.");
+    super::write_stdout(&table(&report, engine.as_ref()))
+}
+
+fn table(report: &Report, engine: Option<&Engine>) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let on = engine.map(|e| e.ctx.describe()).unwrap_or_else(|| report.adapter.clone());
+    let _ = writeln!(
+        o,
+        "deepavo bench: {}x{} frames, {} timed frames each, {:?} backend on {on}",
+        report.width, report.height, report.frames, report.backend
+    );
+    if let Some(b) = report.gpu_memory_bytes {
+        let _ = writeln!(o, "GPU memory allocated by the engine: {:.1} MiB", b as f64 / (1 << 20) as f64);
+    }
+    let _ = writeln!(o, "{:<44} {:>10} {:>10} {:>10} {:>10} {:>7}   target", "entry", "wall p50", "p95", "p99", "GPU ms", "disp.");
     for t in &report.timings {
         let gpu = t.gpu_ms.map(|g| format!("{g:.3}")).unwrap_or_else(|| "-".into());
+        let disp = t.dispatches.map(|d| d.to_string()).unwrap_or_else(|| "-".into());
         let verdict = if t.wall_ms_p50 <= TARGET_MS { "<= 12 ms" } else { "> 12 ms" };
-        println!(
-            "{:<40} {:>10.3} {:>10.3} {:>10.3} {:>10} {:>8}   {verdict}",
-            t.name, t.wall_ms_p50, t.wall_ms_p95, t.wall_ms_p99, gpu, t.dispatches
+        let _ = writeln!(
+            o,
+            "{:<44} {:>10.3} {:>10.3} {:>10.3} {:>10} {:>7}   {verdict}",
+            t.name, t.wall_ms_p50, t.wall_ms_p95, t.wall_ms_p99, gpu, disp
         );
     }
     for t in &report.timings {
-        if !t.gpu_ms_by_stage.is_empty() {
-            println!("\n{}: GPU ms by stage", t.name);
-            for (k, v) in &t.gpu_ms_by_stage {
-                println!("  {k:<38} {v:>9.3}");
+        if !t.layers.is_empty() {
+            let mut layers: Vec<&Layer> = t.layers.iter().collect();
+            layers.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+            let shown = layers.len().min(12);
+            let _ = writeln!(o, "\n{}: costliest layers ({shown} of {})", t.name, layers.len());
+            for l in &layers[..shown] {
+                let g = l.gflop_per_s.map(|g| format!("{g:.2} GFLOP/s")).unwrap_or_default();
+                let _ = writeln!(o, "  {:<40} {:>9.3} ms  {g}", l.name, l.ms);
             }
-            println!("{}: GPU ms by shader", t.name);
+        }
+        if !t.gpu_ms_by_shader.is_empty() {
+            let _ = writeln!(o, "{}: GPU ms by shader", t.name);
             for (k, v) in &t.gpu_ms_by_shader {
-                println!("  {k:<38} {v:>9.3}");
+                let _ = writeln!(o, "  {k:<40} {v:>9.3}");
             }
         }
     }
-    Ok(())
-}
-
-fn timing(name: &str, p50: f64, p95: f64, p99: f64, prof: Option<Profile>, dispatches: usize) -> Timing {
-    let (gpu_ms, by_stage, by_shader) = match prof {
-        Some((g, s, sh)) => (Some(g), s, sh),
-        None => (None, BTreeMap::new(), BTreeMap::new()),
-    };
-    Timing {
-        name: name.to_string(),
-        wall_ms_p50: p50,
-        wall_ms_p95: p95,
-        wall_ms_p99: p99,
-        gpu_ms,
-        gpu_ms_by_stage: by_stage,
-        gpu_ms_by_shader: by_shader,
-        dispatches,
-    }
+    o
 }

@@ -1,6 +1,7 @@
 //! `deepavo eval`: the KITTI odometry evaluation of pose files, one pair or whole folders,
 //! as a readable table or one JSON object, with the devkit's plots on request.
 
+use super::write_stdout;
 use std::path::{Path, PathBuf};
 
 use deepavo::eval::{
@@ -123,15 +124,6 @@ macro_rules! outln {
 
 /// Writes the whole output at once; a closed pipe (`deepavo eval ... | head`) is not an
 /// error, since the reader chose to stop.
-fn write_stdout(text: &str) -> Result<()> {
-    use std::io::Write;
-    let mut stdout = std::io::stdout().lock();
-    match stdout.write_all(text.as_bytes()).and_then(|()| stdout.flush()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(Error::io("<stdout>", e)),
-        _ => Ok(()),
-    }
-}
-
 /// A figure or "n/a" when it is undefined (no segments).
 fn num(v: f64) -> String {
     if v.is_finite() {

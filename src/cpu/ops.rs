@@ -8,7 +8,10 @@ fn sigmoid(z: f32) -> f32 {
     1.0 / (1.0 + (-z).exp())
 }
 
-/// 2-D convolution with zero padding, bias and activation.
+/// 2-D convolution with zero padding, bias and activation, as im2col + a GEMM:
+/// out[o, n] = sum_k W[o, k] cols[k, n] with k = (i, ky, kx) and n = (oy, ox). The output
+/// pixels are cut into column blocks (bounded im2col memory), one rayon task each, and every
+/// block is one `matrixmultiply::sgemm` of W [oc x K] by its cols [K x block].
 pub fn conv2d(input: &Tensor, w: &ConvWeights, spec: &Conv2dSpec) -> Result<Tensor> {
     if input.shape.c != w.in_channels || spec.kernel != w.kernel {
         return Err(Error::shape(format!(
@@ -18,32 +21,102 @@ pub fn conv2d(input: &Tensor, w: &ConvWeights, spec: &Conv2dSpec) -> Result<Tens
     }
     let oh = spec.out_size(input.shape.h)?;
     let ow = spec.out_size(input.shape.w)?;
-    let (ih, iw) = (input.shape.h as isize, input.shape.w as isize);
-    let mut out = Tensor::zeros(Shape3::new(w.out_channels, oh, ow));
-    out.data.par_chunks_mut(oh * ow).enumerate().for_each(|(o, plane)| {
-        for oy in 0..oh {
-            for ox in 0..ow {
-                let mut acc = 0.0f32;
-                for i in 0..w.in_channels {
-                    for ky in 0..w.kernel {
-                        let iy = (oy * spec.stride + ky * spec.dilation) as isize - spec.pad as isize;
-                        if iy < 0 || iy >= ih {
-                            continue;
-                        }
-                        for kx in 0..w.kernel {
-                            let ix = (ox * spec.stride + kx * spec.dilation) as isize - spec.pad as isize;
-                            if ix < 0 || ix >= iw {
-                                continue;
-                            }
-                            acc += input.at(i, iy as usize, ix as usize) * w.at(o, i, ky, kx);
-                        }
-                    }
-                }
-                plane[oy * ow + ox] = spec.activation.apply(acc + w.bias[o]);
+    let (m, k, n) = (w.out_channels, w.in_channels * w.kernel * w.kernel, oh * ow);
+    let block = gemm_column_block(k, n);
+    let blocks: Vec<(usize, Vec<f32>)> = (0..n.div_ceil(block))
+        .into_par_iter()
+        .map(|b| {
+            let n0 = b * block;
+            let cols_n = block.min(n - n0);
+            let cols = im2col(input, w.kernel, spec, ow, n0, cols_n);
+            let mut c = vec![0.0f32; m * cols_n];
+            sgemm(m, k, cols_n, &w.weight, &cols, &mut c);
+            (n0, c)
+        })
+        .collect();
+    let mut out = Tensor::zeros(Shape3::new(m, oh, ow));
+    for (n0, c) in blocks {
+        let cols_n = c.len() / m.max(1);
+        for o in 0..m {
+            let dst = &mut out.data[o * n + n0..o * n + n0 + cols_n];
+            for (d, v) in dst.iter_mut().zip(&c[o * cols_n..(o + 1) * cols_n]) {
+                *d = spec.activation.apply(v + w.bias[o]);
             }
         }
-    });
+    }
     Ok(out)
+}
+
+/// Output pixels per im2col block: at most ~4 MiB of columns per block, at least 64
+/// pixels, and enough blocks for every core when the layer is small.
+fn gemm_column_block(k: usize, n: usize) -> usize {
+    let by_memory = ((1 << 20) / k.max(1)).clamp(64, 4096);
+    let by_cores = n.div_ceil(2 * rayon::current_num_threads()).max(16);
+    by_memory.min(by_cores).max(1)
+}
+
+/// Columns n0..n0+count of the im2col matrix, row-major [K][count]: row (i, ky, kx) holds
+/// the input value under that tap for each output pixel n = oy * ow + ox, zero in the
+/// padding.
+fn im2col(input: &Tensor, kernel: usize, spec: &Conv2dSpec, ow: usize, n0: usize, count: usize) -> Vec<f32> {
+    let Shape3 { c, h: ih, w: iw } = input.shape;
+    let mut cols = vec![0.0f32; c * kernel * kernel * count];
+    let mut rows = cols.chunks_exact_mut(count.max(1));
+    for i in 0..c {
+        let plane = &input.data[i * ih * iw..(i + 1) * ih * iw];
+        for ky in 0..kernel {
+            for kx in 0..kernel {
+                let dst = rows.next().expect("one im2col row per tap");
+                // Walk the block row by row of the output.
+                let (mut j, mut oy, mut ox0) = (0, n0 / ow, n0 % ow);
+                while j < count {
+                    let run = (ow - ox0).min(count - j);
+                    let iy = (oy * spec.stride + ky * spec.dilation) as isize - spec.pad as isize;
+                    if iy >= 0 && (iy as usize) < ih {
+                        let src = &plane[iy as usize * iw..(iy as usize + 1) * iw];
+                        for (t, d) in dst[j..j + run].iter_mut().enumerate() {
+                            let ix = ((ox0 + t) * spec.stride + kx * spec.dilation) as isize - spec.pad as isize;
+                            if ix >= 0 && (ix as usize) < iw {
+                                *d = src[ix as usize];
+                            }
+                        }
+                    }
+                    j += run;
+                    oy += 1;
+                    ox0 = 0;
+                }
+            }
+        }
+    }
+    cols
+}
+
+/// c [m x n] = a [m x k] · b [k x n], all row-major and dense.
+fn sgemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
+    assert!(a.len() == m * k && b.len() == k * n && c.len() == m * n, "sgemm: operand sizes");
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: the three slices hold exactly m*k, k*n and m*n elements (checked above), and
+    // the strides describe dense row-major matrices inside them.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            n as isize,
+            1,
+            0.0,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
 }
 
 /// Transposed convolution as PyTorch defines it, written as the scatter of its definition:
@@ -92,7 +165,9 @@ fn avg_pool_region(input: &Tensor, region: (usize, usize, usize, usize), spec: &
     let ow = spec.out_size(cols)?;
     let mut out = Tensor::zeros(Shape3::new(input.shape.c, oh, ow));
     let div = (spec.kernel * spec.kernel) as f32;
+    let iw = input.shape.w;
     for c in 0..input.shape.c {
+        let plane = &input.data[c * input.shape.plane()..(c + 1) * input.shape.plane()];
         for oy in 0..oh {
             for ox in 0..ow {
                 let mut sum = 0.0f32;
@@ -101,13 +176,12 @@ fn avg_pool_region(input: &Tensor, region: (usize, usize, usize, usize), spec: &
                     if y < 0 || y >= rows as isize {
                         continue;
                     }
-                    for kx in 0..spec.kernel {
-                        let x = (ox * spec.stride + kx) as isize - spec.pad as isize;
-                        if x < 0 || x >= cols as isize {
-                            continue;
-                        }
-                        sum += input.at(c, r0 + y as usize, c0 + x as usize);
-                    }
+                    // The window's columns inside the region, clipped.
+                    let x_start = (ox * spec.stride) as isize - spec.pad as isize;
+                    let x0 = x_start.max(0) as usize;
+                    let x1 = ((x_start + spec.kernel as isize).min(cols as isize)).max(0) as usize;
+                    let row = (r0 + y as usize) * iw + c0;
+                    sum += plane[row + x0..row + x1.max(x0)].iter().sum::<f32>();
                 }
                 *out.at_mut(c, oy, ox) = sum / div;
             }
@@ -127,12 +201,10 @@ pub fn quadrant_pool(flow: &Tensor, spec: &PoolSpec) -> Result<[Tensor; 4]> {
         return Err(Error::shape(format!("quadrant_pool: flow must have 2 channels, got {}", flow.shape)));
     }
     let q = crate::layers::quadrants(flow.shape.h, flow.shape.w);
-    Ok([
-        avg_pool_region(flow, q[0], spec)?,
-        avg_pool_region(flow, q[1], spec)?,
-        avg_pool_region(flow, q[2], spec)?,
-        avg_pool_region(flow, q[3], spec)?,
-    ])
+    let pooled: Vec<Result<Tensor>> = q.par_iter().map(|&region| avg_pool_region(flow, region, spec)).collect();
+    let mut it = pooled.into_iter();
+    let mut next = || it.next().expect("four quadrants");
+    Ok([next()?, next()?, next()?, next()?])
 }
 
 /// Mean and max over H x W per channel: ([mean; C], [max; C]).
@@ -148,7 +220,10 @@ pub fn cbam_channel_pool(input: &Tensor) -> (Vec<f32>, Vec<f32>) {
     (mean, max)
 }
 
-/// Matrix-vector product with bias and activation: act(W x + b).
+/// Matrix-vector product with bias and activation: act(W x + b). A matrix-vector
+/// product reads every weight once, so it is bound by memory bandwidth, not arithmetic: rows
+/// are split over rayon tasks and each dot product streams its row with 8 independent
+/// accumulators (what a GEMM's packing would only add a second pass to).
 pub fn linear(x: &[f32], w: &LinearWeights, activation: Activation) -> Result<Vec<f32>> {
     if x.len() != w.in_features {
         return Err(Error::shape(format!(
@@ -158,13 +233,32 @@ pub fn linear(x: &[f32], w: &LinearWeights, activation: Activation) -> Result<Ve
             w.out_features
         )));
     }
-    Ok((0..w.out_features)
-        .map(|o| {
+    if w.in_features == 0 {
+        return Ok(w.bias.iter().map(|&b| activation.apply(b)).collect());
+    }
+    let rows_per_task = (1 << 16) / w.in_features + 1;
+    let mut out = vec![0.0f32; w.out_features];
+    out.par_chunks_mut(rows_per_task).enumerate().for_each(|(t, chunk)| {
+        for (j, y) in chunk.iter_mut().enumerate() {
+            let o = t * rows_per_task + j;
             let row = &w.weight[o * w.in_features..(o + 1) * w.in_features];
-            let dot: f32 = row.iter().zip(x).map(|(a, b)| a * b).sum();
-            activation.apply(dot + w.bias[o])
-        })
-        .collect())
+            *y = activation.apply(dot(row, x) + w.bias[o]);
+        }
+    });
+    Ok(out)
+}
+
+/// Dot product with 8 lanes of partial sums (vectorised by the compiler).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (a8, b8) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = a8.remainder().iter().zip(b8.remainder()).map(|(x, y)| x * y).sum();
+    for (ca, cb) in a8.zip(b8) {
+        for l in 0..8 {
+            acc[l] += ca[l] * cb[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// CBAM channel gate: in * sigmoid(MLP(mean) + MLP(max)), one MLP shared by both.
@@ -185,17 +279,18 @@ pub fn cbam_channel_gate(input: &Tensor, w: &ChannelGateWeights) -> Result<Tenso
 /// Mean and max across channels per pixel, as a 2 x H x W map [mean, max].
 pub fn cbam_spatial_pool(input: &Tensor) -> Tensor {
     let Shape3 { c, h, w } = input.shape;
-    let mut out = Tensor::zeros(Shape3::new(2, h, w));
-    for y in 0..h {
-        for x in 0..w {
-            let vals = (0..c).map(|ch| input.at(ch, y, x));
-            let sum: f32 = vals.clone().sum();
-            let max = vals.fold(f32::NEG_INFINITY, f32::max);
-            *out.at_mut(0, y, x) = sum / c as f32;
-            *out.at_mut(1, y, x) = max;
+    let p = h * w;
+    let mut sum = vec![0.0f32; p];
+    let mut max = vec![f32::NEG_INFINITY; p];
+    for plane in input.data.chunks_exact(p.max(1)).take(c) {
+        for ((s, m), &v) in sum.iter_mut().zip(max.iter_mut()).zip(plane) {
+            *s += v;
+            *m = m.max(v);
         }
     }
-    out
+    sum.iter_mut().for_each(|s| *s /= c as f32);
+    sum.extend_from_slice(&max);
+    Tensor::from_vec(Shape3::new(2, h, w), sum)
 }
 
 /// CBAM spatial gate: in * sigmoid(conv_kxk([mean, max]) + bias), padding k/2.

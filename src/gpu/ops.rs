@@ -24,24 +24,35 @@ pub(super) fn u(n: usize) -> u32 {
     n as u32
 }
 
-/// Packs PyTorch-layout weights into the shaders' [oc/4][ic][taps] vec4 layout
-/// (4 consecutive output channels per vec4, zero-padded).
-fn pack_oc4(out_c: usize, in_c: usize, taps: usize, get: impl Fn(usize, usize, usize) -> f32) -> Vec<f32> {
-    let groups = out_c.div_ceil(4);
-    let mut packed = vec![0.0; groups * in_c * taps * 4];
+/// Packs PyTorch-layout weights into the shaders' [oc/block][ic][taps][block] layout
+/// (`block` consecutive output channels contiguous, as block/4 vec4s, zero-padded).
+fn pack_oc_blocks(
+    block: usize,
+    out_c: usize,
+    in_c: usize,
+    taps: usize,
+    get: impl Fn(usize, usize, usize) -> f32,
+) -> Vec<f32> {
+    let groups = out_c.div_ceil(block);
+    let mut packed = vec![0.0; groups * in_c * taps * block];
     for g in 0..groups {
         for i in 0..in_c {
             for t in 0..taps {
-                for j in 0..4 {
-                    let o = g * 4 + j;
+                for j in 0..block {
+                    let o = g * block + j;
                     if o < out_c {
-                        packed[((g * in_c + i) * taps + t) * 4 + j] = get(o, i, t);
+                        packed[((g * in_c + i) * taps + t) * block + j] = get(o, i, t);
                     }
                 }
             }
         }
     }
     packed
+}
+
+/// The [oc/4][ic][taps] vec4 layout of `conv_transpose2d.wgsl`.
+fn pack_oc4(out_c: usize, in_c: usize, taps: usize, get: impl Fn(usize, usize, usize) -> f32) -> Vec<f32> {
+    pack_oc_blocks(4, out_c, in_c, taps, get)
 }
 
 /// Convolution weights on the GPU, packed for `conv2d.wgsl`.
@@ -55,9 +66,17 @@ pub struct GpuConv {
 }
 
 impl GpuConv {
+    /// `conv2d.wgsl`'s register block: OCB output channels x PX output pixels per invocation.
+    pub const OUT_CHANNEL_BLOCK: usize = 8;
+    pub const PIXEL_BLOCK: usize = 4;
+    /// Its workgroup size (x: pixel blocks of a row, y: rows).
+    pub const WORKGROUP: [usize; 2] = [8, 8];
+
     pub fn upload(ctx: &GpuContext, w: &cpu::ConvWeights, label: &str) -> Result<Self> {
         let taps = w.kernel * w.kernel;
-        let packed = pack_oc4(w.out_channels, w.in_channels, taps, |o, i, t| w.at(o, i, t / w.kernel, t % w.kernel));
+        let packed = pack_oc_blocks(Self::OUT_CHANNEL_BLOCK, w.out_channels, w.in_channels, taps, |o, i, t| {
+            w.at(o, i, t / w.kernel, t % w.kernel)
+        });
         let len = packed.len();
         Ok(GpuConv {
             out_channels: w.out_channels,
@@ -237,17 +256,6 @@ struct ConvParams {
     out_channels: u32,
     out_height: u32,
     out_width: u32,
-    kernel_h: u32,
-    kernel_w: u32,
-    stride_y: u32,
-    stride_x: u32,
-    pad_y: u32,
-    pad_x: u32,
-    dilation_y: u32,
-    dilation_x: u32,
-    activation: u32,
-    slope: f32,
-    _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -423,13 +431,39 @@ impl<'a> Ops<'a> {
         buffers: &[&wgpu::Buffer],
         workgroups: [u32; 3],
     ) -> Result<Dispatch> {
+        let pipeline = self.kernels.get(shader).pipeline.clone();
+        self.record_with(shader, pipeline, label, params, buffers, workgroups)
+    }
+
+    /// `record` on the pipeline of `shader` specialised with `override` constants.
+    pub(super) fn record_specialised<P: Pod>(
+        &self,
+        shader: Shader,
+        constants: &[(&'static str, f64)],
+        label: &str,
+        params: &P,
+        buffers: &[&wgpu::Buffer],
+        workgroups: [u32; 3],
+    ) -> Result<Dispatch> {
+        let pipeline = self.kernels.specialised(self.ctx, shader, constants)?;
+        self.record_with(shader, pipeline, label, params, buffers, workgroups)
+    }
+
+    fn record_with<P: Pod>(
+        &self,
+        shader: Shader,
+        pipeline: wgpu::ComputePipeline,
+        label: &str,
+        params: &P,
+        buffers: &[&wgpu::Buffer],
+        workgroups: [u32; 3],
+    ) -> Result<Dispatch> {
         let max = self.ctx.limits.max_compute_workgroups_per_dimension;
         if workgroups.iter().any(|&n| n > max) {
             return Err(Error::Gpu(format!(
                 "{label}: {workgroups:?} workgroups exceed the adapter's {max} per dimension"
             )));
         }
-        let kernel = self.kernels.get(shader);
         debug_assert_eq!(buffers.len() + 1, shader.spec().bindings.len());
         let uniform = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some(label),
@@ -443,10 +477,10 @@ impl<'a> Ops<'a> {
         }
         let bind_group = self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some(label),
-            layout: &kernel.layout,
+            layout: &self.kernels.get(shader).layout,
             entries: &entries,
         });
-        Ok(Dispatch::new(label, shader, kernel.pipeline.clone(), bind_group, workgroups))
+        Ok(Dispatch::new(label, shader, pipeline, bind_group, workgroups))
     }
 
     /// Convolution of the `in_shape` map at `input` into `output`; returns the dispatch and
@@ -473,7 +507,6 @@ impl<'a> Ops<'a> {
         input.require(in_shape.len(), label)?;
         output.require(out.len(), label)?;
         let (activation, slope) = spec.activation.shader_code();
-        let (k, s, p, d) = (u(spec.kernel), u(spec.stride), u(spec.pad), u(spec.dilation));
         let params = ConvParams {
             in_offset: u(input.offset),
             in_channels: u(in_shape.c),
@@ -483,26 +516,30 @@ impl<'a> Ops<'a> {
             out_channels: u(out.c),
             out_height: u(out.h),
             out_width: u(out.w),
-            kernel_h: k,
-            kernel_w: k,
-            stride_y: s,
-            stride_x: s,
-            pad_y: p,
-            pad_x: p,
-            dilation_y: d,
-            dilation_x: d,
-            activation,
-            slope,
-            _pad: [0; 2],
         };
-        let wg = [tiles(out.w), tiles(out.h), u(out.c.div_ceil(4))];
-        let d = self.record(
+        let constants = [
+            ("KERNEL", spec.kernel as f64),
+            ("STRIDE", spec.stride as f64),
+            ("DILATION", spec.dilation as f64),
+            ("PAD", spec.pad as f64),
+            ("ACTIVATION", activation as f64),
+            ("SLOPE", slope as f64),
+        ];
+        let [wx, wy] = GpuConv::WORKGROUP;
+        let wg = [
+            u(out.w.div_ceil(GpuConv::PIXEL_BLOCK).div_ceil(wx)),
+            u(out.h.div_ceil(wy)),
+            u(out.c.div_ceil(GpuConv::OUT_CHANNEL_BLOCK)),
+        ];
+        let d = self.record_specialised(
             Shader::Conv2d,
+            &constants,
             label,
             &params,
             &[&input.tensor.buffer, &w.packed.buffer, &w.bias.buffer, &output.tensor.buffer],
             wg,
-        )?;
+        )?
+        .with_flops(2 * (out.len() * in_shape.c * spec.kernel * spec.kernel) as u64);
         Ok((d, out))
     }
 
@@ -776,6 +813,7 @@ impl<'a> Ops<'a> {
             &[&input.tensor.buffer, &w.weight.buffer, &w.bias.buffer, &output.tensor.buffer],
             [u(w.out_features), 1, 1],
         )
+        .map(|d| d.with_flops(2 * (w.in_features * w.out_features) as u64))
     }
 
     /// Correlation of two `shape` maps into (2md+1)^2 channels at `output`.

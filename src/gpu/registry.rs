@@ -121,17 +121,25 @@ pub fn reflect_bindings(module: &naga::Module) -> Vec<(u32, Binding)> {
     out
 }
 
-/// A compiled shader: its pipeline and bind-group layout.
+/// A compiled shader: its pipeline (override constants at their WGSL defaults), its
+/// bind-group layout, and what it takes to build specialised pipelines of it.
 #[derive(Debug)]
 pub struct Kernel {
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,
+    pipeline_layout: wgpu::PipelineLayout,
+    module: wgpu::ShaderModule,
 }
 
-/// All pipelines of the engine, compiled once per context.
+/// A pipeline specialised with `override` constants: (shader, [(name, value)]).
+type SpecialisedKey = (Shader, Vec<(&'static str, u64)>);
+
+/// All pipelines of the engine, compiled once per context; specialised pipelines are
+/// compiled on first use and shared by every dispatch with the same constants.
 #[derive(Debug)]
 pub struct Kernels {
     kernels: Vec<(Shader, Kernel)>,
+    specialised: std::sync::Mutex<std::collections::HashMap<SpecialisedKey, wgpu::ComputePipeline>>,
 }
 
 impl Kernels {
@@ -140,11 +148,42 @@ impl Kernels {
         for spec in SHADERS {
             kernels.push((spec.shader, compile(ctx, spec)?));
         }
-        Ok(Kernels { kernels })
+        Ok(Kernels { kernels, specialised: Default::default() })
     }
 
     pub fn get(&self, shader: Shader) -> &Kernel {
         &self.kernels.iter().find(|(s, _)| *s == shader).expect("all shaders are compiled").1
+    }
+
+    /// The pipeline of `shader` with its `override` constants set to `constants`
+    /// (compiled once per distinct set; it shares the shader's bind-group layout).
+    pub fn specialised(
+        &self,
+        ctx: &GpuContext,
+        shader: Shader,
+        constants: &[(&'static str, f64)],
+    ) -> Result<wgpu::ComputePipeline> {
+        let key: SpecialisedKey = (shader, constants.iter().map(|(k, v)| (*k, v.to_bits())).collect());
+        let mut cache = self.specialised.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(p) = cache.get(&key) {
+            return Ok(p.clone());
+        }
+        let kernel = self.get(shader);
+        let file = shader.spec().file;
+        let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let pipeline = ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(file),
+            layout: Some(&kernel.pipeline_layout),
+            module: &kernel.module,
+            entry_point: Some("main"),
+            compilation_options: wgpu::PipelineCompilationOptions { constants, ..Default::default() },
+            cache: None,
+        });
+        if let Some(err) = pollster::block_on(scope.pop()) {
+            return Err(Error::Shader { shader: file.to_string(), message: format!("{constants:?}: {err}") });
+        }
+        cache.insert(key, pipeline.clone());
+        Ok(pipeline)
     }
 }
 
@@ -192,5 +231,5 @@ fn compile(ctx: &GpuContext, spec: &ShaderSpec) -> Result<Kernel> {
     if let Some(err) = pollster::block_on(scope.pop()) {
         return Err(Error::Shader { shader: spec.file.to_string(), message: err.to_string() });
     }
-    Ok(Kernel { pipeline, layout })
+    Ok(Kernel { pipeline, layout, pipeline_layout, module })
 }

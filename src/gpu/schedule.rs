@@ -14,6 +14,9 @@ pub struct Dispatch {
     pipeline: wgpu::ComputePipeline,
     bind_group: wgpu::BindGroup,
     pub workgroups: [u32; 3],
+    /// Floating-point operations of one run (2 per multiply-add; 0 where not counted), for
+    /// the GFLOP/s figures of `deepavo bench`.
+    pub flops: u64,
 }
 
 impl Dispatch {
@@ -24,7 +27,12 @@ impl Dispatch {
         bind_group: wgpu::BindGroup,
         workgroups: [u32; 3],
     ) -> Self {
-        Dispatch { label: label.to_string(), shader, pipeline, bind_group, workgroups }
+        Dispatch { label: label.to_string(), shader, pipeline, bind_group, workgroups, flops: 0 }
+    }
+
+    pub(crate) fn with_flops(mut self, flops: u64) -> Self {
+        self.flops = flops;
+        self
     }
 
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>) {

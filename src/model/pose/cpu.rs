@@ -6,6 +6,7 @@ use super::{PoseOutput, PoseWeights};
 use crate::cpu::{self, Tensor};
 use crate::error::{Error, Result};
 use crate::layers::Activation;
+use rayon::prelude::*;
 
 /// Runs the network on one 2 x H x W flow field (H, W = the model's input size).
 pub fn forward_cpu(w: &PoseWeights, flow: &Tensor) -> Result<PoseOutput> {
@@ -59,16 +60,24 @@ pub fn features_cpu(w: &PoseWeights, flow: &Tensor) -> Result<Vec<f32>> {
 }
 
 fn branch_features(w: &PoseWeights, quadrants: &[Tensor]) -> Result<Vec<f32>> {
+    // The four branches are independent: one rayon task each.
+    let per_branch: Vec<Result<Vec<f32>>> = w
+        .branches
+        .par_iter()
+        .zip(quadrants.par_iter())
+        .map(|(branch, quadrant)| {
+            let x = cpu::conv2d(quadrant, &branch.conv1, &CONV1)?;
+            let x = attend(&x, branch.gate1.as_ref(), branch.spatial1.as_ref())?;
+            let fe1 = cpu::avg_pool2d(&x, &POOL1)?;
+            let y = cpu::conv2d(&fe1, &branch.conv2, &CONV2)?;
+            let y = attend(&y, branch.gate2.as_ref(), branch.spatial2.as_ref())?;
+            let fe2 = cpu::avg_pool2d(&y, &POOL2)?;
+            Ok([fe1.data, fe2.data].concat())
+        })
+        .collect();
     let mut features = Vec::new();
-    for (q, branch) in w.branches.iter().enumerate() {
-        let x = cpu::conv2d(&quadrants[q], &branch.conv1, &CONV1)?;
-        let x = attend(&x, branch.gate1.as_ref(), branch.spatial1.as_ref())?;
-        let fe1 = cpu::avg_pool2d(&x, &POOL1)?;
-        let y = cpu::conv2d(&fe1, &branch.conv2, &CONV2)?;
-        let y = attend(&y, branch.gate2.as_ref(), branch.spatial2.as_ref())?;
-        let fe2 = cpu::avg_pool2d(&y, &POOL2)?;
-        features.extend_from_slice(&fe1.data);
-        features.extend_from_slice(&fe2.data);
+    for f in per_branch {
+        features.extend_from_slice(&f?);
     }
     Ok(features)
 }

@@ -8,7 +8,7 @@ mod gpu;
 mod weights;
 
 pub use cpu::{features_cpu as forward_features_cpu, forward_cpu, forward_from_quadrants_cpu, quadrant_features_cpu};
-pub use geometry::{BranchGeometry, PoseGeometry, GAP};
+pub use geometry::{BranchGeometry, PoseGeometry, CONV1, CONV2, GAP, POOL1, POOL2};
 pub use gpu::{FlowSource, PoseGpu};
 pub use weights::{Attention, BranchWeights, PoseConfig, PoseWeights, MANIFEST};
 
