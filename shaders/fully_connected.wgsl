@@ -1,44 +1,38 @@
-// Fully connected layer for one sample: out[o] = act(sum_i W[o, i] * in[i] + b[o]),
-// W in PyTorch layout [out, in]. One workgroup per output row: 256 invocations stride
-// over the row (coalesced reads of the 37280-wide pose-head weights) and reduce in
-// workgroup memory.
+// A fully connected layer, split-K: partial[s][o] = sum over the s-th range of inputs of
+// W[o, i] * in[i]. Weights are pre-packed on the host as [in/4][out]
+// vec4 (4 consecutive inputs of one output row, zero-padded), so neighbouring invocations
+// (neighbouring outputs) read neighbouring vec4s, and the 11-38 MB of weights stream once
+// across many workgroups. `fc_reduce.wgsl` adds the partial sums, the bias and the
+// activation.
 
 struct Params {
-    in_offset: u32, in_features: u32, out_offset: u32, out_features: u32,
-    activation: u32, slope: f32, _pad0: u32, _pad1: u32,
+    in_offset: u32, in_features: u32, out_features: u32, chunks_per_split: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read> weights: array<f32>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read_write> output: array<f32>;
+@group(0) @binding(2) var<storage, read> weights: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> partial: array<f32>;
 
-const WG: u32 = 256u;
-var<workgroup> partial: array<f32, WG>;
+const WG: u32 = 64u;
 
-@compute @workgroup_size(256, 1, 1)
+fn x_at(i: u32) -> f32 {
+    return select(0.0, input[p.in_offset + min(i, p.in_features - 1u)], i < p.in_features);
+}
+
+@compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let row = wid.x;
-    var s = 0.0;
-    if row < p.out_features {
-        let base = row * p.in_features;
-        for (var i = lid; i < p.in_features; i += WG) {
-            s += weights[base + i] * input[p.in_offset + i];
-        }
+    let o = wid.x * WG + lid;
+    let split = wid.y;
+    let chunks = (p.in_features + 3u) / 4u;
+    let c0 = split * p.chunks_per_split;
+    let c1 = min(c0 + p.chunks_per_split, chunks);
+    if o >= p.out_features { return; }
+    var acc = vec4<f32>(0.0);
+    for (var c = c0; c < c1; c++) {
+        let i = 4u * c;
+        let x = vec4<f32>(x_at(i), x_at(i + 1u), x_at(i + 2u), x_at(i + 3u));
+        acc += weights[c * p.out_features + o] * x;
     }
-    partial[lid] = s;
-    workgroupBarrier();
-    for (var stride = WG / 2u; stride > 0u; stride /= 2u) {
-        if lid < stride {
-            partial[lid] += partial[lid + stride];
-        }
-        workgroupBarrier();
-    }
-    if lid == 0u && row < p.out_features {
-        var v = partial[0] + bias[row];
-        if p.activation == 1u { v = max(v, 0.0); }
-        if p.activation == 2u && v < 0.0 { v = v * p.slope; }
-        output[p.out_offset + row] = v;
-    }
+    partial[split * p.out_features + o] = acc.x + acc.y + acc.z + acc.w;
 }

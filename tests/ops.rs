@@ -10,7 +10,7 @@ mod common;
 use common::{assert_close, engine, Rng};
 use deepavo::cpu::{self, ChannelGateWeights, PixelOrder, SpatialGateWeights, Tensor};
 use deepavo::gpu::{
-    GpuChannelGate, GpuConv, GpuConvTranspose, GpuLinear, GpuPixels, GpuSpatialGate, GpuTensor, Schedule,
+    GpuChannelGate, GpuConv, GpuConvTranspose, GpuHead, GpuPixels, GpuSpatialGate, GpuTensor, Schedule,
 };
 use deepavo::layers::{quadrant_pool_layout, Activation, Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
 
@@ -281,33 +281,54 @@ fn cbam_spatial_pool_and_gate_match_cpu() {
 }
 
 #[test]
-fn fully_connected_matches_cpu() {
+fn head_matches_cpu() {
     let e = engine();
     let ops = e.ops();
     let mut rng = Rng::new(7);
-    for (n, &(i, o, act)) in [
-        (37280, 128, Activation::Relu),
-        (128, 2, Activation::None),
-        (1000, 77, Activation::LeakyRelu(0.2)),
-        (3, 5, Activation::Relu),
-        (257, 300, Activation::None),
+    // Layer widths from the input on: the shipped shape, one layer only, awkward sizes
+    // (inputs not a multiple of 4 or of the split-K block), the widest and deepest allowed.
+    for (n, widths) in [
+        vec![37280, 128, 32, 2],
+        vec![12001, 256, 64, 2],
+        vec![3, 5],
+        vec![1000, 77, 2],
+        vec![513, 1024, 2049, 9],
+        vec![130, 7, 6, 5, 4, 3, 2, 2, 2, 2],
     ]
     .iter()
     .enumerate()
     {
+        let i = widths[0];
+        let o = *widths.last().unwrap();
         let x = rng.vec(i, -1.0, 1.0);
-        let wts = rng.linear(o, i, 1.0);
-        let want = cpu::linear(&x, &wts, act).unwrap();
+        let layers: Vec<_> = widths.windows(2).map(|w| rng.linear(w[1], w[0], 1.0)).collect();
+        let mut want = x.clone();
+        for (l, w) in layers.iter().enumerate() {
+            let act = if l + 1 == layers.len() { Activation::None } else { Activation::Relu };
+            want = cpu::linear(&want, w, act).unwrap();
+        }
         let mut padded = vec![SENTINEL; 3];
         padded.extend_from_slice(&x);
         let input = GpuTensor::from_slice(&e.ctx, &padded, &[i + 3], "x").unwrap();
         let out = GpuTensor::from_slice(&e.ctx, &vec![SENTINEL; o + 4], &[o + 4], "y").unwrap();
-        let gw = GpuLinear::upload(&e.ctx, &wts, "fc").unwrap();
-        run(ops.linear("fc", &gw, act, input.slice(3, i).unwrap(), out.slice(2, o).unwrap()).unwrap());
+        let head = GpuHead::upload(&e.ctx, &layers, "head").unwrap();
+        for d in ops.head("head", &head, input.slice(3, i).unwrap(), out.slice(2, o).unwrap()).unwrap() {
+            run(d);
+        }
         let got = out.download(&e.ctx).unwrap();
-        assert_close(&format!("fully_connected case {n} ({i} -> {o})"), &got[2..2 + o], &want, 1e-4, RTOL);
-        assert!(got[..2].iter().chain(&got[2 + o..]).all(|&v| v == SENTINEL), "fc case {n} wrote outside its range");
+        assert_close(&format!("head case {n} ({widths:?})"), &got[2..2 + o], &want, 1e-4, RTOL);
+        assert!(got[..2].iter().chain(&got[2 + o..]).all(|&v| v == SENTINEL), "head case {n} wrote outside its range");
     }
+}
+
+#[test]
+fn head_rejects_widths_that_do_not_chain() {
+    let e = engine();
+    let mut rng = Rng::new(8);
+    let mismatched = [rng.linear(8, 16, 1.0), rng.linear(2, 7, 1.0)];
+    let err = GpuHead::upload(&e.ctx, &mismatched, "head").unwrap_err().to_string();
+    assert!(err.contains("head.fc1") && err.contains("7 -> 2 after 8"), "{err}");
+    assert!(GpuHead::upload(&e.ctx, &[], "head").is_err());
 }
 
 #[test]

@@ -205,7 +205,11 @@ fn time_frames(n: usize, mut f: impl FnMut(usize) -> Result<()>) -> Result<Vec<f
 
 /// A parsed `--conv IC,H,W,OC,K,STRIDE,PAD,DILATION`.
 fn parse_conv(s: &str) -> Result<(Shape3, usize, Conv2dSpec)> {
-    let bad = || Error::Invalid(format!("--conv '{s}': expected IC,H,W,OC,K,STRIDE,PAD,DILATION, positive integers (PAD >= 0) up to 8192"));
+    let bad = || {
+        Error::Invalid(format!(
+            "--conv '{s}': expected IC,H,W,OC,K,STRIDE,PAD,DILATION, positive integers (PAD >= 0) up to 8192"
+        ))
+    };
     let v: Vec<usize> = s.split(',').map(|x| x.trim().parse::<usize>().map_err(|_| bad())).collect::<Result<_>>()?;
     if v.len() != 8 || v.iter().enumerate().any(|(i, &x)| (x == 0 && i != 6) || x > 8192) {
         return Err(bad());
@@ -279,10 +283,9 @@ fn pose_layers_cpu(weights: &PoseWeights, frames: usize) -> Result<Vec<Layer>> {
     let mut layers = Vec::new();
     for (q, (b, bg)) in weights.branches.iter().zip(&g.branches).enumerate() {
         let name = ["tl", "tr", "bl", "br"][q];
-        for (label, w, spec, shape, out) in [
-            ("fe1", &b.conv1, &CONV1, bg.gap, bg.conv1),
-            ("fe2", &b.conv2, &CONV2, bg.pool1, bg.conv2),
-        ] {
+        for (label, w, spec, shape, out) in
+            [("fe1", &b.conv1, &CONV1, bg.gap, bg.conv1), ("fe2", &b.conv2, &CONV2, bg.pool1, bg.conv2)]
+        {
             let x = timing_tensor(shape);
             let ms = median_ms(runs, || cpu::conv2d(&x, w, spec).map(|_| ()))?;
             let flops = 2 * (out.len() * shape.c * spec.kernel * spec.kernel) as u64;
@@ -371,13 +374,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
                         net.run_frame(ctx, frame(i))?;
                         ctx.wait()
                     })?;
-                    timings.push(
-                        Timing::new("pwc-net (random weights, official shapes)", ms).with_gpu(
-                            engine,
-                            &[net.frame_schedule()],
-                            2,
-                        )?,
-                    );
+                    timings.push(Timing::new("pwc-net (random weights, official shapes)", ms).with_gpu(
+                        engine,
+                        &[net.frame_schedule()],
+                        2,
+                    )?);
                 }
                 if want("flow") {
                     for (name, cfg, n) in &flow_configs {
@@ -472,7 +473,11 @@ fn table(report: &Report, engine: Option<&Engine>) -> String {
     if let Some(b) = report.gpu_memory_bytes {
         let _ = writeln!(o, "GPU memory allocated by the engine: {:.1} MiB", b as f64 / (1 << 20) as f64);
     }
-    let _ = writeln!(o, "{:<44} {:>10} {:>10} {:>10} {:>10} {:>7}   target", "entry", "wall p50", "p95", "p99", "GPU ms", "disp.");
+    let _ = writeln!(
+        o,
+        "{:<44} {:>10} {:>10} {:>10} {:>10} {:>7}   target",
+        "entry", "wall p50", "p95", "p99", "GPU ms", "disp."
+    );
     for t in &report.timings {
         let gpu = t.gpu_ms.map(|g| format!("{g:.3}")).unwrap_or_else(|| "-".into());
         let disp = t.dispatches.map(|d| d.to_string()).unwrap_or_else(|| "-".into());

@@ -2,6 +2,7 @@
 
 mod context;
 mod flow_ops;
+pub mod head;
 pub mod ops;
 pub mod registry;
 mod schedule;
@@ -9,6 +10,7 @@ mod tensor;
 
 pub use context::{AdapterSummary, GpuContext, OptionalFeatures};
 pub use flow_ops::{MAX_SEARCH_PATCH, MAX_SEARCH_RADIUS};
+pub use head::GpuHead;
 pub use ops::{GpuChannelGate, GpuConv, GpuConvTranspose, GpuLinear, GpuPixels, GpuSpatialGate, Ops};
 pub use registry::{Kernels, Shader, SHADERS};
 pub(crate) use schedule::read_mapped;

@@ -348,18 +348,6 @@ struct SpatialGateParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
-struct LinearParams {
-    in_offset: u32,
-    in_features: u32,
-    out_offset: u32,
-    out_features: u32,
-    activation: u32,
-    slope: f32,
-    _pad: [u32; 2],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
 struct CostVolumeParams {
     f1_offset: u32,
     f2_offset: u32,
@@ -531,15 +519,16 @@ impl<'a> Ops<'a> {
             u(out.h.div_ceil(wy)),
             u(out.c.div_ceil(GpuConv::OUT_CHANNEL_BLOCK)),
         ];
-        let d = self.record_specialised(
-            Shader::Conv2d,
-            &constants,
-            label,
-            &params,
-            &[&input.tensor.buffer, &w.packed.buffer, &w.bias.buffer, &output.tensor.buffer],
-            wg,
-        )?
-        .with_flops(2 * (out.len() * in_shape.c * spec.kernel * spec.kernel) as u64);
+        let d = self
+            .record_specialised(
+                Shader::Conv2d,
+                &constants,
+                label,
+                &params,
+                &[&input.tensor.buffer, &w.packed.buffer, &w.bias.buffer, &output.tensor.buffer],
+                wg,
+            )?
+            .with_flops(2 * (out.len() * in_shape.c * spec.kernel * spec.kernel) as u64);
         Ok((d, out))
     }
 
@@ -784,36 +773,6 @@ impl<'a> Ops<'a> {
             &[&input.tensor.buffer, &pooled.tensor.buffer, &w.weight.buffer, &w.bias.buffer, &output.tensor.buffer],
             [tiles(shape.w), tiles(shape.h), 1],
         )
-    }
-
-    pub fn linear(
-        &self,
-        label: &str,
-        w: &GpuLinear,
-        activation: crate::layers::Activation,
-        input: View,
-        output: View,
-    ) -> Result<Dispatch> {
-        input.require(w.in_features, label)?;
-        output.require(w.out_features, label)?;
-        let (code, slope) = activation.shader_code();
-        let params = LinearParams {
-            in_offset: u(input.offset),
-            in_features: u(w.in_features),
-            out_offset: u(output.offset),
-            out_features: u(w.out_features),
-            activation: code,
-            slope,
-            _pad: [0; 2],
-        };
-        self.record(
-            Shader::FullyConnected,
-            label,
-            &params,
-            &[&input.tensor.buffer, &w.weight.buffer, &w.bias.buffer, &output.tensor.buffer],
-            [u(w.out_features), 1, 1],
-        )
-        .map(|d| d.with_flops(2 * (w.in_features * w.out_features) as u64))
     }
 
     /// Correlation of two `shape` maps into (2md+1)^2 channels at `output`.

@@ -6,9 +6,9 @@ use super::geometry::{BranchGeometry, CONV1, CONV2, GAP, POOL1, POOL2};
 use super::{PoseOutput, PoseWeights};
 use crate::error::{Error, Result};
 use crate::gpu::{
-    Engine, GpuChannelGate, GpuContext, GpuConv, GpuLinear, GpuSpatialGate, GpuTensor, Ops, Readback, Schedule, View,
+    Engine, GpuChannelGate, GpuContext, GpuConv, GpuHead, GpuSpatialGate, GpuTensor, Ops, Readback, Schedule, View,
 };
-use crate::layers::{Activation, Shape3};
+use crate::layers::Shape3;
 
 /// Where the network reads its 2 x H x W flow from.
 pub enum FlowSource<'a> {
@@ -23,6 +23,7 @@ pub struct PoseGpu {
     flow_input: Option<GpuTensor>,
     features: GpuTensor,
     output: GpuTensor,
+    _head: GpuHead,
     readback: Readback,
     input_height: usize,
     input_width: usize,
@@ -163,20 +164,13 @@ impl PoseGpu {
                 pool2.len(),
             )?;
         }
-        let mut x = features.view();
-        let mut hidden = Vec::new();
-        for (i, layer) in w.head.iter().enumerate() {
-            let last = i + 1 == w.head.len();
-            let act = if last { Activation::None } else { Activation::Relu };
-            let out = GpuTensor::zeros(ctx, &[layer.out_features], &format!("pose.head.fc{i}"))?;
-            let gl = GpuLinear::upload(ctx, layer, &format!("head.fc{i}"))?;
-            schedule.push(ops.linear(&format!("pose.head.fc{i}"), &gl, act, x, out.view())?);
-            hidden.push(out);
-            x = hidden.last().expect("just pushed").view();
+        let output = GpuTensor::zeros(ctx, &[2], "pose.output")?;
+        let head = GpuHead::upload(ctx, &w.head, "head")?;
+        for d in ops.head("pose.head", &head, features.view(), output.view())? {
+            schedule.push(d);
         }
-        let output = hidden.pop().ok_or_else(|| Error::Invalid("the pose head has no layers".into()))?;
         let readback = Readback::new(ctx, 2);
-        Ok(PoseGpu { schedule, flow_input, features, output, readback, input_height: h, input_width: wd })
+        Ok(PoseGpu { schedule, flow_input, features, output, _head: head, readback, input_height: h, input_width: wd })
     }
 
     /// Records the frame's dispatches and the copy of the two result floats.

@@ -1,0 +1,23 @@
+// Finishes a split-K fully connected layer (`fully_connected.wgsl`): out[o] =
+// act(bias[o] + sum over splits of partial[s][o]).
+
+struct Params {
+    splits: u32, out_features: u32, out_offset: u32, activation: u32,
+    slope: f32, _pad0: u32, _pad1: u32, _pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> partial: array<f32>;
+@group(0) @binding(2) var<storage, read> bias: array<f32>;
+@group(0) @binding(3) var<storage, read_write> output: array<f32>;
+
+@compute @workgroup_size(64, 1, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let o = gid.x;
+    if o >= p.out_features { return; }
+    var s = bias[o];
+    for (var k = 0u; k < p.splits; k++) { s += partial[k * p.out_features + o]; }
+    if p.activation == 1u { s = max(s, 0.0); }
+    if p.activation == 2u && s < 0.0 { s = s * p.slope; }
+    output[p.out_offset + o] = s;
+}

@@ -1,0 +1,157 @@
+//! Fully connected layers on the GPU (the pose head), split-K: each layer is one pass over
+//! its weights spread across many workgroups (`fully_connected.wgsl`, vec4 weights packed
+//! [in/4][out] at load, partial sums per input range), then `fc_reduce.wgsl` adds the
+//! partial sums, the bias and the activation. A measured alternative that ran every layer
+//! after the first in one workgroup out of workgroup memory took 8 ms on llvmpipe for the
+//! shipped head's 256-64-2 tail, against well under 1 ms for these passes.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::ops::Ops;
+use super::registry::Shader;
+use super::schedule::Dispatch;
+use super::tensor::{GpuTensor, View};
+use super::GpuContext;
+use crate::cpu::LinearWeights;
+use crate::error::{Error, Result};
+use crate::layers::Activation;
+
+/// `fully_connected.wgsl`'s workgroup size (outputs per workgroup).
+pub const SPLIT_K_WORKGROUP: usize = 64;
+/// Inputs per split-K workgroup (a multiple of 4: the weights are vec4 over inputs).
+pub const SPLIT_K_INPUTS: usize = 512;
+/// `fc_reduce.wgsl`'s workgroup size.
+pub const REDUCE_WORKGROUP: usize = 64;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+pub(crate) struct SplitKParams {
+    pub in_offset: u32,
+    pub in_features: u32,
+    pub out_features: u32,
+    pub chunks_per_split: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+pub(crate) struct FcReduceParams {
+    pub splits: u32,
+    pub out_features: u32,
+    pub out_offset: u32,
+    pub activation: u32,
+    pub slope: f32,
+    pub _pad: [u32; 3],
+}
+
+/// One split-K layer's buffers.
+#[derive(Debug)]
+struct SplitKLayer {
+    in_features: usize,
+    out_features: usize,
+    splits: usize,
+    weight: GpuTensor,
+    bias: GpuTensor,
+    partial: GpuTensor,
+    /// The layer's output (the next layer's input); the last layer writes the caller's view.
+    out: Option<GpuTensor>,
+}
+
+/// A fully connected head (ReLU between layers, none after the last) on the GPU.
+#[derive(Debug)]
+pub struct GpuHead {
+    pub in_features: usize,
+    pub out_features: usize,
+    layers: Vec<SplitKLayer>,
+}
+
+impl GpuHead {
+    pub fn upload(ctx: &GpuContext, layers: &[LinearWeights], label: &str) -> Result<Self> {
+        let first = layers.first().ok_or_else(|| Error::Invalid(format!("{label}: a head needs a layer")))?;
+        let mut uploaded = Vec::with_capacity(layers.len());
+        let mut previous = first.in_features;
+        for (i, l) in layers.iter().enumerate() {
+            if l.in_features != previous || l.in_features == 0 || l.out_features == 0 {
+                return Err(Error::shape(format!(
+                    "{label}.fc{i}: {} -> {} after {previous} features (every width must be positive and chain)",
+                    l.in_features, l.out_features
+                )));
+            }
+            let (k, o) = (l.in_features, l.out_features);
+            let chunks = k.div_ceil(4);
+            // [in/4][out] vec4: element (c, o, j) = W[o, 4c + j], zero-padded.
+            let mut packed = vec![0.0f32; chunks * o * 4];
+            for row in 0..o {
+                for (col, &v) in l.weight[row * k..(row + 1) * k].iter().enumerate() {
+                    packed[((col / 4) * o + row) * 4 + col % 4] = v;
+                }
+            }
+            let splits = chunks.div_ceil(SPLIT_K_INPUTS / 4);
+            let name = format!("{label}.fc{i}");
+            uploaded.push(SplitKLayer {
+                in_features: k,
+                out_features: o,
+                splits,
+                weight: GpuTensor::from_slice(ctx, &packed, &[packed.len()], &format!("{name}.weight"))?,
+                bias: GpuTensor::from_slice(ctx, &l.bias, &[o], &format!("{name}.bias"))?,
+                partial: GpuTensor::zeros(ctx, &[splits * o], &format!("{name}.partial"))?,
+                out: if i + 1 < layers.len() {
+                    Some(GpuTensor::zeros(ctx, &[o], &format!("{name}.out"))?)
+                } else {
+                    None
+                },
+            });
+            previous = o;
+        }
+        Ok(GpuHead { in_features: first.in_features, out_features: previous, layers: uploaded })
+    }
+}
+
+impl Ops<'_> {
+    /// The whole head from `input` (in_features values) to `output` (out_features): two
+    /// dispatches per layer.
+    pub fn head(&self, label: &str, head: &GpuHead, input: View, output: View) -> Result<Vec<Dispatch>> {
+        input.require(head.in_features, label)?;
+        output.require(head.out_features, label)?;
+        let u = |n: usize| n as u32;
+        let mut dispatches = Vec::with_capacity(2 * head.layers.len());
+        let mut x = input;
+        for (i, l) in head.layers.iter().enumerate() {
+            let split = SplitKParams {
+                in_offset: u(x.offset),
+                in_features: u(l.in_features),
+                out_features: u(l.out_features),
+                chunks_per_split: u(SPLIT_K_INPUTS / 4),
+            };
+            dispatches.push(
+                self.record(
+                    Shader::FullyConnected,
+                    &format!("{label}.fc{i}"),
+                    &split,
+                    &[&x.tensor.buffer, &l.weight.buffer, &l.partial.buffer],
+                    [u(l.out_features.div_ceil(SPLIT_K_WORKGROUP)), u(l.splits), 1],
+                )?
+                .with_flops(2 * (l.in_features * l.out_features) as u64),
+            );
+            let y = l.out.as_ref().map(|t| t.view()).unwrap_or(output);
+            let act = if l.out.is_some() { Activation::Relu } else { Activation::None };
+            let (activation, slope) = act.shader_code();
+            let reduce = FcReduceParams {
+                splits: u(l.splits),
+                out_features: u(l.out_features),
+                out_offset: u(y.offset),
+                activation,
+                slope,
+                _pad: [0; 3],
+            };
+            dispatches.push(self.record(
+                Shader::FcReduce,
+                &format!("{label}.fc{i}.reduce"),
+                &reduce,
+                &[&l.partial.buffer, &l.bias.buffer, &y.tensor.buffer],
+                [u(l.out_features.div_ceil(REDUCE_WORKGROUP)), 1, 1],
+            )?);
+            x = y;
+        }
+        Ok(dispatches)
+    }
+}
