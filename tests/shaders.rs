@@ -1,7 +1,10 @@
 //! Every shader parses and validates with naga (all validation flags), and the binding
 //! list in the Rust registry mirrors the shader's declarations.
 
-use deepavo::gpu::registry::{reflect_bindings, validate, Binding, ShaderSpec, SHADERS};
+use deepavo::gpu::registry::{
+    params_layouts, reflect_bindings, reflect_params, validate, Binding, ParamsLayout, ShaderSpec, SHADERS,
+};
+use deepavo::gpu::{GpuChannelGate, Shader};
 
 #[test]
 fn every_shader_validates_with_naga() {
@@ -52,7 +55,7 @@ fn a_broken_shader_fails_with_nagas_message() {
 fn flow_search_arrays_fit_the_rust_limits() {
     // The shader's private arrays are sized by its MAX_* constants; the op entry refuses
     // radii beyond MAX_SEARCH_*. The two must describe the same bound.
-    use deepavo::gpu::{Shader, MAX_SEARCH_PATCH, MAX_SEARCH_RADIUS};
+    use deepavo::gpu::{MAX_SEARCH_PATCH, MAX_SEARCH_RADIUS};
     let source = Shader::FlowSearch.spec().source;
     let constant = |name: &str| -> usize {
         let line = source.lines().find(|l| l.starts_with(&format!("const {name}: u32 = "))).expect(name);
@@ -61,4 +64,92 @@ fn flow_search_arrays_fit_the_rust_limits() {
     };
     assert_eq!(constant("MAX_PATCH_SIDE"), 2 * MAX_SEARCH_PATCH + 1);
     assert_eq!(constant("MAX_GRID_SIDE"), 2 * (MAX_SEARCH_RADIUS + MAX_SEARCH_PATCH) + 1);
+}
+
+/// Compares a Rust `Params` layout with naga's layout of the WGSL struct: equal size, and
+/// the same named (non-padding) fields at the same offsets with the same sizes.
+fn compare_params(file: &str, rust: &ParamsLayout, wgsl: &(usize, Vec<(String, usize, usize)>)) -> Result<(), String> {
+    if rust.size != wgsl.0 {
+        return Err(format!("{file}: Rust Params is {} bytes, WGSL {}", rust.size, wgsl.0));
+    }
+    let named = |v: Vec<(String, usize, usize)>| -> Vec<(String, usize, usize)> {
+        v.into_iter().filter(|f| !f.0.starts_with('_')).collect()
+    };
+    let rs = named(rust.fields.iter().map(|&(n, o, s)| (n.to_string(), o, s)).collect());
+    let ws = named(wgsl.1.clone());
+    if rs != ws {
+        return Err(format!("{file}: Rust Params fields (name, offset, size)\n  {rs:?}\ndiffer from WGSL\n  {ws:?}"));
+    }
+    Ok(())
+}
+
+#[test]
+fn params_structs_match_the_wgsl_layouts() {
+    let layouts = params_layouts();
+    let mut failures = Vec::new();
+    for spec in SHADERS {
+        let module = validate(spec).unwrap();
+        let wgsl = reflect_params(&module).unwrap_or_else(|| panic!("{}: no uniform struct at binding 0", spec.file));
+        let Some((_, rust)) = layouts.iter().find(|(s, _)| *s == spec.shader) else {
+            failures.push(format!("{}: no Rust Params layout registered", spec.file));
+            continue;
+        };
+        if let Err(e) = compare_params(spec.file, rust, &wgsl) {
+            failures.push(e);
+        }
+    }
+    assert_eq!(layouts.len(), SHADERS.len(), "one Rust Params layout per shader");
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn the_params_check_catches_a_drifted_field() {
+    // The check itself can fail: move one field, drop one, or grow the struct.
+    let module = validate(Shader::Conv2d.spec()).unwrap();
+    let wgsl = reflect_params(&module).unwrap();
+    let (_, good) = params_layouts().into_iter().find(|(s, _)| *s == Shader::Conv2d).unwrap();
+    assert!(compare_params("conv2d.wgsl", &good, &wgsl).is_ok());
+    let mut moved = good.clone();
+    moved.fields[1].1 += 4;
+    assert!(compare_params("conv2d.wgsl", &moved, &wgsl).is_err());
+    let mut dropped = good.clone();
+    dropped.fields.pop();
+    assert!(compare_params("conv2d.wgsl", &dropped, &wgsl).is_err());
+    let mut grown = good;
+    grown.size += 16;
+    assert!(compare_params("conv2d.wgsl", &grown, &wgsl).is_err());
+}
+
+fn workgroup_size(shader: Shader) -> [u32; 3] {
+    validate(shader.spec()).unwrap().entry_points[0].workgroup_size
+}
+
+fn const_u32(shader: Shader, name: &str) -> u32 {
+    let module = validate(shader.spec()).unwrap();
+    let (_, c) = module
+        .constants
+        .iter()
+        .find(|(_, c)| c.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("{}: no const {name}", shader.spec().file));
+    match module.global_expressions[c.init] {
+        naga::Expression::Literal(naga::Literal::U32(v)) => v,
+        ref e => panic!("{}: const {name} is {e:?}", shader.spec().file),
+    }
+}
+
+#[test]
+fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
+    use deepavo::gpu::head::{REDUCE_WORKGROUP, SPLIT_K_WORKGROUP};
+    use deepavo::gpu::GpuConv;
+    let [wx, wy] = GpuConv::WORKGROUP;
+    assert_eq!(workgroup_size(Shader::Conv2d), [wx as u32, wy as u32, 1]);
+    assert_eq!(const_u32(Shader::Conv2d, "PX") as usize, GpuConv::PIXEL_BLOCK);
+    assert_eq!(const_u32(Shader::Conv2d, "OCB") as usize, GpuConv::OUT_CHANNEL_BLOCK);
+    assert_eq!(const_u32(Shader::Conv2d, "OCV") * 4, const_u32(Shader::Conv2d, "OCB"));
+    assert_eq!(workgroup_size(Shader::FullyConnected), [SPLIT_K_WORKGROUP as u32, 1, 1]);
+    assert_eq!(const_u32(Shader::FullyConnected, "WG") as usize, SPLIT_K_WORKGROUP);
+    assert_eq!(workgroup_size(Shader::FcReduce), [REDUCE_WORKGROUP as u32, 1, 1]);
+    // The channel gate's workgroup-memory limits.
+    assert_eq!(const_u32(Shader::CbamChannelGate, "MAX_CHANNELS") as usize, GpuChannelGate::MAX_CHANNELS);
+    assert_eq!(const_u32(Shader::CbamChannelGate, "MAX_HIDDEN") as usize, GpuChannelGate::MAX_HIDDEN);
 }

@@ -4,7 +4,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::ops::{tiles, u, Ops};
-use super::registry::Shader;
+use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::View;
 use crate::cpu::pyramid_down_size;
@@ -52,7 +52,7 @@ struct SearchParams {
     height: u32,
     width: u32,
     radius: u32,
-    patch: u32,
+    patch_radius: u32,
     i0_offset: u32,
     i1_offset: u32,
     flow_offset: u32,
@@ -295,7 +295,7 @@ impl Ops<'_> {
             height: u(height),
             width: u(width),
             radius: u(radius),
-            patch: u(patch),
+            patch_radius: u(patch),
             i0_offset: u(i0.offset),
             i1_offset: u(i1.offset),
             flow_offset: u(flow.offset),
@@ -309,4 +309,57 @@ impl Ops<'_> {
             [tiles(width), tiles(height), 1],
         )
     }
+}
+
+/// The Rust side of every `Params` uniform of this file's shaders, for the contract test
+/// against naga's reflection of the WGSL structs.
+pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
+    vec![
+        (
+            Shader::PyramidDown,
+            params_layout!(PyramidParams {
+                in_offset,
+                channels,
+                in_height,
+                in_width,
+                out_offset,
+                out_height,
+                out_width,
+                _pad
+            }),
+        ),
+        (Shader::ImageGradient, params_layout!(GradientParams { in_offset, height, width, out_offset })),
+        (
+            Shader::Tvl1Warp,
+            params_layout!(WarpParams {
+                height,
+                width,
+                i0_offset,
+                i1_offset,
+                grad_offset,
+                flow_offset,
+                out_offset,
+                _pad
+            }),
+        ),
+        (
+            Shader::FlowSearch,
+            params_layout!(SearchParams {
+                height,
+                width,
+                radius,
+                patch_radius,
+                i0_offset,
+                i1_offset,
+                flow_offset,
+                out_offset
+            }),
+        ),
+        (Shader::Tvl1UpdateU, params_layout!(UpdateUParams { height, width, lambda_theta, theta })),
+        (Shader::Tvl1UpdateP, params_layout!(UpdatePParams { height, width, tau_over_theta, _pad })),
+        (
+            Shader::MedianFilter,
+            params_layout!(MedianParams { in_offset, channels, height, width, out_offset, radius, _pad }),
+        ),
+    ]
 }

@@ -8,7 +8,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::ops::Ops;
-use super::registry::Shader;
+use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::{GpuTensor, View};
 use super::GpuContext;
@@ -154,4 +154,19 @@ impl Ops<'_> {
         }
         Ok(dispatches)
     }
+}
+
+/// The Rust side of every `Params` uniform of this file's shaders, for the contract test
+/// against naga's reflection of the WGSL structs.
+pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
+    vec![
+        (
+            Shader::FullyConnected,
+            params_layout!(SplitKParams { in_offset, in_features, out_features, chunks_per_split }),
+        ),
+        (
+            Shader::FcReduce,
+            params_layout!(FcReduceParams { splits, out_features, out_offset, activation, slope, _pad }),
+        ),
+    ]
 }

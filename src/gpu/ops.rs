@@ -6,7 +6,7 @@
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
-use super::registry::{Kernels, Shader};
+use super::registry::{params_layout, Kernels, Shader};
 use super::schedule::Dispatch;
 use super::tensor::{GpuTensor, View};
 use super::GpuContext;
@@ -914,4 +914,117 @@ impl<'a> Ops<'a> {
         )?;
         Ok((d, out))
     }
+}
+
+/// The Rust side of every `Params` uniform of this file's shaders, for the contract test
+/// against naga's reflection of the WGSL structs.
+pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
+    vec![
+        (
+            Shader::Conv2d,
+            params_layout!(ConvParams {
+                in_offset,
+                in_channels,
+                in_height,
+                in_width,
+                out_offset,
+                out_channels,
+                out_height,
+                out_width
+            }),
+        ),
+        (
+            Shader::ConvTranspose2d,
+            params_layout!(ConvTransposeParams {
+                in_offset,
+                in_channels,
+                in_height,
+                in_width,
+                out_offset,
+                out_channels,
+                out_height,
+                out_width,
+                kernel,
+                stride,
+                pad,
+                _pad
+            }),
+        ),
+        (
+            Shader::AvgPool2d,
+            params_layout!(AvgPoolParams {
+                in_offset,
+                channels,
+                in_height,
+                in_width,
+                out_offset,
+                out_height,
+                out_width,
+                kernel,
+                stride,
+                pad,
+                _pad
+            }),
+        ),
+        (
+            Shader::QuadrantPool,
+            params_layout!(QuadrantPoolParams { in_offset, height, width, kernel, stride, pad, _pad, region, pooled }),
+        ),
+        (Shader::CbamChannelPool, params_layout!(ChannelPoolParams { in_offset, channels, plane, _pad })),
+        (
+            Shader::CbamChannelGate,
+            params_layout!(ChannelGateParams { in_offset, channels, plane, hidden, out_offset, _pad }),
+        ),
+        (Shader::CbamSpatialPool, params_layout!(SpatialPoolParams { in_offset, channels, height, width })),
+        (
+            Shader::CbamSpatialGate,
+            params_layout!(SpatialGateParams { in_offset, channels, height, width, out_offset, kernel, _pad }),
+        ),
+        (
+            Shader::CostVolume,
+            params_layout!(CostVolumeParams {
+                f1_offset,
+                f2_offset,
+                channels,
+                height,
+                width,
+                out_offset,
+                max_disp,
+                _pad
+            }),
+        ),
+        (
+            Shader::BackwardWarp,
+            params_layout!(WarpParams {
+                in_offset,
+                channels,
+                height,
+                width,
+                flow_offset,
+                out_offset,
+                flow_scale,
+                _pad
+            }),
+        ),
+        (
+            Shader::ResizeBilinear,
+            params_layout!(ResizeParams {
+                in_offset,
+                channels,
+                in_height,
+                in_width,
+                out_offset,
+                out_height,
+                out_width,
+                _pad0,
+                scale_c0,
+                scale_c1,
+                _pad1
+            }),
+        ),
+        (
+            Shader::ImagePrepare,
+            params_layout!(ImageParams { width, height, src_channels, mode, out_offset, scale, _pad }),
+        ),
+    ]
 }

@@ -235,3 +235,50 @@ fn compile(ctx: &GpuContext, spec: &ShaderSpec) -> Result<Kernel> {
     }
     Ok(Kernel { pipeline, layout, pipeline_layout, module })
 }
+
+/// Offsets and sizes of a Rust `Params` struct's fields (name, offset, size) and its size:
+/// what the WGSL `Params` of the same shader must have.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamsLayout {
+    pub size: usize,
+    pub fields: Vec<(&'static str, usize, usize)>,
+}
+
+/// `params_layout!(Struct { field, ... })`: the struct's `ParamsLayout`.
+macro_rules! params_layout {
+    ($ty:ident { $($field:ident),* $(,)? }) => {{
+        let zero = <$ty as bytemuck::Zeroable>::zeroed();
+        $crate::gpu::registry::ParamsLayout {
+            size: std::mem::size_of::<$ty>(),
+            fields: vec![$((stringify!($field), std::mem::offset_of!($ty, $field), std::mem::size_of_val(&zero.$field))),*],
+        }
+    }};
+}
+pub(crate) use params_layout;
+
+/// Every shader's Rust `Params` layout.
+pub fn params_layouts() -> Vec<(Shader, ParamsLayout)> {
+    let mut all = super::ops::params_layouts();
+    all.extend(super::flow_ops::params_layouts());
+    all.extend(super::head::params_layouts());
+    all
+}
+
+/// The layout naga computes for the shader's uniform (binding 0) struct: (size, fields).
+pub fn reflect_params(module: &naga::Module) -> Option<(usize, Vec<(String, usize, usize)>)> {
+    let var = module.global_variables.iter().map(|(_, v)| v).find(|v| {
+        v.space == naga::AddressSpace::Uniform && v.binding.as_ref().is_some_and(|b| b.group == 0 && b.binding == 0)
+    })?;
+    let mut layouter = naga::proc::Layouter::default();
+    layouter.update(module.to_ctx()).ok()?;
+    match &module.types[var.ty].inner {
+        naga::TypeInner::Struct { members, span } => Some((
+            *span as usize,
+            members
+                .iter()
+                .map(|m| (m.name.clone().unwrap_or_default(), m.offset as usize, layouter[m.ty].size as usize))
+                .collect(),
+        )),
+        _ => None,
+    }
+}
