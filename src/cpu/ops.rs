@@ -298,12 +298,10 @@ pub fn cbam_spatial_gate(input: &Tensor, w: &SpatialGateWeights) -> Result<Tenso
     let pooled = cbam_spatial_pool(input);
     let k = w.conv.kernel;
     let gate = conv2d(&pooled, &w.conv, &Conv2dSpec::new(k, 1, k / 2, 1, Activation::None))?;
+    let gate: Vec<f32> = gate.data.iter().map(|&z| sigmoid(z)).collect();
     let mut out = input.clone();
-    let p = input.shape.plane();
-    for c in 0..input.shape.c {
-        for i in 0..p {
-            out.data[c * p + i] *= sigmoid(gate.data[i]);
-        }
+    for plane in out.data.chunks_exact_mut(input.shape.plane().max(1)) {
+        plane.iter_mut().zip(&gate).for_each(|(v, g)| *v *= g);
     }
     Ok(out)
 }

@@ -264,8 +264,11 @@ pub fn params_layouts() -> Vec<(Shader, ParamsLayout)> {
     all
 }
 
-/// The layout naga computes for the shader's uniform (binding 0) struct: (size, fields).
-pub fn reflect_params(module: &naga::Module) -> Option<(usize, Vec<(String, usize, usize)>)> {
+/// A WGSL struct's size and its members' (name, offset, size).
+pub type ReflectedParams = (usize, Vec<(String, usize, usize)>);
+
+/// The layout naga computes for the shader's uniform (binding 0) struct.
+pub fn reflect_params(module: &naga::Module) -> Option<ReflectedParams> {
     let var = module.global_variables.iter().map(|(_, v)| v).find(|v| {
         v.space == naga::AddressSpace::Uniform && v.binding.as_ref().is_some_and(|b| b.group == 0 && b.binding == 0)
     })?;
