@@ -14,7 +14,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Per-frame latency of the pose network, the flow front ends and the full pipeline.
+    /// Per-frame latency of the pose network, PWC-Net, the flow front ends and the full
+    /// pipeline, on the GPU or the CPU backend, with per-layer ms and GFLOP/s.
     Bench(cli::bench::BenchArgs),
     /// Render a synthetic sequence, run the pipeline on it with the shipped weights,
     /// evaluate it and write the trajectory plot and a flow colour image.

@@ -48,3 +48,44 @@ fn without_an_adapter_the_cli_falls_back_to_the_cpu_reference() {
     let (got, want) = (v["delta_p_m"].as_f64().unwrap(), expected["delta_p_m"].as_f64().unwrap());
     assert!((got - want).abs() <= 1e-4 * want.abs(), "CPU fallback gave {got}, numpy {want}");
 }
+
+fn bench(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_deepavo")).arg("bench").args(args).output().unwrap()
+}
+
+#[test]
+fn bench_reports_both_backends_with_per_layer_gflops() {
+    for backend in ["cpu", "gpu"] {
+        let out = bench(&["--backend", backend, "--size", "96x48", "--frames", "1", "--only", "pose", "--json"]);
+        assert!(out.status.success(), "{backend}: {}", String::from_utf8_lossy(&out.stderr));
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let t = &report["timings"][0];
+        assert!(t["name"].as_str().unwrap().starts_with("pose network"), "{t}");
+        assert!(t["wall_ms_p50"].as_f64().unwrap() > 0.0);
+        let layers = t["layers"].as_array().unwrap();
+        assert!(layers.iter().any(|l| l["gflop_per_s"].as_f64().is_some_and(|g| g > 0.0)), "{backend}: {t}");
+        assert_eq!(t["dispatches"].is_null(), backend == "cpu", "{t}");
+    }
+    let out = bench(&["--backend", "cpu", "--conv", "3,20,30,8,3,1,1,2", "--frames", "1", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // Dilation 2, pad 1: 8 x 18 x 28 outputs, 3 x 3 x 3 taps each, 2 flops per tap.
+    assert_eq!(report["timings"][0]["flops"].as_u64(), Some(2 * 8 * 18 * 28 * 27));
+}
+
+#[test]
+fn bench_rejects_bad_arguments_by_name() {
+    for (args, needle) in [
+        (vec!["--backend", "cpu", "--only", "posse"], "unknown entry 'posse'"),
+        (vec!["--backend", "cpu", "--conv", "3,20,30"], "--conv '3,20,30'"),
+        (vec!["--backend", "cpu", "--frames", "0"], "--frames 0"),
+        (
+            vec!["--backend", "cpu", "--weights", "weights/deepavo-synth.safetensors", "--size", "100x100"],
+            "--size 100x100",
+        ),
+    ] {
+        let out = bench(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && stderr.contains(needle), "{args:?}: {stderr}");
+    }
+}
