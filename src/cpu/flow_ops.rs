@@ -1,6 +1,8 @@
 //! CPU twins of the classical-flow shaders: pyramid step, image gradient, the three TV-L1
 //! steps, and the median filter.
 
+use rayon::prelude::*;
+
 use super::Tensor;
 use crate::error::{Error, Result};
 use crate::layers::Shape3;
@@ -108,10 +110,12 @@ fn divergence(dual: &Tensor, base: usize, x: usize, y: usize) -> f32 {
 pub fn tvl1_update_u(state: &Tensor, dual: &Tensor, flow: &mut Tensor, lambda: f32, theta: f32) {
     let (h, w) = (flow.shape.h, flow.shape.w);
     let lt = lambda * theta;
-    for y in 0..h {
+    // Pointwise in `flow`: one rayon task per row, both channels' rows at once.
+    let (us, vs) = flow.data.split_at_mut(h * w);
+    us.par_chunks_mut(w.max(1)).zip(vs.par_chunks_mut(w.max(1))).enumerate().for_each(|(y, (urow, vrow))| {
         for x in 0..w {
             let (gx, gy, g2, rho_c) = (state.at(0, y, x), state.at(1, y, x), state.at(2, y, x), state.at(3, y, x));
-            let (mut u, mut v) = (flow.at(0, y, x), flow.at(1, y, x));
+            let (mut u, mut v) = (urow[x], vrow[x]);
             let rho = rho_c + gx * u + gy * v;
             if rho < -lt * g2 {
                 u += lt * gx;
@@ -123,30 +127,35 @@ pub fn tvl1_update_u(state: &Tensor, dual: &Tensor, flow: &mut Tensor, lambda: f
                 u -= rho * gx / g2;
                 v -= rho * gy / g2;
             }
-            *flow.at_mut(0, y, x) = u + theta * divergence(dual, 0, x, y);
-            *flow.at_mut(1, y, x) = v + theta * divergence(dual, 2, x, y);
+            urow[x] = u + theta * divergence(dual, 0, x, y);
+            vrow[x] = v + theta * divergence(dual, 2, x, y);
         }
-    }
+    });
 }
 
 /// TV-L1 dual step, in place on `dual` ([p1x, p1y, p2x, p2y]).
 pub fn tvl1_update_p(flow: &Tensor, dual: &mut Tensor, tau: f32, theta: f32) {
     let (h, w) = (flow.shape.h, flow.shape.w);
     let k = tau / theta;
-    for y in 0..h {
-        for x in 0..w {
-            for c in 0..2 {
-                let here = flow.at(c, y, x);
-                let dx = if x + 1 < w { flow.at(c, y, x + 1) - here } else { 0.0 };
-                let dy = if y + 1 < h { flow.at(c, y + 1, x) - here } else { 0.0 };
+    // Pointwise in `dual`: one rayon task per row, all four channels' rows at once.
+    let (p1, p2) = dual.data.split_at_mut(2 * h * w);
+    let (p1x, p1y) = p1.split_at_mut(h * w);
+    let (p2x, p2y) = p2.split_at_mut(h * w);
+    let n = w.max(1);
+    let first = p1x.par_chunks_mut(n).zip(p1y.par_chunks_mut(n));
+    let second = p2x.par_chunks_mut(n).zip(p2y.par_chunks_mut(n));
+    first.zip(second).enumerate().for_each(|(y, ((a, b), (c, d)))| {
+        for (ch, (pxs, pys)) in [(0, (a, b)), (1, (c, d))] {
+            for x in 0..w {
+                let here = flow.at(ch, y, x);
+                let dx = if x + 1 < w { flow.at(ch, y, x + 1) - here } else { 0.0 };
+                let dy = if y + 1 < h { flow.at(ch, y + 1, x) - here } else { 0.0 };
                 let denom = 1.0 + k * (dx * dx + dy * dy).sqrt();
-                let px = (dual.at(2 * c, y, x) + k * dx) / denom;
-                let py = (dual.at(2 * c + 1, y, x) + k * dy) / denom;
-                *dual.at_mut(2 * c, y, x) = px;
-                *dual.at_mut(2 * c + 1, y, x) = py;
+                pxs[x] = (pxs[x] + k * dx) / denom;
+                pys[x] = (pys[x] + k * dy) / denom;
             }
         }
-    }
+    });
 }
 
 /// Median of each channel over a (2r+1)^2 window, edges clamped (r <= 2).
@@ -154,26 +163,27 @@ pub fn median_filter(input: &Tensor, radius: usize) -> Result<Tensor> {
     if radius > 2 {
         return Err(Error::shape(format!("median_filter radius {radius}, at most 2")));
     }
-    let Shape3 { c, h, w } = input.shape;
+    let Shape3 { h, w, .. } = input.shape;
     let r = radius as isize;
     let mut out = Tensor::zeros(input.shape);
-    let mut vals = Vec::with_capacity(25);
-    for ch in 0..c {
-        for y in 0..h {
-            for x in 0..w {
-                vals.clear();
-                for dy in -r..=r {
-                    let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
-                    for dx in -r..=r {
-                        let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
-                        vals.push(input.at(ch, yy, xx));
-                    }
+    // One rayon task per output row (of any channel).
+    out.data.par_chunks_mut(w.max(1)).enumerate().for_each(|(row, dst)| {
+        let (ch, y) = (row / h, row % h);
+        let mut vals = Vec::with_capacity(25);
+        for (x, d) in dst.iter_mut().enumerate() {
+            vals.clear();
+            for dy in -r..=r {
+                let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                for dx in -r..=r {
+                    let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+                    vals.push(input.at(ch, yy, xx));
                 }
-                vals.sort_by(f32::total_cmp);
-                *out.at_mut(ch, y, x) = vals[vals.len() / 2];
             }
+            // The element of rank n/2 in total order: what a full sort would put there.
+            let mid = vals.len() / 2;
+            *d = *vals.select_nth_unstable_by(mid, f32::total_cmp).1;
         }
-    }
+    });
     Ok(out)
 }
 
@@ -203,40 +213,63 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
     let area = (side * side) as f32;
     let reach = r + pr;
     let grid_side = (2 * reach + 1) as usize;
-    let mut out = flow.clone();
-    let mut p0 = vec![0.0f32; side * side];
-    let mut grid = vec![0.0f32; grid_side * grid_side];
-    for y in 0..h {
-        for x in 0..w {
-            for (k, (qy, qx)) in (-pr..=pr).flat_map(|qy| (-pr..=pr).map(move |qx| (qy, qx))).enumerate() {
-                p0[k] = i0.at(0, clampi(y as isize + qy, h), clampi(x as isize + qx, w));
-            }
-            let mean0 = p0.iter().sum::<f32>() / area;
-            let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
-            for gy in 0..grid_side {
-                let sy = ((y as isize + gy as isize - reach) as f32 + v).clamp(0.0, (h - 1) as f32);
-                for gx in 0..grid_side {
-                    let sx = ((x as isize + gx as isize - reach) as f32 + u).clamp(0.0, (w - 1) as f32);
-                    grid[gy * grid_side + gx] = bilinear(i1, 0, sx, sy);
-                }
-            }
-            // Best so far: (cost, dx, dy, |d|^2).
-            let mut best = (f32::INFINITY, 0isize, 0isize, 0isize);
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    // The patch of candidate d starts at grid cell (dx + r, dy + r).
-                    let (cx, cy) = ((dx + r) as usize, (dy + r) as usize);
-                    let window = |k: usize| grid[(cy + k / side) * grid_side + cx + k % side];
-                    let mean1 = (0..side * side).map(window).sum::<f32>() / area;
-                    let cost: f32 = (0..side * side).map(|k| ((p0[k] - mean0) - (window(k) - mean1)).abs()).sum();
-                    let length2 = dx * dx + dy * dy;
-                    if cost < best.0 || (cost == best.0 && length2 < best.3) {
-                        best = (cost, dx, dy, length2);
+    // One rayon task per row; each keeps its own patch and grid scratch.
+    let rows: Vec<Vec<(f32, f32)>> = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let mut p0 = vec![0.0f32; side * side];
+            let mut grid = vec![0.0f32; grid_side * grid_side];
+            (0..w)
+                .map(|x| {
+                    for (k, (qy, qx)) in (-pr..=pr).flat_map(|qy| (-pr..=pr).map(move |qx| (qy, qx))).enumerate() {
+                        p0[k] = i0.at(0, clampi(y as isize + qy, h), clampi(x as isize + qx, w));
                     }
-                }
-            }
-            *out.at_mut(0, y, x) = u + best.1 as f32;
-            *out.at_mut(1, y, x) = v + best.2 as f32;
+                    let mean0 = p0.iter().sum::<f32>() / area;
+                    let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
+                    for gy in 0..grid_side {
+                        let sy = ((y as isize + gy as isize - reach) as f32 + v).clamp(0.0, (h - 1) as f32);
+                        for gx in 0..grid_side {
+                            let sx = ((x as isize + gx as isize - reach) as f32 + u).clamp(0.0, (w - 1) as f32);
+                            grid[gy * grid_side + gx] = bilinear(i1, 0, sx, sy);
+                        }
+                    }
+                    // Best so far: (cost, dx, dy, |d|^2).
+                    let mut best = (f32::INFINITY, 0isize, 0isize, 0isize);
+                    for dy in -r..=r {
+                        for dx in -r..=r {
+                            // The patch of candidate d starts at grid cell (dx + r, dy + r).
+                            let (cx, cy) = ((dx + r) as usize, (dy + r) as usize);
+                            // The window's rows in patch order (k = row * side + column).
+                            let rows = (0..side).map(|ky| &grid[(cy + ky) * grid_side + cx..][..side]);
+                            let mut sum1 = 0.0f32;
+                            for row in rows.clone() {
+                                for &g in row {
+                                    sum1 += g;
+                                }
+                            }
+                            let mean1 = sum1 / area;
+                            let mut cost = 0.0f32;
+                            for (row, p0_row) in rows.zip(p0.chunks_exact(side)) {
+                                for (&g, &a) in row.iter().zip(p0_row) {
+                                    cost += ((a - mean0) - (g - mean1)).abs();
+                                }
+                            }
+                            let length2 = dx * dx + dy * dy;
+                            if cost < best.0 || (cost == best.0 && length2 < best.3) {
+                                best = (cost, dx, dy, length2);
+                            }
+                        }
+                    }
+                    (u + best.1 as f32, v + best.2 as f32)
+                })
+                .collect()
+        })
+        .collect();
+    let mut out = flow.clone();
+    for (y, row) in rows.iter().enumerate() {
+        for (x, &(u, v)) in row.iter().enumerate() {
+            *out.at_mut(0, y, x) = u;
+            *out.at_mut(1, y, x) = v;
         }
     }
     Ok(out)
