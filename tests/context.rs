@@ -41,7 +41,7 @@ fn without_an_adapter_the_cli_falls_back_to_the_cpu_reference() {
         .expect("run deepavo");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "stderr: {stderr}");
-    assert!(stderr.contains("CPU reference backend"), "no notice of the fallback: {stderr}");
+    assert!(stderr.contains("running on the CPU backend"), "no notice of the fallback: {stderr}");
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON output");
     let expected: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(data.join("pose_golden_expected.json")).unwrap()).unwrap();
@@ -88,4 +88,29 @@ fn bench_rejects_bad_arguments_by_name() {
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success() && stderr.contains(needle), "{args:?}: {stderr}");
     }
+}
+
+#[test]
+fn auto_prefers_the_cpu_backend_over_a_software_adapter() {
+    // CI runs on lavapipe, a software adapter: `auto` says it takes the CPU backend, and
+    // `--backend gpu` still takes the adapter (no notice), with the same result.
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let pose = |backend: &str| {
+        Command::new(env!("CARGO_BIN_EXE_deepavo"))
+            .args(["pose", "--json", "--backend", backend, "--weights"])
+            .arg(data.join("pose_golden_cbam.safetensors"))
+            .arg("--flow")
+            .arg(data.join("pose_golden_flow.flo"))
+            .output()
+            .expect("run deepavo")
+    };
+    let (auto, gpu) = (pose("auto"), pose("gpu"));
+    let (auto_err, gpu_err) = (String::from_utf8_lossy(&auto.stderr), String::from_utf8_lossy(&gpu.stderr));
+    assert!(auto.status.success() && gpu.status.success(), "{auto_err}\n{gpu_err}");
+    assert!(auto_err.contains("software one") && auto_err.contains("--backend gpu forces"), "{auto_err}");
+    assert!(!gpu_err.contains("software one"), "{gpu_err}");
+    let value = |o: &std::process::Output| -> f64 {
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()["delta_p_m"].as_f64().unwrap()
+    };
+    assert!((value(&auto) - value(&gpu)).abs() <= 1e-4 * value(&gpu).abs().max(1e-6));
 }

@@ -86,7 +86,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     };
     let (a, b) = (frame(k)?, frame(k + 1)?);
     let flow_config = flow_config_for(&weights)?;
-    let flow = match engine_for(args.backend)? {
+    let flow = match engine_for(args.backend, true)? {
         Some(engine) => {
             let mut stage = ClassicalFlowGpu::new(&engine, &flow_config, w, h, 3)?;
             stage.compute_pair(&engine.ctx, &a, &b)?;

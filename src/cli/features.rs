@@ -54,7 +54,7 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
         None => ClassicalConfig::odometry(),
     };
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
-    let engine = engine_for(args.backend)?;
+    let engine = engine_for(args.backend, true)?;
     for dir in &args.seq_dirs {
         let seq = open_sequence(dir)?;
         let start = Instant::now();

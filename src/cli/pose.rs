@@ -11,11 +11,12 @@ use deepavo::{Error, Result};
 /// Which implementation runs the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Backend {
-    /// The GPU if an adapter exists, else the CPU reference (with a notice).
+    /// A hardware GPU adapter if there is one, else the CPU backend (with a notice), also when
+    /// the only adapter is a software one such as llvmpipe: the CPU backend is faster there.
     Auto,
     /// The GPU; no adapter is an error.
     Gpu,
-    /// The CPU reference.
+    /// The CPU backend (the reference ops on rayon + a GEMM).
     Cpu,
 }
 
@@ -35,15 +36,29 @@ pub struct PoseArgs {
     pub backend: Backend,
 }
 
-/// Creates the GPU engine for `backend`: None means "use the CPU reference".
-pub fn engine_for(backend: Backend) -> Result<Option<Engine>> {
+/// Creates the GPU engine for `backend`: None means "use the CPU backend".
+///
+/// `auto` takes the GPU adapter when there is a hardware one. When the only adapter is a
+/// software rasteriser (device type Cpu, e.g. llvmpipe) it takes the CPU backend instead,
+/// which is faster on the same cores (`deepavo bench` at 614x186: full pipeline 36 ms on the
+/// CPU backend against 146 ms on llvmpipe), unless the work runs on the GPU only
+/// (`cpu_can_run` false: PWC-Net). `gpu` always takes the adapter.
+pub fn engine_for(backend: Backend, cpu_can_run: bool) -> Result<Option<Engine>> {
     match backend {
         Backend::Cpu => Ok(None),
         Backend::Gpu => Engine::new().map(Some),
         Backend::Auto => match Engine::new() {
+            Ok(e) if cpu_can_run && e.ctx.info.device_type == "Cpu" => {
+                eprintln!(
+                    "note: the only GPU adapter is a software one ({}); the CPU backend is faster on the same cores, \
+                     so --backend auto uses it (--backend gpu forces the adapter)",
+                    e.ctx.info.name
+                );
+                Ok(None)
+            }
             Ok(e) => Ok(Some(e)),
             Err(e @ Error::NoAdapter { .. }) => {
-                eprintln!("note: {e}\nnote: running on the CPU reference backend instead (slower)");
+                eprintln!("note: {e}\nnote: running on the CPU backend instead");
                 Ok(None)
             }
             Err(e) => Err(e),
@@ -61,7 +76,7 @@ pub fn run(args: PoseArgs) -> Result<()> {
         eprintln!("note: resizing the {}x{} flow to the model's {w}x{h}", flow.shape.w, flow.shape.h);
         flow = resize_bilinear(&flow, h, w, scale)?;
     }
-    let out: PoseOutput = match engine_for(args.backend)? {
+    let out: PoseOutput = match engine_for(args.backend, true)? {
         Some(engine) => PoseGpu::new(&engine, &weights, FlowSource::Host)?.run_host(&engine.ctx, &flow.data)?,
         None => forward_cpu(&weights, &flow)?,
     };

@@ -104,7 +104,7 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let weights = load_weights(args.weights.as_deref())?;
     let flow_config = flow_config_for(&weights)?;
     let (h, w) = (weights.config.input_height, weights.config.input_width);
-    let engine = engine_for(args.backend)?;
+    let engine = engine_for(args.backend, args.flow == FlowChoice::Classical)?;
     let mut odometer: Box<dyn Odometer + '_> = match (&engine, args.flow) {
         (Some(e), FlowChoice::Classical) => Box::new(GpuOdometer::classical(e, &flow_config, &weights)?),
         (Some(e), FlowChoice::Pwc) => {

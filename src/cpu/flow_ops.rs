@@ -219,6 +219,8 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
         .map(|y| {
             let mut p0 = vec![0.0f32; side * side];
             let mut grid = vec![0.0f32; grid_side * grid_side];
+            let n = (2 * r + 1) as usize;
+            let (mut sum1, mut mean1, mut cost) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
             (0..w)
                 .map(|x| {
                     for (k, (qy, qx)) in (-pr..=pr).flat_map(|qy| (-pr..=pr).map(move |qx| (qy, qx))).enumerate() {
@@ -233,30 +235,38 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
                             grid[gy * grid_side + gx] = bilinear(i1, 0, sx, sy);
                         }
                     }
-                    // Best so far: (cost, dx, dy, |d|^2).
+                    // Best so far: (cost, dx, dy, |d|^2). The costs of one row of candidates
+                    // (all dx for one dy) are summed side by side, each in patch order.
                     let mut best = (f32::INFINITY, 0isize, 0isize, 0isize);
                     for dy in -r..=r {
-                        for dx in -r..=r {
-                            // The patch of candidate d starts at grid cell (dx + r, dy + r).
-                            let (cx, cy) = ((dx + r) as usize, (dy + r) as usize);
-                            // The window's rows in patch order (k = row * side + column).
-                            let rows = (0..side).map(|ky| &grid[(cy + ky) * grid_side + cx..][..side]);
-                            let mut sum1 = 0.0f32;
-                            for row in rows.clone() {
-                                for &g in row {
-                                    sum1 += g;
+                        let cy = (dy + r) as usize;
+                        sum1.fill(0.0);
+                        for ky in 0..side {
+                            let row = &grid[(cy + ky) * grid_side..][..grid_side];
+                            for kx in 0..side {
+                                for (s, &g) in sum1.iter_mut().zip(&row[kx..kx + n]) {
+                                    *s += g;
                                 }
                             }
-                            let mean1 = sum1 / area;
-                            let mut cost = 0.0f32;
-                            for (row, p0_row) in rows.zip(p0.chunks_exact(side)) {
-                                for (&g, &a) in row.iter().zip(p0_row) {
-                                    cost += ((a - mean0) - (g - mean1)).abs();
+                        }
+                        for (m, &s) in mean1.iter_mut().zip(&sum1) {
+                            *m = s / area;
+                        }
+                        cost.fill(0.0);
+                        for ky in 0..side {
+                            let row = &grid[(cy + ky) * grid_side..][..grid_side];
+                            for kx in 0..side {
+                                let a = p0[ky * side + kx] - mean0;
+                                for ((c, &g), &m) in cost.iter_mut().zip(&row[kx..kx + n]).zip(&mean1) {
+                                    *c += (a - (g - m)).abs();
                                 }
                             }
+                        }
+                        for (i, &c) in cost.iter().enumerate() {
+                            let dx = i as isize - r;
                             let length2 = dx * dx + dy * dy;
-                            if cost < best.0 || (cost == best.0 && length2 < best.3) {
-                                best = (cost, dx, dy, length2);
+                            if c < best.0 || (c == best.0 && length2 < best.3) {
+                                best = (c, dx, dy, length2);
                             }
                         }
                     }
