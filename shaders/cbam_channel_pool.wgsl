@@ -1,25 +1,31 @@
-// CBAM channel pooling: mean and max over H x W for every channel.
-// One workgroup per channel; pooled[c] = mean, pooled[channels + c] = max.
+// CBAM channel pooling: mean and max over H x W for every channel, for up to 4 maps in
+// one dispatch (the pose network's branches). One workgroup per (channel, map):
+// pooled[out + c] = mean, pooled[out + channels + c] = max. 64 invocations per workgroup:
+// llvmpipe runs workgroups of 256 with barriers many times slower.
 
 struct Params {
-    in_offset: u32, channels: u32, plane: u32, _pad0: u32,
+    channels: u32, count: u32, _pad0: u32, _pad1: u32,
+    // Map b: (input offset, plane size, output offset, 0).
+    maps: array<vec4<u32>, 4>,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> input: array<f32>;
 @group(0) @binding(2) var<storage, read_write> pooled: array<f32>;
 
-const WG: u32 = 256u;
+const WG: u32 = 64u;
 var<workgroup> sums: array<f32, WG>;
 var<workgroup> maxes: array<f32, WG>;
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let c = wid.x;
-    let base = p.in_offset + c * p.plane;
+    let map = p.maps[min(wid.y, 3u)];
+    let plane = map.y;
+    let base = map.x + c * plane;
     var s = 0.0;
     var m = -3.402823e38;
-    for (var i = lid; i < p.plane; i += WG) {
+    for (var i = lid; i < plane; i += WG) {
         let v = input[base + i];
         s += v;
         m = max(m, v);
@@ -34,8 +40,8 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         }
         workgroupBarrier();
     }
-    if lid == 0u && c < p.channels {
-        pooled[c] = sums[0] / f32(p.plane);
-        pooled[p.channels + c] = maxes[0];
+    if lid == 0u && c < p.channels && wid.y < p.count {
+        pooled[map.z + c] = sums[0] / f32(plane);
+        pooled[map.z + p.channels + c] = maxes[0];
     }
 }

@@ -1,38 +1,70 @@
-// A fully connected layer, split-K: partial[s][o] = sum over the s-th range of inputs of
-// W[o, i] * in[i]. Weights are pre-packed on the host as [in/4][out]
+// A fully connected layer, split-K: workgroup (i, s) computes outputs 64 i .. 64 i + 63
+// over the s-th range of SPLIT inputs. Weights are pre-packed on the host as [in/4][out]
 // vec4 (4 consecutive inputs of one output row, zero-padded), so neighbouring invocations
-// (neighbouring outputs) read neighbouring vec4s, and the 11-38 MB of weights stream once
-// across many workgroups. `fc_reduce.wgsl` adds the partial sums, the bias and the
-// activation.
+// (neighbouring outputs) read neighbouring vec4s, and the 11-38 MB of a pose head's first
+// layer stream once across many workgroups.
+// Input: plain (`in_splits` 0), or the partial sums of a previous split layer, reduced on
+// the way in: x[i] = act_in(in_bias[i] + sum over its splits of input[s * in + i]).
+// Output: partial sums per split (`out_direct` 0: output[s * out + o]), or, with one split,
+// act_out(bias[o] + sum) at `out_offset`. Each workgroup stages its input range in
+// workgroup memory first.
 
 struct Params {
     in_offset: u32, in_features: u32, out_features: u32, chunks_per_split: u32,
+    in_splits: u32, in_activation: u32, out_direct: u32, out_activation: u32,
+    out_offset: u32, slope: f32, _pad0: u32, _pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> input: array<f32>;
 @group(0) @binding(2) var<storage, read> weights: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read_write> partial: array<f32>;
+@group(0) @binding(3) var<storage, read> in_bias: array<f32>;
+@group(0) @binding(4) var<storage, read> bias: array<f32>;
+@group(0) @binding(5) var<storage, read_write> output: array<f32>;
 
 const WG: u32 = 64u;
+const SPLIT: u32 = 512u;
+var<workgroup> xs: array<f32, SPLIT>;
 
-fn x_at(i: u32) -> f32 {
-    return select(0.0, input[p.in_offset + min(i, p.in_features - 1u)], i < p.in_features);
+fn activate(v: f32, code: u32) -> f32 {
+    if code == 1u { return max(v, 0.0); }
+    if code == 2u && v < 0.0 { return v * p.slope; }
+    return v;
 }
 
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let o = wid.x * WG + lid;
     let split = wid.y;
     let chunks = (p.in_features + 3u) / 4u;
     let c0 = split * p.chunks_per_split;
     let c1 = min(c0 + p.chunks_per_split, chunks);
+    let i0 = 4u * c0;
+    for (var k = lid; k < 4u * (c1 - c0); k += WG) {
+        let i = i0 + k;
+        var x = 0.0;
+        if i < p.in_features {
+            if p.in_splits == 0u {
+                x = input[p.in_offset + i];
+            } else {
+                x = in_bias[i];
+                for (var s = 0u; s < p.in_splits; s++) { x += input[s * p.in_features + i]; }
+                x = activate(x, p.in_activation);
+            }
+        }
+        xs[k] = x;
+    }
+    workgroupBarrier();
+    let o = wid.x * WG + lid;
     if o >= p.out_features { return; }
     var acc = vec4<f32>(0.0);
     for (var c = c0; c < c1; c++) {
-        let i = 4u * c;
-        let x = vec4<f32>(x_at(i), x_at(i + 1u), x_at(i + 2u), x_at(i + 3u));
-        acc += weights[c * p.out_features + o] * x;
+        let k = 4u * (c - c0);
+        acc += weights[c * p.out_features + o] * vec4<f32>(xs[k], xs[k + 1u], xs[k + 2u], xs[k + 3u]);
     }
-    partial[split * p.out_features + o] = acc.x + acc.y + acc.z + acc.w;
+    let sum = acc.x + acc.y + acc.z + acc.w;
+    if p.out_direct == 1u {
+        output[p.out_offset + o] = activate(bias[o] + sum, p.out_activation);
+    } else {
+        output[split * p.out_features + o] = sum;
+    }
 }

@@ -9,9 +9,7 @@ mod common;
 
 use common::{assert_close, engine, Rng};
 use deepavo::cpu::{self, ChannelGateWeights, PixelOrder, SpatialGateWeights, Tensor};
-use deepavo::gpu::{
-    GpuChannelGate, GpuConv, GpuConvTranspose, GpuHead, GpuPixels, GpuSpatialGate, GpuTensor, Schedule,
-};
+use deepavo::gpu::{GpuCbam, GpuConv, GpuConvTranspose, GpuHead, GpuPixels, GpuTensor, Schedule};
 use deepavo::layers::{quadrant_pool_layout, Activation, Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
 
 const ATOL: f32 = 1e-5;
@@ -124,55 +122,6 @@ fn conv_transpose2d_matches_cpu() {
 }
 
 #[test]
-fn avg_pool2d_matches_cpu() {
-    let e = engine();
-    let ops = e.ops();
-    let mut rng = Rng::new(3);
-    for (n, &(c, h, w, k, s, p)) in
-        [(64, 24, 77, 4, 4, 2), (20, 4, 10, 2, 2, 1), (3, 13, 29, 3, 2, 1), (2, 185, 613, 4, 4, 2), (1, 5, 5, 5, 1, 2)]
-            .iter()
-            .enumerate()
-    {
-        let spec = PoolSpec::new(k, s, p);
-        let x = rng.tensor(Shape3::new(c, h, w), -2.0, 2.0);
-        let want = cpu::avg_pool2d(&x, &spec).unwrap();
-        let input = embed(&x, c + 2, 2);
-        // Write at an element offset of a flat vector, as the pose net's feature concat does.
-        let offset = 37;
-        let out = GpuTensor::from_slice(
-            &e.ctx,
-            &vec![SENTINEL; offset + want.data.len() + 5],
-            &[offset + want.data.len() + 5],
-            "o",
-        )
-        .unwrap();
-        let (dispatch, shape) = ops
-            .avg_pool2d(
-                "pool",
-                &spec,
-                input.channels(2, c).unwrap(),
-                x.shape,
-                out.slice(offset, want.data.len()).unwrap(),
-            )
-            .unwrap();
-        assert_eq!(shape, want.shape);
-        run(dispatch);
-        let got = out.download(&e.ctx).unwrap();
-        assert_close(
-            &format!("avg_pool2d case {n} ({c}x{h}x{w} k{k} s{s} p{p})"),
-            &got[offset..offset + want.data.len()],
-            &want.data,
-            ATOL,
-            RTOL,
-        );
-        assert!(
-            got[..offset].iter().chain(&got[offset + want.data.len()..]).all(|&v| v == SENTINEL),
-            "avg_pool2d case {n} wrote outside its range"
-        );
-    }
-}
-
-#[test]
 fn quadrant_pool_matches_cpu() {
     let e = engine();
     let ops = e.ops();
@@ -205,79 +154,149 @@ fn gate_weights(rng: &mut Rng, c: usize, hidden: usize) -> ChannelGateWeights {
     ChannelGateWeights { fc1: rng.linear(hidden, c, 1.0), fc2: rng.linear(c, hidden, 1.0) }
 }
 
+/// The CBAM dispatches of one pose-network stage, for 1 to 4 maps of different sizes in
+/// one buffer (at an offset), pooled into one flat output at offsets, against the CPU's
+/// channel gate -> spatial gate -> average pool.
 #[test]
-fn cbam_channel_pool_and_gate_match_cpu() {
+fn cbam_stage_matches_cpu_for_every_variant() {
     let e = engine();
     let ops = e.ops();
     let mut rng = Rng::new(5);
-    for (n, &(c, h, w, hidden)) in [(64, 24, 77, 4), (20, 4, 10, 1), (37, 9, 13, 3), (300, 3, 5, 18)].iter().enumerate()
-    {
-        let x = rng.tensor(Shape3::new(c, h, w), -1.5, 1.0);
-        let wts = gate_weights(&mut rng, c, hidden);
-        let (mean, max) = cpu::cbam_channel_pool(&x);
-        let want = cpu::cbam_channel_gate(&x, &wts).unwrap();
-        let input = embed(&x, c + 3, 3);
-        let pooled = GpuTensor::zeros(&e.ctx, &[2 * c], "pooled").unwrap();
-        let out = sentinel_tensor(c + 1, h, w);
-        let gw = GpuChannelGate::upload(&e.ctx, &wts, "gate").unwrap();
+    // (channels, hidden, map sizes, pool, variant: 0 cbam, 1 se, 2 none)
+    type Case = (usize, usize, Vec<(usize, usize)>, PoolSpec, usize);
+    let cases: [Case; 6] = [
+        (64, 4, vec![(24, 77), (24, 77), (25, 77), (25, 78)], PoolSpec::new(4, 4, 2), 0),
+        (20, 1, vec![(4, 10), (4, 10), (4, 11), (5, 10)], PoolSpec::new(2, 2, 1), 0),
+        (37, 3, vec![(9, 13), (1, 1), (30, 33)], PoolSpec::new(3, 2, 1), 0),
+        (300, 18, vec![(3, 5)], PoolSpec::new(4, 4, 2), 0),
+        (64, 4, vec![(12, 39), (13, 40)], PoolSpec::new(4, 4, 2), 1),
+        (20, 1, vec![(6, 19), (7, 20), (6, 20), (7, 19)], PoolSpec::new(2, 2, 1), 2),
+    ];
+    for (n, (c, hidden, sizes, pool, variant)) in cases.iter().enumerate() {
+        let (c, hidden, variant) = (*c, *hidden, *variant);
+        let xs: Vec<Tensor> = sizes.iter().map(|&(h, w)| rng.tensor(Shape3::new(c, h, w), -1.0, 1.5)).collect();
+        let gates: Vec<ChannelGateWeights> = xs.iter().map(|_| gate_weights(&mut rng, c, hidden)).collect();
+        let spatial: Vec<SpatialGateWeights> =
+            xs.iter().map(|_| SpatialGateWeights { conv: rng.conv(1, 2, 7, 1.0) }).collect();
+        // The maps end to end after 11 unused values.
+        let mut flat = vec![SENTINEL; 11];
+        let mut offsets = Vec::new();
+        for x in &xs {
+            offsets.push(flat.len());
+            flat.extend_from_slice(&x.data);
+        }
+        let input = GpuTensor::from_slice(&e.ctx, &flat, &[flat.len()], "maps").unwrap();
+        let maps: Vec<_> =
+            xs.iter().zip(&offsets).map(|(x, &o)| (input.slice(o, x.shape.len()).unwrap(), x.shape)).collect();
+        let wants: Vec<Tensor> = xs
+            .iter()
+            .enumerate()
+            .map(|(b, x)| {
+                let mut y = x.clone();
+                if variant < 2 {
+                    y = cpu::cbam_channel_gate(&y, &gates[b]).unwrap();
+                }
+                if variant == 0 {
+                    y = cpu::cbam_spatial_gate(&y, &spatial[b]).unwrap();
+                }
+                cpu::avg_pool2d(&y, pool).unwrap()
+            })
+            .collect();
+        let mut out_offsets = Vec::new();
+        let mut total = 5;
+        for w in &wants {
+            out_offsets.push(total);
+            total += w.data.len() + 3;
+        }
+        let out = GpuTensor::from_slice(&e.ctx, &vec![SENTINEL; total], &[total], "features").unwrap();
+        let outputs: Vec<_> =
+            wants.iter().zip(&out_offsets).map(|(w, &o)| out.slice(o, w.data.len()).unwrap()).collect();
+        let k = xs.len();
+        let cbam = (variant < 2).then(|| {
+            let g: Vec<_> = gates.iter().map(Some).collect();
+            let sp: Vec<_> = spatial.iter().map(|s| (variant == 0).then_some(s)).collect();
+            GpuCbam::upload(&e.ctx, c, &g, &sp, "att").unwrap()
+        });
+        let pooled = GpuTensor::zeros(&e.ctx, &[2 * c * k], "pooled").unwrap();
+        let gate_buf = GpuTensor::zeros(&e.ctx, &[c * k], "gates").unwrap();
+        let map_len: usize = xs.iter().map(|x| 2 * x.shape.plane()).sum();
+        let smap = GpuTensor::zeros(&e.ctx, &[map_len], "smap").unwrap();
         let mut s = Schedule::new();
-        s.push(ops.cbam_channel_pool("pool", input.channels(3, c).unwrap(), x.shape, pooled.view()).unwrap());
-        s.push(
-            ops.cbam_channel_gate(
-                "gate",
-                &gw,
-                input.channels(3, c).unwrap(),
-                x.shape,
-                pooled.view(),
-                out.channels(1, c).unwrap(),
-            )
-            .unwrap(),
-        );
+        if let Some(w) = &cbam {
+            s.push(ops.cbam_channel_pool("pool", &maps, pooled.view()).unwrap());
+            s.push(ops.cbam_gate_spatial_pool("gate", w, &maps, pooled.view(), gate_buf.view(), smap.view()).unwrap());
+        }
+        let (d, shapes) = ops
+            .cbam_gate_pool("gate_pool", cbam.as_ref(), pool, &maps, Some(gate_buf.view()), Some(smap.view()), &outputs)
+            .unwrap();
+        s.push(d);
         s.run(&e.ctx).unwrap();
-        let p = pooled.download(&e.ctx).unwrap();
-        assert_close(&format!("cbam channel mean case {n}"), &p[..c], &mean, ATOL, RTOL);
-        assert_close(&format!("cbam channel max case {n}"), &p[c..], &max, ATOL, RTOL);
-        check_channel_range(&format!("cbam channel gate case {n} ({c}x{h}x{w}, hidden {hidden})"), &out, 1, &want);
+        let got = out.download(&e.ctx).unwrap();
+        if cbam.is_some() {
+            let p = pooled.download(&e.ctx).unwrap();
+            for (b, x) in xs.iter().enumerate() {
+                let (mean, max) = cpu::cbam_channel_pool(x);
+                assert_close(
+                    &format!("case {n} map {b}: channel mean"),
+                    &p[2 * c * b..2 * c * b + c],
+                    &mean,
+                    ATOL,
+                    RTOL,
+                );
+                assert_close(
+                    &format!("case {n} map {b}: channel max"),
+                    &p[2 * c * b + c..2 * c * (b + 1)],
+                    &max,
+                    ATOL,
+                    RTOL,
+                );
+            }
+        }
+        let mut written = vec![false; total];
+        for (b, (w, &o)) in wants.iter().zip(&out_offsets).enumerate() {
+            assert_eq!(shapes[b], w.shape, "case {n} map {b}: pooled shape");
+            assert_close(
+                &format!("case {n} map {b} ({} {pool:?}, variant {variant})", xs[b].shape),
+                &got[o..o + w.data.len()],
+                &w.data,
+                ATOL,
+                RTOL,
+            );
+            written[o..o + w.data.len()].iter_mut().for_each(|v| *v = true);
+        }
+        assert!(got.iter().zip(&written).all(|(&v, &w)| w || v == SENTINEL), "case {n} wrote outside its outputs");
     }
 }
 
 #[test]
-fn cbam_spatial_pool_and_gate_match_cpu() {
+fn cbam_entries_reject_what_their_shaders_cannot_hold() {
     let e = engine();
-    let ops = e.ops();
     let mut rng = Rng::new(6);
-    for (n, &(c, h, w)) in [(64, 24, 77), (20, 4, 10), (5, 11, 3), (9, 1, 1)].iter().enumerate() {
-        let x = rng.tensor(Shape3::new(c, h, w), -1.0, 1.0);
-        let wts = SpatialGateWeights { conv: rng.conv(1, 2, 7, 1.0) };
-        let want_pool = cpu::cbam_spatial_pool(&x);
-        let want = cpu::cbam_spatial_gate(&x, &wts).unwrap();
-        let input = embed(&x, c + 2, 1);
-        let pooled = GpuTensor::zeros(&e.ctx, &[2, h, w], "pooled").unwrap();
-        let out = sentinel_tensor(c + 2, h, w);
-        let gw = GpuSpatialGate::upload(&e.ctx, &wts, "sgate").unwrap();
-        let mut s = Schedule::new();
-        s.push(ops.cbam_spatial_pool("pool", input.channels(1, c).unwrap(), x.shape, pooled.view()).unwrap());
-        s.push(
-            ops.cbam_spatial_gate(
-                "gate",
-                &gw,
-                input.channels(1, c).unwrap(),
-                x.shape,
-                pooled.view(),
-                out.channels(2, c).unwrap(),
-            )
-            .unwrap(),
-        );
-        s.run(&e.ctx).unwrap();
-        assert_close(
-            &format!("cbam spatial pool case {n}"),
-            &pooled.download(&e.ctx).unwrap(),
-            &want_pool.data,
-            ATOL,
-            RTOL,
-        );
-        check_channel_range(&format!("cbam spatial gate case {n} ({c}x{h}x{w})"), &out, 2, &want);
-    }
+    let wide = gate_weights(&mut rng, 2000, 4);
+    let err = GpuCbam::upload(&e.ctx, 2000, &[Some(&wide)], &[None], "att").unwrap_err().to_string();
+    assert!(err.contains("1024"), "{err}");
+    let deep = gate_weights(&mut rng, 16, 200);
+    let err = GpuCbam::upload(&e.ctx, 16, &[Some(&deep)], &[None], "att").unwrap_err().to_string();
+    assert!(err.contains("128 hidden"), "{err}");
+    let g = gate_weights(&mut rng, 16, 2);
+    let err = GpuCbam::upload(&e.ctx, 16, &[Some(&g), None], &[None, None], "att").unwrap_err().to_string();
+    assert!(err.contains("different attention"), "{err}");
+    let x = GpuTensor::zeros(&e.ctx, &[16 * 40 * 40], "x").unwrap();
+    let out = GpuTensor::zeros(&e.ctx, &[16 * 40 * 40], "o").unwrap();
+    let err = e
+        .ops()
+        .cbam_gate_pool(
+            "p",
+            None,
+            &PoolSpec::new(8, 8, 0),
+            &[(x.view(), Shape3::new(16, 40, 40))],
+            None,
+            None,
+            &[out.view()],
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("at most 32"), "{err}");
 }
 
 #[test]

@@ -4,7 +4,7 @@
 use deepavo::gpu::registry::{
     params_layouts, reflect_bindings, reflect_params, validate, Binding, ParamsLayout, ShaderSpec, SHADERS,
 };
-use deepavo::gpu::{GpuChannelGate, Shader};
+use deepavo::gpu::Shader;
 
 #[test]
 fn every_shader_validates_with_naga() {
@@ -149,7 +149,15 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
     assert_eq!(workgroup_size(Shader::FullyConnected), [SPLIT_K_WORKGROUP as u32, 1, 1]);
     assert_eq!(const_u32(Shader::FullyConnected, "WG") as usize, SPLIT_K_WORKGROUP);
     assert_eq!(workgroup_size(Shader::FcReduce), [REDUCE_WORKGROUP as u32, 1, 1]);
-    // The channel gate's workgroup-memory limits.
-    assert_eq!(const_u32(Shader::CbamChannelGate, "MAX_CHANNELS") as usize, GpuChannelGate::MAX_CHANNELS);
-    assert_eq!(const_u32(Shader::CbamChannelGate, "MAX_HIDDEN") as usize, GpuChannelGate::MAX_HIDDEN);
+    assert_eq!(const_u32(Shader::FullyConnected, "SPLIT") as usize, deepavo::gpu::head::SPLIT_K_INPUTS);
+    // The CBAM shaders' limits and blocks.
+    use deepavo::gpu::cbam;
+    assert_eq!(const_u32(Shader::CbamGateSpatialPool, "MAX_CHANNELS") as usize, cbam::MAX_CHANNELS);
+    assert_eq!(const_u32(Shader::CbamGateSpatialPool, "MAX_HIDDEN") as usize, cbam::MAX_HIDDEN);
+    assert_eq!(const_u32(Shader::CbamGateSpatialPool, "WG") as usize, cbam::GATE_WORKGROUP);
+    assert_eq!(workgroup_size(Shader::CbamGateSpatialPool), [cbam::GATE_WORKGROUP as u32, 1, 1]);
+    assert_eq!(const_u32(Shader::CbamGatePool, "TILE") as usize, cbam::POOL_TILE);
+    assert_eq!(workgroup_size(Shader::CbamGatePool), [cbam::POOL_TILE as u32, cbam::POOL_TILE as u32, 1]);
+    assert_eq!(const_u32(Shader::CbamGatePool, "MAX_REGION_SIDE") as usize, cbam::POOL_MAX_REGION_SIDE);
+    assert_eq!(const_u32(Shader::Conv2d, "MAX_PROBLEMS") as usize, GpuConv::MAX_BATCH);
 }

@@ -1,9 +1,11 @@
-//! Fully connected layers on the GPU (the pose head), split-K: each layer is one pass over
-//! its weights spread across many workgroups (`fully_connected.wgsl`, vec4 weights packed
-//! [in/4][out] at load, partial sums per input range), then `fc_reduce.wgsl` adds the
-//! partial sums, the bias and the activation. A measured alternative that ran every layer
-//! after the first in one workgroup out of workgroup memory took 8 ms on llvmpipe for the
-//! shipped head's 256-64-2 tail, against well under 1 ms for these passes.
+//! Fully connected layers on the GPU (the pose head), split-K: a wide layer is one pass
+//! over its weights spread across many workgroups (`fully_connected.wgsl`, vec4 weights
+//! packed [in/4][out] at load), each writing partial sums for its input range; the next
+//! layer adds those partial sums, the bias and the ReLU as it stages its input, and a layer
+//! of at most SPLIT_K_INPUTS inputs writes its outputs directly. The shipped head
+//! (12k-256-64-2) is three dispatches. Only a split last layer needs `fc_reduce.wgsl`.
+//! A measured alternative that ran every layer after the first in one workgroup out of
+//! workgroup memory took 8 ms on llvmpipe for a 256-64-2 tail.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -30,6 +32,13 @@ pub(crate) struct SplitKParams {
     pub in_features: u32,
     pub out_features: u32,
     pub chunks_per_split: u32,
+    pub in_splits: u32,
+    pub in_activation: u32,
+    pub out_direct: u32,
+    pub out_activation: u32,
+    pub out_offset: u32,
+    pub slope: f32,
+    pub _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -107,62 +116,92 @@ impl GpuHead {
 }
 
 impl Ops<'_> {
-    /// The whole head from `input` (in_features values) to `output` (out_features): two
-    /// dispatches per layer.
+    /// The whole head from `input` (in_features values) to `output` (out_features).
     pub fn head(&self, label: &str, head: &GpuHead, input: View, output: View) -> Result<Vec<Dispatch>> {
         input.require(head.in_features, label)?;
         output.require(head.out_features, label)?;
         let u = |n: usize| n as u32;
-        let mut dispatches = Vec::with_capacity(2 * head.layers.len());
-        let mut x = input;
+        let relu = Activation::Relu.shader_code().0;
+        let mut dispatches = Vec::with_capacity(head.layers.len() + 1);
         for (i, l) in head.layers.iter().enumerate() {
-            let split = SplitKParams {
+            let last = i + 1 == head.layers.len();
+            // Where this layer's input comes from: the head's input, the previous layer's
+            // outputs, or the previous layer's partial sums (reduced on the way in).
+            let (x, in_splits, in_bias) = match i.checked_sub(1).map(|j| &head.layers[j]) {
+                None => (input, 0, &l.bias),
+                Some(prev) if prev.splits > 1 => (prev.partial.view(), prev.splits, &prev.bias),
+                Some(prev) => {
+                    (prev.out.as_ref().map(|t| t.view()).expect("a direct hidden layer has outputs"), 0, &prev.bias)
+                }
+            };
+            let direct = l.splits == 1;
+            let y = match (&l.out, direct) {
+                (_, false) => l.partial.view(),
+                (Some(t), true) => t.view(),
+                (None, true) => output,
+            };
+            let params = SplitKParams {
                 in_offset: u(x.offset),
                 in_features: u(l.in_features),
                 out_features: u(l.out_features),
                 chunks_per_split: u(SPLIT_K_INPUTS / 4),
+                in_splits: u(in_splits),
+                in_activation: relu,
+                out_direct: u(direct as usize),
+                out_activation: if last { Activation::None.shader_code().0 } else { relu },
+                out_offset: u(y.offset),
+                slope: 0.0,
+                _pad: [0; 2],
             };
             dispatches.push(
                 self.record(
                     Shader::FullyConnected,
                     &format!("{label}.fc{i}"),
-                    &split,
-                    &[&x.tensor.buffer, &l.weight.buffer, &l.partial.buffer],
+                    &params,
+                    &[&x.tensor.buffer, &l.weight.buffer, &in_bias.buffer, &l.bias.buffer, &y.tensor.buffer],
                     [u(l.out_features.div_ceil(SPLIT_K_WORKGROUP)), u(l.splits), 1],
                 )?
                 .with_flops(2 * (l.in_features * l.out_features) as u64),
             );
-            let y = l.out.as_ref().map(|t| t.view()).unwrap_or(output);
-            let act = if l.out.is_some() { Activation::Relu } else { Activation::None };
-            let (activation, slope) = act.shader_code();
-            let reduce = FcReduceParams {
-                splits: u(l.splits),
-                out_features: u(l.out_features),
-                out_offset: u(y.offset),
-                activation,
-                slope,
-                _pad: [0; 3],
-            };
-            dispatches.push(self.record(
-                Shader::FcReduce,
-                &format!("{label}.fc{i}.reduce"),
-                &reduce,
-                &[&l.partial.buffer, &l.bias.buffer, &y.tensor.buffer],
-                [u(l.out_features.div_ceil(REDUCE_WORKGROUP)), 1, 1],
-            )?);
-            x = y;
+            if last && !direct {
+                let reduce = FcReduceParams {
+                    splits: u(l.splits),
+                    out_features: u(l.out_features),
+                    out_offset: u(output.offset),
+                    activation: Activation::None.shader_code().0,
+                    slope: 0.0,
+                    _pad: [0; 3],
+                };
+                dispatches.push(self.record(
+                    Shader::FcReduce,
+                    &format!("{label}.fc{i}.reduce"),
+                    &reduce,
+                    &[&l.partial.buffer, &l.bias.buffer, &output.tensor.buffer],
+                    [u(l.out_features.div_ceil(REDUCE_WORKGROUP)), 1, 1],
+                )?);
+            }
         }
         Ok(dispatches)
     }
 }
 
-/// The Rust side of every `Params` uniform of this file's shaders, for the contract test
-/// against naga's reflection of the WGSL structs.
 pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
     vec![
         (
             Shader::FullyConnected,
-            params_layout!(SplitKParams { in_offset, in_features, out_features, chunks_per_split }),
+            params_layout!(SplitKParams {
+                in_offset,
+                in_features,
+                out_features,
+                chunks_per_split,
+                in_splits,
+                in_activation,
+                out_direct,
+                out_activation,
+                out_offset,
+                slope,
+                _pad
+            }),
         ),
         (
             Shader::FcReduce,

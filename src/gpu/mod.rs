@@ -1,5 +1,6 @@
 //! The GPU side: context, tensors, the shader registry, the op entries and schedules.
 
+pub mod cbam;
 mod context;
 mod flow_ops;
 pub mod head;
@@ -8,10 +9,11 @@ pub mod registry;
 mod schedule;
 mod tensor;
 
+pub use cbam::GpuCbam;
 pub use context::{AdapterSummary, GpuContext, OptionalFeatures};
 pub use flow_ops::{MAX_SEARCH_PATCH, MAX_SEARCH_RADIUS};
 pub use head::GpuHead;
-pub use ops::{GpuChannelGate, GpuConv, GpuConvTranspose, GpuLinear, GpuPixels, GpuSpatialGate, Ops};
+pub use ops::{GpuConv, GpuConvTranspose, GpuPixels, Ops};
 pub use registry::{Kernels, Shader, SHADERS};
 pub(crate) use schedule::read_mapped;
 pub use schedule::{Dispatch, Profiler, Readback, Schedule};

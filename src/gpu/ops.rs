@@ -63,6 +63,8 @@ pub struct GpuConv {
     pub kernel: usize,
     packed: GpuTensor,
     bias: GpuTensor,
+    /// Per member: (weight offset in vec4s, bias offset).
+    offsets: Vec<(usize, usize)>,
 }
 
 impl GpuConv {
@@ -72,19 +74,45 @@ impl GpuConv {
     /// Its workgroup size (x: pixel blocks of a row, y: rows).
     pub const WORKGROUP: [usize; 2] = [8, 8];
 
+    /// conv2d.wgsl's MAX_PROBLEMS: convolutions one dispatch can run.
+    pub const MAX_BATCH: usize = 4;
+
     pub fn upload(ctx: &GpuContext, w: &cpu::ConvWeights, label: &str) -> Result<Self> {
-        let taps = w.kernel * w.kernel;
-        let packed = pack_oc_blocks(Self::OUT_CHANNEL_BLOCK, w.out_channels, w.in_channels, taps, |o, i, t| {
-            w.at(o, i, t / w.kernel, t % w.kernel)
-        });
-        let len = packed.len();
+        Self::upload_batch(ctx, &[w], label)
+    }
+
+    /// Weights of up to MAX_BATCH convolutions with the same shape, in one buffer, for
+    /// `Ops::conv2d_batch` (member i's weights start at `offsets[i]`).
+    pub fn upload_batch(ctx: &GpuContext, members: &[&cpu::ConvWeights], label: &str) -> Result<Self> {
+        let first = *members.first().ok_or_else(|| Error::Invalid(format!("{label}: no convolution")))?;
+        if members.len() > Self::MAX_BATCH {
+            return Err(Error::shape(format!("{label}: {} convolutions, at most {}", members.len(), Self::MAX_BATCH)));
+        }
+        let (mut packed, mut bias, mut offsets) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, w) in members.iter().enumerate() {
+            if (w.out_channels, w.in_channels, w.kernel) != (first.out_channels, first.in_channels, first.kernel) {
+                return Err(Error::shape(format!("{label}: member {i} has another shape than member 0")));
+            }
+            let taps = w.kernel * w.kernel;
+            offsets.push((packed.len() / 4, bias.len()));
+            packed.extend(pack_oc_blocks(Self::OUT_CHANNEL_BLOCK, w.out_channels, w.in_channels, taps, |o, i, t| {
+                w.at(o, i, t / w.kernel, t % w.kernel)
+            }));
+            bias.extend_from_slice(&w.bias);
+        }
         Ok(GpuConv {
-            out_channels: w.out_channels,
-            in_channels: w.in_channels,
-            kernel: w.kernel,
-            packed: GpuTensor::from_slice(ctx, &packed, &[len], &format!("{label}.weight"))?,
-            bias: GpuTensor::from_slice(ctx, &w.bias, &[w.out_channels], &format!("{label}.bias"))?,
+            out_channels: first.out_channels,
+            in_channels: first.in_channels,
+            kernel: first.kernel,
+            packed: GpuTensor::from_slice(ctx, &packed, &[packed.len()], &format!("{label}.weight"))?,
+            bias: GpuTensor::from_slice(ctx, &bias, &[bias.len()], &format!("{label}.bias"))?,
+            offsets,
         })
+    }
+
+    /// Convolutions held (1 for `upload`).
+    pub fn members(&self) -> usize {
+        self.offsets.len()
     }
 }
 
@@ -109,86 +137,6 @@ impl GpuConvTranspose {
             kernel: w.kernel,
             packed: GpuTensor::from_slice(ctx, &packed, &[len], &format!("{label}.weight"))?,
             bias: GpuTensor::from_slice(ctx, &w.bias, &[w.out_channels], &format!("{label}.bias"))?,
-        })
-    }
-}
-
-/// Fully connected weights on the GPU ([out, in] as stored).
-#[derive(Debug)]
-pub struct GpuLinear {
-    pub out_features: usize,
-    pub in_features: usize,
-    weight: GpuTensor,
-    bias: GpuTensor,
-}
-
-impl GpuLinear {
-    pub fn upload(ctx: &GpuContext, w: &cpu::LinearWeights, label: &str) -> Result<Self> {
-        Ok(GpuLinear {
-            out_features: w.out_features,
-            in_features: w.in_features,
-            weight: GpuTensor::from_slice(
-                ctx,
-                &w.weight,
-                &[w.out_features, w.in_features],
-                &format!("{label}.weight"),
-            )?,
-            bias: GpuTensor::from_slice(ctx, &w.bias, &[w.out_features], &format!("{label}.bias"))?,
-        })
-    }
-}
-
-/// CBAM channel-gate MLP on the GPU.
-#[derive(Debug)]
-pub struct GpuChannelGate {
-    fc1: GpuLinear,
-    fc2: GpuLinear,
-}
-
-impl GpuChannelGate {
-    /// Workgroup-memory limits of `cbam_channel_gate.wgsl`.
-    pub const MAX_CHANNELS: usize = 1024;
-    pub const MAX_HIDDEN: usize = 128;
-
-    pub fn upload(ctx: &GpuContext, w: &cpu::ChannelGateWeights, label: &str) -> Result<Self> {
-        let (c, hidden) = (w.fc1.in_features, w.fc1.out_features);
-        if c > Self::MAX_CHANNELS || hidden > Self::MAX_HIDDEN || w.fc2.in_features != hidden || w.fc2.out_features != c
-        {
-            return Err(Error::shape(format!(
-                "{label}: channel gate {c} -> {hidden} -> {} unsupported (at most {} channels, {} hidden)",
-                w.fc2.out_features,
-                Self::MAX_CHANNELS,
-                Self::MAX_HIDDEN
-            )));
-        }
-        Ok(GpuChannelGate {
-            fc1: GpuLinear::upload(ctx, &w.fc1, &format!("{label}.fc1"))?,
-            fc2: GpuLinear::upload(ctx, &w.fc2, &format!("{label}.fc2"))?,
-        })
-    }
-}
-
-/// CBAM spatial-gate conv (2 -> 1, k x k) on the GPU.
-#[derive(Debug)]
-pub struct GpuSpatialGate {
-    kernel: usize,
-    weight: GpuTensor,
-    bias: GpuTensor,
-}
-
-impl GpuSpatialGate {
-    pub fn upload(ctx: &GpuContext, w: &cpu::SpatialGateWeights, label: &str) -> Result<Self> {
-        let k = w.conv.kernel;
-        if w.conv.in_channels != 2 || w.conv.out_channels != 1 || k % 2 == 0 {
-            return Err(Error::shape(format!(
-                "{label}: spatial gate needs an odd 2 -> 1 conv, got [{}, {}, {k}, {k}]",
-                w.conv.out_channels, w.conv.in_channels
-            )));
-        }
-        Ok(GpuSpatialGate {
-            kernel: k,
-            weight: GpuTensor::from_slice(ctx, &w.conv.weight, &[1, 2, k, k], &format!("{label}.weight"))?,
-            bias: GpuTensor::from_slice(ctx, &w.conv.bias, &[1], &format!("{label}.bias"))?,
         })
     }
 }
@@ -248,14 +196,11 @@ impl GpuPixels {
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct ConvParams {
-    in_offset: u32,
     in_channels: u32,
-    in_height: u32,
-    in_width: u32,
-    out_offset: u32,
     out_channels: u32,
-    out_height: u32,
-    out_width: u32,
+    count: u32,
+    groups: u32,
+    problems: [[u32; 4]; 2 * GpuConv::MAX_BATCH],
 }
 
 #[repr(C)]
@@ -277,22 +222,6 @@ struct ConvTransposeParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
-struct AvgPoolParams {
-    in_offset: u32,
-    channels: u32,
-    in_height: u32,
-    in_width: u32,
-    out_offset: u32,
-    out_height: u32,
-    out_width: u32,
-    kernel: u32,
-    stride: u32,
-    pad: u32,
-    _pad: [u32; 2],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
 struct QuadrantPoolParams {
     in_offset: u32,
     height: u32,
@@ -303,47 +232,6 @@ struct QuadrantPoolParams {
     _pad: [u32; 2],
     region: [[u32; 4]; 4],
     pooled: [[u32; 4]; 4],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
-struct ChannelPoolParams {
-    in_offset: u32,
-    channels: u32,
-    plane: u32,
-    _pad: u32,
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
-struct ChannelGateParams {
-    in_offset: u32,
-    channels: u32,
-    plane: u32,
-    hidden: u32,
-    out_offset: u32,
-    _pad: [u32; 3],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
-struct SpatialPoolParams {
-    in_offset: u32,
-    channels: u32,
-    height: u32,
-    width: u32,
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
-struct SpatialGateParams {
-    in_offset: u32,
-    channels: u32,
-    height: u32,
-    width: u32,
-    out_offset: u32,
-    kernel: u32,
-    _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -482,29 +370,57 @@ impl<'a> Ops<'a> {
         in_shape: Shape3,
         output: View,
     ) -> Result<(Dispatch, Shape3)> {
-        if in_shape.c != w.in_channels || spec.kernel != w.kernel {
-            return Err(Error::shape(format!(
-                "{label}: input {in_shape} for weights [{}, {}, {k}, {k}] with kernel {}",
-                w.out_channels,
-                w.in_channels,
-                spec.kernel,
-                k = w.kernel
-            )));
+        let (d, shapes) = self.conv2d_batch(label, spec, w, &[(input, in_shape, output)])?;
+        Ok((d, shapes[0]))
+    }
+
+    /// Every member convolution of `w` in one dispatch: member i reads `problems[i].0` (a map
+    /// of shape `problems[i].1`) and writes `problems[i].2`. All inputs must be views of one
+    /// buffer and all outputs views of one buffer. Returns the output shapes.
+    pub fn conv2d_batch(
+        &self,
+        label: &str,
+        spec: &Conv2dSpec,
+        w: &GpuConv,
+        problems: &[(View, Shape3, View)],
+    ) -> Result<(Dispatch, Vec<Shape3>)> {
+        if problems.len() != w.members() {
+            return Err(Error::shape(format!("{label}: {} problems for {} convolutions", problems.len(), w.members())));
         }
-        let out = Shape3::new(w.out_channels, spec.out_size(in_shape.h)?, spec.out_size(in_shape.w)?);
-        input.require(in_shape.len(), label)?;
-        output.require(out.len(), label)?;
-        let (activation, slope) = spec.activation.shader_code();
+        let mut table = [[0u32; 4]; 2 * GpuConv::MAX_BATCH];
+        let (mut shapes, mut flops) = (Vec::new(), 0u64);
+        for (i, &(input, in_shape, output)) in problems.iter().enumerate() {
+            if in_shape.c != w.in_channels || spec.kernel != w.kernel {
+                return Err(Error::shape(format!(
+                    "{label}: input {in_shape} for weights [{}, {}, {k}, {k}] with kernel {}",
+                    w.out_channels,
+                    w.in_channels,
+                    spec.kernel,
+                    k = w.kernel
+                )));
+            }
+            if input.tensor.buffer != problems[0].0.tensor.buffer || output.tensor.buffer != problems[0].2.tensor.buffer
+            {
+                return Err(Error::Invalid(format!("{label}: a batch reads one buffer and writes one buffer")));
+            }
+            let out = Shape3::new(w.out_channels, spec.out_size(in_shape.h)?, spec.out_size(in_shape.w)?);
+            input.require(in_shape.len(), label)?;
+            output.require(out.len(), label)?;
+            let (w_offset, b_offset) = w.offsets[i];
+            table[2 * i] = [u(input.offset), u(in_shape.h), u(in_shape.w), u(output.offset)];
+            table[2 * i + 1] = [u(out.h), u(out.w), u(w_offset), u(b_offset)];
+            flops += 2 * (out.len() * in_shape.c * spec.kernel * spec.kernel) as u64;
+            shapes.push(out);
+        }
+        let groups = w.out_channels.div_ceil(GpuConv::OUT_CHANNEL_BLOCK);
         let params = ConvParams {
-            in_offset: u(input.offset),
-            in_channels: u(in_shape.c),
-            in_height: u(in_shape.h),
-            in_width: u(in_shape.w),
-            out_offset: u(output.offset),
-            out_channels: u(out.c),
-            out_height: u(out.h),
-            out_width: u(out.w),
+            in_channels: u(w.in_channels),
+            out_channels: u(w.out_channels),
+            count: u(problems.len()),
+            groups: u(groups),
+            problems: table,
         };
+        let (activation, slope) = spec.activation.shader_code();
         let constants = [
             ("KERNEL", spec.kernel as f64),
             ("STRIDE", spec.stride as f64),
@@ -514,11 +430,10 @@ impl<'a> Ops<'a> {
             ("SLOPE", slope as f64),
         ];
         let [wx, wy] = GpuConv::WORKGROUP;
-        let wg = [
-            u(out.w.div_ceil(GpuConv::PIXEL_BLOCK).div_ceil(wx)),
-            u(out.h.div_ceil(wy)),
-            u(out.c.div_ceil(GpuConv::OUT_CHANNEL_BLOCK)),
-        ];
+        let (max_w, max_h) = shapes.iter().fold((0, 0), |(a, b), s| (a.max(s.w), b.max(s.h)));
+        let wg =
+            [u(max_w.div_ceil(GpuConv::PIXEL_BLOCK).div_ceil(wx)), u(max_h.div_ceil(wy)), u(groups * problems.len())];
+        let (input, output) = (problems[0].0, problems[0].2);
         let d = self
             .record_specialised(
                 Shader::Conv2d,
@@ -528,8 +443,8 @@ impl<'a> Ops<'a> {
                 &[&input.tensor.buffer, &w.packed.buffer, &w.bias.buffer, &output.tensor.buffer],
                 wg,
             )?
-            .with_flops(2 * (out.len() * in_shape.c * spec.kernel * spec.kernel) as u64);
-        Ok((d, out))
+            .with_flops(flops);
+        Ok((d, shapes))
     }
 
     pub fn conv_transpose2d(
@@ -577,40 +492,6 @@ impl<'a> Ops<'a> {
         Ok((d, out))
     }
 
-    pub fn avg_pool2d(
-        &self,
-        label: &str,
-        spec: &PoolSpec,
-        input: View,
-        in_shape: Shape3,
-        output: View,
-    ) -> Result<(Dispatch, Shape3)> {
-        let out = Shape3::new(in_shape.c, spec.out_size(in_shape.h)?, spec.out_size(in_shape.w)?);
-        input.require(in_shape.len(), label)?;
-        output.require(out.len(), label)?;
-        let params = AvgPoolParams {
-            in_offset: u(input.offset),
-            channels: u(in_shape.c),
-            in_height: u(in_shape.h),
-            in_width: u(in_shape.w),
-            out_offset: u(output.offset),
-            out_height: u(out.h),
-            out_width: u(out.w),
-            kernel: u(spec.kernel),
-            stride: u(spec.stride),
-            pad: u(spec.pad),
-            _pad: [0; 2],
-        };
-        let d = self.record(
-            Shader::AvgPool2d,
-            label,
-            &params,
-            &[&input.tensor.buffer, &output.tensor.buffer],
-            [tiles(out.w), tiles(out.h), u(out.c)],
-        )?;
-        Ok((d, out))
-    }
-
     /// The fused quadrant split + GAP of a 2 x h x w flow; output laid out as
     /// `layers::quadrant_pool_layout`.
     pub fn quadrant_pool(
@@ -653,125 +534,6 @@ impl<'a> Ops<'a> {
             &params,
             &[&flow.tensor.buffer, &output.tensor.buffer],
             [tiles(max_w), tiles(max_h), 8],
-        )
-    }
-
-    /// Channel mean and max into `pooled` (2C values: means then maxes).
-    pub fn cbam_channel_pool(&self, label: &str, input: View, shape: Shape3, pooled: View) -> Result<Dispatch> {
-        input.require(shape.len(), label)?;
-        pooled.require(2 * shape.c, label)?;
-        if pooled.offset != 0 {
-            return Err(Error::shape(format!("{label}: the pooled buffer must be a whole tensor")));
-        }
-        let params =
-            ChannelPoolParams { in_offset: u(input.offset), channels: u(shape.c), plane: u(shape.plane()), _pad: 0 };
-        self.record(
-            Shader::CbamChannelPool,
-            label,
-            &params,
-            &[&input.tensor.buffer, &pooled.tensor.buffer],
-            [u(shape.c), 1, 1],
-        )
-    }
-
-    pub fn cbam_channel_gate(
-        &self,
-        label: &str,
-        w: &GpuChannelGate,
-        input: View,
-        shape: Shape3,
-        pooled: View,
-        output: View,
-    ) -> Result<Dispatch> {
-        if shape.c != w.fc1.in_features {
-            return Err(Error::shape(format!("{label}: {shape} for a gate over {} channels", w.fc1.in_features)));
-        }
-        input.require(shape.len(), label)?;
-        output.require(shape.len(), label)?;
-        pooled.require(2 * shape.c, label)?;
-        if pooled.offset != 0 {
-            return Err(Error::shape(format!("{label}: the pooled buffer must be a whole tensor")));
-        }
-        let params = ChannelGateParams {
-            in_offset: u(input.offset),
-            channels: u(shape.c),
-            plane: u(shape.plane()),
-            hidden: u(w.fc1.out_features),
-            out_offset: u(output.offset),
-            _pad: [0; 3],
-        };
-        let groups = shape.len().div_ceil(256);
-        let max = self.ctx.limits.max_compute_workgroups_per_dimension as usize;
-        let wg = [u(groups.min(max)), u(groups.div_ceil(max)), 1];
-        self.record(
-            Shader::CbamChannelGate,
-            label,
-            &params,
-            &[
-                &input.tensor.buffer,
-                &pooled.tensor.buffer,
-                &w.fc1.weight.buffer,
-                &w.fc1.bias.buffer,
-                &w.fc2.weight.buffer,
-                &w.fc2.bias.buffer,
-                &output.tensor.buffer,
-            ],
-            wg,
-        )
-    }
-
-    /// Channel-wise mean and max per pixel into `pooled` (2 x H x W, whole tensor).
-    pub fn cbam_spatial_pool(&self, label: &str, input: View, shape: Shape3, pooled: View) -> Result<Dispatch> {
-        input.require(shape.len(), label)?;
-        pooled.require(2 * shape.plane(), label)?;
-        if pooled.offset != 0 {
-            return Err(Error::shape(format!("{label}: the pooled buffer must be a whole tensor")));
-        }
-        let params = SpatialPoolParams {
-            in_offset: u(input.offset),
-            channels: u(shape.c),
-            height: u(shape.h),
-            width: u(shape.w),
-        };
-        self.record(
-            Shader::CbamSpatialPool,
-            label,
-            &params,
-            &[&input.tensor.buffer, &pooled.tensor.buffer],
-            [tiles(shape.w), tiles(shape.h), 1],
-        )
-    }
-
-    pub fn cbam_spatial_gate(
-        &self,
-        label: &str,
-        w: &GpuSpatialGate,
-        input: View,
-        shape: Shape3,
-        pooled: View,
-        output: View,
-    ) -> Result<Dispatch> {
-        input.require(shape.len(), label)?;
-        output.require(shape.len(), label)?;
-        pooled.require(2 * shape.plane(), label)?;
-        if pooled.offset != 0 {
-            return Err(Error::shape(format!("{label}: the pooled buffer must be a whole tensor")));
-        }
-        let params = SpatialGateParams {
-            in_offset: u(input.offset),
-            channels: u(shape.c),
-            height: u(shape.h),
-            width: u(shape.w),
-            out_offset: u(output.offset),
-            kernel: u(w.kernel),
-            _pad: [0; 2],
-        };
-        self.record(
-            Shader::CbamSpatialGate,
-            label,
-            &params,
-            &[&input.tensor.buffer, &pooled.tensor.buffer, &w.weight.buffer, &w.bias.buffer, &output.tensor.buffer],
-            [tiles(shape.w), tiles(shape.h), 1],
         )
     }
 
@@ -920,19 +682,7 @@ impl<'a> Ops<'a> {
 /// against naga's reflection of the WGSL structs.
 pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
     vec![
-        (
-            Shader::Conv2d,
-            params_layout!(ConvParams {
-                in_offset,
-                in_channels,
-                in_height,
-                in_width,
-                out_offset,
-                out_channels,
-                out_height,
-                out_width
-            }),
-        ),
+        (Shader::Conv2d, params_layout!(ConvParams { in_channels, out_channels, count, groups, problems })),
         (
             Shader::ConvTranspose2d,
             params_layout!(ConvTransposeParams {
@@ -951,34 +701,8 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
             }),
         ),
         (
-            Shader::AvgPool2d,
-            params_layout!(AvgPoolParams {
-                in_offset,
-                channels,
-                in_height,
-                in_width,
-                out_offset,
-                out_height,
-                out_width,
-                kernel,
-                stride,
-                pad,
-                _pad
-            }),
-        ),
-        (
             Shader::QuadrantPool,
             params_layout!(QuadrantPoolParams { in_offset, height, width, kernel, stride, pad, _pad, region, pooled }),
-        ),
-        (Shader::CbamChannelPool, params_layout!(ChannelPoolParams { in_offset, channels, plane, _pad })),
-        (
-            Shader::CbamChannelGate,
-            params_layout!(ChannelGateParams { in_offset, channels, plane, hidden, out_offset, _pad }),
-        ),
-        (Shader::CbamSpatialPool, params_layout!(SpatialPoolParams { in_offset, channels, height, width })),
-        (
-            Shader::CbamSpatialGate,
-            params_layout!(SpatialGateParams { in_offset, channels, height, width, out_offset, kernel, _pad }),
         ),
         (
             Shader::CostVolume,

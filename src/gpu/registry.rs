@@ -18,12 +18,10 @@ pub enum Binding {
 pub enum Shader {
     Conv2d,
     ConvTranspose2d,
-    AvgPool2d,
     QuadrantPool,
     CbamChannelPool,
-    CbamChannelGate,
-    CbamSpatialPool,
-    CbamSpatialGate,
+    CbamGateSpatialPool,
+    CbamGatePool,
     FullyConnected,
     FcReduce,
     CostVolume,
@@ -63,13 +61,11 @@ macro_rules! spec {
 pub const SHADERS: &[ShaderSpec] = &[
     spec!(Conv2d, "conv2d.wgsl", [U, W, R, R, W]),
     spec!(ConvTranspose2d, "conv_transpose2d.wgsl", [U, R, R, R, W]),
-    spec!(AvgPool2d, "avg_pool2d.wgsl", [U, R, W]),
     spec!(QuadrantPool, "quadrant_pool.wgsl", [U, R, W]),
     spec!(CbamChannelPool, "cbam_channel_pool.wgsl", [U, R, W]),
-    spec!(CbamChannelGate, "cbam_channel_gate.wgsl", [U, R, R, R, R, R, R, W]),
-    spec!(CbamSpatialPool, "cbam_spatial_pool.wgsl", [U, R, W]),
-    spec!(CbamSpatialGate, "cbam_spatial_gate.wgsl", [U, R, R, R, R, W]),
-    spec!(FullyConnected, "fully_connected.wgsl", [U, R, R, W]),
+    spec!(CbamGateSpatialPool, "cbam_gate_spatial_pool.wgsl", [U, R, R, R, W, W]),
+    spec!(CbamGatePool, "cbam_gate_pool.wgsl", [U, R, R, R, R, W]),
+    spec!(FullyConnected, "fully_connected.wgsl", [U, R, R, R, R, W]),
     spec!(FcReduce, "fc_reduce.wgsl", [U, R, R, W]),
     spec!(CostVolume, "cost_volume.wgsl", [U, W, R, W]),
     spec!(BackwardWarp, "backward_warp.wgsl", [U, R, R, W]),
@@ -259,6 +255,7 @@ pub(crate) use params_layout;
 /// Every shader's Rust `Params` layout.
 pub fn params_layouts() -> Vec<(Shader, ParamsLayout)> {
     let mut all = super::ops::params_layouts();
+    all.extend(super::cbam::params_layouts());
     all.extend(super::flow_ops::params_layouts());
     all.extend(super::head::params_layouts());
     all

@@ -1,14 +1,16 @@
 //! The pose network on the GPU. Everything (weights, scratch buffers, bind groups, the
 //! dispatch list) is created once in `PoseGpu::new`; a frame is one compute pass in the
 //! caller's encoder plus an 8-byte copy of (Δp, Δφ) into a persistent readback buffer.
+//! The four branches run together in every dispatch: the quadrant pool, then per stage
+//! the conv, CBAM's channel statistics, its channel gate with the spatial [mean, max] map,
+//! and the spatial gate with the average pool straight into the feature vector, then the
+//! split-K head: 12 dispatches for CBAM, 8 without attention.
 
 use super::geometry::{BranchGeometry, CONV1, CONV2, GAP, POOL1, POOL2};
 use super::{PoseOutput, PoseWeights};
 use crate::error::{Error, Result};
-use crate::gpu::{
-    Engine, GpuChannelGate, GpuContext, GpuConv, GpuHead, GpuSpatialGate, GpuTensor, Ops, Readback, Schedule, View,
-};
-use crate::layers::Shape3;
+use crate::gpu::{Engine, GpuCbam, GpuContext, GpuConv, GpuHead, GpuTensor, Ops, Readback, Schedule, View};
+use crate::layers::{Conv2dSpec, PoolSpec, Shape3};
 
 /// Where the network reads its 2 x H x W flow from.
 pub enum FlowSource<'a> {
@@ -23,79 +25,77 @@ pub struct PoseGpu {
     flow_input: Option<GpuTensor>,
     features: GpuTensor,
     output: GpuTensor,
-    _head: GpuHead,
     readback: Readback,
     input_height: usize,
     input_width: usize,
 }
 
-/// Conv -> channel gate -> spatial gate -> avg pool into the feature vector, for one stage
-/// of one branch. Returns the view of the stage's pooled output.
-#[allow(clippy::too_many_arguments)]
-fn stage<'a>(
-    ops: &Ops,
-    schedule: &mut Schedule,
-    label: &str,
-    conv_spec: &crate::layers::Conv2dSpec,
-    conv: &GpuConv,
-    gate: Option<&GpuChannelGate>,
-    spatial: Option<&GpuSpatialGate>,
-    pool: &crate::layers::PoolSpec,
-    input: View,
-    in_shape: Shape3,
-    out_shape: Shape3,
-    features: &'a GpuTensor,
-    feature_offset: usize,
-    pooled_len: usize,
-) -> Result<View<'a>> {
+/// One stage (conv -> attention -> pool into the features) of all four branches.
+struct Stage<'a> {
+    name: &'a str,
+    conv_spec: &'a Conv2dSpec,
+    conv: GpuConv,
+    cbam: Option<GpuCbam>,
+    pool: &'a PoolSpec,
+    /// Per branch: input view and shape, conv output shape, feature offset.
+    inputs: Vec<(View<'a>, Shape3)>,
+    conv_shapes: Vec<Shape3>,
+    feature_offsets: Vec<usize>,
+}
+
+fn record_stage(ops: &Ops, schedule: &mut Schedule, st: Stage, features: &GpuTensor) -> Result<()> {
     let ctx = ops.ctx;
-    let conv_out = GpuTensor::from_shape3(ctx, out_shape, &format!("{label}.conv"))?;
-    let (d, shape) = ops.conv2d(&format!("{label}.conv"), conv_spec, conv, input, in_shape, conv_out.view())?;
-    debug_assert_eq!(shape, out_shape);
-    schedule.push(d);
-    let mut current = conv_out;
-    if let Some(gate) = gate {
-        let pooled = GpuTensor::zeros(ctx, &[2 * out_shape.c], &format!("{label}.channel_pool"))?;
-        let gated = GpuTensor::from_shape3(ctx, out_shape, &format!("{label}.channel_gate"))?;
-        schedule.push(ops.cbam_channel_pool(
-            &format!("{label}.channel_pool"),
-            current.view(),
-            out_shape,
-            pooled.view(),
-        )?);
-        schedule.push(ops.cbam_channel_gate(
-            &format!("{label}.channel_gate"),
-            gate,
-            current.view(),
-            out_shape,
-            pooled.view(),
-            gated.view(),
-        )?);
-        current = gated;
+    let label = format!("pose.{}", st.name);
+    let total: usize = st.conv_shapes.iter().map(|s| s.len()).sum();
+    let conv_out = GpuTensor::zeros(ctx, &[total], &format!("{label}.conv"))?;
+    let mut maps = Vec::with_capacity(4);
+    let mut offset = 0;
+    for s in &st.conv_shapes {
+        maps.push((conv_out.slice(offset, s.len())?, *s));
+        offset += s.len();
     }
-    if let Some(spatial) = spatial {
-        let pooled = GpuTensor::zeros(ctx, &[2, out_shape.h, out_shape.w], &format!("{label}.spatial_pool"))?;
-        let gated = GpuTensor::from_shape3(ctx, out_shape, &format!("{label}.spatial_gate"))?;
-        schedule.push(ops.cbam_spatial_pool(
-            &format!("{label}.spatial_pool"),
-            current.view(),
-            out_shape,
-            pooled.view(),
-        )?);
-        schedule.push(ops.cbam_spatial_gate(
-            &format!("{label}.spatial_gate"),
-            spatial,
-            current.view(),
-            out_shape,
-            pooled.view(),
-            gated.view(),
-        )?);
-        current = gated;
-    }
-    let target = features.slice(feature_offset, pooled_len)?;
-    let (d, _) = ops.avg_pool2d(&format!("{label}.pool"), pool, current.view(), out_shape, target)?;
+    let problems: Vec<(View, Shape3, View)> = st.inputs.iter().zip(&maps).map(|(i, m)| (i.0, i.1, m.0)).collect();
+    let (d, shapes) = ops.conv2d_batch(&format!("{label}.conv"), st.conv_spec, &st.conv, &problems)?;
+    debug_assert_eq!(shapes, st.conv_shapes);
     schedule.push(d);
-    Ok(target)
+    let c = st.conv.out_channels;
+    let (mut gates, mut spatial_map) = (None, None);
+    if let Some(cbam) = st.cbam.as_ref().filter(|w| w.has_channel_gate()) {
+        let pooled = GpuTensor::zeros(ctx, &[2 * c * maps.len()], &format!("{label}.channel_pool"))?;
+        let g = GpuTensor::zeros(ctx, &[c * maps.len()], &format!("{label}.channel_gate"))?;
+        let map_len: usize = maps.iter().map(|m| 2 * m.1.plane()).sum();
+        let sm = GpuTensor::zeros(ctx, &[map_len.max(1)], &format!("{label}.spatial_pool"))?;
+        schedule.push(ops.cbam_channel_pool(&format!("{label}.channel_pool"), &maps, pooled.view())?);
+        schedule.push(ops.cbam_gate_spatial_pool(
+            &format!("{label}.gate"),
+            cbam,
+            &maps,
+            pooled.view(),
+            g.view(),
+            sm.view(),
+        )?);
+        gates = Some(g);
+        spatial_map = Some(sm);
+    } else if st.cbam.as_ref().is_some_and(|w| w.has_spatial_gate()) {
+        return Err(Error::Invalid(format!("{label}: a spatial gate without a channel gate is not a DeepAVO variant")));
+    }
+    let outputs: Vec<View> = st
+        .feature_offsets
+        .iter()
+        .zip(&maps)
+        .map(|(&o, m)| features.slice(o, c * st.pool.out_size(m.1.h)? * st.pool.out_size(m.1.w)?))
+        .collect::<Result<_>>()?;
+    let (d, _) = ops.cbam_gate_pool(
+        &format!("{label}.pool"),
+        st.cbam.as_ref(),
+        st.pool,
+        &maps,
+        gates.as_ref().map(|g| g.view()),
+        spatial_map.as_ref().map(|m| m.view()),
+        &outputs,
+    )?;
+    schedule.push(d);
+    Ok(())
 }
 
 impl PoseGpu {
@@ -120,57 +120,51 @@ impl PoseGpu {
         let quads = GpuTensor::zeros(ctx, &[geometry.gap_len], "pose.quadrants")?;
         schedule.push(ops.quadrant_pool("pose.quadrant_pool", &GAP, flow_view, h, wd, quads.view())?);
         let features = GpuTensor::zeros(ctx, &[geometry.feature_len], "pose.features")?;
-        for (q, (b, g)) in w.branches.iter().zip(geometry.branches.iter()).enumerate() {
-            let BranchGeometry { gap, gap_offset, conv1, pool1, conv2, pool2, feature_offset } = *g;
-            let name = ["tl", "tr", "bl", "br"][q];
-            let up = |x: &crate::cpu::ChannelGateWeights, l: String| GpuChannelGate::upload(ctx, x, &l);
-            let sp = |x: &crate::cpu::SpatialGateWeights, l: String| GpuSpatialGate::upload(ctx, x, &l);
-            let c1 = GpuConv::upload(ctx, &b.conv1, &format!("branch{q}.conv1"))?;
-            let g1 = b.gate1.as_ref().map(|x| up(x, format!("branch{q}.att1.channel"))).transpose()?;
-            let s1 = b.spatial1.as_ref().map(|x| sp(x, format!("branch{q}.att1.spatial"))).transpose()?;
-            let c2 = GpuConv::upload(ctx, &b.conv2, &format!("branch{q}.conv2"))?;
-            let g2 = b.gate2.as_ref().map(|x| up(x, format!("branch{q}.att2.channel"))).transpose()?;
-            let s2 = b.spatial2.as_ref().map(|x| sp(x, format!("branch{q}.att2.spatial"))).transpose()?;
-            let fe1 = stage(
-                &ops,
-                &mut schedule,
-                &format!("pose.{name}.fe1"),
-                &CONV1,
-                &c1,
-                g1.as_ref(),
-                s1.as_ref(),
-                &POOL1,
-                quads.slice(gap_offset, gap.len())?,
-                gap,
-                conv1,
-                &features,
-                feature_offset,
-                pool1.len(),
-            )?;
-            stage(
-                &ops,
-                &mut schedule,
-                &format!("pose.{name}.fe2"),
-                &CONV2,
-                &c2,
-                g2.as_ref(),
-                s2.as_ref(),
-                &POOL2,
-                fe1,
-                pool1,
-                conv2,
-                &features,
-                feature_offset + pool1.len(),
-                pool2.len(),
-            )?;
-        }
+        let g: &[BranchGeometry; 4] = &geometry.branches;
+        let b = &w.branches;
+        let cbam = |stage: usize| -> Result<Option<GpuCbam>> {
+            let gates: Vec<_> =
+                b.iter().map(|x| if stage == 1 { x.gate1.as_ref() } else { x.gate2.as_ref() }).collect();
+            let spatial: Vec<_> =
+                b.iter().map(|x| if stage == 1 { x.spatial1.as_ref() } else { x.spatial2.as_ref() }).collect();
+            if gates.iter().all(|x| x.is_none()) && spatial.iter().all(|x| x.is_none()) {
+                return Ok(None);
+            }
+            let channels = if stage == 1 { b[0].conv1.out_channels } else { b[0].conv2.out_channels };
+            GpuCbam::upload(ctx, channels, &gates, &spatial, &format!("branches.att{stage}")).map(Some)
+        };
+        let fe1 = Stage {
+            name: "fe1",
+            conv_spec: &CONV1,
+            conv: GpuConv::upload_batch(ctx, &b.iter().map(|x| &x.conv1).collect::<Vec<_>>(), "branches.conv1")?,
+            cbam: cbam(1)?,
+            pool: &POOL1,
+            inputs: g.iter().map(|x| Ok((quads.slice(x.gap_offset, x.gap.len())?, x.gap))).collect::<Result<_>>()?,
+            conv_shapes: g.iter().map(|x| x.conv1).collect(),
+            feature_offsets: g.iter().map(|x| x.feature_offset).collect(),
+        };
+        record_stage(&ops, &mut schedule, fe1, &features)?;
+        let fe2 = Stage {
+            name: "fe2",
+            conv_spec: &CONV2,
+            conv: GpuConv::upload_batch(ctx, &b.iter().map(|x| &x.conv2).collect::<Vec<_>>(), "branches.conv2")?,
+            cbam: cbam(2)?,
+            pool: &POOL2,
+            inputs: g
+                .iter()
+                .map(|x| Ok((features.slice(x.feature_offset, x.pool1.len())?, x.pool1)))
+                .collect::<Result<_>>()?,
+            conv_shapes: g.iter().map(|x| x.conv2).collect(),
+            feature_offsets: g.iter().map(|x| x.feature_offset + x.pool1.len()).collect(),
+        };
+        record_stage(&ops, &mut schedule, fe2, &features)?;
         let output = GpuTensor::zeros(ctx, &[2], "pose.output")?;
         let head = GpuHead::upload(ctx, &w.head, "head")?;
         for d in ops.head("pose.head", &head, features.view(), output.view())? {
             schedule.push(d);
         }
         let readback = Readback::new(ctx, 2);
-        Ok(PoseGpu { schedule, flow_input, features, output, _head: head, readback, input_height: h, input_width: wd })
+        Ok(PoseGpu { schedule, flow_input, features, output, readback, input_height: h, input_width: wd })
     }
 
     /// Records the frame's dispatches and the copy of the two result floats.
