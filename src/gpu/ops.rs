@@ -482,13 +482,15 @@ impl<'a> Ops<'a> {
             _pad: 0,
         };
         let wg = [tiles(out.w), tiles(out.h), u(out.c.div_ceil(4))];
-        let d = self.record(
-            Shader::ConvTranspose2d,
-            label,
-            &params,
-            &[&input.tensor.buffer, &w.packed.buffer, &w.bias.buffer, &output.tensor.buffer],
-            wg,
-        )?;
+        let d = self
+            .record(
+                Shader::ConvTranspose2d,
+                label,
+                &params,
+                &[&input.tensor.buffer, &w.packed.buffer, &w.bias.buffer, &output.tensor.buffer],
+                wg,
+            )?
+            .with_flops(2 * (in_shape.len() * w.out_channels * w.kernel * w.kernel) as u64);
         Ok((d, out))
     }
 
@@ -565,13 +567,15 @@ impl<'a> Ops<'a> {
             max_disp: u(max_disp),
             _pad: 0,
         };
-        let d = self.record(
-            Shader::CostVolume,
-            label,
-            &params,
-            &[&f1.tensor.buffer, &f2.tensor.buffer, &output.tensor.buffer],
-            [tiles(shape.w), tiles(shape.h), u(span)],
-        )?;
+        let d = self
+            .record(
+                Shader::CostVolume,
+                label,
+                &params,
+                &[&f1.tensor.buffer, &f2.tensor.buffer, &output.tensor.buffer],
+                [tiles(shape.w), tiles(shape.h), u(span)],
+            )?
+            .with_flops(2 * (out.len() * shape.c) as u64);
         Ok((d, out))
     }
 
