@@ -114,3 +114,48 @@ fn auto_prefers_the_cpu_backend_over_a_software_adapter() {
     };
     assert!((value(&auto) - value(&gpu)).abs() <= 1e-4 * value(&gpu).abs().max(1e-6));
 }
+
+#[test]
+fn a_closed_or_full_stdout_is_no_panic() {
+    let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/deepavo-synth.safetensors");
+    // `| head -c0`: the reader is gone before anything is written.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .args(["weights", "info"])
+        .arg(&weights)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && !stderr.contains("panicked"), "closed pipe: {stderr}");
+    // A full device: an error naming stdout, not a panic.
+    if let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") {
+        for args in [vec!["gpu"], vec!["weights", "info", weights.to_str().unwrap()]] {
+            let out = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+                .args(&args)
+                .stdout(full.try_clone().unwrap())
+                .output()
+                .unwrap();
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                !out.status.success() && stderr.contains("<stdout>") && !stderr.contains("panicked"),
+                "{args:?}: {stderr}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_headless_machine_gets_no_window_system_errors() {
+    let out = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .arg("gpu")
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .expect("run deepavo");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(!stderr.contains("XDG_RUNTIME_DIR"), "window-system noise on stderr: {stderr}");
+}

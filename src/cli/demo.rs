@@ -48,11 +48,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
     }
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
     let kitti = out.join("kitti");
-    println!(
+    outln!(
         "1/4 rendering a {}-frame synthetic sequence (seed {DEMO_SEED}, {w}x{h}) into {}",
         args.frames,
         kitti.display()
-    );
+    )?;
     let config = SynthConfig { frames: args.frames, seed: DEMO_SEED, width: w, height: h, ..Default::default() };
     let summary = generate_with_progress(&config, &kitti, |p| {
         if p.frames_done % 50 == 0 || p.frames_done == p.frames {
@@ -61,9 +61,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
     })?;
     eprintln!();
     let s = &summary.sequences[0];
-    println!("    {:.0} m, speed {:.1}..{:.1} m/s", s.path_length_m, s.speed_min_mps, s.speed_max_mps);
+    outln!("    {:.0} m, speed {:.1}..{:.1} m/s", s.path_length_m, s.speed_min_mps, s.speed_max_mps)?;
 
-    println!("2/4 running flow + pose network frame by frame");
+    outln!("2/4 running flow + pose network frame by frame")?;
     let seq_dir = kitti.join("sequences").join("00");
     let run_args = RunArgs {
         seq_dir: seq_dir.clone(),
@@ -80,7 +80,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let result = run_sequence(&run_args)?;
 
     let k = (args.frames / 2).min(args.frames.saturating_sub(2));
-    println!("3/4 flow colour image of frames {k} -> {}", k + 1);
+    outln!("3/4 flow colour image of frames {k} -> {}", k + 1)?;
     let frame = |i: usize| -> Result<Vec<u8>> {
         Ok(resize_rgb8(&load_rgb8(&seq_dir.join("image_2").join(format!("{i:06}.png")))?, w, h).data)
     };
@@ -103,26 +103,26 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let flow_png = out.join(format!("flow_{k:06}.png"));
     save_png_rgb8(&flow_png, w, h, &rgb)?;
 
-    println!("4/4 summary");
+    outln!("4/4 summary")?;
     let mut lat = result.latencies_ms.clone();
     lat.sort_by(f64::total_cmp);
-    println!("    backend                 {}", result.backend);
-    println!("    frames                  {}", result.frames);
-    println!(
+    outln!("    backend                 {}", result.backend)?;
+    outln!("    frames                  {}", result.frames)?;
+    outln!(
         "    latency p50 / p95 (ms)  {:.1} / {:.1}",
         super::run::percentile(&lat, 50.0),
         super::run::percentile(&lat, 95.0)
-    );
+    )?;
     match (result.t_rel_percent, result.r_rel_deg_per_100m) {
         (Some(t), Some(r)) if t.is_finite() => {
-            println!("    t_rel / r_rel           {t:.2} % / {r:.2} deg/100 m (KITTI metric)")
+            outln!("    t_rel / r_rel           {t:.2} % / {r:.2} deg/100 m (KITTI metric)")?
         }
-        _ => println!("    t_rel / r_rel           n/a (the path is shorter than the metric's 100 m segments)"),
+        _ => outln!("    t_rel / r_rel           n/a (the path is shorter than the metric's 100 m segments)")?,
     }
-    println!("    estimate                {}", result.poses_path.display());
-    println!("    ground truth            {}", kitti.join("poses").join("00.txt").display());
-    println!("    trajectory plot         {}", out.join("trajectory_00.png").display());
-    println!("    flow colour image       {} (full saturation at {scale:.1} px)", flow_png.display());
-    println!("    total time              {:.0} s", t0.elapsed().as_secs_f64());
+    outln!("    estimate                {}", result.poses_path.display())?;
+    outln!("    ground truth            {}", kitti.join("poses").join("00.txt").display())?;
+    outln!("    trajectory plot         {}", out.join("trajectory_00.png").display())?;
+    outln!("    flow colour image       {} (full saturation at {scale:.1} px)", flow_png.display())?;
+    outln!("    total time              {:.0} s", t0.elapsed().as_secs_f64())?;
     Ok(())
 }

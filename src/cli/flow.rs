@@ -125,23 +125,23 @@ pub fn run(args: FlowArgs) -> Result<()> {
         flow,
     ));
     write_flo(&args.out, &field)?;
-    println!(
+    outln!(
         "flow {}x{} written to {} ({:.1} ms on {})",
         a.width,
         a.height,
         args.out.display(),
         elapsed.as_secs_f64() * 1e3,
         engine.ctx.info.name
-    );
+    )?;
     if let Some(png) = &args.png {
         let (rgb, scale) = flow_to_rgb(&field, None);
         save_png_rgb8(png, a.width, a.height, &rgb)?;
-        println!("colour image written to {} (full saturation at {scale:.2} px)", png.display());
+        outln!("colour image written to {} (full saturation at {scale:.2} px)", png.display())?;
     }
     if let Some(gt_path) = &args.gt {
         let gt = read_flo(gt_path)?;
         let (epe, bad, count) = endpoint_error(&field, &gt)?;
-        println!("EPE {epe:.4} px over {count} known pixels; {:.2} % above 3 px", bad * 100.0);
+        outln!("EPE {epe:.4} px over {count} known pixels; {:.2} % above 3 px", bad * 100.0)?;
     }
     Ok(())
 }

@@ -6,13 +6,15 @@ pub struct GpuArgs {}
 pub fn run(_args: GpuArgs) -> deepavo::Result<()> {
     let engine = Engine::new()?;
     let ctx = &engine.ctx;
-    println!("adapter: {}", ctx.describe());
-    println!("max storage binding: {} bytes", ctx.info.max_storage_buffer_binding_size);
-    println!("max buffer: {} bytes", ctx.info.max_buffer_size);
-    println!(
+    outln!("adapter: {}", ctx.describe())?;
+    outln!("max storage binding: {} bytes", ctx.info.max_storage_buffer_binding_size)?;
+    outln!("max buffer: {} bytes", ctx.info.max_buffer_size)?;
+    outln!(
         "timestamp queries: {}, inside passes: {}, shader f16: {}",
-        ctx.features.timestamp_query, ctx.features.timestamp_query_inside_passes, ctx.features.shader_f16
-    );
-    println!("{} shaders compiled", SHADERS.len());
+        ctx.features.timestamp_query,
+        ctx.features.timestamp_query_inside_passes,
+        ctx.features.shader_f16
+    )?;
+    outln!("{} shaders compiled", SHADERS.len())?;
     Ok(())
 }

@@ -1,3 +1,13 @@
+/// `println!` through `write_stdout`: `outln!(...)?` in any CLI function returning Result.
+macro_rules! outln {
+    () => {
+        $crate::cli::write_stdout("\n")
+    };
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(&format!("{}\n", format_args!($($arg)*)))
+    };
+}
+
 pub mod bench;
 pub mod demo;
 pub mod eval;

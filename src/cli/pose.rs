@@ -81,10 +81,10 @@ pub fn run(args: PoseArgs) -> Result<()> {
         None => forward_cpu(&weights, &flow)?,
     };
     if args.json {
-        println!("{}", serde_json::to_string(&out).map_err(|e| Error::Invalid(e.to_string()))?);
+        outln!("{}", serde_json::to_string(&out).map_err(|e| Error::Invalid(e.to_string()))?)?;
     } else {
-        println!("delta_p   = {:.6} m", out.delta_p_m);
-        println!("delta_phi = {:.6} rad ({:.4} deg)", out.delta_phi_rad, out.delta_phi_rad.to_degrees());
+        outln!("delta_p   = {:.6} m", out.delta_p_m)?;
+        outln!("delta_phi = {:.6} rad ({:.4} deg)", out.delta_phi_rad, out.delta_phi_rad.to_degrees())?;
     }
     Ok(())
 }
@@ -104,14 +104,14 @@ pub fn run_weights(cmd: WeightsCommand) -> Result<()> {
         WeightsCommand::Info { file } => {
             let w = PoseWeights::load(&file)?;
             let g = w.geometry()?;
-            println!("file:        {}", file.display());
-            println!("format:      deepavo-pose v1, output planar (delta_p m, delta_phi rad)");
-            println!("attention:   {}", w.config.attention.name());
-            println!("input:       {}x{} (W x H) flow", w.config.input_width, w.config.input_height);
-            println!("stored as:   {}", w.stored_dtype.name());
-            println!("parameters:  {}", w.parameter_count());
+            outln!("file:        {}", file.display())?;
+            outln!("format:      deepavo-pose v1, output planar (delta_p m, delta_phi rad)")?;
+            outln!("attention:   {}", w.config.attention.name())?;
+            outln!("input:       {}x{} (W x H) flow", w.config.input_width, w.config.input_height)?;
+            outln!("stored as:   {}", w.stored_dtype.name())?;
+            outln!("parameters:  {}", w.parameter_count())?;
             let b = &g.branches[0];
-            println!(
+            outln!(
                 "branch TL:   GAP {} -> conv1 {} -> pool1 {} -> conv2 {} -> pool2 {} ({} features)",
                 b.gap,
                 b.conv1,
@@ -119,19 +119,19 @@ pub fn run_weights(cmd: WeightsCommand) -> Result<()> {
                 b.conv2,
                 b.pool2,
                 b.feature_len()
-            );
+            )?;
             if let Some(gate) = &w.branches[0].gate1 {
                 let g2 = w.branches[0].gate2.as_ref().map(|g| g.fc1.out_features).unwrap_or(0);
-                println!("gate hidden: {} (after conv1), {g2} (after conv2)", gate.fc1.out_features);
+                outln!("gate hidden: {} (after conv1), {g2} (after conv2)", gate.fc1.out_features)?;
             }
             let sizes: Vec<String> = std::iter::once(g.feature_len.to_string())
                 .chain(w.head.iter().map(|l| l.out_features.to_string()))
                 .collect();
-            println!("head:        {}", sizes.join(" -> "));
+            outln!("head:        {}", sizes.join(" -> "))?;
             let mut keys: Vec<_> = w.metadata.iter().collect();
             keys.sort();
             for (k, v) in keys {
-                println!("metadata:    {k} = {v}");
+                outln!("metadata:    {k} = {v}")?;
             }
             Ok(())
         }

@@ -178,14 +178,14 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     bar.finish_and_clear();
     let mut sorted = latencies_ms.clone();
     sorted.sort_by(f64::total_cmp);
-    println!("poses: {} ({} frames)", out_path.display(), poses.len());
-    println!(
+    outln!("poses: {} ({} frames)", out_path.display(), poses.len())?;
+    outln!(
         "per-frame latency (flow + pose, ms): p50 {:.2}  p95 {:.2}  p99 {:.2}  on {}",
         percentile(&sorted, 50.0),
         percentile(&sorted, 95.0),
         percentile(&sorted, 99.0),
         odometer.describe()
-    );
+    )?;
     let gt_path = args.gt.clone().or(seq.ground_truth.clone());
     let mut summary = RunSummary {
         poses_path: out_path,
@@ -210,18 +210,18 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         let report = evaluate_sequence(&seq.name, gt, &poses, Align::None)?;
         summary.t_rel_percent = Some(report.kitti.t_rel_percent);
         summary.r_rel_deg_per_100m = Some(report.kitti.r_rel_deg_per_100m);
-        println!(
+        outln!(
             "KITTI metric vs {}: t_rel {:.3} %  r_rel {:.3} deg/100 m  ({} segments)",
             gt_path.as_ref().expect("gt path").display(),
             report.kitti.t_rel_percent,
             report.kitti.r_rel_deg_per_100m,
             report.kitti.segments
-        );
+        )?;
     }
     if let Some(plot) = &args.plot {
         let gt_slice: &[Pose] = gt.as_deref().unwrap_or(&[]);
         write_path_plot(plot, &seq.name, gt_slice, &[("deepavo", &poses)])?;
-        println!("trajectory plot: {}", plot.display());
+        outln!("trajectory plot: {}", plot.display())?;
     }
     Ok(summary)
 }

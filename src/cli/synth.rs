@@ -67,7 +67,7 @@ pub fn run(args: SynthArgs) -> deepavo::Result<()> {
     })?;
     let secs = start.elapsed().as_secs_f64();
     for s in &summary.sequences {
-        println!(
+        outln!(
             "{}: {} frames, {:.0} m, speed {:.1}..{:.1} m/s (mean {:.1}), max yaw rate {:.2} rad/s, {} stops",
             s.id,
             s.frames,
@@ -77,15 +77,15 @@ pub fn run(args: SynthArgs) -> deepavo::Result<()> {
             s.speed_mean_mps,
             s.max_yaw_rate_rad_s,
             s.stops
-        );
+        )?;
     }
-    println!(
+    outln!(
         "wrote {} frames{} to {} in {:.1} s: {:.1} frames/s",
         summary.frames,
         if config.gt_flow { format!(" and {} flow files", summary.flow_files) } else { String::new() },
         args.out.display(),
         secs,
         summary.frames as f64 / secs
-    );
+    )?;
     Ok(())
 }

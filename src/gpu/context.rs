@@ -52,6 +52,7 @@ impl GpuContext {
     }
 
     async fn new_async() -> Result<Self> {
+        quiet_window_system_probe();
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let wanted_name = std::env::var("WGPU_ADAPTER_NAME").ok().filter(|s| !s.is_empty());
         let adapter = match wanted_name {
@@ -145,4 +146,20 @@ impl GpuContext {
     pub fn describe(&self) -> String {
         format!("{} ({}, {}, {})", self.info.name, self.info.backend, self.info.device_type, self.info.driver)
     }
+}
+
+/// The engine is headless, but creating a Vulkan instance makes Mesa's window-system code
+/// look for a Wayland compositor, and libwayland prints "error: XDG_RUNTIME_DIR is invalid
+/// or not set in the environment." twice when that variable is missing (a healthy headless
+/// machine), which users read as deepavo's own error. With neither XDG_RUNTIME_DIR nor
+/// WAYLAND_DISPLAY set, WAYLAND_DISPLAY is pointed at an absolute path that does not exist:
+/// libwayland then fails to connect without a message. Done once, before the first instance.
+fn quiet_window_system_probe() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let unset = |k: &str| std::env::var_os(k).is_none_or(|v| v.is_empty());
+        if unset("XDG_RUNTIME_DIR") && unset("WAYLAND_DISPLAY") {
+            std::env::set_var("WAYLAND_DISPLAY", "/nonexistent/deepavo-is-headless");
+        }
+    });
 }
