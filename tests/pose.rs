@@ -255,3 +255,23 @@ fn batch_norm_is_folded_and_incomplete_groups_are_rejected() {
     t.retain(|(n, _, _)| n != "branch0.bn1.running_var");
     assert_mentions(&load_err(&t, &m), &["missing tensor 'branch0.bn1.running_var'", "batch-norm group"]);
 }
+
+#[test]
+fn batch_norm_that_would_fold_to_nan_is_rejected() {
+    // A negative running_var (var + eps <= 0) would make NaN weights that ReLU hides.
+    let (mut t, m) = valid_parts();
+    for (suffix, v) in [("weight", 1.0), ("bias", 0.0), ("running_mean", 0.0), ("running_var", 1.0)] {
+        let mut values = vec![v; 20];
+        if suffix == "running_var" {
+            values[7] = -0.5;
+        }
+        t.push((format!("branch2.bn2.{suffix}"), vec![20], values));
+    }
+    assert_mentions(&load_err(&t, &m), &["branch2.bn2.running_var[7]", "must be positive"]);
+    // A huge gamma over a tiny variance overflows to infinity.
+    let (mut t, m) = valid_parts();
+    for (suffix, v) in [("weight", 3.0e38), ("bias", 0.0), ("running_mean", 0.0), ("running_var", 1.0e-12)] {
+        t.push((format!("branch1.bn1.{suffix}"), vec![64], vec![v; 64]));
+    }
+    assert_mentions(&load_err(&t, &m), &["branch1.conv1 folded with branch1.bn1 is not finite"]);
+}

@@ -311,7 +311,7 @@ impl PoseWeights {
 
         // Assemble, folding batch norm.
         let get = |name: &str| file.tensors.get(name).map(|t| t.data.clone());
-        let fold_conv = |prefix: &str, bn: &str, out_c: usize, in_c: usize, k: usize| -> ConvWeights {
+        let fold_conv = |prefix: &str, bn: &str, out_c: usize, in_c: usize, k: usize| -> Result<ConvWeights> {
             let mut w = ConvWeights {
                 out_channels: out_c,
                 in_channels: in_c,
@@ -327,12 +327,25 @@ impl PoseWeights {
             ) {
                 let per_out = in_c * k * k;
                 for o in 0..out_c {
+                    // A negative variance (or var + eps <= 0) would give NaN weights that ReLU
+                    // silently zeroes: reject it, naming the tensor.
+                    if !(var[o] + bn_eps > 0.0) {
+                        return Err(file.error(format!(
+                            "{bn}.running_var[{o}] = {}: running_var + bn_eps ({bn_eps}) must be positive",
+                            var[o]
+                        )));
+                    }
                     let s = gamma[o] / (var[o] + bn_eps).sqrt();
                     w.weight[o * per_out..(o + 1) * per_out].iter_mut().for_each(|v| *v *= s);
                     w.bias[o] = (w.bias[o] - mean[o]) * s + beta[o];
                 }
+                if let Some(i) = w.weight.iter().chain(&w.bias).position(|v| !v.is_finite()) {
+                    return Err(file.error(format!(
+                        "{prefix} folded with {bn} is not finite (value {i}): check {bn}'s statistics"
+                    )));
+                }
             }
-            w
+            Ok(w)
         };
         let linear = |prefix: &str| -> LinearWeights {
             let t = &file.tensors[&format!("{prefix}.weight")];
@@ -349,33 +362,30 @@ impl PoseWeights {
                 fc2: linear(&format!("{prefix}.channel.fc2")),
             })
         };
-        let spatial = |prefix: &str| -> Option<SpatialGateWeights> {
-            attention.has_spatial_gate().then(|| SpatialGateWeights {
-                conv: fold_conv(
-                    &format!("{prefix}.spatial.conv"),
-                    &format!("{prefix}.spatial.bn"),
-                    1,
-                    2,
-                    SPATIAL_KERNEL,
-                ),
+        let spatial = |prefix: &str| -> Option<Result<SpatialGateWeights>> {
+            attention.has_spatial_gate().then(|| {
+                fold_conv(&format!("{prefix}.spatial.conv"), &format!("{prefix}.spatial.bn"), 1, 2, SPATIAL_KERNEL)
+                    .map(|conv| SpatialGateWeights { conv })
             })
         };
         let branches = (0..4)
-            .map(|q| BranchWeights {
-                conv1: fold_conv(&format!("branch{q}.conv1"), &format!("branch{q}.bn1"), CONV1_CHANNELS, 2, 9),
-                gate1: gate(&format!("branch{q}.att1")),
-                spatial1: spatial(&format!("branch{q}.att1")),
-                conv2: fold_conv(
-                    &format!("branch{q}.conv2"),
-                    &format!("branch{q}.bn2"),
-                    CONV2_CHANNELS,
-                    CONV1_CHANNELS,
-                    3,
-                ),
-                gate2: gate(&format!("branch{q}.att2")),
-                spatial2: spatial(&format!("branch{q}.att2")),
+            .map(|q| -> Result<BranchWeights> {
+                Ok(BranchWeights {
+                    conv1: fold_conv(&format!("branch{q}.conv1"), &format!("branch{q}.bn1"), CONV1_CHANNELS, 2, 9)?,
+                    gate1: gate(&format!("branch{q}.att1")),
+                    spatial1: spatial(&format!("branch{q}.att1")).transpose()?,
+                    conv2: fold_conv(
+                        &format!("branch{q}.conv2"),
+                        &format!("branch{q}.bn2"),
+                        CONV2_CHANNELS,
+                        CONV1_CHANNELS,
+                        3,
+                    )?,
+                    gate2: gate(&format!("branch{q}.att2")),
+                    spatial2: spatial(&format!("branch{q}.att2")).transpose()?,
+                })
             })
-            .collect();
+            .collect::<Result<Vec<_>>>()?;
         let head = (0..head_layers).map(|i| linear(&format!("head.fc{i}"))).collect();
         Ok(PoseWeights {
             config: PoseConfig { input_height, input_width, attention },
