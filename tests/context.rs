@@ -159,3 +159,40 @@ fn a_headless_machine_gets_no_window_system_errors() {
     assert!(out.status.success(), "{stderr}");
     assert!(!stderr.contains("XDG_RUNTIME_DIR"), "window-system noise on stderr: {stderr}");
 }
+
+#[test]
+fn pose_refuses_an_unknown_flow_and_warns_on_a_mostly_unknown_one() {
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let dir = tempfile::tempdir().unwrap();
+    let write_flo = |name: &str, w: i32, h: i32, value: &dyn Fn(usize) -> f32| {
+        let mut bytes = b"PIEH".to_vec();
+        bytes.extend_from_slice(&w.to_le_bytes());
+        bytes.extend_from_slice(&h.to_le_bytes());
+        for i in 0..(2 * w * h) as usize {
+            bytes.extend_from_slice(&value(i).to_le_bytes());
+        }
+        let path = dir.path().join(name);
+        std::fs::write(&path, bytes).unwrap();
+        path
+    };
+    let pose = |flo: &std::path::Path| {
+        Command::new(env!("CARGO_BIN_EXE_deepavo"))
+            .args(["pose", "--backend", "cpu", "--weights"])
+            .arg(data.join("pose_golden_cbam.safetensors"))
+            .arg("--flow")
+            .arg(flo)
+            .output()
+            .unwrap()
+    };
+    let nan = write_flo("nan.flo", 40, 30, &|_| f32::NAN);
+    let out = pose(&nan);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("nan.flo") && stderr.contains("every pixel"), "{stderr}");
+    let unknown = write_flo("unknown.flo", 40, 30, &|_| 1e10);
+    assert!(!pose(&unknown).status.success());
+    // 3 of 4 pixels unknown: a result, with a warning.
+    let mostly = write_flo("mostly.flo", 40, 30, &|i| if (i / 2) % 4 == 0 { 1.5 } else { 1e10 });
+    let out = pose(&mostly);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && stderr.contains("% of the flow's pixels"), "{stderr}");
+}

@@ -26,7 +26,8 @@ pub struct PoseArgs {
     #[arg(long)]
     pub weights: PathBuf,
     /// Optical flow from the first frame to the second (Middlebury .flo); resized
-    /// (bilinear, u/v rescaled) to the model's input size if it differs.
+    /// (bilinear, u/v rescaled) to the model's input size if it differs. Unknown pixels
+    /// enter as zero flow (a warning above 10 %); an all-unknown flow is an error.
     #[arg(long)]
     pub flow: PathBuf,
     /// Print {"delta_p_m": ..., "delta_phi_rad": ...}.
@@ -66,9 +67,27 @@ pub fn engine_for(backend: Backend, cpu_can_run: bool) -> Result<Option<Engine>>
     }
 }
 
+/// Above this share of unknown flow pixels `pose` warns (they enter the network as zero).
+pub const UNKNOWN_SHARE_WARNING: f64 = 0.10;
+
 pub fn run(args: PoseArgs) -> Result<()> {
     let weights = PoseWeights::load(&args.weights)?;
     let field = read_flo(&args.flow)?;
+    let unknown = field.valid.iter().filter(|&&v| !v).count();
+    if unknown == field.valid.len() {
+        return Err(Error::file(
+            &args.flow,
+            "every pixel of the flow is unknown (NaN, Inf or |value| > 1e9): the pose network needs a flow",
+        ));
+    }
+    let share = unknown as f64 / field.valid.len() as f64;
+    if share > UNKNOWN_SHARE_WARNING {
+        eprintln!(
+            "warning: {:.1} % of the flow's pixels in {} are unknown; they enter the network as zero flow",
+            100.0 * share,
+            args.flow.display()
+        );
+    }
     let (h, w) = (weights.config.input_height, weights.config.input_width);
     let mut flow = field.flow;
     if (flow.shape.h, flow.shape.w) != (h, w) {
@@ -80,6 +99,14 @@ pub fn run(args: PoseArgs) -> Result<()> {
         Some(engine) => PoseGpu::new(&engine, &weights, FlowSource::Host)?.run_host(&engine.ctx, &flow.data)?,
         None => forward_cpu(&weights, &flow)?,
     };
+    if !(out.delta_p_m.is_finite() && out.delta_phi_rad.is_finite()) {
+        return Err(Error::Invalid(format!(
+            "the pose network gave a non-finite result ({}, {}) for {}",
+            out.delta_p_m,
+            out.delta_phi_rad,
+            args.flow.display()
+        )));
+    }
     if args.json {
         outln!("{}", serde_json::to_string(&out).map_err(|e| Error::Invalid(e.to_string()))?)?;
     } else {
