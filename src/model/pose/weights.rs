@@ -329,7 +329,7 @@ impl PoseWeights {
                 for o in 0..out_c {
                     // A negative variance (or var + eps <= 0) would give NaN weights that ReLU
                     // silently zeroes: reject it, naming the tensor.
-                    if !(var[o] + bn_eps > 0.0) {
+                    if (var[o] + bn_eps).is_nan() || var[o] + bn_eps <= 0.0 {
                         return Err(file.error(format!(
                             "{bn}.running_var[{o}] = {}: running_var + bn_eps ({bn_eps}) must be positive",
                             var[o]
