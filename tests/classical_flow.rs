@@ -197,8 +197,13 @@ fn flow_spec_round_trips_and_old_specs_keep_their_meaning() {
     assert_eq!(parsed.search_radius, 0);
     assert_eq!(parsed.iterations, 15);
     for (bad, needle) in [
-        ("classical search_radius=7", "invalid classical flow parameters"),
-        ("classical search_patch=0", "invalid classical flow parameters"),
+        ("classical search_radius=7", "'search_radius' = 7: expected 0 to 6"),
+        ("classical search_patch=0", "'search_patch' = 0: expected 1 to 2"),
+        ("classical iterations=1000000000", "'iterations' = 1000000000: expected 1 to 1000"),
+        ("classical warps=0", "'warps' = 0: expected 1 to 50"),
+        ("classical lambda=nan", "'lambda' = NaN"),
+        ("classical tau=0.3", "'tau' = 0.3: expected a number in (0, 0.25]"),
+        ("classical finest_level=3 max_levels=3", "'max_levels' = 3: expected finest_level + 1 (4) to 16"),
         ("classical search_radius=x", "'search_radius'"),
         ("classical speed=1", "unknown key 'speed'"),
     ] {

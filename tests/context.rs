@@ -79,6 +79,10 @@ fn bench_rejects_bad_arguments_by_name() {
         (vec!["--backend", "cpu", "--only", "posse"], "unknown entry 'posse'"),
         (vec!["--backend", "cpu", "--conv", "3,20,30"], "--conv '3,20,30'"),
         (vec!["--backend", "cpu", "--frames", "0"], "--frames 0"),
+        (vec!["--backend", "cpu", "--frames", "1000001"], "--frames 1000001"),
+        (vec!["--backend", "cpu", "--size", "100000x100000"], "at most 8192"),
+        (vec!["--backend", "cpu", "--size", "18446744073709551615x2"], "at most 8192"),
+        (vec!["--backend", "cpu", "--size", "8192x8192"], "33554432 pixels"),
         (
             vec!["--backend", "cpu", "--weights", "weights/deepavo-synth.safetensors", "--size", "100x100"],
             "--size 100x100",

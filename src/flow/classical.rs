@@ -89,6 +89,11 @@ impl Default for ClassicalConfig {
 }
 
 impl ClassicalConfig {
+    /// Upper bounds of `warps`, `iterations` and `max_levels`.
+    pub const MAX_WARPS: usize = 50;
+    pub const MAX_ITERATIONS: usize = 1000;
+    pub const MAX_LEVELS: usize = 16;
+
     /// The setting the odometry pipeline uses by default: solved down to a quarter of the
     /// input resolution (the pose network's first layer averages 4x4 blocks anyway), with
     /// the coarse-level search and only 5 TV iterations per warp (more of them shrink the
@@ -97,20 +102,39 @@ impl ClassicalConfig {
         ClassicalConfig { warps: 3, iterations: 5, finest_level: 2, ..Default::default() }
     }
 
+    /// Checks every parameter against its stated range (the bounds also bound the work a
+    /// frame records: warps x iterations dispatches per level). The error names the
+    /// parameter, its value and the range.
     pub fn validate(&self) -> Result<()> {
-        let ok = self.lambda > 0.0
-            && self.theta > 0.0
-            && self.tau > 0.0
-            && self.tau <= 0.25
-            && self.warps > 0
-            && self.iterations > 0
-            && self.median_radius <= 2
-            && self.search_radius <= crate::gpu::MAX_SEARCH_RADIUS
-            && (1..=crate::gpu::MAX_SEARCH_PATCH).contains(&self.search_patch)
-            && self.min_size >= 2
-            && self.max_levels > self.finest_level;
-        if !ok {
-            return Err(Error::Invalid(format!("invalid classical flow parameters {self:?}")));
+        let bad = |name: &str, value: String, range: String| {
+            Err(Error::Invalid(format!("classical flow parameter '{name}' = {value}: expected {range}")))
+        };
+        for (name, v, hi) in [("lambda", self.lambda, 1e3), ("theta", self.theta, 1e3), ("tau", self.tau, 0.25)] {
+            if !(v > 0.0 && v <= hi) {
+                return bad(name, v.to_string(), format!("a number in (0, {hi}]"));
+            }
+        }
+        let max_search_radius = crate::gpu::MAX_SEARCH_RADIUS;
+        let max_search_patch = crate::gpu::MAX_SEARCH_PATCH;
+        for (name, v, lo, hi) in [
+            ("warps", self.warps, 1, Self::MAX_WARPS),
+            ("iterations", self.iterations, 1, Self::MAX_ITERATIONS),
+            ("median_radius", self.median_radius, 0, 2),
+            ("min_size", self.min_size, 2, 4096),
+            ("max_levels", self.max_levels, self.finest_level + 1, Self::MAX_LEVELS),
+            ("finest_level", self.finest_level, 0, Self::MAX_LEVELS - 1),
+            ("search_radius", self.search_radius, 0, max_search_radius),
+            ("search_patch", self.search_patch, 1, max_search_patch),
+            ("search_min_level", self.search_min_level, 0, Self::MAX_LEVELS),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                let range = if name == "max_levels" {
+                    format!("finest_level + 1 ({lo}) to {hi}")
+                } else {
+                    format!("{lo} to {hi}")
+                };
+                return bad(name, v.to_string(), range);
+            }
         }
         Ok(())
     }
