@@ -87,7 +87,7 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
             "has_targets": f.targets.is_some(),
         });
         let text = serde_json::to_string_pretty(&meta).map_err(|e| Error::Invalid(e.to_string()))?;
-        deepavo::io::flo::write_atomically(&stem.with_extension("json"), text.as_bytes())?;
+        deepavo::io::write_atomically(&stem.with_extension("json"), text.as_bytes())?;
         outln!("{}: {} pairs in {:.1} s -> {}", seq.name, f.pairs, start.elapsed().as_secs_f64(), stem.display())?;
     }
     Ok(())

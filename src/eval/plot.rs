@@ -15,8 +15,8 @@ use plotters::style::{register_font, FontStyle};
 use super::metric::SegmentSummary;
 use super::SequenceReport;
 use crate::error::{Error, Result};
-use crate::io::flo::write_atomically;
 use crate::io::kitti::Pose;
+use crate::io::write_atomically;
 
 /// Size (width, height) in pixels of the x-z path plot.
 pub const PATH_PLOT_SIZE: (u32, u32) = (900, 900);

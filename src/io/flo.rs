@@ -2,7 +2,6 @@
 //! width, i32 height, then H*W interleaved (u, v) f32 pairs, row-major. Ground-truth files
 //! mark unknown flow with |value| > 1e9.
 
-use std::io::Write;
 use std::path::Path;
 
 use crate::cpu::Tensor;
@@ -94,15 +93,5 @@ pub fn encode_flo(field: &FlowField) -> Vec<u8> {
 
 /// Writes a `.flo` file (to a temporary name first, so a failure never leaves a truncated file).
 pub fn write_flo(path: &Path, field: &FlowField) -> Result<()> {
-    write_atomically(path, &encode_flo(field))
-}
-
-/// Writes `bytes` to `path` through a sibling temporary file and a rename.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    super::write_atomically(path, &encode_flo(field))
 }

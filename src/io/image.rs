@@ -46,7 +46,7 @@ pub fn save_png_rgb8(path: &Path, width: usize, height: usize, data: &[u8]) -> R
     image::codecs::png::PngEncoder::new(&mut bytes)
         .write_image(data, width as u32, height as u32, image::ExtendedColorType::Rgb8)
         .map_err(|e| Error::file(path, format!("PNG encoding failed: {e}")))?;
-    crate::io::flo::write_atomically(path, &bytes)
+    crate::io::write_atomically(path, &bytes)
 }
 
 use image::ImageEncoder;

@@ -87,7 +87,7 @@ pub fn write_poses(path: &Path, poses: &[Pose]) -> Result<()> {
         text.push_str(&format_pose(p));
         text.push('\n');
     }
-    crate::io::flo::write_atomically(path, text.as_bytes())
+    crate::io::write_atomically(path, text.as_bytes())
 }
 
 /// Appends poses line by line and flushes each, so an interrupted run keeps every

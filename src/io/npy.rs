@@ -23,12 +23,12 @@ pub fn write_npy_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
     assert_eq!(shape.iter().product::<usize>(), data.len(), "npy shape does not match the data");
     let mut bytes = header("<f4", shape);
     bytes.extend(data.iter().flat_map(|v| v.to_le_bytes()));
-    crate::io::flo::write_atomically(path, &bytes)
+    crate::io::write_atomically(path, &bytes)
 }
 
 pub fn write_npy_f64(path: &Path, shape: &[usize], data: &[f64]) -> Result<()> {
     assert_eq!(shape.iter().product::<usize>(), data.len(), "npy shape does not match the data");
     let mut bytes = header("<f8", shape);
     bytes.extend(data.iter().flat_map(|v| v.to_le_bytes()));
-    crate::io::flo::write_atomically(path, &bytes)
+    crate::io::write_atomically(path, &bytes)
 }

@@ -35,8 +35,9 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::io::flo::{write_atomically, write_flo, FlowField, UNKNOWN_VALUE};
+use crate::io::flo::{write_flo, FlowField, UNKNOWN_VALUE};
 use crate::io::kitti::{write_poses, Pose};
+use crate::io::write_atomically;
 use motion::{Cam, Motion, Route, Vibration};
 use rng::{mix, Rng};
 use world::World;

@@ -458,7 +458,7 @@ impl PoseWeights {
 
     /// Writes the model as a safetensors file in `dtype` (through a temporary file).
     pub fn save(&self, path: &Path, dtype: StoredDtype) -> Result<()> {
-        crate::io::flo::write_atomically(path, &self.to_bytes(dtype)?)
+        crate::io::write_atomically(path, &self.to_bytes(dtype)?)
     }
 
     /// Random weights with realistic scales (uniform, variance-preserving for ReLU), for

@@ -275,7 +275,7 @@ impl PwcWeights {
 
     /// Writes the model as a safetensors file in `dtype` (through a temporary file).
     pub fn save(&self, path: &Path, dtype: StoredDtype) -> Result<()> {
-        crate::io::flo::write_atomically(path, &self.to_bytes(dtype)?)
+        crate::io::write_atomically(path, &self.to_bytes(dtype)?)
     }
 
     /// Random weights for tests and benchmarks (pwcnet.md, "Random weights for tests"):
