@@ -42,7 +42,8 @@ pub struct RunArgs {
     /// PWC-Net weights for --flow pwc (weights_format/pwcnet.md).
     #[arg(long)]
     pub flow_weights: Option<PathBuf>,
-    /// Where to write the KITTI poses [default: ./XX.txt]; written frame by frame.
+    /// Where to write the KITTI poses [default: ./XX.txt]. They go to OUT.partial frame by
+    /// frame and become OUT when the run succeeds; a failed run leaves OUT untouched.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Write the x-z trajectory plot (PNG), with the ground truth when known.
@@ -121,6 +122,14 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         }
     };
     let frames: Vec<&PathBuf> = seq.frames.iter().take(args.max_frames.unwrap_or(usize::MAX)).collect();
+    if frames.len() < 2 {
+        return Err(Error::Invalid(format!(
+            "{}: {} frame(s){}; a trajectory needs at least 2",
+            seq.image_dir.display(),
+            frames.len(),
+            if args.max_frames.is_some() { " with --max-frames" } else { "" }
+        )));
+    }
     let out_path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{}.txt", seq.name)));
     if let Some(parent) = out_path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
@@ -149,32 +158,47 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         weights.config.attention.name()
     );
     let mut first_size = None;
-    for path in &frames {
-        let img = load_rgb8(path)?;
-        match first_size {
-            None => first_size = Some((img.width, img.height)),
-            Some(size) if size != (img.width, img.height) => {
-                return Err(Error::file(
-                    path.as_path(),
-                    format!("is {}x{}, the first frame is {}x{}", img.width, img.height, size.0, size.1),
-                ));
+    let mut frame_loop = || -> Result<()> {
+        for path in &frames {
+            let img = load_rgb8(path)?;
+            match first_size {
+                None => first_size = Some((img.width, img.height)),
+                Some(size) if size != (img.width, img.height) => {
+                    return Err(Error::file(
+                        path.as_path(),
+                        format!("is {}x{}, the first frame is {}x{}", img.width, img.height, size.0, size.1),
+                    ));
+                }
+                Some(_) => {}
             }
-            Some(_) => {}
+            let img = resize_rgb8(&img, w, h);
+            let start = Instant::now();
+            let step = odometer.push_frame(&img.data)?;
+            let pose = match step {
+                None => integrator.pose(),
+                Some(out) => {
+                    latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);
+                    integrator.step(Step { delta_p: out.delta_p_m as f64, delta_phi: out.delta_phi_rad as f64 })
+                }
+            };
+            writer.push(&pose)?;
+            poses.push(pose);
+            bar.inc(1);
         }
-        let img = resize_rgb8(&img, w, h);
-        let start = Instant::now();
-        let step = odometer.push_frame(&img.data)?;
-        let pose = match step {
-            None => integrator.pose(),
-            Some(out) => {
-                latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);
-                integrator.step(Step { delta_p: out.delta_p_m as f64, delta_phi: out.delta_phi_rad as f64 })
-            }
-        };
-        writer.push(&pose)?;
-        poses.push(pose);
-        bar.inc(1);
+        Ok(())
+    };
+    if let Err(e) = frame_loop() {
+        bar.abandon();
+        eprintln!(
+            "note: the run stopped after {} of {} frames; their poses are in {} ({} was not touched)",
+            poses.len(),
+            frames.len(),
+            writer.partial().display(),
+            out_path.display()
+        );
+        return Err(e);
     }
+    let out_path = writer.finish()?;
     bar.finish_and_clear();
     let mut sorted = latencies_ms.clone();
     sorted.sort_by(f64::total_cmp);

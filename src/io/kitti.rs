@@ -90,20 +90,50 @@ pub fn write_poses(path: &Path, poses: &[Pose]) -> Result<()> {
     crate::io::write_atomically(path, text.as_bytes())
 }
 
-/// Appends poses line by line and flushes each, so an interrupted run keeps every
-/// completed frame on disk.
+/// Appends poses line by line to `OUT.partial` and flushes each, so an interrupted or
+/// failed run keeps every completed frame on disk, in a file that does not look complete;
+/// `finish` puts the whole trajectory at `OUT`, which is not touched before.
 pub struct PoseWriter {
     file: std::fs::File,
+    partial: std::path::PathBuf,
     path: std::path::PathBuf,
 }
 
 impl PoseWriter {
-    pub fn create(path: &Path) -> Result<Self> {
-        let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
-        Ok(PoseWriter { file, path: path.to_path_buf() })
+    /// Where the poses of `path` go until `finish`: `path` with `.partial` appended.
+    pub fn partial_path(path: &Path) -> std::path::PathBuf {
+        let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+        name.push(".partial");
+        path.with_file_name(name)
     }
+
+    /// Starts `path.partial` (replacing an earlier one); `path` itself is not touched
+    /// before `finish`.
+    pub fn create(path: &Path) -> Result<Self> {
+        let partial = Self::partial_path(path);
+        let file = std::fs::File::create(&partial).map_err(|e| Error::io(&partial, e))?;
+        Ok(PoseWriter { file, partial, path: path.to_path_buf() })
+    }
+
+    /// Appends one pose line in a single write and flushes it, so an interrupted run keeps
+    /// whole lines.
     pub fn push(&mut self, p: &Pose) -> Result<()> {
-        writeln!(self.file, "{}", format_pose(p)).map_err(|e| Error::io(&self.path, e))?;
-        self.file.flush().map_err(|e| Error::io(&self.path, e))
+        let line = format!("{}\n", format_pose(p));
+        self.file.write_all(line.as_bytes()).and_then(|()| self.file.flush()).map_err(|e| Error::io(&self.partial, e))
+    }
+
+    /// Puts the complete trajectory at `path` (atomically, through links, in place into
+    /// devices) and removes the `.partial` file.
+    pub fn finish(self) -> Result<std::path::PathBuf> {
+        self.file.sync_all().map_err(|e| Error::io(&self.partial, e))?;
+        let bytes = std::fs::read(&self.partial).map_err(|e| Error::io(&self.partial, e))?;
+        super::write_atomically(&self.path, &bytes)?;
+        std::fs::remove_file(&self.partial).map_err(|e| Error::io(&self.partial, e))?;
+        Ok(self.path)
+    }
+
+    /// The `.partial` file this writer appends to.
+    pub fn partial(&self) -> &Path {
+        &self.partial
     }
 }

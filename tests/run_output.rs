@@ -1,0 +1,87 @@
+//! `deepavo run`'s output file: poses go to OUT.partial frame by frame and become OUT only
+//! when the run succeeds; an existing OUT is never touched before that, and a failed run
+//! says where its completed poses are.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// A KITTI-layout sequence of `n` textured 96x64 frames moving right (frame `bad` is not
+/// an image when given).
+fn sequence(root: &Path, n: usize, bad: Option<usize>) -> PathBuf {
+    let dir = root.join("seq");
+    std::fs::create_dir_all(dir.join("image_2")).unwrap();
+    for k in 0..n {
+        let path = dir.join("image_2").join(format!("{k:06}.png"));
+        if Some(k) == bad {
+            std::fs::write(&path, b"not a png").unwrap();
+            continue;
+        }
+        let img = image::RgbImage::from_fn(96, 64, |x, y| {
+            let v = (128.0 + 60.0 * ((x as f32 + 2.0 * k as f32) * 0.3).sin() * (y as f32 * 0.2).cos()) as u8;
+            image::Rgb([v, v / 2, 255 - v])
+        });
+        img.save(&path).unwrap();
+    }
+    dir
+}
+
+fn run(seq: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pose_golden_cbam.safetensors");
+    Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .arg("run")
+        .arg(seq)
+        .arg("--weights")
+        .arg(weights)
+        .arg("--out")
+        .arg(out)
+        .args(["--backend", "cpu", "--quiet"])
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_successful_run_writes_out_and_no_partial_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = sequence(dir.path(), 5, None);
+    let out = dir.path().join("res/seq.txt");
+    let o = run(&seq, &out, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 5);
+    assert!(!dir.path().join("res/seq.txt.partial").exists());
+}
+
+#[test]
+fn a_failed_run_keeps_the_old_trajectory_and_says_where_its_poses_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = sequence(dir.path(), 6, Some(3));
+    let out = dir.path().join("seq.txt");
+    std::fs::write(&out, "an earlier trajectory\n").unwrap();
+    let o = run(&seq, &out, &[]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{stderr}");
+    assert!(stderr.contains("000003.png"), "{stderr}");
+    assert!(stderr.contains("seq.txt.partial") && stderr.contains("3 of 6 frames"), "{stderr}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier trajectory\n");
+    let partial = std::fs::read_to_string(dir.path().join("seq.txt.partial")).unwrap();
+    assert_eq!(partial.lines().count(), 3);
+    assert!(partial.lines().all(|l| l.split_whitespace().count() == 12), "{partial}");
+    // A bad first frame: the old trajectory survives too.
+    let seq0 = sequence(&dir.path().join("b"), 4, Some(0));
+    let o = run(&seq0, &out, &[]);
+    assert!(!o.status.success());
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier trajectory\n");
+}
+
+#[test]
+fn fewer_than_two_frames_is_an_error_before_any_file_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = sequence(dir.path(), 4, None);
+    let out = dir.path().join("seq.txt");
+    for extra in [vec!["--max-frames", "0"], vec!["--max-frames", "1"]] {
+        let o = run(&seq, &out, &extra);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && stderr.contains("at least 2"), "{extra:?}: {stderr}");
+        assert!(!out.exists() && !dir.path().join("seq.txt.partial").exists());
+    }
+}
