@@ -562,3 +562,35 @@ fn cli_writes_plots_with_overlays() {
     assert_eq!(names, ["00_gt_path.png", "00_gt_rl.png", "00_gt_rs.png", "00_gt_tl.png", "00_gt_ts.png"]);
     check_png(&plot_dir.join("00_gt_path.png"), PATH_PLOT_SIZE, &[BLACK, FIRST, SECOND]);
 }
+
+#[test]
+fn a_pose_that_is_not_a_rotation_is_refused_with_its_line() {
+    let good = "1 0 0 0 0 1 0 0 0 0 1 0\n";
+    assert!(deepavo::io::kitti::parse_poses(good, std::path::Path::new("p.txt")).is_ok());
+    for (text, needle) in [
+        ("1 0 0 0 0 1 0 0 0 0 1 0\n2 0 0 0 0 2 0 0 0 0 2 0\n", "line 2"),
+        ("1 0 0 0 0 1 0 0 0 0 -1 0\n", "det -1"),
+        ("1 0.1 0 0 0 1 0 0 0 0 1 0\n", "not a rotation"),
+    ] {
+        let err = deepavo::io::kitti::parse_poses(text, std::path::Path::new("p.txt")).unwrap_err().to_string();
+        assert!(err.contains("p.txt") && err.contains(needle) && err.contains("not a rotation"), "{err}");
+    }
+}
+
+#[test]
+fn eval_without_any_segment_is_an_error_that_still_gives_the_ate() {
+    let dir = tempfile::tempdir().unwrap();
+    let (gt, est) = (dir.path().join("gt.txt"), dir.path().join("est.txt"));
+    write_poses(&gt, &straight(50)).unwrap();
+    write_poses(&est, &scaled(&straight(50), 1.1)).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .args(["eval", "--gt"])
+        .arg(&gt)
+        .arg("--est")
+        .arg(&est)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("no KITTI segment") && stderr.contains("ATE rmse"), "{stderr}");
+}

@@ -86,6 +86,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         reports.push(report);
     }
     let report = pool(reports)?;
+    check_finite(&report)?;
     if folder_mode {
         if let Some(dir) = &args.plot {
             for path in write_error_plots(dir, "avg", &est_label, &report.pooled)? {
@@ -104,6 +105,30 @@ pub fn run(args: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// A metric that came out NaN or infinite is an error, never a figure: with no KITTI segment
+/// (a path under 100 m) the devkit metric is undefined, and anything else means the inputs
+/// overflowed.
+fn check_finite(report: &deepavo::eval::Report) -> Result<()> {
+    if report.pooled.segments == 0 {
+        return Err(Error::Invalid(format!(
+            "no KITTI segment fits (every ground-truth path is shorter than 100 m), so t_rel and r_rel are \
+             undefined; ATE rmse {:.6} m (--align {:?})",
+            report.ate.error_m.rmse, report.ate.align
+        )));
+    }
+    let figures = [
+        ("t_rel", report.pooled.t_rel_percent),
+        ("r_rel", report.pooled.r_rel_deg_per_100m),
+        ("ATE", report.ate.error_m.rmse),
+    ];
+    for (name, v) in figures {
+        if !v.is_finite() {
+            return Err(Error::Invalid(format!("the evaluation gave a non-finite {name} ({v}): check the pose files")));
+        }
+    }
+    Ok(())
+}
+
 /// The estimate as plotted: moved into the ground-truth frame when an alignment is asked
 /// for, so the figure shows what the ATE measured.
 fn aligned(gt: &[Pose], est: &[Pose], align: Align) -> Result<Vec<Pose>> {
@@ -115,15 +140,13 @@ fn aligned(gt: &[Pose], est: &[Pose], align: Align) -> Result<Vec<Pose>> {
 }
 
 /// Appends one formatted line to a `String` (writing to a `String` cannot fail).
-macro_rules! outln {
+macro_rules! push_line {
     ($out:expr, $($arg:tt)*) => {{
         $out.push_str(&format!($($arg)*));
         $out.push('\n');
     }};
 }
 
-/// Writes the whole output at once; a closed pipe (`deepavo eval ... | head`) is not an
-/// error, since the reader chose to stop.
 /// A figure or "n/a" when it is undefined (no segments).
 fn num(v: f64) -> String {
     if v.is_finite() {
@@ -134,10 +157,10 @@ fn num(v: f64) -> String {
 }
 
 fn format_bins(out: &mut String, summary: &SegmentSummary) {
-    outln!(out, "  by segment length:");
-    outln!(out, "    {:>8}  {:>8}  {:>12}  {:>16}", "length m", "segments", "t_rel %", "r_rel deg/100m");
+    push_line!(out, "  by segment length:");
+    push_line!(out, "    {:>8}  {:>8}  {:>12}  {:>16}", "length m", "segments", "t_rel %", "r_rel deg/100m");
     for b in &summary.by_length {
-        outln!(
+        push_line!(
             out,
             "    {:>8.0}  {:>8}  {:>12}  {:>16}",
             b.length_m,
@@ -146,10 +169,10 @@ fn format_bins(out: &mut String, summary: &SegmentSummary) {
             num(b.r_rel_deg_per_100m)
         );
     }
-    outln!(out, "  by speed (bins of +-2 m/s, at least 3 segments):");
-    outln!(out, "    {:>8}  {:>8}  {:>8}  {:>12}  {:>16}", "m/s", "km/h", "segments", "t_rel %", "r_rel deg/100m");
+    push_line!(out, "  by speed (bins of +-2 m/s, at least 3 segments):");
+    push_line!(out, "    {:>8}  {:>8}  {:>8}  {:>12}  {:>16}", "m/s", "km/h", "segments", "t_rel %", "r_rel deg/100m");
     for b in &summary.by_speed {
-        outln!(
+        push_line!(
             out,
             "    {:>8.0}  {:>8.1}  {:>8}  {:>12}  {:>16}",
             b.speed_m_s,
@@ -163,8 +186,8 @@ fn format_bins(out: &mut String, summary: &SegmentSummary) {
 
 fn format_tables(report: &Report, align: Align) -> String {
     let mut out = String::new();
-    outln!(out, "KITTI odometry evaluation (devkit segment metric, 100..800 m)");
-    outln!(
+    push_line!(out, "KITTI odometry evaluation (devkit segment metric, 100..800 m)");
+    push_line!(
         out,
         "  {:<16} {:>7} {:>9} {:>11} {:>15} {:>12} {:>12} {:>13}",
         "sequence",
@@ -177,7 +200,7 @@ fn format_tables(report: &Report, align: Align) -> String {
         "RPE r rmse deg"
     );
     for s in &report.sequences {
-        outln!(
+        push_line!(
             out,
             "  {:<16} {:>7} {:>9} {:>11} {:>15} {:>12.4} {:>12.4} {:>13.4}",
             s.name,
@@ -191,7 +214,7 @@ fn format_tables(report: &Report, align: Align) -> String {
         );
     }
     let p = &report.pooled;
-    outln!(
+    push_line!(
         out,
         "pooled over {} sequence(s): t_rel {} %, r_rel {} deg/100m, {} segments",
         report.sequences.len(),
@@ -200,13 +223,13 @@ fn format_tables(report: &Report, align: Align) -> String {
         p.segments
     );
     if p.segments == 0 {
-        outln!(out, "  (no segment fits: the ground-truth path is shorter than 100 m)");
+        push_line!(out, "  (no segment fits: the ground-truth path is shorter than 100 m)");
     }
     format_bins(&mut out, p);
     let a = &report.ate;
     let scale = a.scale.map_or(String::new(), |s| format!(", scale {s:.6}"));
-    outln!(out, "ATE (align {align}{scale}), {} poses:", a.error_m.count);
-    outln!(
+    push_line!(out, "ATE (align {align}{scale}), {} poses:", a.error_m.count);
+    push_line!(
         out,
         "  rmse {:.6} m, mean {:.6} m, median {:.6} m, max {:.6} m",
         a.error_m.rmse,
@@ -215,8 +238,8 @@ fn format_tables(report: &Report, align: Align) -> String {
         a.error_m.max
     );
     let r = &report.rpe;
-    outln!(out, "RPE between consecutive frames, {} pairs:", r.translation_m.count);
-    outln!(
+    push_line!(out, "RPE between consecutive frames, {} pairs:", r.translation_m.count);
+    push_line!(
         out,
         "  translation rmse {:.6} m, mean {:.6} m, median {:.6} m, max {:.6} m",
         r.translation_m.rmse,
@@ -224,7 +247,7 @@ fn format_tables(report: &Report, align: Align) -> String {
         r.translation_m.median,
         r.translation_m.max
     );
-    outln!(
+    push_line!(
         out,
         "  rotation rmse {:.6} deg, mean {:.6} deg, median {:.6} deg, max {:.6} deg",
         r.rotation_deg.rmse,

@@ -232,15 +232,30 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     };
     if let Some(gt) = &gt {
         let report = evaluate_sequence(&seq.name, gt, &poses, Align::None)?;
-        summary.t_rel_percent = Some(report.kitti.t_rel_percent);
-        summary.r_rel_deg_per_100m = Some(report.kitti.r_rel_deg_per_100m);
-        outln!(
-            "KITTI metric vs {}: t_rel {:.3} %  r_rel {:.3} deg/100 m  ({} segments)",
-            gt_path.as_ref().expect("gt path").display(),
-            report.kitti.t_rel_percent,
-            report.kitti.r_rel_deg_per_100m,
-            report.kitti.segments
-        )?;
+        let gt_shown = gt_path.as_ref().expect("gt path").display();
+        if report.kitti.segments == 0 {
+            let length: f64 = gt
+                .windows(2)
+                .map(|w| {
+                    let (a, b) = (w[0].translation(), w[1].translation());
+                    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+                })
+                .sum();
+            outln!(
+                "KITTI metric vs {gt_shown}: n/a: the path is {length:.1} m, shorter than the 100 m KITTI segment; \
+                 ATE (no alignment) rmse {:.3} m",
+                report.ate.error_m.rmse
+            )?;
+        } else {
+            summary.t_rel_percent = Some(report.kitti.t_rel_percent);
+            summary.r_rel_deg_per_100m = Some(report.kitti.r_rel_deg_per_100m);
+            outln!(
+                "KITTI metric vs {gt_shown}: t_rel {:.3} %  r_rel {:.3} deg/100 m  ({} segments)",
+                report.kitti.t_rel_percent,
+                report.kitti.r_rel_deg_per_100m,
+                report.kitti.segments
+            )?;
+        }
     }
     if let Some(plot) = &args.plot {
         let gt_slice: &[Pose] = gt.as_deref().unwrap_or(&[]);

@@ -59,9 +59,35 @@ pub fn parse_poses(text: &str, source: &Path) -> Result<Vec<Pose>> {
         if count != 12 {
             return Err(Error::file(source, format!("line {line_no}: {count} numbers, a KITTI pose has 12")));
         }
+        check_rotation(&values).map_err(|m| Error::file(source, format!("line {line_no}: {m}")))?;
         poses.push(Pose(values));
     }
     Ok(poses)
+}
+
+/// How far a pose's 3x3 part may be from a rotation: |RᵀR - I| per element and |det R - 1|
+/// (KITTI's files hold 7 significant digits; a float32 accumulation drifts far less).
+pub const ROTATION_TOLERANCE: f64 = 1e-3;
+
+/// The row-major 3x4 pose's rotation part must be orthonormal with determinant +1.
+fn check_rotation(v: &[f64; 12]) -> std::result::Result<(), String> {
+    let r = |i: usize, j: usize| v[4 * i + j];
+    let mut worst = 0.0f64;
+    for a in 0..3 {
+        for b in 0..3 {
+            let dot: f64 = (0..3).map(|k| r(k, a) * r(k, b)).sum();
+            worst = worst.max((dot - if a == b { 1.0 } else { 0.0 }).abs());
+        }
+    }
+    let det = r(0, 0) * (r(1, 1) * r(2, 2) - r(1, 2) * r(2, 1)) - r(0, 1) * (r(1, 0) * r(2, 2) - r(1, 2) * r(2, 0))
+        + r(0, 2) * (r(1, 0) * r(2, 1) - r(1, 1) * r(2, 0));
+    if worst > ROTATION_TOLERANCE || (det - 1.0).abs() > ROTATION_TOLERANCE {
+        return Err(format!(
+            "the 3x3 part is not a rotation (largest |RᵀR - I| element {worst:.2e}, det {det:.6}; \
+             tolerance {ROTATION_TOLERANCE:e})"
+        ));
+    }
+    Ok(())
 }
 
 /// Reads a KITTI pose file.
