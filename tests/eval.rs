@@ -594,3 +594,20 @@ fn eval_without_any_segment_is_an_error_that_still_gives_the_ate() {
     assert!(!out.status.success(), "{stderr}");
     assert!(stderr.contains("no KITTI segment") && stderr.contains("ATE rmse"), "{stderr}");
 }
+
+#[test]
+fn a_byte_order_mark_is_ignored_and_sequence_names_stay_inside_their_folders() {
+    let with_bom = "\u{feff}1.000000e+00 0 0 0 0 1 0 0 0 0 1 0\n";
+    assert_eq!(deepavo::io::kitti::parse_poses(with_bom, std::path::Path::new("b.txt")).unwrap().len(), 1);
+    let dir = tempfile::tempdir().unwrap();
+    let (gt_dir, est_dir) = (dir.path().join("poses"), dir.path().join("results"));
+    std::fs::create_dir_all(&gt_dir).unwrap();
+    std::fs::create_dir_all(&est_dir).unwrap();
+    write_poses(&gt_dir.join("04.txt"), &straight(300)).unwrap();
+    write_poses(&est_dir.join("04.txt"), &straight(300)).unwrap();
+    for (names, needle) in [(vec!["../x"], "not a sequence name"), (vec!["04", "4"], "given twice")] {
+        let names: Vec<String> = names.into_iter().map(String::from).collect();
+        let err = find_sequences(&gt_dir, &est_dir, Some(&names)).unwrap_err().to_string();
+        assert!(err.contains(needle), "{err}");
+    }
+}

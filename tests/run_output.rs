@@ -85,3 +85,25 @@ fn fewer_than_two_frames_is_an_error_before_any_file_is_written() {
         assert!(!out.exists() && !dir.path().join("seq.txt.partial").exists());
     }
 }
+
+#[test]
+fn frames_are_ordered_by_number_and_duplicates_or_empty_folders_are_handled() {
+    use deepavo::io::sequence::open_sequence;
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("s");
+    std::fs::create_dir_all(seq.join("image_2")).unwrap();
+    std::fs::create_dir_all(seq.join("image_0")).unwrap();
+    let img = image::RgbImage::from_pixel(8, 8, image::Rgb([1, 2, 3]));
+    // An empty image_2/ falls back to image_0/.
+    for k in [10, 2, 1] {
+        img.save(seq.join("image_0").join(format!("{k}.png"))).unwrap();
+    }
+    let s = open_sequence(&seq).unwrap();
+    assert!(s.image_dir.ends_with("image_0"));
+    let names: Vec<_> = s.frames.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    assert_eq!(names, ["1.png", "2.png", "10.png"]);
+    // 1.png and 1.jpg are one frame twice.
+    img.save(seq.join("image_0").join("1.jpg")).unwrap();
+    let err = open_sequence(&seq).unwrap_err().to_string();
+    assert!(err.contains("1.jpg") && err.contains("1.png") && err.contains("two files"), "{err}");
+}

@@ -164,6 +164,15 @@ pub fn find_sequences(gt_dir: &Path, est_dir: &Path, names: Option<&[String]>) -
                     Ok(n) => format!("{n:02}"),
                     Err(_) => raw.to_string(),
                 };
+                // A name is a file stem inside the two folders, never a path out of them.
+                if !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+                    return Err(Error::Invalid(format!(
+                        "--sequences: '{raw}' is not a sequence name (letters, digits, '_' and '-' only)"
+                    )));
+                }
+                if found.iter().any(|f: &SequenceFiles| f.name == name) {
+                    return Err(Error::Invalid(format!("--sequences: '{name}' is given twice")));
+                }
                 let files = pair(&name);
                 for path in [&files.gt, &files.est] {
                     if !path.is_file() {

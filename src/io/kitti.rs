@@ -35,6 +35,8 @@ impl Pose {
 
 /// Parses KITTI pose text; errors name `source` (a file name) and the 1-based line.
 pub fn parse_poses(text: &str, source: &Path) -> Result<Vec<Pose>> {
+    // Some editors start a text file with a UTF-8 byte-order mark.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut poses = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line_no = i + 1;
