@@ -242,7 +242,8 @@ def main(argv=None):
     final_train = evaluate(params, state, x_tr[train_idx], y_tr[train_idx])
     provenance = {
         "provenance": "training/deepavo_train/train.py (JAX)",
-        "dataset": args.data,
+        # The folder's name only: a full path would record this machine's layout.
+        "dataset": "deepavo features export '" + os.path.basename(os.path.normpath(args.data)) + "'",
         "train_sequences": ",".join(train_names),
         "val_sequences": ",".join(val_names),
         "flow": meta["flow"],
