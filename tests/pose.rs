@@ -275,3 +275,36 @@ fn batch_norm_that_would_fold_to_nan_is_rejected() {
     }
     assert_mentions(&load_err(&t, &m), &["branch1.conv1 folded with branch1.bn1 is not finite"]);
 }
+
+#[test]
+fn a_file_is_checked_against_its_header_before_it_is_read_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    // A 1 GiB sparse file whose first 8 bytes claim a 10^12-byte header: refused from its
+    // first 8 bytes.
+    let huge = dir.path().join("bad.safetensors");
+    let f = std::fs::File::create(&huge).unwrap();
+    f.set_len(1 << 30).unwrap();
+    {
+        use std::io::{Seek, Write};
+        let mut f = f;
+        f.seek(std::io::SeekFrom::Start(0)).unwrap();
+        f.write_all(&1_000_000_000_000u64.to_le_bytes()).unwrap();
+    }
+    let err = PoseWeights::load(&huge).unwrap_err().to_string();
+    assert_mentions(&err, &["bad.safetensors", "a header of 1000000000000 bytes does not fit"]);
+    // A valid file with bytes appended, or cut short: the header's sizes disagree.
+    let (t, m) = valid_parts();
+    let mut bytes = serialize(&t, m, StoredDtype::F32).unwrap();
+    let full = bytes.len();
+    bytes.extend_from_slice(&[0u8; 16]);
+    let padded = dir.path().join("padded/bad.safetensors");
+    std::fs::create_dir_all(padded.parent().unwrap()).unwrap();
+    std::fs::write(&padded, &bytes).unwrap();
+    assert_mentions(&PoseWeights::load(&padded).unwrap_err().to_string(), &["describes", "(truncated or padded)"]);
+    let cut = dir.path().join("cut/bad.safetensors");
+    std::fs::create_dir_all(cut.parent().unwrap()).unwrap();
+    std::fs::write(&cut, &bytes[..full - 100]).unwrap();
+    assert_mentions(&PoseWeights::load(&cut).unwrap_err().to_string(), &["bad.safetensors", "truncated"]);
+    std::fs::write(&cut, b"tiny").unwrap();
+    assert_mentions(&PoseWeights::load(&cut).unwrap_err().to_string(), &["fewer than the 8-byte header length"]);
+}

@@ -41,6 +41,9 @@ pub struct LoadedTensor {
     pub dtype: StoredDtype,
 }
 
+/// The safetensors format's own limit on the JSON header.
+pub const MAX_HEADER_BYTES: u64 = 100_000_000;
+
 /// All tensors and metadata of a safetensors file, converted to f32.
 #[derive(Debug, Clone)]
 pub struct TensorFile {
@@ -50,7 +53,44 @@ pub struct TensorFile {
 }
 
 impl TensorFile {
+    /// Reads a safetensors file, checking its 8-byte header length and its header against
+    /// the file size before reading the tensors, so a foreign or huge file is refused
+    /// without being read whole.
     pub fn read(path: &Path) -> Result<Self> {
+        use std::io::Read;
+        let werr = |m: String| Error::Weights { path: path.to_path_buf(), message: m };
+        let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let len = f.metadata().map_err(|e| Error::io(path, e))?.len();
+        let mut n8 = [0u8; 8];
+        f.read_exact(&mut n8)
+            .map_err(|_| werr(format!("not a safetensors file: {len} bytes, fewer than the 8-byte header length")))?;
+        let n = u64::from_le_bytes(n8);
+        if n > MAX_HEADER_BYTES || 8 + n > len {
+            return Err(werr(format!(
+                "not a safetensors file (truncated or another format): a header of {n} bytes does not fit \
+                 a {len}-byte file (at most {MAX_HEADER_BYTES})"
+            )));
+        }
+        let mut header = vec![0u8; n as usize];
+        f.read_exact(&mut header).map_err(|e| Error::io(path, e))?;
+        let json: serde_json::Value = serde_json::from_slice(&header)
+            .map_err(|e| werr(format!("not a safetensors file: the header is not JSON ({e})")))?;
+        let end = json
+            .as_object()
+            .map(|o| {
+                o.iter()
+                    .filter(|(k, _)| k.as_str() != "__metadata__")
+                    .filter_map(|(_, t)| t.get("data_offsets")?.get(1)?.as_u64())
+                    .max()
+                    .unwrap_or(0)
+            })
+            .ok_or_else(|| werr("not a safetensors file: the header is not a JSON object".into()))?;
+        if 8 + n + end != len {
+            return Err(werr(format!(
+                "the header describes {} bytes of file, it has {len} (truncated or padded)",
+                8 + n + end
+            )));
+        }
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         Self::parse(&bytes, path)
     }
