@@ -39,10 +39,12 @@ impl FlowField {
 /// Reads a `.flo` file.
 pub fn read_flo(path: &Path) -> Result<FlowField> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    parse_flo(&bytes).map_err(|m| Error::file(path, m))
+    decode_flo(&bytes).map_err(|m| Error::file(path, m))
 }
 
-fn parse_flo(bytes: &[u8]) -> std::result::Result<FlowField, String> {
+/// Decodes `.flo` bytes (the inverse of `encode_flo`); the error says what is wrong. The
+/// size in the header must match the byte count before anything is allocated.
+pub fn decode_flo(bytes: &[u8]) -> std::result::Result<FlowField, String> {
     if bytes.len() < 12 {
         return Err(format!("not a .flo file: {} bytes, the header alone is 12", bytes.len()));
     }

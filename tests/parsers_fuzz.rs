@@ -1,0 +1,98 @@
+//! Property tests of every input parser on random and mutated bytes: none may panic, and
+//! what they accept must be what the input says (a `.flo` only at its exact size, poses
+//! only as whole 12-number lines). Thousands of cases in a few seconds.
+
+use std::path::Path;
+
+use deepavo::io::flo::{decode_flo, encode_flo, FlowField};
+use deepavo::io::kitti::parse_poses;
+use deepavo::model::pose::PoseWeights;
+use proptest::prelude::*;
+
+/// A valid input and mutations of it: bytes overwritten, a cut, bytes appended.
+fn mutated(valid: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
+    let n = valid.len();
+    (
+        proptest::collection::vec((0..n.max(1), any::<u8>()), 0..8),
+        prop_oneof![Just(None), (0..=n).prop_map(Some)],
+        proptest::collection::vec(any::<u8>(), 0..16),
+    )
+        .prop_map(move |(edits, cut, tail)| {
+            let mut b = valid.clone();
+            for (i, v) in edits {
+                if i < b.len() {
+                    b[i] = v;
+                }
+            }
+            if let Some(c) = cut {
+                b.truncate(c);
+            }
+            b.extend(tail);
+            b
+        })
+}
+
+fn small_flo() -> Vec<u8> {
+    let flow = deepavo::cpu::Tensor::from_vec(
+        deepavo::layers::Shape3::new(2, 3, 5),
+        (0..30).map(|i| i as f32 * 0.5 - 3.0).collect(),
+    );
+    encode_flo(&FlowField::from_tensor(flow))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 3000, failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn flo_never_panics_and_accepts_only_its_exact_size(bytes in prop_oneof![
+        proptest::collection::vec(any::<u8>(), 0..200),
+        mutated(small_flo()),
+    ]) {
+        if let Ok(field) = decode_flo(&bytes) {
+            prop_assert_eq!(bytes.len(), 12 + 8 * field.width() * field.height());
+        }
+    }
+
+    #[test]
+    fn poses_never_panic_and_accept_only_whole_lines(text in prop_oneof![
+        ".{0,200}",
+        "([0-9eE+. -]{0,40}\n){0,5}",
+        mutated(b"1 0 0 0.5 0 1 0 -2 0 0 1 3e1\n0 0 1 1 0 1 0 2 -1 0 0 3\n".to_vec())
+            .prop_map(|b| String::from_utf8_lossy(&b).into_owned()),
+    ]) {
+        if let Ok(poses) = parse_poses(&text, Path::new("fuzz.txt")) {
+            let lines = text.trim_start_matches('\u{feff}').lines().filter(|l| !l.trim().is_empty()).count();
+            prop_assert_eq!(poses.len(), lines);
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 400, failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn weights_files_never_panic(bytes in mutated(
+        std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pose_golden_cbam.safetensors")).unwrap()
+    )) {
+        let _ = PoseWeights::from_bytes(&bytes, Path::new("fuzz.safetensors"));
+    }
+
+    #[test]
+    fn kitti_flow_pngs_never_panic(bytes in mutated(kitti_png())) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("flow.png");
+        std::fs::write(&path, &bytes).unwrap();
+        if let Ok(field) = deepavo::io::kitti_flow::read_kitti_flow_png(&path) {
+            prop_assert_eq!(field.valid.len(), field.width() * field.height());
+        }
+    }
+}
+
+fn kitti_png() -> Vec<u8> {
+    let img = image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::from_fn(7, 4, |x, y| {
+        image::Rgb([32768 + 64 * x as u16, 32768 - 64 * y as u16, (x % 2) as u16])
+    });
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png).unwrap();
+    out.into_inner()
+}
