@@ -578,7 +578,7 @@ fn a_pose_that_is_not_a_rotation_is_refused_with_its_line() {
 }
 
 #[test]
-fn eval_without_any_segment_is_an_error_that_still_gives_the_ate() {
+fn eval_without_any_segment_says_n_a_and_still_gives_the_ate() {
     let dir = tempfile::tempdir().unwrap();
     let (gt, est) = (dir.path().join("gt.txt"), dir.path().join("est.txt"));
     write_poses(&gt, &straight(50)).unwrap();
@@ -590,9 +590,10 @@ fn eval_without_any_segment_is_an_error_that_still_gives_the_ate() {
         .arg(&est)
         .output()
         .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{stderr}");
-    assert!(stderr.contains("no KITTI segment") && stderr.contains("ATE rmse"), "{stderr}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("n/a") && stdout.contains("shorter than 100 m"), "{stdout}");
+    assert!(!stdout.contains("NaN"), "{stdout}");
 }
 
 #[test]

@@ -105,22 +105,15 @@ pub fn run(args: EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// A metric that came out NaN or infinite is an error, never a figure: with no KITTI segment
-/// (a path under 100 m) the devkit metric is undefined, and anything else means the inputs
-/// overflowed.
+/// A metric that came out NaN or infinite is an error, never a figure. The one undefined
+/// case that is not an error: with no KITTI segment (every path under 100 m) t_rel and
+/// r_rel are "n/a" (the tables say why; JSON has null), and the ATE and RPE still stand.
 fn check_finite(report: &deepavo::eval::Report) -> Result<()> {
-    if report.pooled.segments == 0 {
-        return Err(Error::Invalid(format!(
-            "no KITTI segment fits (every ground-truth path is shorter than 100 m), so t_rel and r_rel are \
-             undefined; ATE rmse {:.6} m (--align {:?})",
-            report.ate.error_m.rmse, report.ate.align
-        )));
+    let mut figures = vec![("ATE", report.ate.error_m.rmse)];
+    if report.pooled.segments > 0 {
+        figures.push(("t_rel", report.pooled.t_rel_percent));
+        figures.push(("r_rel", report.pooled.r_rel_deg_per_100m));
     }
-    let figures = [
-        ("t_rel", report.pooled.t_rel_percent),
-        ("r_rel", report.pooled.r_rel_deg_per_100m),
-        ("ATE", report.ate.error_m.rmse),
-    ];
     for (name, v) in figures {
         if !v.is_finite() {
             return Err(Error::Invalid(format!("the evaluation gave a non-finite {name} ({v}): check the pose files")));
