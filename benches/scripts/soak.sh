@@ -2,7 +2,8 @@
 # Endurance check of `deepavo run`: 10,000 frames at a small size, the process's resident
 # memory sampled once a second together with the frames done (the lines of OUT.partial).
 # Memory must be flat after warm-up: the growth between the sample at frame 1000 and the
-# last one is reported, and the script fails when it exceeds 2 MiB. A benchmark, not a test:
+# last one is reported, and the script fails when it exceeds 2 MiB. (`run` keeps every pose
+# and latency for its closing evaluation: about 100 bytes per frame, 1 MiB at 10,000 frames.) A benchmark, not a test:
 # it takes a few minutes and must run on a quiet machine.
 #
 #   benches/scripts/soak.sh [--backend cpu|gpu] [--frames 10000]
@@ -26,7 +27,7 @@ export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 
 # 200 rendered frames, repeated (through links) up to FRAMES: the memory question does not
 # depend on the motion.
-"$BIN" synth --out "$WORK/synth" --sequences 1 --frames 200 --seed 77 --width 128 --height 64 >/dev/null
+"$BIN" synth --out "$WORK/synth" --sequences 1 --frames 200 --seed 77 --width 128 --height 64 >/dev/null 2>&1
 SRC=$(ls -d "$WORK"/synth/sequences/*/image_2)
 SEQ="$WORK/seq"
 mkdir -p "$SEQ/image_2"
@@ -41,7 +42,7 @@ PID=$!
 SAMPLES="$WORK/samples.txt"
 while kill -0 "$PID" 2>/dev/null; do
     rss=$(awk '/VmRSS/ {print $2}' "/proc/$PID/status" 2>/dev/null || true)
-    done_frames=$(wc -l <"$OUT.partial" 2>/dev/null || echo 0)
+    done_frames=$( (wc -l <"$OUT.partial") 2>/dev/null || echo 0)
     [ -n "$rss" ] && echo "$done_frames $rss" >>"$SAMPLES"
     sleep 1
 done
