@@ -33,7 +33,8 @@ pub enum FlowChoice {
 pub struct RunArgs {
     /// A KITTI-layout sequence folder (`sequences/XX` with image_2/ or image_0/).
     pub seq_dir: PathBuf,
-    /// Pose-network weights [default: weights/deepavo-synth.safetensors].
+    /// Pose-network weights [default: the shipped weights/deepavo-synth.safetensors, looked up
+    /// in the current folder, then in the source tree the binary was built from].
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Flow front end.
@@ -88,12 +89,25 @@ pub fn flow_config_for(weights: &PoseWeights) -> Result<ClassicalConfig> {
     }
 }
 
+/// The pose file to use: `--weights`, else the shipped model, looked up relative to the
+/// current folder and then in the source tree the binary was built from.
 pub fn load_weights(path: Option<&Path>) -> Result<PoseWeights> {
-    let path = path.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(DEFAULT_WEIGHTS));
-    if !path.exists() {
-        return Err(Error::file(&path, "weights file not found (pass --weights, or train one: training/README.md)"));
+    if let Some(path) = path {
+        if !path.exists() {
+            return Err(Error::file(path, "weights file not found"));
+        }
+        return PoseWeights::load(path);
     }
-    PoseWeights::load(&path)
+    let candidates = [PathBuf::from(DEFAULT_WEIGHTS), Path::new(env!("CARGO_MANIFEST_DIR")).join(DEFAULT_WEIGHTS)];
+    match candidates.iter().find(|p| p.is_file()) {
+        Some(p) => PoseWeights::load(p),
+        None => Err(Error::Invalid(format!(
+            "no --weights given and the shipped model is in neither {} nor {} (pass --weights, or train one: \
+             training/README.md)",
+            candidates[0].display(),
+            candidates[1].display()
+        ))),
+    }
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
