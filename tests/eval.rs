@@ -460,18 +460,17 @@ fn degenerate_poses_are_errors_not_panics() {
     assert!(ate(&gt, &still, Align::Se3).is_ok());
 }
 
+/// `deepavo eval --gt GT --est EST`.
+fn eval_cli(gt: &std::path::Path, est: &std::path::Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_deepavo")).args(["eval", "--gt"]).arg(gt).arg("--est").arg(est).output().unwrap()
+}
+
 #[test]
 fn cli_reports_bad_input_as_an_error_exit() {
     let dir = tempfile::tempdir().unwrap();
     let gt = write(dir.path(), "gt.txt", &GOOD.repeat(3));
     let est = write(dir.path(), "est.txt", &format!("{GOOD}{GOOD}1 0 0 0 0 1 0 0 0 0 1 nan\n"));
-    let out = Command::new(env!("CARGO_BIN_EXE_deepavo"))
-        .args(["eval", "--gt"])
-        .arg(&gt)
-        .arg("--est")
-        .arg(&est)
-        .output()
-        .unwrap();
+    let out = eval_cli(&gt, &est);
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.starts_with("error: ") && err.contains("est.txt") && err.contains("line 3"), "{err}");
@@ -583,13 +582,7 @@ fn eval_without_any_segment_says_n_a_and_still_gives_the_ate() {
     let (gt, est) = (dir.path().join("gt.txt"), dir.path().join("est.txt"));
     write_poses(&gt, &straight(50)).unwrap();
     write_poses(&est, &scaled(&straight(50), 1.1)).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_deepavo"))
-        .args(["eval", "--gt"])
-        .arg(&gt)
-        .arg("--est")
-        .arg(&est)
-        .output()
-        .unwrap();
+    let out = eval_cli(&gt, &est);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("n/a") && stdout.contains("shorter than 100 m"), "{stdout}");
