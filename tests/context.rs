@@ -200,3 +200,54 @@ fn pose_refuses_an_unknown_flow_and_warns_on_a_mostly_unknown_one() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && stderr.contains("% of the flow's pixels"), "{stderr}");
 }
+
+#[test]
+fn flow_checks_its_ground_truth_and_outputs_first_and_reads_kitti_pngs() {
+    let dir = tempfile::tempdir().unwrap();
+    let frame = |k: u32| {
+        let path = dir.path().join(format!("f{k}.png"));
+        image::RgbImage::from_fn(64, 48, |x, y| {
+            let v = (128.0 + 60.0 * ((x + 2 * k) as f32 * 0.4).sin() * (y as f32 * 0.3).cos()) as u8;
+            image::Rgb([v, v, v])
+        })
+        .save(&path)
+        .unwrap();
+        path
+    };
+    let (a, b) = (frame(0), frame(1));
+    // KITTI flow PNG: u = (R - 2^15) / 64, v = (G - 2^15) / 64, B = valid.
+    let kitti = |name: &str, w: u32, h: u32| {
+        let path = dir.path().join(name);
+        image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::from_fn(w, h, |_, _| image::Rgb([32768 + 128, 32768, 1]))
+            .save(&path)
+            .unwrap();
+        path
+    };
+    let flow = |extra: &[&std::ffi::OsStr]| {
+        Command::new(env!("CARGO_BIN_EXE_deepavo"))
+            .arg("flow")
+            .arg(&a)
+            .arg(&b)
+            .arg("--out")
+            .arg(dir.path().join("out.flo"))
+            .args(["--iterations", "2", "--warps", "1"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let ok = flow(&["--gt".as_ref(), kitti("gt.png", 64, 48).as_os_str()]);
+    let stdout = String::from_utf8_lossy(&ok.stdout);
+    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    assert!(stdout.contains("EPE") && stdout.contains("3072 known pixels"), "{stdout}");
+    for (extra, needle) in [
+        (vec!["--gt".into(), kitti("small.png", 32, 48).into_os_string()], "small.png: is 32x48, the frames are 64x48"),
+        (vec!["--png".into(), dir.path().join("no/such/c.png").into_os_string()], "does not exist"),
+    ] {
+        let extra: Vec<&std::ffi::OsStr> = extra.iter().map(|s| s.as_os_str()).collect();
+        let _ = std::fs::remove_file(dir.path().join("out.flo"));
+        let out = flow(&extra);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && stderr.contains(needle), "{stderr}");
+        assert!(!dir.path().join("out.flo").exists(), "the error came after the work: {stderr}");
+    }
+}

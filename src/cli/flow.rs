@@ -37,7 +37,8 @@ pub struct FlowArgs {
     /// Also write the Middlebury colour-wheel image of the flow (PNG).
     #[arg(long)]
     pub png: Option<PathBuf>,
-    /// Ground-truth flow (.flo): print the mean end-point error over its known pixels.
+    /// Ground-truth flow, Middlebury .flo or KITTI flow PNG (16-bit, validity in blue): print
+    /// the mean end-point error over its known pixels. Read and checked before the work.
     #[arg(long)]
     pub gt: Option<PathBuf>,
     /// Classical flow: primal-dual iterations per warp.
@@ -85,6 +86,29 @@ pub fn endpoint_error(est: &FlowField, gt: &FlowField) -> Result<(f64, f64, usiz
     Ok((sum / count as f64, bad as f64 / count as f64, count))
 }
 
+/// Ground-truth flow: a Middlebury `.flo`, or a KITTI flow PNG (16-bit, validity in blue).
+fn read_ground_truth(path: &std::path::Path) -> Result<FlowField> {
+    let png = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if png {
+        deepavo::io::kitti_flow::read_kitti_flow_png(path)
+    } else {
+        read_flo(path)
+    }
+}
+
+/// An output path must be writable where it points: its folder exists and it is no folder.
+fn check_output_path(path: &std::path::Path) -> Result<()> {
+    if path.is_dir() {
+        return Err(Error::file(path, "is a folder, not a file"));
+    }
+    match path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        Some(parent) if !parent.is_dir() => {
+            Err(Error::file(path, format!("folder {} does not exist", parent.display())))
+        }
+        _ => Ok(()),
+    }
+}
+
 pub fn run(args: FlowArgs) -> Result<()> {
     let a = load_rgb8(&args.img1)?;
     let b = load_rgb8(&args.img2)?;
@@ -93,6 +117,23 @@ pub fn run(args: FlowArgs) -> Result<()> {
             &args.img2,
             format!("is {}x{}, the first frame is {}x{}", b.width, b.height, a.width, a.height),
         ));
+    }
+    // Inputs and outputs are checked before the work, not after it.
+    let gt = match &args.gt {
+        Some(p) => {
+            let gt = read_ground_truth(p)?;
+            if (gt.width(), gt.height()) != (a.width, a.height) {
+                return Err(Error::file(
+                    p,
+                    format!("is {}x{}, the frames are {}x{}", gt.width(), gt.height(), a.width, a.height),
+                ));
+            }
+            Some(gt)
+        }
+        None => None,
+    };
+    for out in std::iter::once(&args.out).chain(args.png.as_ref()) {
+        check_output_path(out)?;
     }
     let engine = Engine::new()?;
     let config = ClassicalConfig {
@@ -138,9 +179,8 @@ pub fn run(args: FlowArgs) -> Result<()> {
         save_png_rgb8(png, a.width, a.height, &rgb)?;
         outln!("colour image written to {} (full saturation at {scale:.2} px)", png.display())?;
     }
-    if let Some(gt_path) = &args.gt {
-        let gt = read_flo(gt_path)?;
-        let (epe, bad, count) = endpoint_error(&field, &gt)?;
+    if let Some(gt) = &gt {
+        let (epe, bad, count) = endpoint_error(&field, gt)?;
         outln!("EPE {epe:.4} px over {count} known pixels; {:.2} % above 3 px", bad * 100.0)?;
     }
     Ok(())
