@@ -605,3 +605,24 @@ fn a_byte_order_mark_is_ignored_and_sequence_names_stay_inside_their_folders() {
         assert!(err.contains(needle), "{err}");
     }
 }
+
+#[test]
+fn eval_plot_on_a_file_says_it_wants_a_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let (gt, est) = (dir.path().join("gt.txt"), dir.path().join("est.txt"));
+    write_poses(&gt, &straight(300)).unwrap();
+    write_poses(&est, &straight(300)).unwrap();
+    let file = dir.path().join("plots");
+    std::fs::write(&file, b"a file").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .args(["eval", "--gt"])
+        .arg(&gt)
+        .arg("--est")
+        .arg(&est)
+        .arg("--plot")
+        .arg(&file)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("takes a folder"), "{stderr}");
+}

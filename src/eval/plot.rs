@@ -98,7 +98,7 @@ pub fn write_plots(
     report: &SequenceReport,
 ) -> Result<Vec<PathBuf>> {
     ensure_font()?;
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    plot_folder(dir)?;
     let stem = file_stem(&report.name);
     let path = render(dir.join(format!("{stem}_path.png")), PATH_PLOT_SIZE, |root| {
         draw_path(root, &report.name, gt, estimates)
@@ -113,7 +113,7 @@ pub fn write_plots(
 pub fn write_path_plot(path: &Path, name: &str, gt: &[Pose], estimates: &[(&str, &[Pose])]) -> Result<PathBuf> {
     ensure_font()?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        plot_folder(dir)?;
     }
     render(path.to_path_buf(), PATH_PLOT_SIZE, |root| draw_path(root, name, gt, estimates))
 }
@@ -122,7 +122,7 @@ pub fn write_path_plot(path: &Path, name: &str, gt: &[Pose], estimates: &[(&str,
 /// summary, e.g. the pooled one as the devkit's `avg` plots.
 pub fn write_error_plots(dir: &Path, prefix: &str, label: &str, summary: &SegmentSummary) -> Result<Vec<PathBuf>> {
     ensure_font()?;
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    plot_folder(dir)?;
     let stem = file_stem(prefix);
     let by_length: Vec<(f64, f64, f64)> =
         summary.by_length.iter().map(|b| (b.length_m, b.t_rel_percent, b.r_rel_deg_per_100m)).collect();
@@ -284,4 +284,12 @@ fn draw_error(root: &Area, title: &str, x_desc: &str, y_desc: &str, label: &str,
         .label_font((FONT, 18))
         .draw()?;
     Ok(())
+}
+
+/// Creates the plot folder; a file in its place is named as such (not "File exists").
+fn plot_folder(dir: &Path) -> Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::file(dir, "is a file; --plot takes a folder for the plots"));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
 }
