@@ -41,8 +41,8 @@ pub struct PoseArgs {
 ///
 /// `auto` takes the GPU adapter when there is a hardware one. When the only adapter is a
 /// software rasteriser (device type Cpu, e.g. llvmpipe) it takes the CPU backend instead,
-/// which is faster on the same cores (`deepavo bench` at 614x186: full pipeline 36 ms on the
-/// CPU backend against 146 ms on llvmpipe), unless the work runs on the GPU only
+/// which is faster on the same cores (`deepavo bench --backend cpu|gpu --size 614x186`: the
+/// full pipeline about 3.5x faster on the CPU backend than on llvmpipe), unless the work runs on the GPU only
 /// (`cpu_can_run` false: PWC-Net). `gpu` always takes the adapter.
 pub fn engine_for(backend: Backend, cpu_can_run: bool) -> Result<Option<Engine>> {
     match backend {

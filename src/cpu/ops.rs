@@ -47,8 +47,8 @@ pub fn conv2d(input: &Tensor, w: &ConvWeights, spec: &Conv2dSpec) -> Result<Tens
     Ok(out)
 }
 
-/// Output pixels per im2col block: at most ~4 MiB of columns per block, at least 64
-/// pixels, and enough blocks for every core when the layer is small.
+/// Output pixels per im2col block: about 4 MiB of columns (64 to 4096 pixels), and fewer
+/// (at least 16) so that a small layer still gives every core two blocks.
 fn gemm_column_block(k: usize, n: usize) -> usize {
     let by_memory = ((1 << 20) / k.max(1)).clamp(64, 4096);
     let by_cores = n.div_ceil(2 * rayon::current_num_threads()).max(16);

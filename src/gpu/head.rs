@@ -103,7 +103,9 @@ impl GpuHead {
                 weight: GpuTensor::from_slice(ctx, &packed, &[packed.len()], &format!("{name}.weight"))?,
                 bias: GpuTensor::from_slice(ctx, &l.bias, &[o], &format!("{name}.bias"))?,
                 partial: GpuTensor::zeros(ctx, &[splits * o], &format!("{name}.partial"))?,
-                out: if i + 1 < layers.len() {
+                // Only a hidden layer that writes its outputs directly needs them stored; a
+                // split one leaves partial sums for the next layer to reduce.
+                out: if i + 1 < layers.len() && splits == 1 {
                     Some(GpuTensor::zeros(ctx, &[o], &format!("{name}.out"))?)
                 } else {
                     None

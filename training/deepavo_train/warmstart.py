@@ -2,7 +2,7 @@
 
 Trained from Xavier initialisation with the paper's recipe, the network reads the yaw of
 gentle bends as almost straight, while a ridge regression on box-averaged flow gets them
-(training/README.md, "Session 4"). This puts that regression inside the network itself, in
+(training/README.md, "The yaw is in the flow"). This puts that regression inside the network itself, in
 the file format's own layers, so training starts from it:
 
 - conv1 channels 0-3 of every branch are +u, -u, +v, -v averaged over the centre 3x3 taps,
