@@ -1,6 +1,11 @@
 //! The per-frame pipeline: frame -> flow front end -> pose network -> (Δp, Δφ), on the GPU
 //! (one encoder and one submit per frame, 8 bytes read back) or on the CPU reference when
-//! no adapter exists. The trajectory integration is the caller's (`odometry`).
+//! no adapter exists. `Tracker` adds what every caller needs around an `Odometer` (any
+//! frame layout in, the trajectory integrated): the CLI's `run`, the C ABI and the Python
+//! package all go through it.
+
+use std::path::Path;
+use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::flow::classical::{
@@ -8,10 +13,121 @@ use crate::flow::classical::{
 };
 use crate::flow::FlowStage;
 use crate::gpu::Engine;
+use crate::io::image::{resize_rgb8, Rgb8};
+use crate::io::kitti::Pose;
 use crate::model::pose::{forward_cpu, FlowSource, PoseGpu, PoseOutput, PoseWeights};
+use crate::odometry::{Integrator, Step};
+
+/// Which implementation runs the networks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Backend {
+    /// A hardware GPU adapter if there is one, else the CPU backend (with a notice), also when
+    /// the only adapter is a software one such as llvmpipe: the CPU backend is faster there.
+    #[default]
+    Auto,
+    /// The GPU; no adapter is an error.
+    Gpu,
+    /// The CPU backend (the reference ops on rayon + a GEMM).
+    Cpu,
+}
+
+impl Backend {
+    /// Parses "auto", "gpu" or "cpu" (the bindings' spelling), naming the choices if not.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "auto" => Ok(Backend::Auto),
+            "gpu" => Ok(Backend::Gpu),
+            "cpu" => Ok(Backend::Cpu),
+            other => Err(Error::Invalid(format!("backend '{other}': expected auto, gpu or cpu"))),
+        }
+    }
+}
+
+/// Creates the GPU engine for `backend`: None means "use the CPU backend".
+///
+/// `auto` takes the GPU adapter when there is a hardware one. When the only adapter is a
+/// software rasteriser (device type Cpu, e.g. llvmpipe) it takes the CPU backend instead,
+/// which is faster on the same cores (`deepavo bench --backend cpu|gpu --size 614x186`: the
+/// full pipeline about 3.5x faster on the CPU backend than on llvmpipe), unless the work
+/// runs on the GPU only (`cpu_can_run` false: PWC-Net). `gpu` always takes the adapter.
+/// The notices go to stderr.
+pub fn engine_for(backend: Backend, cpu_can_run: bool) -> Result<Option<Engine>> {
+    match backend {
+        Backend::Cpu => Ok(None),
+        Backend::Gpu => Engine::new().map(Some),
+        Backend::Auto => match Engine::new() {
+            Ok(e) if cpu_can_run && e.ctx.info.device_type == "Cpu" => {
+                eprintln!(
+                    "note: the only GPU adapter is a software one ({}); the CPU backend is faster on the same cores, \
+                     so --backend auto uses it (--backend gpu forces the adapter)",
+                    e.ctx.info.name
+                );
+                Ok(None)
+            }
+            Ok(e) => Ok(Some(e)),
+            Err(e @ Error::NoAdapter { .. }) => {
+                eprintln!("note: {e}\nnote: running on the CPU backend instead");
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        },
+    }
+}
+
+/// Which classical-flow setting a pipeline runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum FlowPreset {
+    /// The setting the pose model was trained with (its `flow` metadata; `odometry` when it
+    /// records none). Any other setting feeds the model a flow it has not seen.
+    #[default]
+    Model,
+    /// `ClassicalConfig::odometry()`: a quarter-resolution solve with the coarse search.
+    Odometry,
+    /// `ClassicalConfig::default()`: the full-resolution solve `deepavo flow` runs.
+    Accurate,
+}
+
+impl FlowPreset {
+    /// Parses "model", "odometry" or "accurate", naming the choices if not.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "model" => Ok(FlowPreset::Model),
+            "odometry" => Ok(FlowPreset::Odometry),
+            "accurate" => Ok(FlowPreset::Accurate),
+            other => Err(Error::Invalid(format!("flow preset '{other}': expected model, odometry or accurate"))),
+        }
+    }
+
+    /// The configuration this preset means for `weights`.
+    pub fn config(self, weights: &PoseWeights) -> Result<ClassicalConfig> {
+        match self {
+            FlowPreset::Model => flow_config_for(weights),
+            FlowPreset::Odometry => Ok(ClassicalConfig::odometry()),
+            FlowPreset::Accurate => Ok(ClassicalConfig::default()),
+        }
+    }
+}
+
+/// The flow configuration a model was trained with (its `flow` metadata), or the odometry
+/// setting when it records none.
+pub fn flow_config_for(weights: &PoseWeights) -> Result<ClassicalConfig> {
+    match weights.metadata.get("flow") {
+        Some(spec) => ClassicalConfig::from_spec(spec),
+        None => Ok(ClassicalConfig::odometry()),
+    }
+}
+
+/// The pose model at `path`, or the shipped model built into the library when `path` is None.
+pub fn load_weights(path: Option<&Path>) -> Result<PoseWeights> {
+    match path {
+        Some(path) if !path.exists() => Err(Error::file(path, "weights file not found")),
+        Some(path) => PoseWeights::load(path),
+        None => PoseWeights::shipped(),
+    }
+}
 
 /// Frames in, one pose step per frame pair out.
-pub trait Odometer {
+pub trait Odometer: Send {
     /// Pushes one RGB8 frame of the model's input size; returns the step from the previous
     /// frame (None for the first frame).
     fn push_frame(&mut self, rgb: &[u8]) -> Result<Option<PoseOutput>>;
@@ -21,31 +137,31 @@ pub trait Odometer {
     fn reset(&mut self);
 }
 
-pub struct GpuOdometer<'e> {
-    engine: &'e Engine,
-    flow: Box<dyn FlowStage + 'e>,
+pub struct GpuOdometer {
+    engine: Arc<Engine>,
+    flow: Box<dyn FlowStage + Send>,
     pose: PoseGpu,
     flow_name: String,
 }
 
-impl<'e> GpuOdometer<'e> {
+impl GpuOdometer {
     /// Builds the pipeline around any flow stage whose size is the model's input size.
     pub fn new(
-        engine: &'e Engine,
-        flow: Box<dyn FlowStage + 'e>,
+        engine: Arc<Engine>,
+        flow: Box<dyn FlowStage + Send>,
         flow_name: &str,
         weights: &PoseWeights,
     ) -> Result<Self> {
         let (w, h) = flow.size();
         weights.check_input(h, w, "the flow stage")?;
-        let pose = PoseGpu::new(engine, weights, FlowSource::Gpu(flow.flow()))?;
+        let pose = PoseGpu::new(&engine, weights, FlowSource::Gpu(flow.flow()))?;
         Ok(GpuOdometer { engine, flow, pose, flow_name: flow_name.to_string() })
     }
 
     /// The default pipeline: weight-free classical flow + pose network.
-    pub fn classical(engine: &'e Engine, config: &ClassicalConfig, weights: &PoseWeights) -> Result<Self> {
+    pub fn classical(engine: Arc<Engine>, config: &ClassicalConfig, weights: &PoseWeights) -> Result<Self> {
         let (h, w) = (weights.config.input_height, weights.config.input_width);
-        let flow = ClassicalFlowGpu::new(engine, config, w, h, 3)?;
+        let flow = ClassicalFlowGpu::new(&engine, config, w, h, 3)?;
         Self::new(engine, Box::new(flow), "classical", weights)
     }
 
@@ -57,7 +173,7 @@ impl<'e> GpuOdometer<'e> {
     }
 }
 
-impl Odometer for GpuOdometer<'_> {
+impl Odometer for GpuOdometer {
     fn push_frame(&mut self, rgb: &[u8]) -> Result<Option<PoseOutput>> {
         let ctx = &self.engine.ctx;
         let mut encoder = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("frame") });
@@ -114,5 +230,196 @@ impl Odometer for CpuOdometer {
     }
     fn reset(&mut self) {
         self.previous = None;
+    }
+}
+
+/// The classical-flow pipeline on `backend` (see `engine_for`).
+pub fn classical_odometer(backend: Backend, config: &ClassicalConfig, weights: &PoseWeights) -> Result<Box<dyn Odometer>> {
+    Ok(match engine_for(backend, true)? {
+        Some(engine) => Box::new(GpuOdometer::classical(Arc::new(engine), config, weights)?),
+        None => Box::new(CpuOdometer::new(config, weights)?),
+    })
+}
+
+/// How a frame's pixels are laid out: 8-bit samples, rows `stride` bytes apart.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PixelFormat {
+    /// Interleaved R, G, B.
+    Rgb8,
+    /// One grey sample per pixel.
+    Grey8,
+}
+
+impl PixelFormat {
+    pub fn channels(self) -> usize {
+        match self {
+            PixelFormat::Rgb8 => 3,
+            PixelFormat::Grey8 => 1,
+        }
+    }
+}
+
+/// A borrowed frame: `height` rows of `width` pixels, row r starting at byte `r * stride`.
+#[derive(Clone, Copy, Debug)]
+pub struct Frame<'a> {
+    pub pixels: &'a [u8],
+    pub width: usize,
+    pub height: usize,
+    pub stride: usize,
+    pub format: PixelFormat,
+}
+
+/// The largest frame side a `Tracker` takes (the CLI's `--size` bound).
+pub const MAX_FRAME_SIDE: usize = 8192;
+
+impl Frame<'_> {
+    /// The bytes a frame of this layout spans (`stride * (height - 1) + width * channels`),
+    /// or an error naming what does not fit: a side of 0 or above `MAX_FRAME_SIDE`, a stride
+    /// shorter than a row.
+    pub fn required_len(width: usize, height: usize, stride: usize, format: PixelFormat) -> Result<usize> {
+        if width == 0 || height == 0 || width > MAX_FRAME_SIDE || height > MAX_FRAME_SIDE {
+            return Err(Error::shape(format!(
+                "frame of {width}x{height} pixels: expected 1..={MAX_FRAME_SIDE} pixels per side"
+            )));
+        }
+        let row = width * format.channels();
+        if stride < row {
+            return Err(Error::shape(format!(
+                "row stride {stride} bytes is less than a row of {width} {format:?} pixels ({row} bytes)"
+            )));
+        }
+        stride
+            .checked_mul(height - 1)
+            .and_then(|n| n.checked_add(row))
+            .ok_or_else(|| Error::shape(format!("row stride {stride} bytes x {height} rows overflows")))
+    }
+
+    /// Checks the layout against the buffer, naming what is wrong.
+    pub fn validate(&self) -> Result<()> {
+        let needed = Self::required_len(self.width, self.height, self.stride, self.format)?;
+        if self.pixels.len() < needed {
+            return Err(Error::shape(format!(
+                "frame buffer of {} bytes for {}x{} {:?} pixels with a row stride of {} bytes (needs {needed})",
+                self.pixels.len(),
+                self.width,
+                self.height,
+                self.format,
+                self.stride
+            )));
+        }
+        Ok(())
+    }
+
+    /// The frame as packed RGB8 (grey replicated into the three channels).
+    pub fn to_rgb8(&self) -> Result<Rgb8> {
+        self.validate()?;
+        let channels = self.format.channels();
+        let mut data = Vec::with_capacity(self.width * self.height * 3);
+        for r in 0..self.height {
+            let row = &self.pixels[r * self.stride..r * self.stride + self.width * channels];
+            match self.format {
+                PixelFormat::Rgb8 => data.extend_from_slice(row),
+                PixelFormat::Grey8 => data.extend(row.iter().flat_map(|&g| [g, g, g])),
+            }
+        }
+        Ok(Rgb8 { width: self.width, height: self.height, data })
+    }
+}
+
+/// A streaming odometer: frames of any size and layout in (resized to the model's input),
+/// the trajectory integrated from the identity, KITTI camera axes.
+pub struct Tracker {
+    odometer: Box<dyn Odometer>,
+    input: (usize, usize),
+    frame_size: Option<(usize, usize)>,
+    integrator: Integrator,
+    last_step: Option<Step>,
+    frames: usize,
+}
+
+impl Tracker {
+    /// Wraps an odometer whose model takes `input_width` x `input_height` frames.
+    pub fn new(odometer: Box<dyn Odometer>, weights: &PoseWeights) -> Self {
+        Tracker {
+            odometer,
+            input: (weights.config.input_width, weights.config.input_height),
+            frame_size: None,
+            integrator: Integrator::new(),
+            last_step: None,
+            frames: 0,
+        }
+    }
+
+    /// The classical-flow tracker: `weights` (None: the built-in shipped model) on `backend`.
+    pub fn classical(weights: Option<&Path>, backend: Backend, preset: FlowPreset) -> Result<Self> {
+        let weights = load_weights(weights)?;
+        let config = preset.config(&weights)?;
+        Ok(Self::new(classical_odometer(backend, &config, &weights)?, &weights))
+    }
+
+    /// Pushes the next frame; returns the step from the previous one (None for the first
+    /// frame of a sequence). Every frame of a sequence must have the first one's size.
+    pub fn push(&mut self, frame: &Frame<'_>) -> Result<Option<Step>> {
+        let rgb = frame.to_rgb8()?;
+        self.push_rgb(&rgb)
+    }
+
+    /// `push` for a packed RGB8 frame.
+    pub fn push_rgb(&mut self, rgb: &Rgb8) -> Result<Option<Step>> {
+        let size = (rgb.width, rgb.height);
+        match self.frame_size {
+            Some(first) if first != size => {
+                return Err(Error::shape(format!(
+                    "frame {} is {}x{}, the sequence's first frame is {}x{} (reset to start a new sequence)",
+                    self.frames, size.0, size.1, first.0, first.1
+                )));
+            }
+            _ => {}
+        }
+        let input = resize_rgb8(rgb, self.input.0, self.input.1);
+        let step = self.odometer.push_frame(&input.data)?.map(|out| Step {
+            delta_p: out.delta_p_m as f64,
+            delta_phi: out.delta_phi_rad as f64,
+        });
+        if let Some(step) = step {
+            self.integrator.step(step);
+        }
+        self.frame_size = Some(size);
+        self.last_step = step;
+        self.frames += 1;
+        Ok(step)
+    }
+
+    /// The step of the last frame pair (None before the second frame).
+    pub fn last_step(&self) -> Option<Step> {
+        self.last_step
+    }
+
+    /// The pose of the last frame, 3x4 row-major, relative to the sequence's first frame.
+    pub fn pose(&self) -> Pose {
+        self.integrator.pose()
+    }
+
+    /// Frames pushed since the start of the sequence.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// The model's input size (width, height).
+    pub fn input_size(&self) -> (usize, usize) {
+        self.input
+    }
+
+    pub fn describe(&self) -> String {
+        self.odometer.describe()
+    }
+
+    /// Starts a new sequence: the next frame is frame 0 at the identity, of any size.
+    pub fn reset(&mut self) {
+        self.odometer.reset();
+        self.integrator = Integrator::new();
+        self.frame_size = None;
+        self.last_step = None;
+        self.frames = 0;
     }
 }

@@ -336,12 +336,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let want = |e: &str| entries.contains(&e);
     let engine = match args.backend {
-        BenchBackend::Gpu => Some(Engine::new()?),
+        BenchBackend::Gpu => Some(std::sync::Arc::new(Engine::new()?)),
         BenchBackend::Cpu => None,
     };
     let mut timings = Vec::new();
     if !args.conv.is_empty() {
-        timings = bench_convs(&args, engine.as_ref())?;
+        timings = bench_convs(&args, engine.as_deref())?;
     } else {
         let weights = match weights {
             Some(w) => w,
@@ -396,7 +396,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 if want("pipeline") {
                     let flow = ClassicalFlowGpu::new(engine, &ClassicalConfig::odometry(), width, height, 3)?;
                     let flow_dispatches = flow.schedules().0.len() + flow.schedules().1.len();
-                    let mut odo = GpuOdometer::new(engine, Box::new(flow), "classical", &weights)?;
+                    let mut odo = GpuOdometer::new(engine.clone(), Box::new(flow), "classical", &weights)?;
                     let ms = time_frames(args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
                     let mut t = Timing::new("full pipeline (odometry flow + pose)", ms);
                     t.dispatches = Some(flow_dispatches + odo.pose().schedule().len());
@@ -458,7 +458,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let text = serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(e.to_string()))?;
         return super::write_stdout(&format!("{text}\n"));
     }
-    super::write_stdout(&table(&report, engine.as_ref()))
+    super::write_stdout(&table(&report, engine.as_deref()))
 }
 
 fn table(report: &Report, engine: Option<&Engine>) -> String {

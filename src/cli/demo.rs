@@ -6,16 +6,15 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use deepavo::flow::classical::{classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalFlowGpu};
-use deepavo::flow::FlowStage;
+use deepavo::flow::classical::classical_flow_pair;
 use deepavo::io::flo::FlowField;
 use deepavo::io::flow_color::flow_to_rgb;
 use deepavo::io::image::{load_rgb8, resize_rgb8, save_png_rgb8};
+use deepavo::pipeline::{engine_for, flow_config_for, load_weights, Backend};
 use deepavo::synth::{generate_with_progress, SynthConfig};
 use deepavo::{Error, Result};
 
-use super::pose::{engine_for, Backend};
-use super::run::{flow_config_for, load_weights, run_sequence, FlowChoice, RunArgs};
+use super::run::{run_sequence, FlowChoice, RunArgs};
 
 /// Seed of the demo sequence; the shipped model's training seeds are 1000-1008
 /// (training/README.md) and its evaluation seeds 9000-9001.
@@ -29,7 +28,7 @@ pub struct DemoArgs {
     /// Frames of the synthetic sequence (10 Hz).
     #[arg(long, default_value_t = 200)]
     pub frames: usize,
-    /// Pose weights [default: weights/deepavo-synth.safetensors].
+    /// Pose weights [default: the shipped model, built into the binary].
     #[arg(long)]
     pub weights: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = Backend::Auto)]
@@ -86,19 +85,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
     };
     let (a, b) = (frame(k)?, frame(k + 1)?);
     let flow_config = flow_config_for(&weights)?;
-    let flow = match engine_for(args.backend, true)? {
-        Some(engine) => {
-            let mut stage = ClassicalFlowGpu::new(&engine, &flow_config, w, h, 3)?;
-            stage.compute_pair(&engine.ctx, &a, &b)?;
-            stage.flow().download(&engine.ctx)?
-        }
-        None => {
-            let p0 = frame_pyramid_cpu(&flow_config, &grey_from_pixels(&a, w, h, 3)?)?;
-            let p1 = frame_pyramid_cpu(&flow_config, &grey_from_pixels(&b, w, h, 3)?)?;
-            classical_flow_cpu(&flow_config, &p0, &p1)?.data
-        }
-    };
-    let field = FlowField::from_tensor(deepavo::cpu::Tensor::from_vec(deepavo::layers::Shape3::new(2, h, w), flow));
+    let engine = engine_for(args.backend, true)?;
+    let flow = classical_flow_pair(engine.as_ref(), &flow_config, &a, &b, (w, h), 3)?;
+    let field = FlowField::from_tensor(flow);
     let (rgb, scale) = flow_to_rgb(&field, None);
     let flow_png = out.join(format!("flow_{k:06}.png"));
     save_png_rgb8(&flow_png, w, h, &rgb)?;

@@ -3,9 +3,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use deepavo::flow::classical::{ClassicalConfig, ClassicalFlowGpu};
-use deepavo::flow::FlowStage;
-use deepavo::gpu::Engine;
+use deepavo::flow::classical::{classical_flow_pair, ClassicalConfig};
+use deepavo::pipeline::{engine_for, Backend};
 use deepavo::io::flo::{read_flo, write_flo, FlowField};
 use deepavo::io::flow_color::flow_to_rgb;
 use deepavo::io::image::{load_rgb8, save_png_rgb8};
@@ -53,6 +52,9 @@ pub struct FlowArgs {
     /// Classical flow: radius of the discrete search at the coarse levels (0 = off).
     #[arg(long, default_value_t = ClassicalConfig::default().search_radius)]
     pub search_radius: usize,
+    /// Where the classical flow runs (PWC-Net runs on the GPU only).
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
 }
 
 /// Mean end-point error over the pixels known in `gt`, and the share above 3 px.
@@ -135,7 +137,7 @@ pub fn run(args: FlowArgs) -> Result<()> {
     for out in std::iter::once(&args.out).chain(args.png.as_ref()) {
         check_output_path(out)?;
     }
-    let engine = Engine::new()?;
+    let engine = engine_for(args.backend, args.method == Method::Classical)?;
     let config = ClassicalConfig {
         iterations: args.iterations,
         warps: args.warps,
@@ -144,27 +146,25 @@ pub fn run(args: FlowArgs) -> Result<()> {
         ..Default::default()
     };
     let start = Instant::now();
-    let flow = match args.method {
-        Method::Classical => {
-            let mut stage = ClassicalFlowGpu::new(&engine, &config, a.width, a.height, 3)?;
-            stage.compute_pair(&engine.ctx, &a.data, &b.data)?;
-            stage.flow().download(&engine.ctx)?
+    let flow = match (args.method, &engine) {
+        (Method::Classical, engine) => {
+            classical_flow_pair(engine.as_ref(), &config, &a.data, &b.data, (a.width, a.height), 3)?
         }
-        Method::Pwc => {
+        (Method::Pwc, None) => {
+            return Err(Error::Invalid("--method pwc runs on the GPU backend only".into()));
+        }
+        (Method::Pwc, Some(engine)) => {
             let path = args
                 .weights
                 .as_ref()
                 .ok_or_else(|| Error::Invalid("--method pwc needs --weights PWC.safetensors".into()))?;
             let weights = PwcWeights::load(path)?;
-            let mut net = PwcGpu::new(&engine, &weights, a.height, a.width)?;
-            net.flow_pair(&engine.ctx, &a.data, &b.data)?.data
+            let mut net = PwcGpu::new(engine, &weights, a.height, a.width)?;
+            net.flow_pair(&engine.ctx, &a.data, &b.data)?
         }
     };
     let elapsed = start.elapsed();
-    let field = FlowField::from_tensor(deepavo::cpu::Tensor::from_vec(
-        deepavo::layers::Shape3::new(2, a.height, a.width),
-        flow,
-    ));
+    let field = FlowField::from_tensor(flow);
     write_flo(&args.out, &field)?;
     outln!(
         "flow {}x{} written to {} ({:.1} ms on {})",
@@ -172,7 +172,7 @@ pub fn run(args: FlowArgs) -> Result<()> {
         a.height,
         args.out.display(),
         elapsed.as_secs_f64() * 1e3,
-        engine.ctx.info.name
+        engine.as_ref().map_or("the CPU backend".to_string(), |e| e.ctx.info.name.clone())
     )?;
     if let Some(png) = &args.png {
         let (rgb, scale) = flow_to_rgb(&field, None);

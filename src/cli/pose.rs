@@ -3,22 +3,10 @@
 use std::path::PathBuf;
 
 use deepavo::cpu::resize_bilinear;
-use deepavo::gpu::Engine;
 use deepavo::io::flo::read_flo;
 use deepavo::model::pose::{forward_cpu, FlowSource, PoseGpu, PoseOutput, PoseWeights};
+pub use deepavo::pipeline::{engine_for, Backend};
 use deepavo::{Error, Result};
-
-/// Which implementation runs the network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Backend {
-    /// A hardware GPU adapter if there is one, else the CPU backend (with a notice), also when
-    /// the only adapter is a software one such as llvmpipe: the CPU backend is faster there.
-    Auto,
-    /// The GPU; no adapter is an error.
-    Gpu,
-    /// The CPU backend (the reference ops on rayon + a GEMM).
-    Cpu,
-}
 
 #[derive(clap::Args)]
 pub struct PoseArgs {
@@ -35,36 +23,6 @@ pub struct PoseArgs {
     pub json: bool,
     #[arg(long, value_enum, default_value_t = Backend::Auto)]
     pub backend: Backend,
-}
-
-/// Creates the GPU engine for `backend`: None means "use the CPU backend".
-///
-/// `auto` takes the GPU adapter when there is a hardware one. When the only adapter is a
-/// software rasteriser (device type Cpu, e.g. llvmpipe) it takes the CPU backend instead,
-/// which is faster on the same cores (`deepavo bench --backend cpu|gpu --size 614x186`: the
-/// full pipeline about 3.5x faster on the CPU backend than on llvmpipe), unless the work runs on the GPU only
-/// (`cpu_can_run` false: PWC-Net). `gpu` always takes the adapter.
-pub fn engine_for(backend: Backend, cpu_can_run: bool) -> Result<Option<Engine>> {
-    match backend {
-        Backend::Cpu => Ok(None),
-        Backend::Gpu => Engine::new().map(Some),
-        Backend::Auto => match Engine::new() {
-            Ok(e) if cpu_can_run && e.ctx.info.device_type == "Cpu" => {
-                eprintln!(
-                    "note: the only GPU adapter is a software one ({}); the CPU backend is faster on the same cores, \
-                     so --backend auto uses it (--backend gpu forces the adapter)",
-                    e.ctx.info.name
-                );
-                Ok(None)
-            }
-            Ok(e) => Ok(Some(e)),
-            Err(e @ Error::NoAdapter { .. }) => {
-                eprintln!("note: {e}\nnote: running on the CPU backend instead");
-                Ok(None)
-            }
-            Err(e) => Err(e),
-        },
-    }
 }
 
 /// Above this share of unknown flow pixels `pose` warns (they enter the network as zero).

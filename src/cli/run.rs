@@ -1,25 +1,20 @@
 //! `deepavo run SEQ_DIR`: images -> flow -> pose network -> trajectory, frame by frame.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 use deepavo::eval::align::Align;
 use deepavo::eval::evaluate_sequence;
 use deepavo::eval::plot::write_path_plot;
-use deepavo::flow::classical::ClassicalConfig;
-use deepavo::io::image::{load_rgb8, resize_rgb8};
+use deepavo::io::image::load_rgb8;
 use deepavo::io::kitti::{read_poses, Pose, PoseWriter};
 use deepavo::io::sequence::open_sequence;
-use deepavo::model::pose::PoseWeights;
 use deepavo::model::pwc::{PwcGpu, PwcWeights};
-use deepavo::odometry::{Integrator, Step};
-use deepavo::pipeline::{CpuOdometer, GpuOdometer, Odometer};
+use deepavo::pipeline::{flow_config_for, load_weights, CpuOdometer, GpuOdometer, Odometer, Tracker};
 use deepavo::{Error, Result};
 
 use super::pose::{engine_for, Backend};
-
-/// The shipped model, used when --weights is not given.
-pub const DEFAULT_WEIGHTS: &str = "weights/deepavo-synth.safetensors";
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum FlowChoice {
@@ -33,8 +28,8 @@ pub enum FlowChoice {
 pub struct RunArgs {
     /// A KITTI-layout sequence folder (`sequences/XX` with image_2/ or image_0/).
     pub seq_dir: PathBuf,
-    /// Pose-network weights [default: the shipped weights/deepavo-synth.safetensors, looked up
-    /// in the current folder, then in the source tree the binary was built from].
+    /// Pose-network weights [default: the shipped model weights/deepavo-synth.safetensors,
+    /// built into the binary].
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Flow front end.
@@ -81,35 +76,6 @@ pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[rank.min(sorted.len() - 1)]
 }
 
-/// The flow configuration a model was trained with (its `flow` metadata), or the default.
-pub fn flow_config_for(weights: &PoseWeights) -> Result<ClassicalConfig> {
-    match weights.metadata.get("flow") {
-        Some(spec) => ClassicalConfig::from_spec(spec),
-        None => Ok(ClassicalConfig::odometry()),
-    }
-}
-
-/// The pose file to use: `--weights`, else the shipped model, looked up relative to the
-/// current folder and then in the source tree the binary was built from.
-pub fn load_weights(path: Option<&Path>) -> Result<PoseWeights> {
-    if let Some(path) = path {
-        if !path.exists() {
-            return Err(Error::file(path, "weights file not found"));
-        }
-        return PoseWeights::load(path);
-    }
-    let candidates = [PathBuf::from(DEFAULT_WEIGHTS), Path::new(env!("CARGO_MANIFEST_DIR")).join(DEFAULT_WEIGHTS)];
-    match candidates.iter().find(|p| p.is_file()) {
-        Some(p) => PoseWeights::load(p),
-        None => Err(Error::Invalid(format!(
-            "no --weights given and the shipped model is in neither {} nor {} (pass --weights, or train one: \
-             training/README.md)",
-            candidates[0].display(),
-            candidates[1].display()
-        ))),
-    }
-}
-
 pub fn run(args: RunArgs) -> Result<()> {
     run_sequence(&args).map(|_| ())
 }
@@ -120,14 +86,14 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let flow_config = flow_config_for(&weights)?;
     let (h, w) = (weights.config.input_height, weights.config.input_width);
     let engine = engine_for(args.backend, args.flow == FlowChoice::Classical)?;
-    let mut odometer: Box<dyn Odometer + '_> = match (&engine, args.flow) {
+    let odometer: Box<dyn Odometer> = match (engine.map(Arc::new), args.flow) {
         (Some(e), FlowChoice::Classical) => Box::new(GpuOdometer::classical(e, &flow_config, &weights)?),
         (Some(e), FlowChoice::Pwc) => {
             let path = args
                 .flow_weights
                 .as_ref()
                 .ok_or_else(|| Error::Invalid("--flow pwc needs --flow-weights PWC.safetensors".into()))?;
-            let net = PwcGpu::new(e, &PwcWeights::load(path)?, h, w)?;
+            let net = PwcGpu::new(&e, &PwcWeights::load(path)?, h, w)?;
             Box::new(GpuOdometer::new(e, Box::new(net), "pwc", &weights)?)
         }
         (None, FlowChoice::Classical) => Box::new(CpuOdometer::new(&flow_config, &weights)?),
@@ -149,7 +115,7 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
     }
     let mut writer = PoseWriter::create(&out_path)?;
-    let mut integrator = Integrator::new();
+    let mut tracker = Tracker::new(odometer, &weights);
     let mut poses: Vec<Pose> = Vec::with_capacity(frames.len());
     let mut latencies_ms = Vec::with_capacity(frames.len());
     let bar = if args.quiet {
@@ -166,7 +132,7 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         "deepavo run: {} frames of {} on {}, model {}x{} ({})",
         frames.len(),
         seq.image_dir.display(),
-        odometer.describe(),
+        tracker.describe(),
         w,
         h,
         weights.config.attention.name()
@@ -185,16 +151,11 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
                 }
                 Some(_) => {}
             }
-            let img = resize_rgb8(&img, w, h);
             let start = Instant::now();
-            let step = odometer.push_frame(&img.data)?;
-            let pose = match step {
-                None => integrator.pose(),
-                Some(out) => {
-                    latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);
-                    integrator.step(Step { delta_p: out.delta_p_m as f64, delta_phi: out.delta_phi_rad as f64 })
-                }
-            };
+            if tracker.push_rgb(&img)?.is_some() {
+                latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);
+            }
+            let pose = tracker.pose();
             writer.push(&pose)?;
             poses.push(pose);
             bar.inc(1);
@@ -218,18 +179,18 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     sorted.sort_by(f64::total_cmp);
     outln!("poses: {} ({} frames)", out_path.display(), poses.len())?;
     outln!(
-        "per-frame latency (flow + pose, ms): p50 {:.2}  p95 {:.2}  p99 {:.2}  on {}",
+        "per-frame latency (resize + flow + pose, ms): p50 {:.2}  p95 {:.2}  p99 {:.2}  on {}",
         percentile(&sorted, 50.0),
         percentile(&sorted, 95.0),
         percentile(&sorted, 99.0),
-        odometer.describe()
+        tracker.describe()
     )?;
     let gt_path = args.gt.clone().or(seq.ground_truth.clone());
     let mut summary = RunSummary {
         poses_path: out_path,
         frames: poses.len(),
         latencies_ms,
-        backend: odometer.describe(),
+        backend: tracker.describe(),
         t_rel_percent: None,
         r_rel_deg_per_100m: None,
     };

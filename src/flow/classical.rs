@@ -232,6 +232,32 @@ pub fn classical_flow_cpu(config: &ClassicalConfig, f0: &FramePyramid, f1: &Fram
     cpu::resize_bilinear(&flow, h, w, scale)
 }
 
+/// The flow between two frames (interleaved 8-bit pixels, `channels` per pixel) as a
+/// 2 x H x W field: on the GPU when `engine` is given, else on the CPU reference. The one
+/// pair entry the CLI, the demo and the bindings share.
+pub fn classical_flow_pair(
+    engine: Option<&crate::gpu::Engine>,
+    config: &ClassicalConfig,
+    first: &[u8],
+    second: &[u8],
+    (width, height): (usize, usize),
+    channels: usize,
+) -> Result<Tensor> {
+    let data = match engine {
+        Some(engine) => {
+            let mut stage = ClassicalFlowGpu::new(engine, config, width, height, channels)?;
+            stage.compute_pair(&engine.ctx, first, second)?;
+            crate::flow::FlowStage::flow(&stage).download(&engine.ctx)?
+        }
+        None => {
+            let p0 = frame_pyramid_cpu(config, &grey_from_pixels(first, width, height, channels)?)?;
+            let p1 = frame_pyramid_cpu(config, &grey_from_pixels(second, width, height, channels)?)?;
+            return classical_flow_cpu(config, &p0, &p1);
+        }
+    };
+    Ok(Tensor::from_vec(Shape3::new(2, height, width), data))
+}
+
 /// Grey 0..255 image from interleaved 8-bit pixels (1 or 3 channels), as the GPU path
 /// prepares it.
 pub fn grey_from_pixels(pixels: &[u8], width: usize, height: usize, channels: usize) -> Result<Tensor> {

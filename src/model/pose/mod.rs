@@ -10,7 +10,7 @@ mod weights;
 pub use cpu::{features_cpu as forward_features_cpu, forward_cpu, forward_from_quadrants_cpu, quadrant_features_cpu};
 pub use geometry::{BranchGeometry, PoseGeometry, CONV1, CONV2, GAP, POOL1, POOL2};
 pub use gpu::{FlowSource, PoseGpu};
-pub use weights::{Attention, BranchWeights, PoseConfig, PoseWeights, MANIFEST};
+pub use weights::{Attention, BranchWeights, PoseConfig, PoseWeights, MANIFEST, SHIPPED_WEIGHTS, SHIPPED_WEIGHTS_NAME};
 
 /// The network's output for one frame pair.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]

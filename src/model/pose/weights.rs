@@ -185,7 +185,19 @@ fn fmt_shape(shape: &[usize]) -> String {
     format!("[{}]", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", "))
 }
 
+/// The shipped model (`weights/deepavo-synth.safetensors`), built into the library so that
+/// every caller (CLI, C, Python) finds it from any folder.
+pub static SHIPPED_WEIGHTS: &[u8] = include_bytes!("../../../weights/deepavo-synth.safetensors");
+
+/// How errors about the built-in model name it.
+pub const SHIPPED_WEIGHTS_NAME: &str = "<built-in weights/deepavo-synth.safetensors>";
+
 impl PoseWeights {
+    /// The shipped model, from the copy built into the library.
+    pub fn shipped() -> Result<Self> {
+        Self::from_bytes(SHIPPED_WEIGHTS, Path::new(SHIPPED_WEIGHTS_NAME))
+    }
+
     /// Loads and validates a pose-network file.
     pub fn load(path: &Path) -> Result<Self> {
         Self::from_file(TensorFile::read(path)?)

@@ -1,0 +1,156 @@
+#ifndef DEEPAVO_H
+#define DEEPAVO_H
+
+/* Generated from capi/src/lib.rs by cbindgen; do not edit. Regenerate with
+ * DEEPAVO_BLESS=1 cargo test --release -p deepavo-capi --test header */
+
+#include <stddef.h>
+#include <stdint.h>
+
+// A hardware GPU if there is one, else the CPU backend (also when the only adapter is a
+// software rasteriser such as llvmpipe: the CPU backend is faster there).
+#define DEEPAVO_BACKEND_AUTO 0
+
+// The GPU adapter; none is an error.
+#define DEEPAVO_BACKEND_GPU 1
+
+// The CPU backend.
+#define DEEPAVO_BACKEND_CPU 2
+
+// The classical-flow setting the pose model was trained with (recommended).
+#define DEEPAVO_FLOW_MODEL 0
+
+// The odometry setting (quarter-resolution solve with the coarse search).
+#define DEEPAVO_FLOW_ODOMETRY 1
+
+// The full-resolution setting of `deepavo flow`.
+#define DEEPAVO_FLOW_ACCURATE 2
+
+// Interleaved 8-bit R, G, B.
+#define DEEPAVO_PIXELS_RGB8 0
+
+// One 8-bit grey sample per pixel.
+#define DEEPAVO_PIXELS_GREY8 1
+
+// What a call did. Zero is success.
+typedef enum {
+  // The call succeeded.
+  DEEPAVO_STATUS_OK = 0,
+  // A required pointer argument was null.
+  DEEPAVO_STATUS_NULL_POINTER = 1,
+  // An argument is out of range: an unknown enum value, a frame size or stride that does
+  // not fit, a frame whose size differs from the sequence's first frame.
+  DEEPAVO_STATUS_INVALID_ARGUMENT = 2,
+  // A file could not be read (missing, unreadable).
+  DEEPAVO_STATUS_FILE = 3,
+  // A weights file is not a valid pose model.
+  DEEPAVO_STATUS_WEIGHTS = 4,
+  // The GPU backend failed (no adapter for DEEPAVO_BACKEND_GPU, a device error).
+  DEEPAVO_STATUS_GPU = 5,
+  // `deepavo_odometer_last_step` before the second frame of a sequence.
+  DEEPAVO_STATUS_NO_STEP = 6,
+  // An internal error (a caught panic); the message says where. Please report it.
+  DEEPAVO_STATUS_PANIC = 7,
+} DeepavoStatus;
+
+// An opaque streaming odometer (create, push frames, read poses, destroy).
+typedef struct DeepavoOdometer DeepavoOdometer;
+
+// One frame-to-frame step of the odometer.
+typedef struct {
+  // Distance travelled between the two frames, metres.
+  double delta_p_m;
+  // Yaw change between the two frames, radians (positive turns from +z towards -x).
+  double delta_phi_rad;
+} DeepavoStep;
+
+#ifdef __cplusplus
+extern "C" {
+#endif // __cplusplus
+
+// The message of the last failed deepavo call on this thread ("" after a success). The
+// string is the library's and stays valid until the next deepavo call on this thread.
+const char *deepavo_last_error(void);
+
+// Creates an odometer.
+//
+// - `weights_path`: a pose model (safetensors, weights_format/README.md), or NULL for the
+//   shipped model built into the library.
+// - `backend`: DEEPAVO_BACKEND_AUTO, _GPU or _CPU.
+// - `flow_preset`: DEEPAVO_FLOW_MODEL (recommended), _ODOMETRY or _ACCURATE.
+// - `out`: receives the odometer (NULL on failure); destroy it with deepavo_odometer_destroy.
+//
+// # Safety
+// `weights_path` is NULL or a NUL-terminated string; `out` is NULL or points at writable
+// storage for one pointer.
+DeepavoStatus deepavo_odometer_create(const char *weights_path,
+                                      uint32_t backend,
+                                      uint32_t flow_preset,
+                                      DeepavoOdometer **out);
+
+// Pushes the next frame of the sequence and, from the second frame on, computes the step
+// from the previous frame (read it with deepavo_odometer_last_step) and advances the pose.
+//
+// - `pixels`: `height` rows of `width` pixels, row r starting at byte r * `row_stride`.
+// - `format`: DEEPAVO_PIXELS_RGB8 (3 bytes per pixel) or DEEPAVO_PIXELS_GREY8 (1 byte).
+// - Every frame of a sequence has the first frame's size; frames are resized to the model's
+//   input size (bilinear) when they differ from it.
+// - `has_step`: NULL, or receives 1 when a step was computed, 0 for a sequence's first frame.
+//
+// # Safety
+// `odometer` comes from deepavo_odometer_create; `pixels` is NULL or points at
+// `row_stride * (height - 1) + width * bytes_per_pixel` readable bytes; `has_step` is NULL
+// or writable.
+DeepavoStatus deepavo_odometer_push(DeepavoOdometer *odometer,
+                                    const uint8_t *pixels,
+                                    uint32_t width,
+                                    uint32_t height,
+                                    size_t row_stride,
+                                    uint32_t format,
+                                    int32_t *has_step);
+
+// The step of the last frame pair; DEEPAVO_STATUS_NO_STEP before a sequence's second frame.
+//
+// # Safety
+// `odometer` comes from deepavo_odometer_create; `out` is NULL or writable.
+DeepavoStatus deepavo_odometer_last_step(const DeepavoOdometer *odometer, DeepavoStep *out);
+
+// The pose of the last frame relative to the sequence's first frame: a 3x4 row-major
+// [R | t] in KITTI camera axes (x right, y down, z forward), as one line of a KITTI pose
+// file. The identity before any step.
+//
+// # Safety
+// `odometer` comes from deepavo_odometer_create; `pose_3x4` is NULL or points at 12
+// writable doubles.
+DeepavoStatus deepavo_odometer_pose(const DeepavoOdometer *odometer, double *pose_3x4);
+
+// Frames pushed since the start of the sequence.
+//
+// # Safety
+// `odometer` comes from deepavo_odometer_create; `out` is NULL or writable.
+DeepavoStatus deepavo_odometer_frames(const DeepavoOdometer *odometer, size_t *out);
+
+// Starts a new sequence: the next frame is frame 0, at the identity, and may have any size.
+//
+// # Safety
+// `odometer` comes from deepavo_odometer_create.
+DeepavoStatus deepavo_odometer_reset(DeepavoOdometer *odometer);
+
+// Which backend and adapter run the odometer, e.g. "CPU reference (classical flow)". The
+// string is the odometer's: valid until deepavo_odometer_destroy, never freed by the caller.
+//
+// # Safety
+// `odometer` comes from deepavo_odometer_create; `out` is NULL or writable.
+DeepavoStatus deepavo_odometer_describe(const DeepavoOdometer *odometer, const char **out);
+
+// Destroys an odometer and frees everything it holds. NULL is accepted and does nothing.
+//
+// # Safety
+// `odometer` is NULL or comes from deepavo_odometer_create and is not used afterwards.
+DeepavoStatus deepavo_odometer_destroy(DeepavoOdometer *odometer);
+
+#ifdef __cplusplus
+}  // extern "C"
+#endif  // __cplusplus
+
+#endif  /* DEEPAVO_H */

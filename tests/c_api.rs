@@ -1,0 +1,137 @@
+//! The C ABI (`capi/`, `include/deepavo.h`) from C: `examples/c/odometry.c` and the README's
+//! "Use from C/C++" example are compiled with the system `cc` against the header and
+//! `libdeepavo.so`, and run. The library is built by a nested `cargo build` in this test's
+//! profile, so it is never stale.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Builds `deepavo-capi` and returns the folder holding `libdeepavo.so`.
+fn library_dir() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let mut cargo = Command::new(env!("CARGO"));
+        cargo.args(["build", "-p", "deepavo-capi"]).current_dir(root());
+        if !cfg!(debug_assertions) {
+            cargo.arg("--release");
+        }
+        let status = cargo.status().expect("run cargo build -p deepavo-capi");
+        assert!(status.success(), "cargo build -p deepavo-capi failed");
+        // This test runs from target/<profile>/deps/.
+        let exe = std::env::current_exe().expect("test executable path");
+        let dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
+        assert!(dir.join("libdeepavo.so").is_file(), "no libdeepavo.so in {}", dir.display());
+        dir
+    })
+}
+
+/// Compiles one C file against the header and the shared library.
+fn compile_c(source: &Path, exe: &Path) {
+    let lib = library_dir();
+    let out = Command::new("cc")
+        .args(["-std=c99", "-O1", "-Wall", "-Wextra", "-Werror"])
+        .arg("-I")
+        .arg(root().join("include"))
+        .arg(source)
+        .arg("-L")
+        .arg(lib)
+        .arg("-ldeepavo")
+        .arg(format!("-Wl,-rpath,{}", lib.display()))
+        .arg("-o")
+        .arg(exe)
+        .output()
+        .expect("run the system cc");
+    assert!(out.status.success(), "cc {} failed:\n{}", source.display(), String::from_utf8_lossy(&out.stderr));
+}
+
+fn parse_poses(text: &str) -> Vec<[f64; 12]> {
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().expect("a number")).collect();
+            v.try_into().expect("12 numbers per pose line")
+        })
+        .collect()
+}
+
+#[test]
+fn the_c_example_gives_deepavo_runs_poses_and_reports_bad_calls() {
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_deepavo");
+    let synth = Command::new(bin)
+        .args(["synth", "--frames", "20", "--width", "320", "--height", "96", "--seed", "7", "--out"])
+        .arg(dir.path().join("synth"))
+        .output()
+        .unwrap();
+    assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
+    let seq = dir.path().join("synth/sequences/00");
+    let run_out = dir.path().join("run.txt");
+    let run = Command::new(bin)
+        .arg("run")
+        .arg(&seq)
+        .args(["--backend", "cpu", "--quiet", "--out"])
+        .arg(&run_out)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let expected = parse_poses(&std::fs::read_to_string(&run_out).unwrap());
+    assert_eq!(expected.len(), 20);
+
+    // The same frames as binary PPM, with every row padded to exercise the stride.
+    let mut frames = Vec::new();
+    for k in 0..20 {
+        let img = deepavo::io::image::load_rgb8(&seq.join(format!("image_2/{k:06}.png"))).unwrap();
+        let mut ppm = format!("P6\n# frame {k}\n{} {}\n255\n", img.width, img.height).into_bytes();
+        ppm.extend_from_slice(&img.data);
+        let path = dir.path().join(format!("{k:06}.ppm"));
+        std::fs::write(&path, ppm).unwrap();
+        frames.push(path);
+    }
+    let exe = dir.path().join("odometry");
+    compile_c(&root().join("examples/c/odometry.c"), &exe);
+    let out = Command::new(&exe).args(["--backend", "cpu", "--pad", "5"]).args(&frames).output().unwrap();
+    assert!(out.status.success(), "odometry failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let got = parse_poses(&String::from_utf8(out.stdout).unwrap());
+    assert_eq!(got.len(), expected.len());
+    for (k, (g, e)) in got.iter().zip(&expected).enumerate() {
+        for i in 0..12 {
+            assert!((g[i] - e[i]).abs() <= 1e-6, "frame {k} element {i}: C {} vs deepavo run {}", g[i], e[i]);
+        }
+    }
+    // The last frame moved: the comparison is not between two identities.
+    assert!(expected[19][11].abs() > 0.5, "the synthetic camera moved {} m", expected[19][11]);
+
+    let checks = Command::new(&exe).arg("--check-errors").output().unwrap();
+    let report = String::from_utf8_lossy(&checks.stdout);
+    assert!(checks.status.success(), "{report}\n{}", String::from_utf8_lossy(&checks.stderr));
+    for needle in ["argument 'out' is null", "no/such/weights.safetensors", "argument 'pixels' is null", "row stride"] {
+        assert!(report.contains(needle), "no '{needle}' in:\n{report}");
+    }
+}
+
+/// The first ```c block under `heading` in README.md.
+fn readme_block(heading: &str, lang: &str) -> String {
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let section = readme.split(heading).nth(1).unwrap_or_else(|| panic!("README has no '{heading}'"));
+    let fence = format!("```{lang}\n");
+    let start = section.find(&fence).unwrap_or_else(|| panic!("no ```{lang} block under '{heading}'")) + fence.len();
+    section[start..][..section[start..].find("```").expect("closing fence")].to_string()
+}
+
+#[test]
+fn the_readme_c_example_compiles_and_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = dir.path().join("readme.c");
+    std::fs::write(&source, readme_block("## Use from C/C++", "c")).unwrap();
+    let exe = dir.path().join("readme");
+    compile_c(&source, &exe);
+    let out = Command::new(&exe).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("pose"), "unexpected output:\n{stdout}");
+}
