@@ -234,7 +234,11 @@ impl Odometer for CpuOdometer {
 }
 
 /// The classical-flow pipeline on `backend` (see `engine_for`).
-pub fn classical_odometer(backend: Backend, config: &ClassicalConfig, weights: &PoseWeights) -> Result<Box<dyn Odometer>> {
+pub fn classical_odometer(
+    backend: Backend,
+    config: &ClassicalConfig,
+    weights: &PoseWeights,
+) -> Result<Box<dyn Odometer>> {
     Ok(match engine_for(backend, true)? {
         Some(engine) => Box::new(GpuOdometer::classical(Arc::new(engine), config, weights)?),
         None => Box::new(CpuOdometer::new(config, weights)?),
@@ -377,10 +381,10 @@ impl Tracker {
             _ => {}
         }
         let input = resize_rgb8(rgb, self.input.0, self.input.1);
-        let step = self.odometer.push_frame(&input.data)?.map(|out| Step {
-            delta_p: out.delta_p_m as f64,
-            delta_phi: out.delta_phi_rad as f64,
-        });
+        let step = self
+            .odometer
+            .push_frame(&input.data)?
+            .map(|out| Step { delta_p: out.delta_p_m as f64, delta_phi: out.delta_phi_rad as f64 });
         if let Some(step) = step {
             self.integrator.step(step);
         }

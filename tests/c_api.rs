@@ -71,7 +71,9 @@ fn the_c_example_gives_deepavo_runs_poses_and_reports_bad_calls() {
     assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
     let seq = dir.path().join("synth/sequences/00");
     let run_out = dir.path().join("run.txt");
+    // No --weights, from a folder without weights/: the built-in shipped model.
     let run = Command::new(bin)
+        .current_dir(dir.path())
         .arg("run")
         .arg(&seq)
         .args(["--backend", "cpu", "--quiet", "--out"])
@@ -94,7 +96,12 @@ fn the_c_example_gives_deepavo_runs_poses_and_reports_bad_calls() {
     }
     let exe = dir.path().join("odometry");
     compile_c(&root().join("examples/c/odometry.c"), &exe);
-    let out = Command::new(&exe).args(["--backend", "cpu", "--pad", "5"]).args(&frames).output().unwrap();
+    let out = Command::new(&exe)
+        .current_dir(dir.path())
+        .args(["--backend", "cpu", "--pad", "5"])
+        .args(&frames)
+        .output()
+        .unwrap();
     assert!(out.status.success(), "odometry failed:\n{}", String::from_utf8_lossy(&out.stderr));
     let got = parse_poses(&String::from_utf8(out.stdout).unwrap());
     assert_eq!(got.len(), expected.len());
@@ -130,7 +137,7 @@ fn the_readme_c_example_compiles_and_runs() {
     std::fs::write(&source, readme_block("## Use from C/C++", "c")).unwrap();
     let exe = dir.path().join("readme");
     compile_c(&source, &exe);
-    let out = Command::new(&exe).output().unwrap();
+    let out = Command::new(&exe).current_dir(dir.path()).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("pose"), "unexpected output:\n{stdout}");

@@ -190,7 +190,9 @@ pub unsafe extern "C" fn deepavo_odometer_create(
             DEEPAVO_BACKEND_AUTO => Backend::Auto,
             DEEPAVO_BACKEND_GPU => Backend::Gpu,
             DEEPAVO_BACKEND_CPU => Backend::Cpu,
-            other => return Err(invalid(format!("backend {other}: expected DEEPAVO_BACKEND_AUTO, _GPU or _CPU (0-2)"))),
+            other => {
+                return Err(invalid(format!("backend {other}: expected DEEPAVO_BACKEND_AUTO, _GPU or _CPU (0-2)")))
+            }
         };
         let preset = match flow_preset {
             DEEPAVO_FLOW_MODEL => FlowPreset::Model,
@@ -257,7 +259,8 @@ pub unsafe extern "C" fn deepavo_odometer_push(
         let (width, height) = (width as usize, height as usize);
         // The layout is checked before a slice is formed from it.
         let len = Frame::required_len(width, height, row_stride, format)?;
-        let frame = Frame { pixels: std::slice::from_raw_parts(pixels, len), width, height, stride: row_stride, format };
+        let frame =
+            Frame { pixels: std::slice::from_raw_parts(pixels, len), width, height, stride: row_stride, format };
         let step = odometer.tracker.push(&frame)?;
         if let Some(flag) = has_step.as_mut() {
             *flag = i32::from(step.is_some());

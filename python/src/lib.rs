@@ -1,3 +1,172 @@
+//! The native half of the `deepavo` Python package: thin PyO3 wrappers over
+//! `deepavo::pipeline::Tracker`, `deepavo::flow::classical` and `deepavo::eval`. Arrays are
+//! checked and converted in `python/deepavo/__init__.py`; this side takes packed bytes and
+//! releases the GIL while the engine works.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+use engine::eval::align::Align;
+use engine::flow::classical::{classical_flow_pair, ClassicalConfig};
+use engine::io::kitti::Pose;
+use engine::pipeline::{engine_for, Backend, FlowPreset, Frame, PixelFormat, Tracker};
+use engine::Error;
+use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::PyBytes;
+
+fn to_py(e: Error) -> PyErr {
+    let message = e.to_string();
+    match e {
+        Error::File { .. } if message.ends_with("not found") => PyFileNotFoundError::new_err(message),
+        Error::Io { ref source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+            PyFileNotFoundError::new_err(message)
+        }
+        Error::File { .. } | Error::Io { .. } => PyOSError::new_err(message),
+        Error::Shape(_) | Error::Invalid(_) | Error::Weights { .. } => PyValueError::new_err(message),
+        Error::NoAdapter { .. } | Error::DeviceRequest { .. } | Error::Gpu(_) | Error::Shader { .. } => {
+            PyRuntimeError::new_err(message)
+        }
+    }
+}
+
+fn pixel_format(channels: usize) -> PyResult<PixelFormat> {
+    match channels {
+        3 => Ok(PixelFormat::Rgb8),
+        1 => Ok(PixelFormat::Grey8),
+        other => Err(PyValueError::new_err(format!("{other} channels: expected 3 (RGB) or 1 (grey)"))),
+    }
+}
+
+/// The streaming odometer (see deepavo.Odometer).
+#[pyclass(module = "deepavo._native")]
+struct NativeOdometer {
+    tracker: Mutex<Tracker>,
+}
+
+#[pymethods]
+impl NativeOdometer {
+    #[new]
+    fn new(py: Python<'_>, weights: Option<PathBuf>, backend: &str, flow: &str) -> PyResult<Self> {
+        let backend = Backend::parse(backend).map_err(to_py)?;
+        let preset = FlowPreset::parse(flow).map_err(to_py)?;
+        let tracker = py.detach(|| Tracker::classical(weights.as_deref(), backend, preset)).map_err(to_py)?;
+        Ok(NativeOdometer { tracker: Mutex::new(tracker) })
+    }
+
+    /// Pushes packed `height` x `width` x `channels` uint8 pixels; (dp, dphi) or None.
+    fn push(
+        &self,
+        py: Python<'_>,
+        pixels: &Bound<'_, PyBytes>,
+        width: usize,
+        height: usize,
+        channels: usize,
+    ) -> PyResult<Option<(f64, f64)>> {
+        let format = pixel_format(channels)?;
+        let pixels = pixels.as_bytes();
+        let frame = Frame { pixels, width, height, stride: width * channels, format };
+        let step = py.detach(|| self.lock().push(&frame)).map_err(to_py)?;
+        Ok(step.map(|s| (s.delta_p, s.delta_phi)))
+    }
+
+    /// The current pose, 12 numbers (3x4 row-major).
+    fn pose(&self) -> Vec<f64> {
+        self.lock().pose().0.to_vec()
+    }
+
+    fn frames(&self) -> usize {
+        self.lock().frames()
+    }
+
+    fn input_size(&self) -> (usize, usize) {
+        self.lock().input_size()
+    }
+
+    fn reset(&self) {
+        self.lock().reset()
+    }
+
+    fn describe(&self) -> String {
+        self.lock().describe()
+    }
+}
+
+impl NativeOdometer {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Tracker> {
+        // A panic while locked poisons the mutex; the tracker itself stays usable.
+        self.tracker.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// The classical flow from `first` to `second` (packed uint8 frames): float32 bytes, 2 x H x W.
+#[pyfunction]
+fn flow<'py>(
+    py: Python<'py>,
+    first: &Bound<'py, PyBytes>,
+    second: &Bound<'py, PyBytes>,
+    width: usize,
+    height: usize,
+    channels: usize,
+    backend: &str,
+) -> PyResult<Bound<'py, PyBytes>> {
+    let format = pixel_format(channels)?;
+    let backend = Backend::parse(backend).map_err(to_py)?;
+    let (a, b) = (first.as_bytes(), second.as_bytes());
+    for (name, data) in [("img1", a), ("img2", b)] {
+        Frame { pixels: data, width, height, stride: width * channels, format }
+            .validate()
+            .map_err(|e| PyValueError::new_err(format!("{name}: {e}")))?;
+    }
+    let field = py
+        .detach(|| -> engine::Result<Vec<f32>> {
+            let engine = engine_for(backend, true)?;
+            let config = ClassicalConfig::default();
+            Ok(classical_flow_pair(engine.as_ref(), &config, a, b, (width, height), channels)?.data)
+        })
+        .map_err(to_py)?;
+    Ok(PyBytes::new(py, bytemuck::cast_slice(&field)))
+}
+
+fn poses(name: &str, rows: Vec<Vec<f64>>) -> PyResult<Vec<Pose>> {
+    rows.into_iter()
+        .enumerate()
+        .map(|(i, row)| {
+            let values: [f64; 12] = row.try_into().map_err(|r: Vec<f64>| {
+                PyValueError::new_err(format!("{name}[{i}] has {} numbers, expected 12", r.len()))
+            })?;
+            engine::io::kitti::check_rotation(&values)
+                .map_err(|m| PyValueError::new_err(format!("{name}[{i}]: {m}")))?;
+            Ok(Pose(values))
+        })
+        .collect()
+}
+
+/// The KITTI metric, ATE and RPE of `est` against `gt` (lists of 12 numbers per pose) as the
+/// JSON text `deepavo eval --json` prints.
+#[pyfunction]
+fn evaluate_json(py: Python<'_>, gt: Vec<Vec<f64>>, est: Vec<Vec<f64>>, align: &str, name: &str) -> PyResult<String> {
+    let align = match align {
+        "none" => Align::None,
+        "se3" => Align::Se3,
+        "sim3" => Align::Sim3,
+        other => return Err(PyValueError::new_err(format!("align '{other}': expected none, se3 or sim3"))),
+    };
+    let (gt, est) = (poses("gt_poses", gt)?, poses("est_poses", est)?);
+    if gt.len() != est.len() {
+        return Err(PyValueError::new_err(format!(
+            "est_poses has {} poses, gt_poses {}: an estimate needs one pose per frame",
+            est.len(),
+            gt.len()
+        )));
+    }
+    py.detach(|| engine::eval::report_json(name, &gt, &est, align)).map_err(to_py)
+}
+
 #[pymodule]
-fn _native(_m: &Bound<'_, PyModule>) -> PyResult<()> { Ok(()) }
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<NativeOdometer>()?;
+    m.add_function(wrap_pyfunction!(flow, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate_json, m)?)?;
+    Ok(())
+}

@@ -86,7 +86,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         reports.push(report);
     }
     let report = pool(reports)?;
-    check_finite(&report)?;
+    deepavo::eval::check_finite(&report)?;
     if folder_mode {
         if let Some(dir) = &args.plot {
             for path in write_error_plots(dir, "avg", &est_label, &report.pooled)? {
@@ -96,28 +96,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
 
     if args.json {
-        let text =
-            serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(format!("JSON encoding failed: {e}")))?;
-        write_stdout(&format!("{text}\n"))?;
+        write_stdout(&format!("{}\n", deepavo::eval::to_json(&report)?))?;
     } else {
         write_stdout(&format_tables(&report, args.align))?;
-    }
-    Ok(())
-}
-
-/// A metric that came out NaN or infinite is an error, never a figure. The one undefined
-/// case that is not an error: with no KITTI segment (every path under 100 m) t_rel and
-/// r_rel are "n/a" (the tables say why; JSON has null), and the ATE and RPE still stand.
-fn check_finite(report: &deepavo::eval::Report) -> Result<()> {
-    let mut figures = vec![("ATE", report.ate.error_m.rmse)];
-    if report.pooled.segments > 0 {
-        figures.push(("t_rel", report.pooled.t_rel_percent));
-        figures.push(("r_rel", report.pooled.r_rel_deg_per_100m));
-    }
-    for (name, v) in figures {
-        if !v.is_finite() {
-            return Err(Error::Invalid(format!("the evaluation gave a non-finite {name} ({v}): check the pose files")));
-        }
     }
     Ok(())
 }

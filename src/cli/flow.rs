@@ -4,11 +4,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use deepavo::flow::classical::{classical_flow_pair, ClassicalConfig};
-use deepavo::pipeline::{engine_for, Backend};
 use deepavo::io::flo::{read_flo, write_flo, FlowField};
 use deepavo::io::flow_color::flow_to_rgb;
 use deepavo::io::image::{load_rgb8, save_png_rgb8};
 use deepavo::model::pwc::{PwcGpu, PwcWeights};
+use deepavo::pipeline::{engine_for, Backend};
 use deepavo::{Error, Result};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

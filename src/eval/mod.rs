@@ -115,6 +115,36 @@ pub fn evaluate(sequences: &[(&str, &[Pose], &[Pose])], align: Align) -> Result<
     pool(reports)
 }
 
+/// A metric that came out NaN or infinite is an error, never a figure. The one undefined
+/// case that is not an error: with no KITTI segment (every path under 100 m) t_rel and
+/// r_rel are "n/a" (the tables say why; JSON has null), and the ATE and RPE still stand.
+pub fn check_finite(report: &Report) -> Result<()> {
+    let mut figures = vec![("ATE", report.ate.error_m.rmse)];
+    if report.pooled.segments > 0 {
+        figures.push(("t_rel", report.pooled.t_rel_percent));
+        figures.push(("r_rel", report.pooled.r_rel_deg_per_100m));
+    }
+    for (name, v) in figures {
+        if !v.is_finite() {
+            return Err(Error::Invalid(format!("the evaluation gave a non-finite {name} ({v}): check the pose files")));
+        }
+    }
+    Ok(())
+}
+
+/// The report as the JSON `deepavo eval --json` prints.
+pub fn to_json(report: &Report) -> Result<String> {
+    serde_json::to_string_pretty(report).map_err(|e| Error::Invalid(format!("JSON encoding failed: {e}")))
+}
+
+/// One sequence evaluated as `deepavo eval --gt GT --est EST --json` does it: the report,
+/// checked for non-finite figures, as JSON (for the bindings).
+pub fn report_json(name: &str, gt: &[Pose], est: &[Pose], align: Align) -> Result<String> {
+    let report = pool(vec![evaluate_sequence(name, gt, est, align)?])?;
+    check_finite(&report)?;
+    to_json(&report)
+}
+
 /// Reads a ground-truth file and an estimate file, and checks they have the same number of
 /// poses (the metric pairs them by frame index), naming both files and counts if not.
 pub fn load_pair(gt_path: &Path, est_path: &Path) -> Result<(Vec<Pose>, Vec<Pose>)> {

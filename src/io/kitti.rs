@@ -72,7 +72,7 @@ pub fn parse_poses(text: &str, source: &Path) -> Result<Vec<Pose>> {
 pub const ROTATION_TOLERANCE: f64 = 1e-3;
 
 /// The row-major 3x4 pose's rotation part must be orthonormal with determinant +1.
-fn check_rotation(v: &[f64; 12]) -> std::result::Result<(), String> {
+pub fn check_rotation(v: &[f64; 12]) -> std::result::Result<(), String> {
     let r = |i: usize, j: usize| v[4 * i + j];
     let mut worst = 0.0f64;
     for a in 0..3 {

@@ -1,0 +1,113 @@
+"""deepavo from Python: the streaming odometer, the weight-free flow and the KITTI evaluation
+of the deepavo engine, in-process.
+
+This module checks and converts arrays; the work is done by the Rust engine (``_native``,
+a thin layer over ``pipeline::Tracker``, ``flow::classical`` and ``eval``), which releases
+the GIL while it runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Optional, Tuple
+
+import numpy as np
+
+from . import _native
+
+__all__ = ["Odometer", "flow", "evaluate"]
+
+
+def _frame(name: str, frame) -> Tuple[bytes, int, int, int]:
+    """A uint8 (H, W, 3) RGB or (H, W) grey C-contiguous array as (bytes, w, h, channels)."""
+    if not isinstance(frame, np.ndarray):
+        raise ValueError(f"{name}: expected a numpy array of shape (H, W, 3) and dtype uint8, got {type(frame).__name__}")
+    if frame.dtype != np.uint8:
+        raise ValueError(f"{name}: dtype is {frame.dtype}, expected uint8 (8-bit RGB or grey)")
+    if frame.ndim == 3 and frame.shape[2] == 3:
+        channels = 3
+    elif frame.ndim == 2:
+        channels = 1
+    else:
+        raise ValueError(f"{name}: shape is {frame.shape}, expected (H, W, 3) RGB or (H, W) grey")
+    if not frame.flags["C_CONTIGUOUS"]:
+        raise ValueError(f"{name}: the array is not C-contiguous; pass np.ascontiguousarray({name})")
+    height, width = frame.shape[:2]
+    if height == 0 or width == 0:
+        raise ValueError(f"{name}: shape is {frame.shape}, expected at least one pixel")
+    return frame.tobytes(), width, height, channels
+
+
+class Odometer:
+    """Monocular visual odometry, one frame at a time.
+
+    ``weights``: a pose model (safetensors); None uses the shipped model built into the
+    library. ``backend``: "auto" (a hardware GPU if there is one, else the CPU backend),
+    "gpu" or "cpu". ``flow``: "model" (the flow setting the model was trained with),
+    "odometry" or "accurate".
+    """
+
+    def __init__(self, weights: Optional[str | os.PathLike] = None, backend: str = "auto", flow: str = "model"):
+        path = None if weights is None else os.fspath(weights)
+        self._native = _native.NativeOdometer(path, backend, flow)
+
+    def push(self, frame: np.ndarray) -> Optional[Tuple[float, float]]:
+        """Pushes the next frame, (H, W, 3) RGB or (H, W) grey uint8, every frame of a
+        sequence the first one's size. Returns (dp, dphi): the distance (m) and yaw change
+        (rad) from the previous frame, or None for the first frame of a sequence."""
+        data, width, height, channels = _frame("frame", frame)
+        return self._native.push(data, width, height, channels)
+
+    @property
+    def pose(self) -> np.ndarray:
+        """The pose of the last frame relative to the first, (3, 4) float64 [R | t] in KITTI
+        camera axes (x right, y down, z forward)."""
+        return np.asarray(self._native.pose(), dtype=np.float64).reshape(3, 4)
+
+    @property
+    def frames(self) -> int:
+        """Frames pushed since the start of the sequence."""
+        return self._native.frames()
+
+    def reset(self) -> None:
+        """Starts a new sequence: the next frame is frame 0 at the identity."""
+        self._native.reset()
+
+    def describe(self) -> str:
+        """Which backend and adapter run the odometer."""
+        return self._native.describe()
+
+    def __repr__(self) -> str:
+        return f"deepavo.Odometer({self.describe()}, {self.frames} frames)"
+
+
+def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto") -> np.ndarray:
+    """Dense optical flow from img1 to img2 (same shape, (H, W, 3) RGB or (H, W) grey uint8)
+    with the weight-free classical flow at ``deepavo flow``'s default setting. Returns
+    (H, W, 2) float32: [..., 0] = u (pixels, +x right), [..., 1] = v (+y down)."""
+    a, width, height, channels = _frame("img1", img1)
+    b, *other = _frame("img2", img2)
+    if tuple(other) != (width, height, channels):
+        raise ValueError(f"img2: shape is {img2.shape}, img1's is {img1.shape}; expected the same")
+    planar = np.frombuffer(_native.flow(a, b, width, height, channels, backend), dtype=np.float32)
+    return np.ascontiguousarray(planar.reshape(2, height, width).transpose(1, 2, 0))
+
+
+def _poses(name: str, poses) -> list:
+    array = np.asarray(poses, dtype=np.float64)
+    if array.ndim == 3 and array.shape[1:] == (3, 4):
+        array = array.reshape(-1, 12)
+    if array.ndim != 2 or array.shape[1] != 12:
+        raise ValueError(f"{name}: shape is {array.shape}, expected (N, 3, 4) or (N, 12) poses")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name}: contains NaN or infinite values")
+    return array.tolist()
+
+
+def evaluate(gt_poses, est_poses, align: str = "none", name: str = "sequence") -> dict:
+    """The KITTI metric (t_rel %, r_rel deg/100 m over 100-800 m segments), ATE and RPE of
+    ``est_poses`` against ``gt_poses`` ((N, 3, 4) or (N, 12) KITTI poses, one per frame),
+    as the dict ``deepavo eval --json`` prints (same keys). ``align``: "none", "se3" or
+    "sim3" (for the ATE)."""
+    return json.loads(_native.evaluate_json(_poses("gt_poses", gt_poses), _poses("est_poses", est_poses), align, name))

@@ -1,0 +1,247 @@
+"""The Python package against the CLI: the wheel is built with maturin and installed into a
+temporary folder, then `Odometer.push`, `deepavo.flow` and `deepavo.evaluate` are compared
+with `deepavo run`, `deepavo flow` and `deepavo eval --json` on the same synthetic frames,
+and bad arrays must raise ValueError saying what was expected."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import threading
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _target_dir() -> Path:
+    return Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
+
+
+@pytest.fixture(scope="session")
+def deepavo(tmp_path_factory):
+    """Builds the wheel, installs it into a temporary site folder and imports it."""
+    maturin = [sys.executable, "-m", "maturin"]
+    if subprocess.run(maturin + ["--version"], capture_output=True).returncode != 0:
+        if shutil.which("maturin") is None:
+            pytest.fail("maturin is not installed: python3 -m pip install maturin (.ci/run does)")
+        maturin = ["maturin"]
+    wheels = tmp_path_factory.mktemp("wheels")
+    subprocess.run(
+        maturin + ["build", "--release", "--quiet", "-m", str(REPO / "python/Cargo.toml"), "-o", str(wheels)],
+        check=True,
+    )
+    (wheel,) = wheels.glob("deepavo-*.whl")
+    site = tmp_path_factory.mktemp("site")
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(site), str(wheel)],
+        check=True,
+    )
+    sys.path.insert(0, str(site))
+    import deepavo as module
+
+    assert Path(module.__file__).resolve().is_relative_to(site.resolve()), module.__file__
+    return module
+
+
+@pytest.fixture(scope="session")
+def cli():
+    """The `deepavo` CLI of this checkout (built if needed)."""
+    subprocess.run(["cargo", "build", "--release", "--quiet", "--bin", "deepavo"], cwd=REPO, check=True)
+    path = _target_dir() / "release" / "deepavo"
+    assert path.is_file(), path
+    return str(path)
+
+
+def write_png(path: Path, rgb: np.ndarray) -> None:
+    """An 8-bit RGB PNG (filter 0 on every row)."""
+    h, w, _ = rgb.shape
+    raw = b"".join(b"\x00" + rgb[r].tobytes() for r in range(h))
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+def read_flo(path: Path) -> np.ndarray:
+    data = path.read_bytes()
+    magic, w, h = struct.unpack("<fii", data[:12])
+    assert magic == 202021.25
+    return np.frombuffer(data[12:], dtype="<f4").reshape(h, w, 2)
+
+
+def drive(frames: int, width: int = 320, height: int = 96, seed: int = 3) -> list[np.ndarray]:
+    """Frames of a smooth random texture, zooming in (forward motion) and panning."""
+    rng = np.random.default_rng(seed)
+    coarse = rng.integers(0, 256, (height // 4 + 8, width // 4 + 8, 3)).astype(np.float64)
+    texture = np.kron(coarse, np.ones((4, 4, 1)))
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
+    out = []
+    for t in range(frames):
+        zoom = 1.0 - 0.01 * t
+        sy = np.clip(((ys - height / 2) * zoom + height / 2 + 8).astype(int), 0, texture.shape[0] - 1)
+        sx = np.clip(((xs - width / 2) * zoom + width / 2 + 8 + 0.7 * t).astype(int), 0, texture.shape[1] - 1)
+        out.append(np.ascontiguousarray(texture[sy, sx].astype(np.uint8)))
+    return out
+
+
+def test_odometer_push_matches_deepavo_run(deepavo, cli, tmp_path):
+    frames = drive(12)
+    images = tmp_path / "seq" / "image_2"
+    images.mkdir(parents=True)
+    for k, f in enumerate(frames):
+        write_png(images / f"{k:06d}.png", f)
+    out = tmp_path / "run.txt"
+    subprocess.run([cli, "run", str(tmp_path / "seq"), "--backend", "cpu", "--quiet", "--out", str(out)], check=True)
+    expected = np.loadtxt(out).reshape(-1, 3, 4)
+
+    odo = deepavo.Odometer(backend="cpu")
+    assert "CPU" in odo.describe()
+    steps = [odo.push(f) for f in frames[:1]]
+    poses = [odo.pose]
+    for f in frames[1:]:
+        steps.append(odo.push(f))
+        poses.append(odo.pose)
+    assert steps[0] is None and all(isinstance(s, tuple) and len(s) == 2 for s in steps[1:])
+    assert odo.frames == 12
+    np.testing.assert_allclose(np.stack(poses), expected, rtol=0, atol=1e-6)
+    assert abs(expected[-1, 2, 3]) + abs(expected[-1, 0, 3]) > 0.05, "the odometer saw no motion"
+
+    odo.reset()
+    assert odo.frames == 0 and odo.push(frames[0]) is None
+    np.testing.assert_array_equal(odo.pose, np.eye(3, 4))
+
+
+def test_flow_matches_deepavo_flow(deepavo, cli, tmp_path):
+    a, b = drive(2, width=96, height=64, seed=5)
+    write_png(tmp_path / "a.png", a)
+    write_png(tmp_path / "b.png", b)
+    subprocess.run(
+        [cli, "flow", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--backend", "cpu", "--out", str(tmp_path / "f.flo")],
+        check=True,
+        capture_output=True,
+    )
+    expected = read_flo(tmp_path / "f.flo")
+    got = deepavo.flow(a, b, backend="cpu")
+    assert got.shape == (64, 96, 2) and got.dtype == np.float32
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+    assert np.abs(got).max() > 0.1, "the flow is all zero"
+
+
+def test_evaluate_matches_deepavo_eval_json(deepavo, cli, tmp_path):
+    n = 120
+    phi = np.linspace(0, 0.6, n)
+    gt = np.zeros((n, 3, 4))
+    gt[:, 0, 0] = gt[:, 2, 2] = np.cos(phi)
+    gt[:, 0, 2], gt[:, 2, 0] = -np.sin(phi), np.sin(phi)
+    gt[:, 1, 1] = 1
+    gt[:, 2, 3] = np.arange(n) * 1.1
+    gt[:, 0, 3] = -np.cumsum(np.sin(phi)) * 0.2
+    est = gt.copy()
+    est[:, :, 3] *= 1.03
+    est[:, 0, 3] += 0.05 * np.sin(np.arange(n))
+    np.savetxt(tmp_path / "gt.txt", gt.reshape(n, 12), fmt="%.9e")
+    np.savetxt(tmp_path / "est.txt", est.reshape(n, 12), fmt="%.9e")
+    text = subprocess.run(
+        [cli, "eval", "--gt", str(tmp_path / "gt.txt"), "--est", str(tmp_path / "est.txt"), "--json", "--align", "sim3"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    expected = json.loads(text)
+    gt_file = np.loadtxt(tmp_path / "gt.txt").reshape(n, 3, 4)
+    est_file = np.loadtxt(tmp_path / "est.txt")
+    got = deepavo.evaluate(gt_file, est_file, align="sim3", name="gt")
+    assert got.keys() == expected.keys()
+    assert got["segments"] > 0 and got["t_rel_percent"] > 0
+
+    def close(x, y, where):
+        if isinstance(x, dict):
+            assert x.keys() == y.keys(), where
+            for k in x:
+                close(x[k], y[k], f"{where}.{k}")
+        elif isinstance(x, list):
+            assert len(x) == len(y), where
+            for i, (p, q) in enumerate(zip(x, y)):
+                close(p, q, f"{where}[{i}]")
+        elif isinstance(x, float):
+            assert abs(x - y) <= 1e-9 * max(1.0, abs(y)), f"{where}: {x} vs {y}"
+        else:
+            assert x == y, where
+
+    close(got, expected, "report")
+
+
+def test_bad_arrays_raise_value_errors_that_say_what_was_expected(deepavo):
+    odo = deepavo.Odometer(backend="cpu")
+    frame = drive(1, width=64, height=48)[0]
+    cases = [
+        (frame.astype(np.float32), "uint8"),
+        (np.zeros((48, 64, 4), np.uint8), "(H, W, 3)"),
+        (frame[:, ::2], "C-contiguous"),
+        (frame.tolist(), "numpy array"),
+        (np.zeros((0, 64, 3), np.uint8), "at least one pixel"),
+    ]
+    for bad, needle in cases:
+        with pytest.raises(ValueError, match=__import__("re").escape(needle)):
+            odo.push(bad)
+    assert odo.frames == 0
+    odo.push(frame)
+    with pytest.raises(ValueError, match="first frame is 64x48"):
+        odo.push(np.zeros((48, 32, 3), np.uint8))
+    with pytest.raises(ValueError, match="img2: shape"):
+        deepavo.flow(frame, frame[:, :32].copy())
+    with pytest.raises(ValueError, match="expected auto, gpu or cpu"):
+        deepavo.Odometer(backend="tpu")
+    with pytest.raises(ValueError, match=r"\(N, 3, 4\) or \(N, 12\)"):
+        deepavo.evaluate(np.zeros((5, 3, 3)), np.zeros((5, 3, 3)))
+    with pytest.raises(ValueError, match="not a rotation"):
+        deepavo.evaluate(np.zeros((5, 12)), np.zeros((5, 12)))
+    with pytest.raises(FileNotFoundError, match="no-such.safetensors"):
+        deepavo.Odometer(weights="no-such.safetensors")
+
+
+def test_the_engine_releases_the_gil(deepavo):
+    a, b = drive(2, width=614, height=186)
+    started = threading.Event()
+
+    def work():
+        started.set()
+        deepavo.flow(a, b, backend="cpu")
+
+    worker = threading.Thread(target=work)
+    worker.start()
+    started.wait()
+    time.sleep(0.05)  # the worker is inside the engine now
+    spins = 0
+    while worker.is_alive():
+        spins += 1
+    worker.join()
+    # With the GIL held for the whole call this thread could not run until the call ended.
+    assert spins > 1000, f"the main thread ran {spins} loop iterations while the flow was computed"
+
+
+def readme_block(heading: str, lang: str) -> str:
+    section = (REPO / "README.md").read_text().split(heading, 1)[1]
+    start = section.index(f"```{lang}\n") + len(f"```{lang}\n")
+    return section[start : section.index("```", start)]
+
+
+def test_the_readme_python_example_runs(deepavo, tmp_path):
+    script = tmp_path / "example.py"
+    script.write_text(readme_block("## Use from Python", "python"))
+    site = str(Path(deepavo.__file__).resolve().parents[1])
+    env = dict(os.environ, PYTHONPATH=site + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "pose" in out.stdout, out.stdout
