@@ -19,11 +19,19 @@
 //! Same configuration, byte-identical files: all randomness comes from our own seeded
 //! generators and every pixel is a pure function of the frame, whatever the thread count.
 
+// The modules form no import circle; their dependency order (rng, texture, terrain, road,
+// params, motion, scene, place, world, trace, shade, render) is checked by a test below.
 mod motion;
+mod params;
+mod place;
 mod render;
 mod rng;
+mod road;
+mod scene;
 mod shade;
+mod terrain;
 mod texture;
+mod trace;
 mod world;
 
 use std::path::{Path, PathBuf};
@@ -39,9 +47,9 @@ use crate::io::flo::{write_flo, FlowField, UNKNOWN_VALUE};
 use crate::io::kitti::{write_poses, Pose};
 use crate::io::write_atomically;
 use motion::{Cam, Motion, Route, Vibration};
+pub use params::WorldParams;
 use rng::{mix, Rng};
 use world::World;
-pub use world::WorldParams;
 
 /// Bumped whenever the same arguments would give different output.
 pub const GENERATOR_VERSION: &str = "2";
@@ -259,7 +267,7 @@ impl Sequence {
         let seed = mix(mix(config.seed, STREAM_SEQUENCE), index as u64);
         let params = WorldParams::random(seed);
         // Enough road for the fastest possible drive plus the visible distance ahead.
-        let needed = config.frames as f64 * motion::FRAME_DT * MAX_SPEED + render::FAR + 200.0;
+        let needed = config.frames as f64 * motion::FRAME_DT * MAX_SPEED + scene::FAR + 200.0;
         let route = Route::plan(seed, needed, &params);
         let world = World::build(seed, params, &route);
         let motion = motion::simulate(seed, &route, config.frames);
@@ -384,12 +392,12 @@ impl Sequence {
     fn depth(&self, i: usize) -> Vec<f64> {
         let k = &self.intrinsics;
         let cam = &self.cams[i];
-        let scene = render::Scene::new(&self.world, cam, k);
+        let scene = trace::Scene::new(&self.world, cam, k);
         (0..k.height)
             .into_par_iter()
             .flat_map_iter(|y| {
                 let scene = &scene;
-                (0..k.width).map(move |x| scene.cast(cam.c, render::ray_dir(cam, k, x as f64, y as f64)).t)
+                (0..k.width).map(move |x| scene.cast(cam.c, trace::ray_dir(cam, k, x as f64, y as f64)).t)
             })
             .collect()
     }
@@ -606,6 +614,45 @@ fn calib_text(k: &Intrinsics) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The generator's modules form no import circle: listed in dependency order, each
+    /// module's `use super::m` names only modules listed before it.
+    #[test]
+    fn modules_only_use_modules_declared_before_them() {
+        let sources = [
+            ("rng", include_str!("rng.rs")),
+            ("texture", include_str!("texture.rs")),
+            ("terrain", include_str!("terrain.rs")),
+            ("road", include_str!("road.rs")),
+            ("params", include_str!("params.rs")),
+            ("motion", include_str!("motion.rs")),
+            ("scene", include_str!("scene.rs")),
+            ("place", include_str!("place.rs")),
+            ("world", include_str!("world.rs")),
+            ("trace", include_str!("trace.rs")),
+            ("shade", include_str!("shade.rs")),
+            ("render", include_str!("render.rs")),
+        ];
+        let mut declared: Vec<&str> = include_str!("mod.rs")
+            .lines()
+            .filter_map(|l| l.strip_prefix("mod ").and_then(|m| m.strip_suffix(';')))
+            .collect();
+        let names: Vec<&str> = sources.iter().map(|(n, _)| *n).collect();
+        let mut listed = names.clone();
+        declared.sort_unstable();
+        listed.sort_unstable();
+        assert_eq!(declared, listed, "the modules of src/synth/mod.rs changed; update this test");
+        for (i, (name, text)) in sources.iter().enumerate() {
+            // Only the module itself, not its tests, counts.
+            let code = text.split("#[cfg(test)]").next().unwrap_or(text);
+            for line in code.lines().filter_map(|l| l.trim().strip_prefix("use super::")) {
+                let used = line.split(|c: char| !c.is_alphanumeric() && c != '_').next().unwrap_or("");
+                if let Some(j) = names.iter().position(|n| *n == used) {
+                    assert!(j < i, "synth::{name} uses synth::{used}, which is declared after it");
+                }
+            }
+        }
+    }
 
     #[test]
     fn c_style_scientific() {

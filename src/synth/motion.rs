@@ -8,9 +8,11 @@ use std::f64::consts::FRAC_PI_2;
 
 use glam::{DMat3, DVec2, DVec3};
 
+use super::params::WorldParams;
 use super::rng::Rng;
+use super::road::{left, tangent, Curve};
+use super::terrain::Terrain;
 use super::texture::value2;
-use super::world::{Curve, Terrain, WorldParams};
 
 pub(crate) const CAMERA_HEIGHT: f64 = 1.65;
 pub(crate) const FRAME_DT: f64 = 0.1;
@@ -24,18 +26,6 @@ const STUB: f64 = 90.0;
 
 const STREAM_ROUTE: u64 = 0x2007E;
 const STREAM_MOTION: u64 = 0x30710;
-
-/// Unit direction of heading h in world (x, z).
-#[inline]
-pub(crate) fn tangent(h: f64) -> DVec2 {
-    DVec2::new(h.sin(), h.cos())
-}
-
-/// Unit vector to the left of heading h.
-#[inline]
-pub(crate) fn left(h: f64) -> DVec2 {
-    DVec2::new(h.cos(), -h.sin())
-}
 
 /// One piece of the vehicle's path (its lane centre): straight when `sweep` is 0, else an
 /// arc of `radius` turning by `sweep` (+ = left).

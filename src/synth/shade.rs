@@ -6,9 +6,10 @@
 
 use glam::{DVec2, DVec3, Vec3};
 
-use super::render::{Hit, Scene, Surface, FAR};
+use super::scene::{Facade, FacadeKind, Material, Object, Shape, FACE_TOP, FAR};
 use super::texture::{band, cell_jitter, fbm2, fbm3, floor, lod, mix3, pulse, smoothstep, value2};
-use super::world::{Facade, FacadeKind, Material, Object, Shape, World, FACE_TOP};
+use super::trace::{Hit, Scene, Surface};
+use super::world::World;
 
 const AMBIENT: f64 = 0.55;
 const SUN: f64 = 0.6;
