@@ -211,6 +211,8 @@ fn truncated_and_foreign_files_are_reported() {
     let (t, m) = valid_parts();
     let bytes = serialize(&t, m, StoredDtype::F32).unwrap();
     let err = PoseWeights::from_bytes(&bytes[..bytes.len() / 2], Path::new("bad.safetensors")).unwrap_err().to_string();
+    assert_mentions(&err, &["tensor '", "end past the", "(truncated?)"]);
+    let err = PoseWeights::from_bytes(&bytes[..20], Path::new("bad.safetensors")).unwrap_err().to_string();
     assert_mentions(&err, &["not a valid safetensors file"]);
     let err = PoseWeights::from_bytes(b"PIEH this is a flow file, not weights", Path::new("bad.safetensors"))
         .unwrap_err()
@@ -218,6 +220,54 @@ fn truncated_and_foreign_files_are_reported() {
     assert_mentions(&err, &["not a valid safetensors file"]);
     let missing = PoseWeights::load(Path::new("/nonexistent/deepavo.safetensors")).unwrap_err().to_string();
     assert!(missing.contains("/nonexistent/deepavo.safetensors"), "{missing}");
+}
+
+/// A safetensors file with a hand-written header: (name, dtype, shape, [begin, end]) and
+/// `data_len` zero bytes of data.
+fn raw_file(tensors: &[(&str, &str, &[u64], [u64; 2])], data_len: usize) -> Vec<u8> {
+    let entries: Vec<String> = tensors
+        .iter()
+        .map(|(n, d, s, [b, e])| format!(r#""{n}":{{"dtype":"{d}","shape":{s:?},"data_offsets":[{b},{e}]}}"#))
+        .collect();
+    let header = format!("{{{}}}", entries.join(","));
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend_from_slice(header.as_bytes());
+    bytes.resize(bytes.len() + data_len, 0);
+    bytes
+}
+
+#[test]
+fn bad_data_offsets_name_the_tensor_at_fault() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases: [(Vec<u8>, &[&str]); 5] = [
+        // 'b' runs past the end of a 12-byte data section.
+        (
+            raw_file(&[("a", "F32", &[2], [0, 8]), ("b", "F32", &[2], [8, 16])], 12),
+            &["tensor 'b'", "[8, 16]", "end past the 12 data bytes", "(truncated?)"],
+        ),
+        // 'z' leaves a gap after 'a' ('z' sorts after 'a' by name, 'm' would be between).
+        (
+            raw_file(&[("a", "F32", &[2], [0, 8]), ("z", "F32", &[2], [12, 20])], 20),
+            &["tensor 'z'", "begin at byte 12", "tensor 'a' ends at byte 8", "a gap"],
+        ),
+        // 'b' overlaps 'a'.
+        (
+            raw_file(&[("a", "F32", &[2], [0, 8]), ("b", "F32", &[2], [4, 12])], 12),
+            &["tensor 'b'", "tensor 'a' ends at byte 8", "an overlap"],
+        ),
+        // 'w' is two F16 values but spans 8 bytes.
+        (raw_file(&[("w", "F16", &[2], [0, 8])], 8), &["tensor 'w'", "needs 4 bytes", "span 8"]),
+        // Offsets that run backwards.
+        (raw_file(&[("w", "F32", &[0], [8, 0])], 8), &["tensor 'w'", "run backwards"]),
+    ];
+    for (k, (bytes, parts)) in cases.iter().enumerate() {
+        let from_bytes = PoseWeights::from_bytes(bytes, Path::new("bad.safetensors")).unwrap_err().to_string();
+        assert_mentions(&from_bytes, parts);
+        let path = dir.path().join(format!("case{k}/bad.safetensors"));
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, bytes).unwrap();
+        assert_mentions(&PoseWeights::load(&path).unwrap_err().to_string(), parts);
+    }
 }
 
 #[test]
@@ -300,7 +350,7 @@ fn a_file_is_checked_against_its_header_before_it_is_read_whole() {
     let padded = dir.path().join("padded/bad.safetensors");
     std::fs::create_dir_all(padded.parent().unwrap()).unwrap();
     std::fs::write(&padded, &bytes).unwrap();
-    assert_mentions(&PoseWeights::load(&padded).unwrap_err().to_string(), &["describes", "(truncated or padded)"]);
+    assert_mentions(&PoseWeights::load(&padded).unwrap_err().to_string(), &["the tensors end at byte", "(padded?)"]);
     let cut = dir.path().join("cut/bad.safetensors");
     std::fs::create_dir_all(cut.parent().unwrap()).unwrap();
     std::fs::write(&cut, &bytes[..full - 100]).unwrap();

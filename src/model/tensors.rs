@@ -75,28 +75,21 @@ impl TensorFile {
         f.read_exact(&mut header).map_err(|e| Error::io(path, e))?;
         let json: serde_json::Value = serde_json::from_slice(&header)
             .map_err(|e| werr(format!("not a safetensors file: the header is not JSON ({e})")))?;
-        let end = json
-            .as_object()
-            .map(|o| {
-                o.iter()
-                    .filter(|(k, _)| k.as_str() != "__metadata__")
-                    .filter_map(|(_, t)| t.get("data_offsets")?.get(1)?.as_u64())
-                    .max()
-                    .unwrap_or(0)
-            })
-            .ok_or_else(|| werr("not a safetensors file: the header is not a JSON object".into()))?;
-        if 8 + n + end != len {
-            return Err(werr(format!(
-                "the header describes {} bytes of file, it has {len} (truncated or padded)",
-                8 + n + end
-            )));
-        }
+        check_layout(&json, len - 8 - n).map_err(werr)?;
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         Self::parse(&bytes, path)
     }
 
     pub fn parse(bytes: &[u8], path: &Path) -> Result<Self> {
         let werr = |m: String| Error::Weights { path: path.to_path_buf(), message: m };
+        // The layout is checked here first so that an error names the tensor at fault.
+        if bytes.len() >= 8 {
+            let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
+            let header = n.checked_add(8).filter(|&e| e <= bytes.len() as u64).map(|e| &bytes[8..e as usize]);
+            if let Some(json) = header.and_then(|h| serde_json::from_slice::<serde_json::Value>(h).ok()) {
+                check_layout(&json, bytes.len() as u64 - 8 - n).map_err(werr)?;
+            }
+        }
         let st = SafeTensors::deserialize(bytes)
             .map_err(|e| werr(format!("not a valid safetensors file (truncated or another format): {e}")))?;
         let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| werr(format!("unreadable header: {e}")))?;
@@ -132,6 +125,80 @@ impl TensorFile {
     pub fn error(&self, message: impl Into<String>) -> Error {
         Error::Weights { path: self.path.clone(), message: message.into() }
     }
+}
+
+/// Bytes per element of a safetensors dtype name this crate reads (None: another dtype,
+/// refused later with its name).
+fn dtype_size(name: &str) -> Option<u64> {
+    match name {
+        "F32" => Some(4),
+        "F16" | "BF16" => Some(2),
+        _ => None,
+    }
+}
+
+/// Checks that the header's tensors tile the `data_len` data bytes exactly: every
+/// `data_offsets` pair in range and as long as its shape and dtype need, the tensors in
+/// order without gap or overlap, the last one ending at the end of the file. Each error
+/// names the tensor at fault.
+fn check_layout(header: &serde_json::Value, data_len: u64) -> std::result::Result<(), String> {
+    let object = header.as_object().ok_or("not a safetensors file: the header is not a JSON object")?;
+    let mut spans: Vec<(u64, u64, &str)> = Vec::new();
+    for (name, t) in object.iter().filter(|(k, _)| k.as_str() != "__metadata__") {
+        let offsets = t.get("data_offsets").and_then(|o| o.as_array());
+        let (begin, end) =
+            match offsets.map(|o| (o.len(), o.first().and_then(|v| v.as_u64()), o.get(1).and_then(|v| v.as_u64()))) {
+                Some((2, Some(b), Some(e))) => (b, e),
+                _ => return Err(format!("tensor '{name}': data_offsets must be two byte offsets [begin, end]")),
+            };
+        if begin > end {
+            return Err(format!("tensor '{name}': data_offsets [{begin}, {end}] run backwards"));
+        }
+        let dtype = t.get("dtype").and_then(|d| d.as_str()).unwrap_or("");
+        let shape: Option<Vec<u64>> =
+            t.get("shape").and_then(|s| s.as_array()).and_then(|dims| dims.iter().map(|d| d.as_u64()).collect());
+        if let (Some(size), Some(shape)) = (dtype_size(dtype), shape) {
+            let needed = shape.iter().try_fold(size, |acc, &d| acc.checked_mul(d));
+            if needed != Some(end - begin) {
+                return Err(format!(
+                    "tensor '{name}': shape {shape:?} of {dtype} needs {} bytes, its data_offsets [{begin}, {end}] \
+                     span {}",
+                    needed.map_or("more than 2^64".to_string(), |n| n.to_string()),
+                    end - begin
+                ));
+            }
+        }
+        spans.push((begin, end, name));
+    }
+    spans.sort_unstable();
+    let mut at: (u64, Option<&str>) = (0, None);
+    for &(begin, end, name) in &spans {
+        if begin != at.0 {
+            let what = if begin > at.0 { "a gap" } else { "an overlap" };
+            let before = match at.1 {
+                None => "the data starts at byte 0".to_string(),
+                Some(prev) => format!("tensor '{prev}' ends at byte {}", at.0),
+            };
+            return Err(format!(
+                "tensor '{name}': data_offsets [{begin}, {end}] begin at byte {begin}, {before}: {what}"
+            ));
+        }
+        if end > data_len {
+            return Err(format!(
+                "tensor '{name}': data_offsets [{begin}, {end}] end past the {data_len} data bytes of the file \
+                 (truncated?)"
+            ));
+        }
+        at = (end, Some(name));
+    }
+    if at.0 != data_len {
+        return Err(format!(
+            "the tensors end at byte {} of the data ({}), the file holds {data_len} data bytes (padded?)",
+            at.0,
+            at.1.map_or("no tensors".to_string(), |name| format!("tensor '{name}'"))
+        ));
+    }
+    Ok(())
 }
 
 /// Serializes named f32 tensors as safetensors bytes in `dtype`, with metadata.
