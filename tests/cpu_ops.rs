@@ -75,3 +75,118 @@ fn blocked_linear_matches_the_definition() {
         assert_close(&format!("linear case {n} ({i} -> {o})"), &got, &want, 1e-5, 1e-5);
     }
 }
+
+/// The median filter's definition: rank n/2 of the clamped (2r+1)^2 window in total order.
+fn median_direct(x: &Tensor, r: usize) -> Vec<f32> {
+    let Shape3 { c, h, w } = x.shape;
+    let mut out = Vec::with_capacity(c * h * w);
+    for ch in 0..c {
+        for y in 0..h {
+            for xx in 0..w {
+                let mut vals = Vec::new();
+                for dy in -(r as isize)..=r as isize {
+                    for dx in -(r as isize)..=r as isize {
+                        let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                        let xc = (xx as isize + dx).clamp(0, w as isize - 1) as usize;
+                        vals.push(x.at(ch, yy, xc));
+                    }
+                }
+                vals.sort_by(f32::total_cmp);
+                out.push(vals[vals.len() / 2]);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn median_network_matches_the_sorted_window() {
+    let mut rng = Rng::new(41);
+    for (r, (c, h, w)) in [(2, (2, 13, 29)), (1, (2, 7, 5)), (2, (1, 3, 2)), (0, (2, 4, 9)), (2, (2, 40, 17))] {
+        let mut x = rng.tensor(Shape3::new(c, h, w), -8.0, 8.0);
+        // Ties and repeated values, as a flow field has them.
+        for v in x.data.iter_mut().step_by(3) {
+            *v = (*v * 0.5).round();
+        }
+        let got = cpu::median_filter(&x, r).unwrap();
+        assert_eq!(got.data, median_direct(&x, r), "r{r} {c}x{h}x{w}");
+    }
+    // A NaN takes the total-order path.
+    let mut x = rng.tensor(Shape3::new(1, 6, 11), -1.0, 1.0);
+    x.data[17] = f32::NAN;
+    let got = cpu::median_filter(&x, 2).unwrap();
+    let want = median_direct(&x, 2);
+    assert!(got.data.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()));
+}
+
+/// The search's definition: every offset's zero-mean SAD summed in patch order, the
+/// lowest kept (ties: the shorter offset, then the first in row-major order).
+fn flow_search_direct(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch: usize) -> Vec<f32> {
+    let Shape3 { h, w, .. } = i0.shape;
+    let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    let bilinear = |sx: f32, sy: f32| {
+        let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (ax, ay) = (sx - sx.floor(), sy - sy.floor());
+        (1.0 - ay) * ((1.0 - ax) * i1.at(0, y0, x0) + ax * i1.at(0, y0, x1))
+            + ay * ((1.0 - ax) * i1.at(0, y1, x0) + ax * i1.at(0, y1, x1))
+    };
+    let (r, p) = (radius as isize, patch as isize);
+    let area = ((2 * p + 1) * (2 * p + 1)) as f32;
+    let mut out = flow.data.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
+            let at0 = |qy: isize, qx: isize| i0.at(0, clampi(y as isize + qy, h), clampi(x as isize + qx, w));
+            let at1 = |gy: isize, gx: isize| {
+                let sy = ((y as isize + gy) as f32 + v).clamp(0.0, (h - 1) as f32);
+                let sx = ((x as isize + gx) as f32 + u).clamp(0.0, (w - 1) as f32);
+                bilinear(sx, sy)
+            };
+            let mut mean0 = 0.0f32;
+            for qy in -p..=p {
+                for qx in -p..=p {
+                    mean0 += at0(qy, qx);
+                }
+            }
+            mean0 /= area;
+            let mut best = (f32::INFINITY, 0isize, 0isize);
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let mut mean1 = 0.0f32;
+                    for qy in -p..=p {
+                        for qx in -p..=p {
+                            mean1 += at1(dy + qy, dx + qx);
+                        }
+                    }
+                    mean1 /= area;
+                    let mut cost = 0.0f32;
+                    for qy in -p..=p {
+                        for qx in -p..=p {
+                            cost += ((at0(qy, qx) - mean0) - (at1(dy + qy, dx + qx) - mean1)).abs();
+                        }
+                    }
+                    let shorter = dx * dx + dy * dy < best.1 * best.1 + best.2 * best.2;
+                    if cost < best.0 || (cost == best.0 && shorter) {
+                        best = (cost, dx, dy);
+                    }
+                }
+            }
+            out[y * w + x] = u + best.1 as f32;
+            out[h * w + y * w + x] = v + best.2 as f32;
+        }
+    }
+    out
+}
+
+#[test]
+fn flow_search_matches_its_definition_exactly() {
+    let mut rng = Rng::new(43);
+    for (radius, patch, (h, w)) in [(4, 2, (23, 41)), (1, 1, (9, 6)), (6, 2, (11, 19)), (3, 1, (17, 15))] {
+        let i0 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+        let i1 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+        let flow = rng.tensor(Shape3::new(2, h, w), -4.0, 4.0);
+        let got = cpu::flow_search(&i0, &i1, &flow, radius, patch).unwrap();
+        assert_eq!(got.data, flow_search_direct(&i0, &i1, &flow, radius, patch), "r{radius} p{patch} {h}x{w}");
+    }
+}

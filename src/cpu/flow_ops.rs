@@ -67,6 +67,21 @@ fn bilinear(t: &Tensor, ch: usize, sx: f32, sy: f32) -> f32 {
         + ay * ((1.0 - ax) * t.at(ch, y1, x0) + ax * t.at(ch, y1, x1))
 }
 
+/// `bilinear` of channel 0 for coordinates already clamped into the image: the same
+/// arithmetic, with floor taken by truncation (equal for non-negative values, and no libm
+/// call in the search's innermost loop).
+#[inline(always)]
+fn bilinear_clamped(t: &Tensor, sx: f32, sy: f32) -> f32 {
+    let w = t.shape.w;
+    let (x0, y0) = (sx as usize, sy as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(t.shape.h - 1));
+    let (fx, fy) = (x0 as f32, y0 as f32);
+    let (ax, ay) = (sx - fx, sy - fy);
+    let row0 = &t.data[y0 * w..][..w];
+    let row1 = &t.data[y1 * w..][..w];
+    (1.0 - ay) * ((1.0 - ax) * row0[x0] + ax * row0[x1]) + ay * ((1.0 - ax) * row1[x0] + ax * row1[x1])
+}
+
 /// TV-L1 linearisation around `flow`: [gx, gy, |g|^2, rho_c] per pixel, zeros where x + u0
 /// falls outside the image.
 pub fn tvl1_warp(i0: &Tensor, i1: &Tensor, grad1: &Tensor, flow: &Tensor) -> Result<Tensor> {
@@ -165,27 +180,223 @@ pub fn median_filter(input: &Tensor, radius: usize) -> Result<Tensor> {
     }
     let Shape3 { h, w, .. } = input.shape;
     let r = radius as isize;
+    let side = 2 * radius + 1;
+    let taps = side * side;
     let mut out = Tensor::zeros(input.shape);
+    // A NaN has no place in the comparison network's order: such inputs take the plain
+    // selection, which sorts in total order like the shader.
+    let network = (!input.data.iter().any(|v| v.is_nan())).then(|| median_network(taps));
     // One rayon task per output row (of any channel).
     out.data.par_chunks_mut(w.max(1)).enumerate().for_each(|(row, dst)| {
         let (ch, y) = (row / h, row % h);
-        let mut vals = Vec::with_capacity(25);
-        for (x, d) in dst.iter_mut().enumerate() {
-            vals.clear();
-            for dy in -r..=r {
+        let rows: Vec<&[f32]> = (-r..=r)
+            .map(|dy| {
                 let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
-                for dx in -r..=r {
-                    let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
-                    vals.push(input.at(ch, yy, xx));
+                &input.data[(ch * h + yy) * w..][..w]
+            })
+            .collect();
+        let offsets: Vec<(usize, isize)> = (0..taps).map(|k| (k / side, (k % side) as isize - r)).collect();
+        let tap = |k: usize, x: usize| {
+            let (dy, dx) = offsets[k];
+            rows[dy][(x as isize + dx).clamp(0, w as isize - 1) as usize]
+        };
+        match &network {
+            Some(net) => {
+                // MEDIAN_LANES pixels side by side through the network (vectorised).
+                let mut v = vec![[f32::INFINITY; MEDIAN_LANES]; net.wires];
+                for x0 in (0..w).step_by(MEDIAN_LANES) {
+                    let lanes = MEDIAN_LANES.min(w - x0);
+                    let interior = x0 >= radius && x0 + MEDIAN_LANES + radius <= w;
+                    for (k, wire) in v.iter_mut().enumerate() {
+                        if k >= taps {
+                            *wire = [f32::INFINITY; MEDIAN_LANES];
+                        } else if interior {
+                            let (dy, dx) = offsets[k];
+                            let start = (x0 as isize + dx) as usize;
+                            wire.copy_from_slice(&rows[dy][start..start + MEDIAN_LANES]);
+                        } else {
+                            for (lane, value) in wire.iter_mut().enumerate() {
+                                *value = tap(k, x0 + lane.min(lanes - 1));
+                            }
+                        }
+                    }
+                    for &(a, b) in &net.comparators {
+                        let (lo, hi) = (v[a], v[b]);
+                        for lane in 0..MEDIAN_LANES {
+                            let (p, q) = (lo[lane], hi[lane]);
+                            v[a][lane] = if q < p { q } else { p };
+                            v[b][lane] = if q < p { p } else { q };
+                        }
+                    }
+                    dst[x0..x0 + lanes].copy_from_slice(&v[taps / 2][..lanes]);
                 }
             }
-            // The element of rank n/2 in total order: what a full sort would put there.
-            let mid = vals.len() / 2;
-            *d = *vals.select_nth_unstable_by(mid, f32::total_cmp).1;
+            None => {
+                let mut vals = Vec::with_capacity(taps);
+                for (x, d) in dst.iter_mut().enumerate() {
+                    vals.clear();
+                    vals.extend((0..taps).map(|k| tap(k, x)));
+                    // The element of rank n/2 in total order: what a full sort would put there.
+                    let mid = vals.len() / 2;
+                    *d = *vals.select_nth_unstable_by(mid, f32::total_cmp).1;
+                }
+            }
         }
     });
     Ok(out)
 }
+
+/// Pixels one pass of the median network handles side by side.
+const MEDIAN_LANES: usize = 8;
+
+/// A comparison network whose wire `taps / 2` ends up holding the median of `taps` inputs:
+/// Batcher's odd-even merge sort over the next power of two (the extra wires hold +inf),
+/// pruned to the comparators that can reach the median wire.
+struct MedianNetwork {
+    wires: usize,
+    comparators: Vec<(usize, usize)>,
+}
+
+fn median_network(taps: usize) -> MedianNetwork {
+    let n = taps.next_power_of_two();
+    let mut all = Vec::new();
+    let mut p = 1;
+    while p < n {
+        let mut k = p;
+        while k >= 1 {
+            let mut j = k % p;
+            while j + k < n {
+                for i in 0..k.min(n - j - k) {
+                    if (i + j) / (2 * p) == (i + j + k) / (2 * p) {
+                        all.push((i + j, i + j + k));
+                    }
+                }
+                j += 2 * k;
+            }
+            k /= 2;
+        }
+        p *= 2;
+    }
+    // Backwards from the median wire: keep what can influence it.
+    let mut live = vec![false; n];
+    live[taps / 2] = true;
+    let mut comparators: Vec<(usize, usize)> = all
+        .into_iter()
+        .rev()
+        .filter(|&(a, b)| {
+            let needed = live[a] || live[b];
+            if needed {
+                live[a] = true;
+                live[b] = true;
+            }
+            needed
+        })
+        .collect();
+    comparators.reverse();
+    MedianNetwork { wires: n, comparators }
+}
+
+/// The search for one image row (`flow_search`'s per-row work), inlined into each of the
+/// instruction-set variants below.
+#[inline(always)]
+fn search_row(i0: &Tensor, i1: &Tensor, flow: &Tensor, y: usize, radius: usize, patch: usize) -> Vec<(f32, f32)> {
+    let Shape3 { h, w, .. } = i0.shape;
+    let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    let (r, pr) = (radius as isize, patch as isize);
+    let side = (2 * pr + 1) as usize;
+    let area = (side * side) as f32;
+    let reach = r + pr;
+    let grid_side = (2 * reach + 1) as usize;
+    // Grid rows are padded so that every window start kx has SEARCH_LANES samples after it;
+    // the lanes past the n candidates see zeros and are ignored.
+    let stride = grid_side.max(side - 1 + SEARCH_LANES);
+    let n = (2 * r + 1) as usize;
+    let mut p0 = vec![0.0f32; side * side];
+    let mut grid = vec![0.0f32; grid_side * stride];
+    let mut out = Vec::with_capacity(w);
+    for x in 0..w {
+        out.push({
+            for (k, (qy, qx)) in (-pr..=pr).flat_map(|qy| (-pr..=pr).map(move |qx| (qy, qx))).enumerate() {
+                p0[k] = i0.at(0, clampi(y as isize + qy, h), clampi(x as isize + qx, w));
+            }
+            let mean0 = p0.iter().sum::<f32>() / area;
+            let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
+            for gy in 0..grid_side {
+                let sy = ((y as isize + gy as isize - reach) as f32 + v).clamp(0.0, (h - 1) as f32);
+                for gx in 0..grid_side {
+                    let sx = ((x as isize + gx as isize - reach) as f32 + u).clamp(0.0, (w - 1) as f32);
+                    grid[gy * stride + gx] = bilinear_clamped(i1, sx, sy);
+                }
+            }
+            // Best so far: (cost, dx, dy, |d|^2). The costs of one row of candidates
+            // (all dx for one dy, one per lane) are summed side by side, each in patch
+            // order.
+            let mut best = (f32::INFINITY, 0isize, 0isize, 0isize);
+            for dy in -r..=r {
+                let cy = (dy + r) as usize;
+                let mut sum1 = [0.0f32; SEARCH_LANES];
+                for ky in 0..side {
+                    for kx in 0..side {
+                        let window = &grid[(cy + ky) * stride + kx..][..SEARCH_LANES];
+                        for (s, &g) in sum1.iter_mut().zip(window) {
+                            *s += g;
+                        }
+                    }
+                }
+                let mean1 = sum1.map(|s| s / area);
+                let mut cost = [0.0f32; SEARCH_LANES];
+                for ky in 0..side {
+                    for kx in 0..side {
+                        let a = p0[ky * side + kx] - mean0;
+                        let window = &grid[(cy + ky) * stride + kx..][..SEARCH_LANES];
+                        for ((c, &g), &m) in cost.iter_mut().zip(window).zip(&mean1) {
+                            *c += (a - (g - m)).abs();
+                        }
+                    }
+                }
+                for (i, &c) in cost.iter().take(n).enumerate() {
+                    let dx = i as isize - r;
+                    let length2 = dx * dx + dy * dy;
+                    if c < best.0 || (c == best.0 && length2 < best.3) {
+                        best = (c, dx, dy, length2);
+                    }
+                }
+            }
+            (u + best.1 as f32, v + best.2 as f32)
+        });
+    }
+    out
+}
+
+/// `search_row` compiled for AVX2 (16 candidates in two vectors instead of four): the same
+/// operations in the same order, so the same results.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn search_row_avx2(
+    i0: &Tensor,
+    i1: &Tensor,
+    flow: &Tensor,
+    y: usize,
+    radius: usize,
+    patch: usize,
+) -> Vec<(f32, f32)> {
+    search_row(i0, i1, flow, y, radius, patch)
+}
+
+fn search_row_best(i0: &Tensor, i1: &Tensor, flow: &Tensor, y: usize, radius: usize, patch: usize) -> Vec<(f32, f32)> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        return unsafe { search_row_avx2(i0, i1, flow, y, radius, patch) };
+    }
+    search_row(i0, i1, flow, y, radius, patch)
+}
+
+/// Candidates of one row (all dx for one dy) the search scores side by side.
+const SEARCH_LANES: usize = 16;
 
 /// Discrete matching step for large displacements: for every pixel p, tries the integer
 /// offsets d in [-radius, radius]^2 around its current flow u and keeps u + d with the
@@ -207,74 +418,15 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
         // A one-pixel zero-mean patch is always 0: every offset would tie.
         return Err(Error::shape("flow_search: patch radius 0 has no zero-mean cost; use 1 or more".to_string()));
     }
-    let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
-    let (r, pr) = (radius as isize, patch as isize);
-    let side = (2 * pr + 1) as usize;
-    let area = (side * side) as f32;
-    let reach = r + pr;
-    let grid_side = (2 * reach + 1) as usize;
-    // One rayon task per row; each keeps its own patch and grid scratch.
-    let rows: Vec<Vec<(f32, f32)>> = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            let mut p0 = vec![0.0f32; side * side];
-            let mut grid = vec![0.0f32; grid_side * grid_side];
-            let n = (2 * r + 1) as usize;
-            let (mut sum1, mut mean1, mut cost) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
-            (0..w)
-                .map(|x| {
-                    for (k, (qy, qx)) in (-pr..=pr).flat_map(|qy| (-pr..=pr).map(move |qx| (qy, qx))).enumerate() {
-                        p0[k] = i0.at(0, clampi(y as isize + qy, h), clampi(x as isize + qx, w));
-                    }
-                    let mean0 = p0.iter().sum::<f32>() / area;
-                    let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
-                    for gy in 0..grid_side {
-                        let sy = ((y as isize + gy as isize - reach) as f32 + v).clamp(0.0, (h - 1) as f32);
-                        for gx in 0..grid_side {
-                            let sx = ((x as isize + gx as isize - reach) as f32 + u).clamp(0.0, (w - 1) as f32);
-                            grid[gy * grid_side + gx] = bilinear(i1, 0, sx, sy);
-                        }
-                    }
-                    // Best so far: (cost, dx, dy, |d|^2). The costs of one row of candidates
-                    // (all dx for one dy) are summed side by side, each in patch order.
-                    let mut best = (f32::INFINITY, 0isize, 0isize, 0isize);
-                    for dy in -r..=r {
-                        let cy = (dy + r) as usize;
-                        sum1.fill(0.0);
-                        for ky in 0..side {
-                            let row = &grid[(cy + ky) * grid_side..][..grid_side];
-                            for kx in 0..side {
-                                for (s, &g) in sum1.iter_mut().zip(&row[kx..kx + n]) {
-                                    *s += g;
-                                }
-                            }
-                        }
-                        for (m, &s) in mean1.iter_mut().zip(&sum1) {
-                            *m = s / area;
-                        }
-                        cost.fill(0.0);
-                        for ky in 0..side {
-                            let row = &grid[(cy + ky) * grid_side..][..grid_side];
-                            for kx in 0..side {
-                                let a = p0[ky * side + kx] - mean0;
-                                for ((c, &g), &m) in cost.iter_mut().zip(&row[kx..kx + n]).zip(&mean1) {
-                                    *c += (a - (g - m)).abs();
-                                }
-                            }
-                        }
-                        for (i, &c) in cost.iter().enumerate() {
-                            let dx = i as isize - r;
-                            let length2 = dx * dx + dy * dy;
-                            if c < best.0 || (c == best.0 && length2 < best.3) {
-                                best = (c, dx, dy, length2);
-                            }
-                        }
-                    }
-                    (u + best.1 as f32, v + best.2 as f32)
-                })
-                .collect()
-        })
-        .collect();
+    if 2 * radius + 1 > SEARCH_LANES {
+        return Err(Error::shape(format!(
+            "flow_search: radius {radius}, at most {} (one row of candidates per lane vector)",
+            (SEARCH_LANES - 1) / 2
+        )));
+    }
+    // One rayon task per row.
+    let rows: Vec<Vec<(f32, f32)>> =
+        (0..h).into_par_iter().map(|y| search_row_best(i0, i1, flow, y, radius, patch)).collect();
     let mut out = flow.clone();
     for (y, row) in rows.iter().enumerate() {
         for (x, &(u, v)) in row.iter().enumerate() {
