@@ -9,6 +9,12 @@ use crate::layers::Shape3;
 
 const BINOMIAL: [f32; 5] = [0.0625, 0.25, 0.375, 0.25, 0.0625];
 
+/// Rows per rayon task for pointwise work on rows of `width` pixels: a few thousand pixels
+/// per task, so the small pyramid levels are not dominated by task overhead.
+fn rows_per_task(width: usize) -> usize {
+    (4096 / width.max(1)).max(1)
+}
+
 /// Output size of one pyramid step.
 pub fn pyramid_down_size(n: usize) -> usize {
     n.div_ceil(2)
@@ -20,23 +26,23 @@ pub fn pyramid_down(input: &Tensor) -> Tensor {
     let (oh, ow) = (pyramid_down_size(h), pyramid_down_size(w));
     let mut out = Tensor::zeros(Shape3::new(c, oh, ow));
     let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
-    for ch in 0..c {
-        for oy in 0..oh {
-            for ox in 0..ow {
-                let mut sum = 0.0f32;
-                for (j, wy) in BINOMIAL.iter().enumerate() {
-                    let y = clampi(2 * oy as isize + j as isize - 2, h);
-                    let mut row = 0.0f32;
-                    for (i, wx) in BINOMIAL.iter().enumerate() {
-                        let x = clampi(2 * ox as isize + i as isize - 2, w);
-                        row += wx * input.at(ch, y, x);
-                    }
-                    sum += wy * row;
+    // One rayon task per few output rows (of any channel).
+    out.data.par_chunks_mut(ow.max(1)).with_min_len(rows_per_task(ow)).enumerate().for_each(|(row, dst)| {
+        let (ch, oy) = (row / oh, row % oh);
+        for (ox, d) in dst.iter_mut().enumerate() {
+            let mut sum = 0.0f32;
+            for (j, wy) in BINOMIAL.iter().enumerate() {
+                let y = clampi(2 * oy as isize + j as isize - 2, h);
+                let mut row = 0.0f32;
+                for (i, wx) in BINOMIAL.iter().enumerate() {
+                    let x = clampi(2 * ox as isize + i as isize - 2, w);
+                    row += wx * input.at(ch, y, x);
                 }
-                *out.at_mut(ch, oy, ox) = sum;
+                sum += wy * row;
             }
+            *d = sum;
         }
-    }
+    });
     out
 }
 
@@ -47,14 +53,18 @@ pub fn image_gradient(image: &Tensor) -> Result<Tensor> {
         return Err(Error::shape(format!("image_gradient takes one channel, got {}", image.shape)));
     }
     let mut out = Tensor::zeros(Shape3::new(2, h, w));
-    for y in 0..h {
-        for x in 0..w {
+    out.data.par_chunks_mut(w.max(1)).with_min_len(rows_per_task(w)).enumerate().for_each(|(row, dst)| {
+        let (ch, y) = (row / h, row % h);
+        for (x, d) in dst.iter_mut().enumerate() {
             let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
             let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
-            *out.at_mut(0, y, x) = (image.at(0, y, x1) - image.at(0, y, x0)) / (x1 - x0).max(1) as f32;
-            *out.at_mut(1, y, x) = (image.at(0, y1, x) - image.at(0, y0, x)) / (y1 - y0).max(1) as f32;
+            *d = if ch == 0 {
+                (image.at(0, y, x1) - image.at(0, y, x0)) / (x1 - x0).max(1) as f32
+            } else {
+                (image.at(0, y1, x) - image.at(0, y0, x)) / (y1 - y0).max(1) as f32
+            };
         }
-    }
+    });
     Ok(out)
 }
 
@@ -92,7 +102,13 @@ pub fn tvl1_warp(i0: &Tensor, i1: &Tensor, grad1: &Tensor, flow: &Tensor) -> Res
         }
     }
     let mut out = Tensor::zeros(Shape3::new(4, h, w));
-    for y in 0..h {
+    // One rayon task per few rows, all four channels' rows at once.
+    let n = w.max(1);
+    let (first, second) = out.data.split_at_mut(2 * h * w);
+    let (gxs, gys) = first.split_at_mut(h * w);
+    let (g2s, rhos) = second.split_at_mut(h * w);
+    let rows = gxs.par_chunks_mut(n).zip(gys.par_chunks_mut(n)).zip(g2s.par_chunks_mut(n).zip(rhos.par_chunks_mut(n)));
+    rows.with_min_len(rows_per_task(w)).enumerate().for_each(|(y, ((gx_row, gy_row), (g2_row, rho_row)))| {
         for x in 0..w {
             let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
             let (sx, sy) = (x as f32 + u, y as f32 + v);
@@ -102,12 +118,12 @@ pub fn tvl1_warp(i0: &Tensor, i1: &Tensor, grad1: &Tensor, flow: &Tensor) -> Res
             let warped = bilinear(i1, 0, sx, sy);
             let gx = bilinear(grad1, 0, sx, sy);
             let gy = bilinear(grad1, 1, sx, sy);
-            *out.at_mut(0, y, x) = gx;
-            *out.at_mut(1, y, x) = gy;
-            *out.at_mut(2, y, x) = gx * gx + gy * gy;
-            *out.at_mut(3, y, x) = warped - gx * u - gy * v - i0.at(0, y, x);
+            gx_row[x] = gx;
+            gy_row[x] = gy;
+            g2_row[x] = gx * gx + gy * gy;
+            rho_row[x] = warped - gx * u - gy * v - i0.at(0, y, x);
         }
-    }
+    });
     Ok(out)
 }
 
@@ -127,7 +143,8 @@ pub fn tvl1_update_u(state: &Tensor, dual: &Tensor, flow: &mut Tensor, lambda: f
     let lt = lambda * theta;
     // Pointwise in `flow`: one rayon task per row, both channels' rows at once.
     let (us, vs) = flow.data.split_at_mut(h * w);
-    us.par_chunks_mut(w.max(1)).zip(vs.par_chunks_mut(w.max(1))).enumerate().for_each(|(y, (urow, vrow))| {
+    let rows = us.par_chunks_mut(w.max(1)).zip(vs.par_chunks_mut(w.max(1)));
+    rows.with_min_len(rows_per_task(w)).enumerate().for_each(|(y, (urow, vrow))| {
         for x in 0..w {
             let (gx, gy, g2, rho_c) = (state.at(0, y, x), state.at(1, y, x), state.at(2, y, x), state.at(3, y, x));
             let (mut u, mut v) = (urow[x], vrow[x]);
@@ -159,7 +176,7 @@ pub fn tvl1_update_p(flow: &Tensor, dual: &mut Tensor, tau: f32, theta: f32) {
     let n = w.max(1);
     let first = p1x.par_chunks_mut(n).zip(p1y.par_chunks_mut(n));
     let second = p2x.par_chunks_mut(n).zip(p2y.par_chunks_mut(n));
-    first.zip(second).enumerate().for_each(|(y, ((a, b), (c, d)))| {
+    first.zip(second).with_min_len(rows_per_task(w)).enumerate().for_each(|(y, ((a, b), (c, d)))| {
         for (ch, (pxs, pys)) in [(0, (a, b)), (1, (c, d))] {
             for x in 0..w {
                 let here = flow.at(ch, y, x);
@@ -186,8 +203,8 @@ pub fn median_filter(input: &Tensor, radius: usize) -> Result<Tensor> {
     // A NaN has no place in the comparison network's order: such inputs take the plain
     // selection, which sorts in total order like the shader.
     let network = (!input.data.iter().any(|v| v.is_nan())).then(|| median_network(taps));
-    // One rayon task per output row (of any channel).
-    out.data.par_chunks_mut(w.max(1)).enumerate().for_each(|(row, dst)| {
+    // One rayon task per few output rows (of any channel).
+    out.data.par_chunks_mut(w.max(1)).with_min_len(rows_per_task(w)).enumerate().for_each(|(row, dst)| {
         let (ch, y) = (row / h, row % h);
         let rows: Vec<&[f32]> = (-r..=r)
             .map(|dy| {

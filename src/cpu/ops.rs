@@ -384,24 +384,25 @@ pub fn resize_bilinear(input: &Tensor, out_h: usize, out_w: usize, channel_scale
     }
     let src = |d: usize, n_in: usize, n_out: usize| ((d as f32 + 0.5) * n_in as f32 / n_out as f32 - 0.5).max(0.0);
     let mut out = Tensor::zeros(Shape3::new(c, out_h, out_w));
-    for ch in 0..c {
+    // One rayon task per few output rows (of any channel).
+    let rows_per_task = (4096 / out_w).max(1);
+    out.data.par_chunks_mut(out_w).with_min_len(rows_per_task).enumerate().for_each(|(row, dst)| {
+        let (ch, oy) = (row / out_h, row % out_h);
         let scale = channel_scale.get(ch).copied().unwrap_or(1.0);
-        for oy in 0..out_h {
-            let sy = src(oy, h, out_h);
-            let y0 = (sy as usize).min(h - 1);
-            let y1 = (y0 + 1).min(h - 1);
-            let ay = sy - y0 as f32;
-            for ox in 0..out_w {
-                let sx = src(ox, w, out_w);
-                let x0 = (sx as usize).min(w - 1);
-                let x1 = (x0 + 1).min(w - 1);
-                let ax = sx - x0 as f32;
-                let top = (1.0 - ax) * input.at(ch, y0, x0) + ax * input.at(ch, y0, x1);
-                let bottom = (1.0 - ax) * input.at(ch, y1, x0) + ax * input.at(ch, y1, x1);
-                *out.at_mut(ch, oy, ox) = ((1.0 - ay) * top + ay * bottom) * scale;
-            }
+        let sy = src(oy, h, out_h);
+        let y0 = (sy as usize).min(h - 1);
+        let y1 = (y0 + 1).min(h - 1);
+        let ay = sy - y0 as f32;
+        for (ox, d) in dst.iter_mut().enumerate() {
+            let sx = src(ox, w, out_w);
+            let x0 = (sx as usize).min(w - 1);
+            let x1 = (x0 + 1).min(w - 1);
+            let ax = sx - x0 as f32;
+            let top = (1.0 - ax) * input.at(ch, y0, x0) + ax * input.at(ch, y0, x1);
+            let bottom = (1.0 - ax) * input.at(ch, y1, x0) + ax * input.at(ch, y1, x1);
+            *d = ((1.0 - ay) * top + ay * bottom) * scale;
         }
-    }
+    });
     Ok(out)
 }
 
