@@ -237,14 +237,7 @@ pub fn median_filter(input: &Tensor, radius: usize) -> Result<Tensor> {
                             }
                         }
                     }
-                    for &(a, b) in &net.comparators {
-                        let (lo, hi) = (v[a], v[b]);
-                        for lane in 0..MEDIAN_LANES {
-                            let (p, q) = (lo[lane], hi[lane]);
-                            v[a][lane] = if q < p { q } else { p };
-                            v[b][lane] = if q < p { p } else { q };
-                        }
-                    }
+                    net.run(&mut v);
                     dst[x0..x0 + lanes].copy_from_slice(&v[taps / 2][..lanes]);
                 }
             }
@@ -274,6 +267,41 @@ struct MedianNetwork {
     comparators: Vec<(usize, usize)>,
 }
 
+impl MedianNetwork {
+    /// Runs the comparators over `wires` (each MEDIAN_LANES pixels wide).
+    fn run(&self, wires: &mut [[f32; MEDIAN_LANES]]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 was detected at run time.
+            return unsafe { run_comparators_avx2(&self.comparators, wires) };
+        }
+        run_comparators(&self.comparators, wires)
+    }
+}
+
+/// min to wire a, max to wire b, lane by lane (no NaN: the caller checked).
+#[inline(always)]
+fn run_comparators(comparators: &[(usize, usize)], v: &mut [[f32; MEDIAN_LANES]]) {
+    for &(a, b) in comparators {
+        let (lo, hi) = (v[a], v[b]);
+        for lane in 0..MEDIAN_LANES {
+            let (p, q) = (lo[lane], hi[lane]);
+            v[a][lane] = if q < p { q } else { p };
+            v[b][lane] = if q < p { p } else { q };
+        }
+    }
+}
+
+/// `run_comparators` compiled for AVX2 (one vector per wire).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_comparators_avx2(comparators: &[(usize, usize)], v: &mut [[f32; MEDIAN_LANES]]) {
+    run_comparators(comparators, v)
+}
+
 fn median_network(taps: usize) -> MedianNetwork {
     let n = taps.next_power_of_two();
     let mut all = Vec::new();
@@ -294,6 +322,17 @@ fn median_network(taps: usize) -> MedianNetwork {
         }
         p *= 2;
     }
+    // Forwards: a comparator whose second wire still holds the +inf padding changes nothing.
+    let mut padding: Vec<bool> = (0..n).map(|i| i >= taps).collect();
+    all.retain(|&(a, b)| {
+        if padding[b] {
+            return false;
+        }
+        // The smaller goes to a, the larger to b: if a held padding, b holds it now.
+        padding[b] = padding[a];
+        padding[a] = false;
+        true
+    });
     // Backwards from the median wire: keep what can influence it.
     let mut live = vec![false; n];
     live[taps / 2] = true;

@@ -173,11 +173,12 @@ impl ClassicalConfig {
     }
 }
 
-/// The per-frame part: grey pyramid (0..255) and the gradient of every level.
+/// The per-frame part: grey pyramid (0..255) and the gradient of every level the solver
+/// visits (None below `finest_level`).
 #[derive(Debug, Clone)]
 pub struct FramePyramid {
     pub levels: Vec<Tensor>,
-    pub gradients: Vec<Tensor>,
+    pub gradients: Vec<Option<Tensor>>,
 }
 
 pub fn frame_pyramid_cpu(config: &ClassicalConfig, grey: &Tensor) -> Result<FramePyramid> {
@@ -187,7 +188,11 @@ pub fn frame_pyramid_cpu(config: &ClassicalConfig, grey: &Tensor) -> Result<Fram
         let next = cpu::pyramid_down(levels.last().expect("non-empty"));
         levels.push(next);
     }
-    let gradients = levels.iter().map(cpu::image_gradient).collect::<Result<Vec<_>>>()?;
+    let gradients = levels
+        .iter()
+        .enumerate()
+        .map(|(l, level)| (l >= config.finest_level).then(|| cpu::image_gradient(level)).transpose())
+        .collect::<Result<Vec<_>>>()?;
     Ok(FramePyramid { levels, gradients })
 }
 
@@ -212,7 +217,8 @@ pub fn classical_flow_cpu(config: &ClassicalConfig, f0: &FramePyramid, f1: &Fram
         }
         let mut dual = Tensor::zeros(Shape3::new(4, h, w));
         for _ in 0..config.warps {
-            let state = cpu::tvl1_warp(&f0.levels[l], &f1.levels[l], &f1.gradients[l], &u)?;
+            let grad = f1.gradients[l].as_ref().expect("a gradient for every solved level");
+            let state = cpu::tvl1_warp(&f0.levels[l], &f1.levels[l], grad, &u)?;
             for _ in 0..config.iterations {
                 cpu::tvl1_update_u(&state, &dual, &mut u, config.lambda, config.theta);
                 cpu::tvl1_update_p(&u, &mut dual, config.tau, config.theta);

@@ -68,7 +68,8 @@ impl ClassicalFlowGpu {
                 )?;
                 sched.push(d);
             }
-            for (l, &(h, w)) in sizes.iter().enumerate() {
+            // Gradients only where the solver runs (levels below finest_level are never read).
+            for (l, &(h, w)) in sizes.iter().enumerate().skip(config.finest_level) {
                 sched.push(ops.image_gradient(
                     &format!("classical.frame.gradient.l{l}"),
                     slot.levels[l].view(),
