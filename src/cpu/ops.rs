@@ -60,6 +60,7 @@ fn gemm_column_block(k: usize, n: usize) -> usize {
 /// padding.
 fn im2col(input: &Tensor, kernel: usize, spec: &Conv2dSpec, ow: usize, n0: usize, count: usize) -> Vec<f32> {
     let Shape3 { c, h: ih, w: iw } = input.shape;
+    let (stride, pad) = (spec.stride as isize, spec.pad as isize);
     let mut cols = vec![0.0f32; c * kernel * kernel * count];
     let mut rows = cols.chunks_exact_mut(count.max(1));
     for i in 0..c {
@@ -67,17 +68,30 @@ fn im2col(input: &Tensor, kernel: usize, spec: &Conv2dSpec, ow: usize, n0: usize
         for ky in 0..kernel {
             for kx in 0..kernel {
                 let dst = rows.next().expect("one im2col row per tap");
+                // Output columns whose tap ix = ox * stride + kx * dilation - pad is inside the
+                // row: ox in [ox_lo, ox_hi). The others stay zero (padding).
+                let shift = (kx * spec.dilation) as isize - pad;
+                let ox_lo = if shift >= 0 { 0 } else { ((-shift + stride - 1) / stride) as usize };
+                let ox_hi = if (iw as isize) <= shift {
+                    0
+                } else {
+                    (((iw as isize - shift + stride - 1) / stride) as usize).min(ow)
+                };
                 // Walk the block row by row of the output.
                 let (mut j, mut oy, mut ox0) = (0, n0 / ow, n0 % ow);
                 while j < count {
                     let run = (ow - ox0).min(count - j);
-                    let iy = (oy * spec.stride + ky * spec.dilation) as isize - spec.pad as isize;
-                    if iy >= 0 && (iy as usize) < ih {
+                    let iy = (oy * spec.stride + ky * spec.dilation) as isize - pad;
+                    let (a, b) = (ox_lo.max(ox0), ox_hi.min(ox0 + run));
+                    if iy >= 0 && (iy as usize) < ih && a < b {
                         let src = &plane[iy as usize * iw..(iy as usize + 1) * iw];
-                        for (t, d) in dst[j..j + run].iter_mut().enumerate() {
-                            let ix = ((ox0 + t) * spec.stride + kx * spec.dilation) as isize - spec.pad as isize;
-                            if ix >= 0 && (ix as usize) < iw {
-                                *d = src[ix as usize];
+                        let out = &mut dst[j + (a - ox0)..j + (b - ox0)];
+                        let first = (a as isize * stride + shift) as usize;
+                        if spec.stride == 1 {
+                            out.copy_from_slice(&src[first..first + out.len()]);
+                        } else {
+                            for (d, &v) in out.iter_mut().zip(src[first..].iter().step_by(spec.stride)) {
+                                *d = v;
                             }
                         }
                     }
@@ -166,6 +180,28 @@ fn avg_pool_region(input: &Tensor, region: (usize, usize, usize, usize), spec: &
     let mut out = Tensor::zeros(Shape3::new(input.shape.c, oh, ow));
     let div = (spec.kernel * spec.kernel) as f32;
     let iw = input.shape.w;
+    if spec.pad == 0 && spec.stride == spec.kernel {
+        // Non-overlapping windows, all inside (floor output size): each output row adds
+        // whole input rows' window sums, in the same order as the general path below.
+        let k = spec.kernel;
+        for c in 0..input.shape.c {
+            let plane = &input.data[c * input.shape.plane()..(c + 1) * input.shape.plane()];
+            let out_row_len = ow;
+            for oy in 0..oh {
+                let dst = &mut out.data[(c * oh + oy) * out_row_len..][..out_row_len];
+                for ky in 0..k {
+                    let row = (r0 + oy * k + ky) * iw + c0;
+                    for (d, window) in dst.iter_mut().zip(plane[row..row + ow * k].chunks_exact(k)) {
+                        *d += window.iter().sum::<f32>();
+                    }
+                }
+                for d in dst.iter_mut() {
+                    *d /= div;
+                }
+            }
+        }
+        return Ok(out);
+    }
     for c in 0..input.shape.c {
         let plane = &input.data[c * input.shape.plane()..(c + 1) * input.shape.plane()];
         for oy in 0..oh {
