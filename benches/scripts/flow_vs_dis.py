@@ -1,13 +1,14 @@
-"""Side-by-side flow benchmark: deepavo's weight-free flow (GPU path, `deepavo flow`) vs
-OpenCV's DIS optical flow (preset MEDIUM, and Farneback) on the same machine in one run.
-Accuracy on Middlebury RubberWhale (frame10 -> frame11, unknown pixels excluded) and the
-per-frame time on the RubberWhale pair and on a 1226x370 synthetic driving pair (KITTI's
-size, rendered by `deepavo synth`; the default setting is left out there unless
-`--default-at-kitti-size`, it takes a minute per frame on llvmpipe).
+"""Side-by-side flow benchmark: deepavo's weight-free flow (`deepavo flow --backend B`, its
+presets) vs OpenCV's DIS optical flow (presets MEDIUM and FAST, and Farneback) on the same
+machine in one run. Accuracy on Middlebury RubberWhale (frame10 -> frame11, unknown pixels
+excluded) and the per-frame time (the flow time `deepavo flow` reports, without file I/O)
+on the RubberWhale pair and on synthetic driving pairs at 614x186 and 1226x370 (KITTI's
+size, rendered by `deepavo synth`; the accurate preset is left out at the driving sizes
+unless `--accurate-at-driving-sizes`).
 
 OpenCV is a benchmark-only dependency (never a dependency of the project):
     pip install opencv-python-headless
-    python3 benches/scripts/flow_vs_dis.py [--runs 5]
+    python3 benches/scripts/flow_vs_dis.py [--runs 5] [--backend cpu|gpu]
 Run from the repository root after `cargo build --release`.
 """
 
@@ -39,7 +40,7 @@ def epe(est, gt):
 
 
 def deepavo_flow(a, b, out, extra=()):
-    """Runs `deepavo flow` and returns (flow, GPU-path milliseconds it reports)."""
+    """Runs `deepavo flow` and returns (flow, the milliseconds it reports, the device)."""
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
     res = subprocess.run([EXE, "flow", a, b, "--out", out, *extra], capture_output=True, text=True, check=True, env=env)
     ms = float(re.search(r"\(([\d.]+) ms on", res.stdout).group(1))
@@ -55,30 +56,34 @@ def timed(fn, runs):
     return out, statistics.median(times)
 
 
-# deepavo settings: the default, ClassicalConfig::odometry(), and the latter without the search.
-ODOMETRY = ("--warps", "3", "--iterations", "5", "--finest-level", "2")
-SETTINGS = [("deepavo classical (default)", ()),
-            ("deepavo classical (odometry)", ODOMETRY),
-            ("deepavo classical (odometry, no search)", ODOMETRY + ("--search-radius", "0"))]
+# deepavo settings: the two presets of `deepavo flow`, and the odometry one without the search.
+SETTINGS = [("deepavo classical (accurate)", ("--preset", "accurate")),
+            ("deepavo classical (odometry, default)", ("--preset", "odometry")),
+            ("deepavo classical (odometry, no search)", ("--preset", "odometry", "--search-radius", "0"))]
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--default-at-kitti-size", action="store_true")
+    ap.add_argument("--accurate-at-driving-sizes", action="store_true")
+    ap.add_argument("--backend", choices=["cpu", "gpu"], default="cpu")
     args = ap.parse_args()
+    backend = ("--backend", args.backend)
     tmp = tempfile.mkdtemp()
     a, b = os.path.join(RW, "frame10.png"), os.path.join(RW, "frame11.png")
     gt = read_flo(os.path.join(RW, "flow10.flo"))
     ga = cv2.cvtColor(cv2.imread(a), cv2.COLOR_BGR2GRAY)
     gb = cv2.cvtColor(cv2.imread(b), cv2.COLOR_BGR2GRAY)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    dis_fast = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
     dis_flow, dis_ms = timed(lambda: dis.calc(ga, gb, None), args.runs)
+    fast_flow, fast_ms = timed(lambda: dis_fast.calc(ga, gb, None), args.runs)
     fb_flow, fb_ms = timed(lambda: cv2.calcOpticalFlowFarneback(ga, gb, None, 0.5, 5, 15, 5, 7, 1.5, 0), args.runs)
-    rows = [("OpenCV DIS MEDIUM", epe(dis_flow, gt), dis_ms), ("OpenCV Farneback", epe(fb_flow, gt), fb_ms)]
+    rows = [("OpenCV DIS MEDIUM", epe(dis_flow, gt), dis_ms), ("OpenCV DIS FAST", epe(fast_flow, gt), fast_ms),
+            ("OpenCV Farneback", epe(fb_flow, gt), fb_ms)]
     device = "?"
     for name, extra in SETTINGS:
-        results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra) for _ in range(args.runs)]
+        results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra + backend) for _ in range(args.runs)]
         device = results[0][2]
         rows.append((name, epe(results[0][0], gt), statistics.median(r[1] for r in results)))
     print(f"RubberWhale 584x388, median of {args.runs} runs; deepavo on {device}, OpenCV on the CPU")
@@ -86,25 +91,28 @@ def main():
     for name, e, ms in rows:
         print(f"{name:<40} {e:>8.4f} {ms:>10.1f} {ms / dis_ms:>12.2f}")
 
-    # Speed at KITTI's size on a synthetic driving pair.
+    # Speed on synthetic driving pairs at the shipped model's size and at KITTI's.
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
-    data = os.path.join(tmp, "kitti_size")
-    subprocess.run([EXE, "synth", "--out", data, "--sequences", "1", "--frames", "2", "--seed", "4242",
-                    "--width", "1226", "--height", "370"], check=True, capture_output=True, env=env)
-    a, b = (os.path.join(data, "sequences", "00", "image_2", f"{i:06d}.png") for i in (0, 1))
-    ga = cv2.cvtColor(cv2.imread(a), cv2.COLOR_BGR2GRAY)
-    gb = cv2.cvtColor(cv2.imread(b), cv2.COLOR_BGR2GRAY)
-    _, dis_ms = timed(lambda: dis.calc(ga, gb, None), args.runs)
-    rows = [("OpenCV DIS MEDIUM", dis_ms)]
-    for name, extra in SETTINGS:
-        if extra == () and not args.default_at_kitti_size:
-            continue
-        results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra) for _ in range(args.runs)]
-        rows.append((name, statistics.median(r[1] for r in results)))
-    print(f"\nsynthetic driving pair 1226x370, median of {args.runs} runs; deepavo on {device}, OpenCV on the CPU")
-    print(f"{'method':<40} {'ms/frame':>10} {'ms / DIS ms':>12}")
-    for name, ms in rows:
-        print(f"{name:<40} {ms:>10.1f} {ms / dis_ms:>12.2f}")
+    for width, height in ((614, 186), (1226, 370)):
+        data = os.path.join(tmp, f"driving_{width}")
+        subprocess.run([EXE, "synth", "--out", data, "--sequences", "1", "--frames", "2", "--seed", "4242",
+                        "--width", str(width), "--height", str(height)], check=True, capture_output=True, env=env)
+        a, b = (os.path.join(data, "sequences", "00", "image_2", f"{i:06d}.png") for i in (0, 1))
+        ga = cv2.cvtColor(cv2.imread(a), cv2.COLOR_BGR2GRAY)
+        gb = cv2.cvtColor(cv2.imread(b), cv2.COLOR_BGR2GRAY)
+        _, dis_ms = timed(lambda: dis.calc(ga, gb, None), args.runs)
+        _, fast_ms = timed(lambda: dis_fast.calc(ga, gb, None), args.runs)
+        rows = [("OpenCV DIS MEDIUM", dis_ms), ("OpenCV DIS FAST", fast_ms)]
+        for name, extra in SETTINGS:
+            if "accurate" in name and not args.accurate_at_driving_sizes:
+                continue
+            results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra + backend) for _ in range(args.runs)]
+            rows.append((name, statistics.median(r[1] for r in results)))
+        print(f"\nsynthetic driving pair {width}x{height}, median of {args.runs} runs; deepavo on {device}, "
+              "OpenCV on the CPU")
+        print(f"{'method':<40} {'ms/frame':>10} {'ms / DIS ms':>12}")
+        for name, ms in rows:
+            print(f"{name:<40} {ms:>10.1f} {ms / dis_ms:>12.2f}")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 per speed bucket: mean end-point error and the share of pixels above 3 px.
 
 Renders one sequence with `deepavo synth --gt-flow` (614x186, the shipped model's input
-size), runs `deepavo flow` (GPU path) on every `--every`-th pair with each setting below,
+size), runs `deepavo flow` on every `--every`-th pair with each setting below,
 and prints one table row per (setting, speed bucket). Only numpy is needed; with OpenCV
 installed (`pip install opencv-python-headless`, a benchmark-only dependency) the same
 pairs also go through OpenCV's DIS optical flow (preset MEDIUM) for comparison.
@@ -22,11 +22,11 @@ import numpy as np
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 EXE = os.path.join(ROOT, "target", "release", "deepavo")
 
-# The CLI flags of each setting; "odometry" mirrors ClassicalConfig::odometry().
+# The CLI flags of each setting: the two presets of `deepavo flow` (odometry is its default).
 SETTINGS = {
-    "default": [],
-    "odometry": ["--warps", "3", "--iterations", "5", "--finest-level", "2"],
-    "odometry-no-search": ["--warps", "3", "--iterations", "5", "--finest-level", "2", "--search-radius", "0"],
+    "accurate": ["--preset", "accurate"],
+    "odometry": ["--preset", "odometry"],
+    "odometry-no-search": ["--preset", "odometry", "--search-radius", "0"],
 }
 
 

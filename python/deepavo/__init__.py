@@ -82,15 +82,16 @@ class Odometer:
         return f"deepavo.Odometer({self.describe()}, {self.frames} frames)"
 
 
-def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto") -> np.ndarray:
+def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto", preset: str = "odometry") -> np.ndarray:
     """Dense optical flow from img1 to img2 (same shape, (H, W, 3) RGB or (H, W) grey uint8)
-    with the weight-free classical flow at ``deepavo flow``'s default setting. Returns
-    (H, W, 2) float32: [..., 0] = u (pixels, +x right), [..., 1] = v (+y down)."""
+    with the weight-free classical flow; ``preset`` is that of ``deepavo flow --preset``:
+    "odometry" (the driving setting, the default of both) or "accurate". Returns (H, W, 2)
+    float32: [..., 0] = u (pixels, +x right), [..., 1] = v (+y down)."""
     a, width, height, channels = _frame("img1", img1)
     b, *other = _frame("img2", img2)
     if tuple(other) != (width, height, channels):
         raise ValueError(f"img2: shape is {img2.shape}, img1's is {img1.shape}; expected the same")
-    planar = np.frombuffer(_native.flow(a, b, width, height, channels, backend), dtype=np.float32)
+    planar = np.frombuffer(_native.flow(a, b, width, height, channels, backend, preset), dtype=np.float32)
     return np.ascontiguousarray(planar.reshape(2, height, width).transpose(1, 2, 0))
 
 

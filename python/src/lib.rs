@@ -99,7 +99,8 @@ impl NativeOdometer {
     }
 }
 
-/// The classical flow from `first` to `second` (packed uint8 frames): float32 bytes, 2 x H x W.
+/// The classical flow from `first` to `second` (packed uint8 frames) at `preset` (the
+/// presets of `deepavo flow --preset`): float32 bytes, 2 x H x W.
 #[pyfunction]
 fn flow<'py>(
     py: Python<'py>,
@@ -109,9 +110,15 @@ fn flow<'py>(
     height: usize,
     channels: usize,
     backend: &str,
+    preset: &str,
 ) -> PyResult<Bound<'py, PyBytes>> {
     let format = pixel_format(channels)?;
     let backend = Backend::parse(backend).map_err(to_py)?;
+    let config = match preset {
+        "odometry" => ClassicalConfig::odometry(),
+        "accurate" => ClassicalConfig::default(),
+        other => return Err(PyValueError::new_err(format!("preset '{other}': expected odometry or accurate"))),
+    };
     let (a, b) = (first.as_bytes(), second.as_bytes());
     for (name, data) in [("img1", a), ("img2", b)] {
         Frame { pixels: data, width, height, stride: width * channels, format }
@@ -121,7 +128,6 @@ fn flow<'py>(
     let field = py
         .detach(|| -> engine::Result<Vec<f32>> {
             let engine = engine_for(backend, true)?;
-            let config = ClassicalConfig::default();
             Ok(classical_flow_pair(engine.as_ref(), &config, a, b, (width, height), channels)?.data)
         })
         .map_err(to_py)?;

@@ -136,6 +136,15 @@ def test_flow_matches_deepavo_flow(deepavo, cli, tmp_path):
     assert got.shape == (64, 96, 2) and got.dtype == np.float32
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
     assert np.abs(got).max() > 0.1, "the flow is all zero"
+    subprocess.run(
+        [cli, "flow", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--backend", "cpu", "--preset", "accurate",
+         "--out", str(tmp_path / "g.flo")],
+        check=True,
+        capture_output=True,
+    )
+    accurate = deepavo.flow(a, b, backend="cpu", preset="accurate")
+    np.testing.assert_allclose(accurate, read_flo(tmp_path / "g.flo"), rtol=0, atol=1e-6)
+    assert np.abs(accurate - got).max() > 1e-3, "the two presets gave the same flow"
 
 
 def test_evaluate_matches_deepavo_eval_json(deepavo, cli, tmp_path):
@@ -201,6 +210,8 @@ def test_bad_arrays_raise_value_errors_that_say_what_was_expected(deepavo):
         odo.push(np.zeros((48, 32, 3), np.uint8))
     with pytest.raises(ValueError, match="img2: shape"):
         deepavo.flow(frame, frame[:, :32].copy())
+    with pytest.raises(ValueError, match="expected odometry or accurate"):
+        deepavo.flow(frame, frame, preset="fast")
     with pytest.raises(ValueError, match="expected auto, gpu or cpu"):
         deepavo.Odometer(backend="tpu")
     with pytest.raises(ValueError, match=r"\(N, 3, 4\) or \(N, 12\)"):
@@ -217,7 +228,7 @@ def test_the_engine_releases_the_gil(deepavo):
 
     def work():
         started.set()
-        deepavo.flow(a, b, backend="cpu")
+        deepavo.flow(a, b, backend="cpu", preset="accurate")  # about half a second
 
     worker = threading.Thread(target=work)
     worker.start()

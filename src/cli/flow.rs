@@ -19,6 +19,32 @@ pub enum Method {
     Pwc,
 }
 
+/// The classical flow's two settings.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Preset {
+    /// The driving setting the odometry pipeline runs (`ClassicalConfig::odometry()`: 3 warps
+    /// of 5 iterations, solved down to a quarter of the resolution, coarse-level search).
+    Odometry,
+    /// The full-resolution setting (30 iterations, 5 warps): better on small, smooth motion
+    /// (Middlebury), worse on driving.
+    Accurate,
+}
+
+impl Preset {
+    pub fn config(self) -> ClassicalConfig {
+        match self {
+            Preset::Odometry => ClassicalConfig::odometry(),
+            Preset::Accurate => ClassicalConfig::default(),
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Odometry => "odometry",
+            Preset::Accurate => "accurate",
+        }
+    }
+}
+
 #[derive(clap::Args)]
 pub struct FlowArgs {
     /// First frame (PNG or JPEG).
@@ -40,18 +66,24 @@ pub struct FlowArgs {
     /// the mean end-point error over its known pixels. Read and checked before the work.
     #[arg(long)]
     pub gt: Option<PathBuf>,
-    /// Classical flow: primal-dual iterations per warp.
-    #[arg(long, default_value_t = ClassicalConfig::default().iterations)]
-    pub iterations: usize,
-    /// Classical flow: warps per pyramid level.
-    #[arg(long, default_value_t = ClassicalConfig::default().warps)]
-    pub warps: usize,
-    /// Classical flow: solve down to this pyramid level only (0 = full resolution).
-    #[arg(long, default_value_t = 0)]
-    pub finest_level: usize,
-    /// Classical flow: radius of the discrete search at the coarse levels (0 = off).
-    #[arg(long, default_value_t = ClassicalConfig::default().search_radius)]
-    pub search_radius: usize,
+    /// Classical flow: the setting to start from (the flags below override single values;
+    /// the line printed names the result).
+    #[arg(long, value_enum, default_value_t = Preset::Odometry)]
+    pub preset: Preset,
+    /// Classical flow: primal-dual iterations per warp [default: the preset's].
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// Classical flow: warps per pyramid level [default: the preset's].
+    #[arg(long)]
+    pub warps: Option<usize>,
+    /// Classical flow: solve down to this pyramid level only, 0 = full resolution
+    /// [default: the preset's].
+    #[arg(long)]
+    pub finest_level: Option<usize>,
+    /// Classical flow: radius of the discrete search at the coarse levels, 0 = off
+    /// [default: the preset's].
+    #[arg(long)]
+    pub search_radius: Option<usize>,
     /// Where the classical flow runs (PWC-Net runs on the GPU only).
     #[arg(long, value_enum, default_value_t = Backend::Auto)]
     pub backend: Backend,
@@ -138,13 +170,24 @@ pub fn run(args: FlowArgs) -> Result<()> {
         check_output_path(out)?;
     }
     let engine = engine_for(args.backend, args.method == Method::Classical)?;
+    let preset = args.preset.config();
     let config = ClassicalConfig {
-        iterations: args.iterations,
-        warps: args.warps,
-        finest_level: args.finest_level,
-        search_radius: args.search_radius,
-        ..Default::default()
+        iterations: args.iterations.unwrap_or(preset.iterations),
+        warps: args.warps.unwrap_or(preset.warps),
+        finest_level: args.finest_level.unwrap_or(preset.finest_level),
+        search_radius: args.search_radius.unwrap_or(preset.search_radius),
+        ..preset
     };
+    config.validate()?;
+    if args.method == Method::Classical {
+        let changed = config != args.preset.config();
+        outln!(
+            "classical flow: preset {}{} ({})",
+            args.preset.name(),
+            if changed { " with overrides" } else { "" },
+            config.to_spec()
+        )?;
+    }
     let start = Instant::now();
     let flow = match (args.method, &engine) {
         (Method::Classical, engine) => {
