@@ -91,7 +91,7 @@ def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto", preset: str 
     b, *other = _frame("img2", img2)
     if tuple(other) != (width, height, channels):
         raise ValueError(f"img2: shape is {img2.shape}, img1's is {img1.shape}; expected the same")
-    planar = np.frombuffer(_native.flow(a, b, width, height, channels, backend, preset), dtype=np.float32)
+    planar = np.frombuffer(_native.flow(a, b, (width, height, channels), backend, preset), dtype=np.float32)
     return np.ascontiguousarray(planar.reshape(2, height, width).transpose(1, 2, 0))
 
 

@@ -99,16 +99,15 @@ impl NativeOdometer {
     }
 }
 
-/// The classical flow from `first` to `second` (packed uint8 frames) at `preset` (the
+/// The classical flow from `first` to `second` (packed uint8 frames of (width, height,
+/// channels)) at `preset` (the
 /// presets of `deepavo flow --preset`): float32 bytes, 2 x H x W.
 #[pyfunction]
 fn flow<'py>(
     py: Python<'py>,
     first: &Bound<'py, PyBytes>,
     second: &Bound<'py, PyBytes>,
-    width: usize,
-    height: usize,
-    channels: usize,
+    (width, height, channels): (usize, usize, usize),
     backend: &str,
     preset: &str,
 ) -> PyResult<Bound<'py, PyBytes>> {
