@@ -107,10 +107,11 @@ fn flow<'py>(
     py: Python<'py>,
     first: &Bound<'py, PyBytes>,
     second: &Bound<'py, PyBytes>,
-    (width, height, channels): (usize, usize, usize),
+    shape: (usize, usize, usize),
     backend: &str,
     preset: &str,
 ) -> PyResult<Bound<'py, PyBytes>> {
+    let (width, height, channels) = shape;
     let format = pixel_format(channels)?;
     let backend = Backend::parse(backend).map_err(to_py)?;
     let config = match preset {
