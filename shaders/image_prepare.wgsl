@@ -2,10 +2,15 @@
 // bytes per u32 word) -> planar float CHW times `scale` (1/255 or 1).
 // Output modes: 0 = RGB, 1 = BGR (PWC-Net), 2 = one grey channel (Rec. 601 luma,
 // 0.299 R + 0.587 G + 0.114 B). Grey input is replicated in the colour modes.
+// The channel count and the mode are `override` constants, not uniforms: with them in the
+// uniform buffer, llvmpipe grew by about 115 KB per dispatch of this shader (found with
+// benches/scripts/soak.sh; a uniform-dependent branch on these values was enough).
+
+override SRC_CHANNELS: u32 = 3u;
+override MODE: u32 = 2u;
 
 struct Params {
-    width: u32, height: u32, src_channels: u32, mode: u32,
-    out_offset: u32, scale: f32, _pad0: u32, _pad1: u32,
+    width: u32, height: u32, out_offset: u32, scale: f32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -22,18 +27,18 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let pix = gid.y * p.width + gid.x;
     let plane = p.width * p.height;
     var rgb: vec3<f32>;
-    if p.src_channels == 1u {
+    if SRC_CHANNELS == 1u {
         rgb = vec3<f32>(byte_at(pix));
     } else {
         rgb = vec3<f32>(byte_at(pix * 3u), byte_at(pix * 3u + 1u), byte_at(pix * 3u + 2u));
     }
-    if p.mode == 2u {
+    if MODE == 2u {
         var grey = rgb.x;
-        if p.src_channels != 1u { grey = 0.299 * rgb.x + 0.587 * rgb.y + 0.114 * rgb.z; }
+        if SRC_CHANNELS != 1u { grey = 0.299 * rgb.x + 0.587 * rgb.y + 0.114 * rgb.z; }
         output[p.out_offset + pix] = grey * p.scale;
         return;
     }
-    if p.mode == 1u { rgb = rgb.zyx; }
+    if MODE == 1u { rgb = rgb.zyx; }
     output[p.out_offset + pix] = rgb.x * p.scale;
     output[p.out_offset + plane + pix] = rgb.y * p.scale;
     output[p.out_offset + 2u * plane + pix] = rgb.z * p.scale;

@@ -281,11 +281,8 @@ struct ResizeParams {
 struct ImageParams {
     width: u32,
     height: u32,
-    src_channels: u32,
-    mode: u32,
     out_offset: u32,
     scale: f32,
-    _pad: [u32; 2],
 }
 
 /// Builds dispatches against one context's compiled kernels.
@@ -662,17 +659,13 @@ impl<'a> Ops<'a> {
     ) -> Result<(Dispatch, Shape3)> {
         let out = Shape3::new(order.channels(), pixels.height, pixels.width);
         output.require(out.len(), label)?;
-        let params = ImageParams {
-            width: u(pixels.width),
-            height: u(pixels.height),
-            src_channels: u(pixels.channels),
-            mode: order.shader_code(),
-            out_offset: u(output.offset),
-            scale,
-            _pad: [0; 2],
-        };
-        let d = self.record(
+        let params =
+            ImageParams { width: u(pixels.width), height: u(pixels.height), out_offset: u(output.offset), scale };
+        // Channel count and mode specialise the pipeline (see the shader for why).
+        let constants = [("SRC_CHANNELS", pixels.channels as f64), ("MODE", order.shader_code() as f64)];
+        let d = self.record_specialised(
             Shader::ImagePrepare,
+            &constants,
             label,
             &params,
             &[&pixels.buffer, &output.tensor.buffer],
@@ -750,9 +743,6 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
                 _pad1
             }),
         ),
-        (
-            Shader::ImagePrepare,
-            params_layout!(ImageParams { width, height, src_channels, mode, out_offset, scale, _pad }),
-        ),
+        (Shader::ImagePrepare, params_layout!(ImageParams { width, height, out_offset, scale })),
     ]
 }
