@@ -419,6 +419,14 @@ pub fn resize_bilinear(input: &Tensor, out_h: usize, out_w: usize, channel_scale
         return Err(Error::shape(format!("resize of {} to {out_h}x{out_w}", input.shape)));
     }
     let src = |d: usize, n_in: usize, n_out: usize| ((d as f32 + 0.5) * n_in as f32 / n_out as f32 - 0.5).max(0.0);
+    // The source columns and weights are the same for every row: computed once.
+    let columns: Vec<(usize, usize, f32)> = (0..out_w)
+        .map(|ox| {
+            let sx = src(ox, w, out_w);
+            let x0 = (sx as usize).min(w - 1);
+            (x0, (x0 + 1).min(w - 1), sx - x0 as f32)
+        })
+        .collect();
     let mut out = Tensor::zeros(Shape3::new(c, out_h, out_w));
     // One rayon task per few output rows (of any channel).
     let rows_per_task = (4096 / out_w).max(1);
@@ -429,13 +437,11 @@ pub fn resize_bilinear(input: &Tensor, out_h: usize, out_w: usize, channel_scale
         let y0 = (sy as usize).min(h - 1);
         let y1 = (y0 + 1).min(h - 1);
         let ay = sy - y0 as f32;
-        for (ox, d) in dst.iter_mut().enumerate() {
-            let sx = src(ox, w, out_w);
-            let x0 = (sx as usize).min(w - 1);
-            let x1 = (x0 + 1).min(w - 1);
-            let ax = sx - x0 as f32;
-            let top = (1.0 - ax) * input.at(ch, y0, x0) + ax * input.at(ch, y0, x1);
-            let bottom = (1.0 - ax) * input.at(ch, y1, x0) + ax * input.at(ch, y1, x1);
+        let top_row = &input.data[(ch * h + y0) * w..][..w];
+        let bottom_row = &input.data[(ch * h + y1) * w..][..w];
+        for (d, &(x0, x1, ax)) in dst.iter_mut().zip(&columns) {
+            let top = (1.0 - ax) * top_row[x0] + ax * top_row[x1];
+            let bottom = (1.0 - ax) * bottom_row[x0] + ax * bottom_row[x1];
             *d = ((1.0 - ay) * top + ay * bottom) * scale;
         }
     });
