@@ -127,16 +127,6 @@ pub fn tvl1_warp(i0: &Tensor, i1: &Tensor, grad1: &Tensor, flow: &Tensor) -> Res
     Ok(out)
 }
 
-/// div p with backward differences, p = 0 outside and across the last column/row.
-fn divergence(dual: &Tensor, base: usize, x: usize, y: usize) -> f32 {
-    let (h, w) = (dual.shape.h, dual.shape.w);
-    let px_here = if x == w - 1 { 0.0 } else { dual.at(base, y, x) };
-    let px_left = if x > 0 { dual.at(base, y, x - 1) } else { 0.0 };
-    let py_here = if y == h - 1 { 0.0 } else { dual.at(base + 1, y, x) };
-    let py_up = if y > 0 { dual.at(base + 1, y - 1, x) } else { 0.0 };
-    (px_here - px_left) + (py_here - py_up)
-}
-
 /// TV-L1 primal step, in place on `flow`: thresholding, then u = v + theta div p.
 pub fn tvl1_update_u(state: &Tensor, dual: &Tensor, flow: &mut Tensor, lambda: f32, theta: f32) {
     let (h, w) = (flow.shape.h, flow.shape.w);
@@ -144,9 +134,18 @@ pub fn tvl1_update_u(state: &Tensor, dual: &Tensor, flow: &mut Tensor, lambda: f
     // Pointwise in `flow`: one rayon task per row, both channels' rows at once.
     let (us, vs) = flow.data.split_at_mut(h * w);
     let rows = us.par_chunks_mut(w.max(1)).zip(vs.par_chunks_mut(w.max(1)));
+    fn row_of(t: &Tensor, ch: usize, y: usize) -> &[f32] {
+        let w = t.shape.w;
+        &t.data[(ch * t.shape.h + y) * w..][..w]
+    }
     rows.with_min_len(rows_per_task(w)).enumerate().for_each(|(y, (urow, vrow))| {
+        let (gxs, gys, g2s, rhos) = (row_of(state, 0, y), row_of(state, 1, y), row_of(state, 2, y), row_of(state, 3, y));
+        // The dual rows `divergence` reads, with zeros where it reads none.
+        let (p1x, p1y, p2x, p2y) = (row_of(dual, 0, y), row_of(dual, 1, y), row_of(dual, 2, y), row_of(dual, 3, y));
+        let up = |ch: usize| if y > 0 { Some(row_of(dual, ch, y - 1)) } else { None };
+        let (p1y_up, p2y_up) = (up(1), up(3));
         for x in 0..w {
-            let (gx, gy, g2, rho_c) = (state.at(0, y, x), state.at(1, y, x), state.at(2, y, x), state.at(3, y, x));
+            let (gx, gy, g2, rho_c) = (gxs[x], gys[x], g2s[x], rhos[x]);
             let (mut u, mut v) = (urow[x], vrow[x]);
             let rho = rho_c + gx * u + gy * v;
             if rho < -lt * g2 {
@@ -159,8 +158,16 @@ pub fn tvl1_update_u(state: &Tensor, dual: &Tensor, flow: &mut Tensor, lambda: f
                 u -= rho * gx / g2;
                 v -= rho * gy / g2;
             }
-            urow[x] = u + theta * divergence(dual, 0, x, y);
-            vrow[x] = v + theta * divergence(dual, 2, x, y);
+            // div p with backward differences, p = 0 outside and across the last column/row.
+            let div = |px: &[f32], py: &[f32], py_up: Option<&[f32]>| {
+                let px_here = if x == w - 1 { 0.0 } else { px[x] };
+                let px_left = if x > 0 { px[x - 1] } else { 0.0 };
+                let py_here = if y == h - 1 { 0.0 } else { py[x] };
+                let py_above = py_up.map_or(0.0, |r| r[x]);
+                (px_here - px_left) + (py_here - py_above)
+            };
+            urow[x] = u + theta * div(p1x, p1y, p1y_up);
+            vrow[x] = v + theta * div(p2x, p2y, p2y_up);
         }
     });
 }
@@ -176,12 +183,15 @@ pub fn tvl1_update_p(flow: &Tensor, dual: &mut Tensor, tau: f32, theta: f32) {
     let n = w.max(1);
     let first = p1x.par_chunks_mut(n).zip(p1y.par_chunks_mut(n));
     let second = p2x.par_chunks_mut(n).zip(p2y.par_chunks_mut(n));
+    let plane = h * w;
     first.zip(second).with_min_len(rows_per_task(w)).enumerate().for_each(|(y, ((a, b), (c, d)))| {
         for (ch, (pxs, pys)) in [(0, (a, b)), (1, (c, d))] {
+            let here_row = &flow.data[ch * plane + y * w..][..w];
+            let below_row = (y + 1 < h).then(|| &flow.data[ch * plane + (y + 1) * w..][..w]);
             for x in 0..w {
-                let here = flow.at(ch, y, x);
-                let dx = if x + 1 < w { flow.at(ch, y, x + 1) - here } else { 0.0 };
-                let dy = if y + 1 < h { flow.at(ch, y + 1, x) - here } else { 0.0 };
+                let here = here_row[x];
+                let dx = if x + 1 < w { here_row[x + 1] - here } else { 0.0 };
+                let dy = below_row.map_or(0.0, |r| r[x] - here);
                 let denom = 1.0 + k * (dx * dx + dy * dy).sqrt();
                 pxs[x] = (pxs[x] + k * dx) / denom;
                 pys[x] = (pys[x] + k * dy) / denom;
