@@ -2,27 +2,8 @@
 //! `deepavo::pipeline::Tracker` (the same code `deepavo run` runs). The header
 //! `include/deepavo.h` is generated from this file by cbindgen; a test keeps it current.
 //!
-//! # Conventions
-//! - Every call returns a `DeepavoStatus`; on anything but `DEEPAVO_STATUS_OK`,
-//!   `deepavo_last_error()` says what went wrong, naming the argument or file.
-//! - No Rust panic crosses the boundary: each entry catches it and returns
-//!   `DEEPAVO_STATUS_PANIC`.
-//! - Null pointers, out-of-range enums and impossible frame layouts are errors, not crashes.
-//!   A pointer that is not null must point at what the call documents (the library cannot
-//!   check the length of a C buffer).
-//!
-//! # Threads
-//! An odometer may be created on one thread and used on another, but calls on one odometer
-//! must not overlap: serialise them (one thread per odometer is the simple rule). Different
-//! odometers may run on different threads at the same time. The last-error message is per
-//! thread.
-//!
-//! # Memory
-//! The caller owns every buffer it passes in; the library copies frame pixels during
-//! `deepavo_odometer_push` and keeps no pointer to them. The odometer is the library's until
-//! `deepavo_odometer_destroy`. Strings the library returns are the library's: the
-//! description lives until the odometer is destroyed, the last-error message until the next
-//! deepavo call on the same thread. Never free them.
+//! The conventions (status codes and the last error, threads, memory) are written once, at
+//! the top of the header (`header` in `capi/cbindgen.toml`).
 
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr, CString};

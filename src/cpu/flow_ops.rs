@@ -139,7 +139,8 @@ pub fn tvl1_update_u(state: &Tensor, dual: &Tensor, flow: &mut Tensor, lambda: f
         &t.data[(ch * t.shape.h + y) * w..][..w]
     }
     rows.with_min_len(rows_per_task(w)).enumerate().for_each(|(y, (urow, vrow))| {
-        let (gxs, gys, g2s, rhos) = (row_of(state, 0, y), row_of(state, 1, y), row_of(state, 2, y), row_of(state, 3, y));
+        let (gxs, gys, g2s, rhos) =
+            (row_of(state, 0, y), row_of(state, 1, y), row_of(state, 2, y), row_of(state, 3, y));
         // The dual rows `divergence` reads, with zeros where it reads none.
         let (p1x, p1y, p2x, p2y) = (row_of(dual, 0, y), row_of(dual, 1, y), row_of(dual, 2, y), row_of(dual, 3, y));
         let up = |ch: usize| if y > 0 { Some(row_of(dual, ch, y - 1)) } else { None };
