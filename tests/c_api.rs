@@ -1,7 +1,9 @@
 //! The C ABI (`capi/`, `include/deepavo.h`) from C: `examples/c/odometry.c` and the README's
 //! "Use from C/C++" example are compiled with the system `cc` against the header and
-//! `libdeepavo.so`, and run. The library is built by a nested `cargo build` in this test's
-//! profile, so it is never stale.
+//! `libdeepavo.so`, and run. The library comes from a nested `cargo build --tests` over the
+//! same packages as the test command (`.ci/test`), so it is never stale; with the test
+//! targets selected its features resolve as the test build's do, so under that command the
+//! nested build only links the library.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -15,13 +17,17 @@ fn root() -> &'static Path {
 fn library_dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
+        // A plain `cargo build -p deepavo-capi` would resolve features without the
+        // workspace's dev-dependencies and rebuild most crates a second time.
         let mut cargo = Command::new(env!("CARGO"));
-        cargo.args(["build", "-p", "deepavo-capi"]).current_dir(root());
+        cargo
+            .args(["build", "--workspace", "--exclude", "deepavo-python", "--lib", "--bins", "--tests"])
+            .current_dir(root());
         if !cfg!(debug_assertions) {
             cargo.arg("--release");
         }
-        let status = cargo.status().expect("run cargo build -p deepavo-capi");
-        assert!(status.success(), "cargo build -p deepavo-capi failed");
+        let status = cargo.status().expect("run cargo build --workspace --tests");
+        assert!(status.success(), "building the workspace (deepavo-capi) failed");
         // This test runs from target/<profile>/deps/.
         let exe = std::env::current_exe().expect("test executable path");
         let dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
