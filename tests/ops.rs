@@ -9,7 +9,9 @@ mod common;
 
 use common::{assert_close, engine, Rng};
 use deepavo::cpu::{self, ChannelGateWeights, PixelOrder, SpatialGateWeights, Tensor};
-use deepavo::gpu::{GpuCbam, GpuConv, GpuConvTranspose, GpuHead, GpuPixels, GpuTensor, Schedule};
+use deepavo::gpu::{
+    ContextOptions, Engine, GpuCbam, GpuConv, GpuConvTranspose, GpuHead, GpuPixels, GpuTensor, Schedule,
+};
 use deepavo::layers::{quadrant_pool_layout, Activation, Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
 
 const ATOL: f32 = 1e-5;
@@ -157,9 +159,24 @@ fn gate_weights(rng: &mut Rng, c: usize, hidden: usize) -> ChannelGateWeights {
 /// The CBAM dispatches of one pose-network stage, for 1 to 4 maps of different sizes in
 /// one buffer (at an offset), pooled into one flat output at offsets, against the CPU's
 /// channel gate -> spatial gate -> average pool.
+/// With the default engine the channel statistics use subgroup reductions where the adapter
+/// offers SUBGROUP (lavapipe does); the second test runs the workgroup-memory fallback.
 #[test]
 fn cbam_stage_matches_cpu_for_every_variant() {
     let e = engine();
+    let offered = e.ctx.adapter.features().contains(wgpu::Features::SUBGROUP);
+    assert_eq!(e.ctx.features.subgroup, offered, "the engine takes SUBGROUP exactly when it is offered");
+    cbam_stage_matches_cpu(e);
+}
+
+#[test]
+fn cbam_stage_matches_cpu_without_subgroups() {
+    let e = Engine::with_options(ContextOptions { subgroup: false }).expect("an engine without subgroups");
+    assert!(!e.ctx.features.subgroup);
+    cbam_stage_matches_cpu(&e);
+}
+
+fn cbam_stage_matches_cpu(e: &Engine) {
     let ops = e.ops();
     let mut rng = Rng::new(5);
     // (channels, hidden, map sizes, pool, variant: 0 cbam, 1 se, 2 none)

@@ -45,6 +45,7 @@ fn a_broken_shader_fails_with_nagas_message() {
         file: "broken.wgsl",
         source: "@compute @workgroup_size(1) fn main() { let x: f32 = 1u; }",
         bindings: &[],
+        subgroup: false,
     };
     let err = validate(&broken).unwrap_err().to_string();
     assert!(err.contains("broken.wgsl"), "error does not name the shader: {err}");

@@ -10,11 +10,13 @@ pub fn run(_args: GpuArgs) -> deepavo::Result<()> {
     outln!("max storage binding: {} bytes", ctx.info.max_storage_buffer_binding_size)?;
     outln!("max buffer: {} bytes", ctx.info.max_buffer_size)?;
     outln!(
-        "timestamp queries: {}, inside passes: {}, shader f16: {}",
+        "timestamp queries: {}, inside passes: {}, shader f16: {}, subgroups: {}",
         ctx.features.timestamp_query,
         ctx.features.timestamp_query_inside_passes,
-        ctx.features.shader_f16
+        ctx.features.shader_f16,
+        ctx.features.subgroup
     )?;
-    outln!("{} shaders compiled", SHADERS.len())?;
+    let compiled = SHADERS.iter().filter(|s| !s.subgroup || ctx.features.subgroup).count();
+    outln!("{compiled} shaders compiled")?;
     Ok(())
 }

@@ -188,8 +188,10 @@ impl Ops<'_> {
             table[b] = [v.offset as u32, s.plane() as u32, (pooled.offset + 2 * c * b) as u32, 0];
         }
         let params = ChannelPoolParams { channels: c as u32, count: maps.len() as u32, _pad: [0; 2], maps: table };
+        // Subgroup reductions where the device has them; the workgroup-memory tree otherwise.
+        let shader = if self.ctx.features.subgroup { Shader::CbamChannelPoolSubgroup } else { Shader::CbamChannelPool };
         self.record(
-            Shader::CbamChannelPool,
+            shader,
             label,
             &params,
             &[&maps[0].0.tensor.buffer, &pooled.tensor.buffer],
@@ -333,6 +335,7 @@ impl Ops<'_> {
 pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
     vec![
         (Shader::CbamChannelPool, params_layout!(ChannelPoolParams { channels, count, _pad, maps })),
+        (Shader::CbamChannelPoolSubgroup, params_layout!(ChannelPoolParams { channels, count, _pad, maps })),
         (Shader::CbamGateSpatialPool, params_layout!(GateSpatialPoolParams { channels, hidden, count, spatial, maps })),
         (
             Shader::CbamGatePool,

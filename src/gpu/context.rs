@@ -13,6 +13,21 @@ pub struct OptionalFeatures {
     pub timestamp_query: bool,
     pub timestamp_query_inside_passes: bool,
     pub shader_f16: bool,
+    /// Subgroup operations in compute shaders (the CBAM channel statistics use them).
+    pub subgroup: bool,
+}
+
+/// What a context may use of the adapter; `default()` takes every optional feature the
+/// adapter offers. Tests turn features off to exercise the paths without them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ContextOptions {
+    pub subgroup: bool,
+}
+
+impl Default for ContextOptions {
+    fn default() -> Self {
+        ContextOptions { subgroup: true }
+    }
 }
 
 /// What the adapter is, recorded once for reports and benchmarks.
@@ -48,10 +63,15 @@ impl GpuContext {
     /// Creates the context on the adapter chosen by `WGPU_BACKEND` / `WGPU_ADAPTER_NAME`
     /// (or the default high-performance adapter).
     pub fn new() -> Result<Self> {
-        pollster::block_on(Self::new_async())
+        Self::with_options(ContextOptions::default())
     }
 
-    async fn new_async() -> Result<Self> {
+    /// `new`, using only the optional features `options` allows.
+    pub fn with_options(options: ContextOptions) -> Result<Self> {
+        pollster::block_on(Self::new_async(options))
+    }
+
+    async fn new_async(options: ContextOptions) -> Result<Self> {
         quiet_window_system_probe();
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let wanted_name = std::env::var("WGPU_ADAPTER_NAME").ok().filter(|s| !s.is_empty());
@@ -88,6 +108,9 @@ impl GpuContext {
                 wanted |= f;
             }
         }
+        if options.subgroup && offered.contains(wgpu::Features::SUBGROUP) {
+            wanted |= wgpu::Features::SUBGROUP;
+        }
         let adapter_limits = adapter.limits();
         let limits = wgpu::Limits {
             max_storage_buffer_binding_size: adapter_limits.max_storage_buffer_binding_size,
@@ -120,6 +143,7 @@ impl GpuContext {
             timestamp_query: wanted.contains(wgpu::Features::TIMESTAMP_QUERY),
             timestamp_query_inside_passes: wanted.contains(wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES),
             shader_f16: wanted.contains(wgpu::Features::SHADER_F16),
+            subgroup: wanted.contains(wgpu::Features::SUBGROUP),
         };
         Ok(GpuContext { device, queue, adapter, info, features, limits, allocated: Default::default() })
     }

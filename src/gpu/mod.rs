@@ -10,7 +10,7 @@ mod schedule;
 mod tensor;
 
 pub use cbam::GpuCbam;
-pub use context::{AdapterSummary, GpuContext, OptionalFeatures};
+pub use context::{AdapterSummary, ContextOptions, GpuContext, OptionalFeatures};
 pub use flow_ops::{MAX_SEARCH_PATCH, MAX_SEARCH_RADIUS};
 pub use head::GpuHead;
 pub use ops::{GpuConv, GpuConvTranspose, GpuPixels, Ops};
@@ -27,7 +27,12 @@ pub struct Engine {
 
 impl Engine {
     pub fn new() -> crate::Result<Self> {
-        let ctx = GpuContext::new()?;
+        Self::with_options(ContextOptions::default())
+    }
+
+    /// An engine using only the optional features `options` allows (tests of the fallbacks).
+    pub fn with_options(options: ContextOptions) -> crate::Result<Self> {
+        let ctx = GpuContext::with_options(options)?;
         let kernels = Kernels::new(&ctx)?;
         Ok(Engine { ctx, kernels })
     }

@@ -20,6 +20,7 @@ pub enum Shader {
     ConvTranspose2d,
     QuadrantPool,
     CbamChannelPool,
+    CbamChannelPoolSubgroup,
     CbamGateSpatialPool,
     CbamGatePool,
     FullyConnected,
@@ -42,17 +43,24 @@ pub struct ShaderSpec {
     pub file: &'static str,
     pub source: &'static str,
     pub bindings: &'static [Binding],
+    /// Uses subgroup operations: compiled only on a device with SUBGROUP, and every use has
+    /// a fallback shader.
+    pub subgroup: bool,
 }
 
 use Binding::{ReadOnly as R, ReadWrite as W, Uniform as U};
 
 macro_rules! spec {
     ($shader:ident, $file:literal, [$($b:expr),*]) => {
+        spec!($shader, $file, [$($b),*], false)
+    };
+    ($shader:ident, $file:literal, [$($b:expr),*], $subgroup:expr) => {
         ShaderSpec {
             shader: Shader::$shader,
             file: $file,
             source: include_str!(concat!("../../shaders/", $file)),
             bindings: &[$($b),*],
+            subgroup: $subgroup,
         }
     };
 }
@@ -63,6 +71,7 @@ pub const SHADERS: &[ShaderSpec] = &[
     spec!(ConvTranspose2d, "conv_transpose2d.wgsl", [U, R, R, R, W]),
     spec!(QuadrantPool, "quadrant_pool.wgsl", [U, R, W]),
     spec!(CbamChannelPool, "cbam_channel_pool.wgsl", [U, R, W]),
+    spec!(CbamChannelPoolSubgroup, "cbam_channel_pool_subgroup.wgsl", [U, R, W], true),
     spec!(CbamGateSpatialPool, "cbam_gate_spatial_pool.wgsl", [U, R, R, R, W, W]),
     spec!(CbamGatePool, "cbam_gate_pool.wgsl", [U, R, R, R, R, W]),
     spec!(FullyConnected, "fully_connected.wgsl", [U, R, R, R, R, W]),
@@ -143,14 +152,19 @@ pub struct Kernels {
 impl Kernels {
     pub fn new(ctx: &GpuContext) -> Result<Self> {
         let mut kernels = Vec::with_capacity(SHADERS.len());
-        for spec in SHADERS {
+        for spec in SHADERS.iter().filter(|s| !s.subgroup || ctx.features.subgroup) {
             kernels.push((spec.shader, compile(ctx, spec)?));
         }
         Ok(Kernels { kernels, specialised: Default::default() })
     }
 
     pub fn get(&self, shader: Shader) -> &Kernel {
-        &self.kernels.iter().find(|(s, _)| *s == shader).expect("all shaders are compiled").1
+        &self
+            .kernels
+            .iter()
+            .find(|(s, _)| *s == shader)
+            .expect("every shader is compiled, those with subgroups where the device has them")
+            .1
     }
 
     /// The pipeline of `shader` with its `override` constants set to `constants`

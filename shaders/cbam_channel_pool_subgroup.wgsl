@@ -1,0 +1,58 @@
+// CBAM channel pooling with subgroup reductions, for adapters with SUBGROUP: the same
+// contract as cbam_channel_pool.wgsl (one workgroup per (channel, map), pooled[out + c] =
+// mean, pooled[out + channels + c] = max), with one workgroup-memory exchange between
+// subgroups instead of a log2(64)-step tree with a barrier per step. Partial sums are
+// added in another order than the fallback's, so the two agree to rounding.
+
+struct Params {
+    channels: u32, count: u32, _pad0: u32, _pad1: u32,
+    // Map b: (input offset, plane size, output offset, 0).
+    maps: array<vec4<u32>, 4>,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> input: array<f32>;
+@group(0) @binding(2) var<storage, read_write> pooled: array<f32>;
+
+const WG: u32 = 64u;
+// One slot per subgroup (at most WG of them, for a subgroup size of 1).
+var<workgroup> sums: array<f32, WG>;
+var<workgroup> maxes: array<f32, WG>;
+
+@compute @workgroup_size(64, 1, 1)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+    @builtin(subgroup_invocation_id) lane: u32,
+    @builtin(subgroup_id) subgroup: u32,
+    @builtin(num_subgroups) subgroups: u32,
+) {
+    let c = wid.x;
+    let map = p.maps[min(wid.y, 3u)];
+    let plane = map.y;
+    let base = map.x + c * plane;
+    var s = 0.0;
+    var m = -3.402823e38;
+    for (var i = lid; i < plane; i += WG) {
+        let v = input[base + i];
+        s += v;
+        m = max(m, v);
+    }
+    let s_group = subgroupAdd(s);
+    let m_group = subgroupMax(m);
+    if lane == 0u {
+        sums[subgroup] = s_group;
+        maxes[subgroup] = m_group;
+    }
+    workgroupBarrier();
+    if lid == 0u && c < p.channels && wid.y < p.count {
+        var total = 0.0;
+        var largest = -3.402823e38;
+        for (var g = 0u; g < subgroups; g++) {
+            total += sums[g];
+            largest = max(largest, maxes[g]);
+        }
+        pooled[map.z + c] = total / f32(plane);
+        pooled[map.z + p.channels + c] = largest;
+    }
+}
