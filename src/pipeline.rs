@@ -9,11 +9,12 @@ use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::flow::classical::{
-    classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu, FramePyramid,
+    classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu, ClassicalPreset,
+    FramePyramid,
 };
 use crate::flow::FlowStage;
 use crate::gpu::Engine;
-use crate::io::image::{resize_rgb8, Rgb8};
+use crate::io::image::{resize_rgb8_pixels, Rgb8};
 use crate::io::kitti::Pose;
 use crate::model::pose::{forward_cpu, FlowSource, PoseGpu, PoseOutput, PoseWeights};
 use crate::odometry::{Integrator, Step};
@@ -32,15 +33,22 @@ pub enum Backend {
 }
 
 impl Backend {
-    /// Parses "auto", "gpu" or "cpu" (the bindings' spelling), naming the choices if not.
+    /// Parses "auto", "gpu" or "cpu" (the CLI's spelling), naming the choices if not.
     pub fn parse(name: &str) -> Result<Self> {
-        match name {
-            "auto" => Ok(Backend::Auto),
-            "gpu" => Ok(Backend::Gpu),
-            "cpu" => Ok(Backend::Cpu),
-            other => Err(Error::Invalid(format!("backend '{other}': expected auto, gpu or cpu"))),
-        }
+        parse_choice("backend", name)
     }
+}
+
+/// Parses `name` as one of `T`'s CLI values, the error listing them all: the one spelling
+/// of every choice is clap's.
+pub fn parse_choice<T: clap::ValueEnum>(what: &str, name: &str) -> Result<T> {
+    T::from_str(name, false).map_err(|_| {
+        let names: Vec<String> = T::value_variants()
+            .iter()
+            .filter_map(|v| v.to_possible_value().map(|p| p.get_name().to_string()))
+            .collect();
+        Error::Invalid(format!("{what} '{name}': expected one of {}", names.join(", ")))
+    })
 }
 
 /// Creates the GPU engine for `backend`: None means "use the CPU backend".
@@ -75,35 +83,32 @@ pub fn engine_for(backend: Backend, cpu_can_run: bool) -> Result<Option<Engine>>
 }
 
 /// Which classical-flow setting a pipeline runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum FlowPreset {
     /// The setting the pose model was trained with (its `flow` metadata; `odometry` when it
     /// records none). Any other setting feeds the model a flow it has not seen.
     #[default]
     Model,
-    /// `ClassicalConfig::odometry()`: a quarter-resolution solve with the coarse search.
-    Odometry,
-    /// `ClassicalConfig::default()`: the full-resolution solve `deepavo flow` runs.
-    Accurate,
+    /// One of the named classical settings.
+    Named(ClassicalPreset),
 }
 
 impl FlowPreset {
-    /// Parses "model", "odometry" or "accurate", naming the choices if not.
+    /// Parses "model" or a `ClassicalPreset` name, naming the choices if neither.
     pub fn parse(name: &str) -> Result<Self> {
-        match name {
-            "model" => Ok(FlowPreset::Model),
-            "odometry" => Ok(FlowPreset::Odometry),
-            "accurate" => Ok(FlowPreset::Accurate),
-            other => Err(Error::Invalid(format!("flow preset '{other}': expected model, odometry or accurate"))),
+        if name == "model" {
+            return Ok(FlowPreset::Model);
         }
+        ClassicalPreset::parse(name)
+            .map(FlowPreset::Named)
+            .map_err(|_| Error::Invalid(format!("flow preset '{name}': expected one of model, odometry, accurate")))
     }
 
     /// The configuration this preset means for `weights`.
     pub fn config(self, weights: &PoseWeights) -> Result<ClassicalConfig> {
         match self {
             FlowPreset::Model => flow_config_for(weights),
-            FlowPreset::Odometry => Ok(ClassicalConfig::odometry()),
-            FlowPreset::Accurate => Ok(ClassicalConfig::default()),
+            FlowPreset::Named(preset) => Ok(preset.config()),
         }
     }
 }
@@ -120,7 +125,9 @@ pub fn flow_config_for(weights: &PoseWeights) -> Result<ClassicalConfig> {
 /// The pose model at `path`, or the shipped model built into the library when `path` is None.
 pub fn load_weights(path: Option<&Path>) -> Result<PoseWeights> {
     match path {
-        Some(path) if !path.exists() => Err(Error::file(path, "weights file not found")),
+        Some(path) if !path.exists() => {
+            Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "weights file not found")))
+        }
         Some(path) => PoseWeights::load(path),
         None => PoseWeights::shipped(),
     }
@@ -364,13 +371,26 @@ impl Tracker {
     /// Pushes the next frame; returns the step from the previous one (None for the first
     /// frame of a sequence). Every frame of a sequence must have the first one's size.
     pub fn push(&mut self, frame: &Frame<'_>) -> Result<Option<Step>> {
+        frame.validate()?;
+        let packed = frame.format == PixelFormat::Rgb8 && frame.stride == frame.width * 3;
+        if packed {
+            // Already the layout the odometer takes: no copy.
+            let len = frame.width * frame.height * 3;
+            return self.push_packed(&frame.pixels[..len], frame.width, frame.height);
+        }
         let rgb = frame.to_rgb8()?;
-        self.push_rgb(&rgb)
+        self.push_packed(&rgb.data, rgb.width, rgb.height)
     }
 
     /// `push` for a packed RGB8 frame.
     pub fn push_rgb(&mut self, rgb: &Rgb8) -> Result<Option<Step>> {
-        let size = (rgb.width, rgb.height);
+        self.push_packed(&rgb.data, rgb.width, rgb.height)
+    }
+
+    /// Packed RGB8 pixels of a `width` x `height` frame: resized only when the model's input
+    /// size differs.
+    fn push_packed(&mut self, rgb: &[u8], width: usize, height: usize) -> Result<Option<Step>> {
+        let size = (width, height);
         match self.frame_size {
             Some(first) if first != size => {
                 return Err(Error::shape(format!(
@@ -380,10 +400,16 @@ impl Tracker {
             }
             _ => {}
         }
-        let input = resize_rgb8(rgb, self.input.0, self.input.1);
+        let resized;
+        let input = if size == self.input {
+            rgb
+        } else {
+            resized = resize_rgb8_pixels(rgb, size, self.input);
+            &resized
+        };
         let step = self
             .odometer
-            .push_frame(&input.data)?
+            .push_frame(input)?
             .map(|out| Step { delta_p: out.delta_p_m as f64, delta_phi: out.delta_phi_rad as f64 });
         if let Some(step) = step {
             self.integrator.step(step);

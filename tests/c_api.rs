@@ -56,13 +56,7 @@ fn compile_c(source: &Path, exe: &Path) {
 }
 
 fn parse_poses(text: &str) -> Vec<[f64; 12]> {
-    text.lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().expect("a number")).collect();
-            v.try_into().expect("12 numbers per pose line")
-        })
-        .collect()
+    deepavo::io::kitti::parse_poses(text, Path::new("poses")).expect("KITTI pose lines").iter().map(|p| p.0).collect()
 }
 
 #[test]

@@ -10,6 +10,7 @@ use std::ffi::{c_char, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
+use engine::flow::classical::ClassicalPreset;
 use engine::pipeline::{Backend, FlowPreset, Frame, PixelFormat, Tracker};
 use engine::Error;
 
@@ -177,8 +178,8 @@ pub unsafe extern "C" fn deepavo_odometer_create(
         };
         let preset = match flow_preset {
             DEEPAVO_FLOW_MODEL => FlowPreset::Model,
-            DEEPAVO_FLOW_ODOMETRY => FlowPreset::Odometry,
-            DEEPAVO_FLOW_ACCURATE => FlowPreset::Accurate,
+            DEEPAVO_FLOW_ODOMETRY => FlowPreset::Named(ClassicalPreset::Odometry),
+            DEEPAVO_FLOW_ACCURATE => FlowPreset::Named(ClassicalPreset::Accurate),
             other => {
                 return Err(invalid(format!(
                     "flow_preset {other}: expected DEEPAVO_FLOW_MODEL, _ODOMETRY or _ACCURATE (0-2)"

@@ -139,9 +139,16 @@ int main(int argc, char **argv) {
         if (first + 1 >= argc) break;
         if (strcmp(argv[first], "--backend") == 0) {
             const char *b = argv[++first];
-            backend = strcmp(b, "gpu") == 0 ? DEEPAVO_BACKEND_GPU
-                      : strcmp(b, "cpu") == 0 ? DEEPAVO_BACKEND_CPU
-                                              : DEEPAVO_BACKEND_AUTO;
+            if (strcmp(b, "auto") == 0) {
+                backend = DEEPAVO_BACKEND_AUTO;
+            } else if (strcmp(b, "gpu") == 0) {
+                backend = DEEPAVO_BACKEND_GPU;
+            } else if (strcmp(b, "cpu") == 0) {
+                backend = DEEPAVO_BACKEND_CPU;
+            } else {
+                fprintf(stderr, "odometry: --backend %s: expected auto, gpu or cpu\n", b);
+                return 2;
+            }
         } else if (strcmp(argv[first], "--weights") == 0) {
             weights = argv[++first];
         } else if (strcmp(argv[first], "--pad") == 0) {

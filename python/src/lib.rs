@@ -4,10 +4,11 @@
 //! releases the GIL while the engine works.
 
 use std::path::PathBuf;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use engine::eval::align::Align;
-use engine::flow::classical::{classical_flow_pair, ClassicalConfig};
+use engine::flow::classical::{classical_flow_pair, ClassicalPreset};
+use engine::gpu::Engine;
 use engine::io::kitti::Pose;
 use engine::pipeline::{engine_for, Backend, FlowPreset, Frame, PixelFormat, Tracker};
 use engine::Error;
@@ -18,7 +19,6 @@ use pyo3::types::PyBytes;
 fn to_py(e: Error) -> PyErr {
     let message = e.to_string();
     match e {
-        Error::File { .. } if message.ends_with("not found") => PyFileNotFoundError::new_err(message),
         Error::Io { ref source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
             PyFileNotFoundError::new_err(message)
         }
@@ -99,6 +99,19 @@ impl NativeOdometer {
     }
 }
 
+/// The engine `flow` runs on for `backend` (None: the CPU backend), created on first use and
+/// kept, so repeated calls do not compile the shaders again.
+fn shared_engine(backend: Backend) -> engine::Result<Option<Arc<Engine>>> {
+    static ENGINES: Mutex<Vec<(Backend, Option<Arc<Engine>>)>> = Mutex::new(Vec::new());
+    let mut engines = ENGINES.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some((_, e)) = engines.iter().find(|(b, _)| *b == backend) {
+        return Ok(e.clone());
+    }
+    let e = engine_for(backend, true)?.map(Arc::new);
+    engines.push((backend, e.clone()));
+    Ok(e)
+}
+
 /// The classical flow from `first` to `second` (packed uint8 frames of (width, height,
 /// channels)) at `preset` (the
 /// presets of `deepavo flow --preset`): float32 bytes, 2 x H x W.
@@ -114,11 +127,7 @@ fn flow<'py>(
     let (width, height, channels) = shape;
     let format = pixel_format(channels)?;
     let backend = Backend::parse(backend).map_err(to_py)?;
-    let config = match preset {
-        "odometry" => ClassicalConfig::odometry(),
-        "accurate" => ClassicalConfig::default(),
-        other => return Err(PyValueError::new_err(format!("preset '{other}': expected odometry or accurate"))),
-    };
+    let config = ClassicalPreset::parse(preset).map_err(to_py)?.config();
     let (a, b) = (first.as_bytes(), second.as_bytes());
     for (name, data) in [("img1", a), ("img2", b)] {
         Frame { pixels: data, width, height, stride: width * channels, format }
@@ -127,8 +136,8 @@ fn flow<'py>(
     }
     let field = py
         .detach(|| -> engine::Result<Vec<f32>> {
-            let engine = engine_for(backend, true)?;
-            Ok(classical_flow_pair(engine.as_ref(), &config, a, b, (width, height), channels)?.data)
+            let engine = shared_engine(backend)?;
+            Ok(classical_flow_pair(engine.as_deref(), &config, a, b, (width, height), channels)?.data)
         })
         .map_err(to_py)?;
     Ok(PyBytes::new(py, bytemuck::cast_slice(&field)))

@@ -210,9 +210,9 @@ def test_bad_arrays_raise_value_errors_that_say_what_was_expected(deepavo):
         odo.push(np.zeros((48, 32, 3), np.uint8))
     with pytest.raises(ValueError, match="img2: shape"):
         deepavo.flow(frame, frame[:, :32].copy())
-    with pytest.raises(ValueError, match="expected odometry or accurate"):
+    with pytest.raises(ValueError, match="expected one of odometry, accurate"):
         deepavo.flow(frame, frame, preset="fast")
-    with pytest.raises(ValueError, match="expected auto, gpu or cpu"):
+    with pytest.raises(ValueError, match="expected one of auto, gpu, cpu"):
         deepavo.Odometer(backend="tpu")
     with pytest.raises(ValueError, match=r"\(N, 3, 4\) or \(N, 12\)"):
         deepavo.evaluate(np.zeros((5, 3, 3)), np.zeros((5, 3, 3)))

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use deepavo::flow::classical::{classical_flow_pair, ClassicalConfig};
+use deepavo::flow::classical::{classical_flow_pair, ClassicalConfig, ClassicalPreset};
 use deepavo::io::flo::{read_flo, write_flo, FlowField};
 use deepavo::io::flow_color::flow_to_rgb;
 use deepavo::io::image::{load_rgb8, save_png_rgb8};
@@ -17,32 +17,6 @@ pub enum Method {
     Classical,
     /// PWC-Net with the official weights converted by weights_format/convert_pwc.py (--weights).
     Pwc,
-}
-
-/// The classical flow's two settings.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Preset {
-    /// The driving setting the odometry pipeline runs (`ClassicalConfig::odometry()`: 3 warps
-    /// of 5 iterations, solved down to a quarter of the resolution, coarse-level search).
-    Odometry,
-    /// The full-resolution setting (30 iterations, 5 warps): better on small, smooth motion
-    /// (Middlebury), worse on driving.
-    Accurate,
-}
-
-impl Preset {
-    pub fn config(self) -> ClassicalConfig {
-        match self {
-            Preset::Odometry => ClassicalConfig::odometry(),
-            Preset::Accurate => ClassicalConfig::default(),
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            Preset::Odometry => "odometry",
-            Preset::Accurate => "accurate",
-        }
-    }
 }
 
 #[derive(clap::Args)]
@@ -68,8 +42,8 @@ pub struct FlowArgs {
     pub gt: Option<PathBuf>,
     /// Classical flow: the setting to start from (the flags below override single values;
     /// the line printed names the result).
-    #[arg(long, value_enum, default_value_t = Preset::Odometry)]
-    pub preset: Preset,
+    #[arg(long, value_enum, default_value_t = ClassicalPreset::Odometry)]
+    pub preset: ClassicalPreset,
     /// Classical flow: primal-dual iterations per warp [default: the preset's].
     #[arg(long)]
     pub iterations: Option<usize>,

@@ -11,7 +11,7 @@ const BINOMIAL: [f32; 5] = [0.0625, 0.25, 0.375, 0.25, 0.0625];
 
 /// Rows per rayon task for pointwise work on rows of `width` pixels: a few thousand pixels
 /// per task, so the small pyramid levels are not dominated by task overhead.
-fn rows_per_task(width: usize) -> usize {
+pub(crate) fn rows_per_task(width: usize) -> usize {
     (4096 / width.max(1)).max(1)
 }
 
@@ -213,7 +213,7 @@ pub fn median_filter(input: &Tensor, radius: usize) -> Result<Tensor> {
     let mut out = Tensor::zeros(input.shape);
     // A NaN has no place in the comparison network's order: such inputs take the plain
     // selection, which sorts in total order like the shader.
-    let network = (!input.data.iter().any(|v| v.is_nan())).then(|| median_network(taps));
+    let network = (!input.data.iter().any(|v| v.is_nan())).then(|| median_network(radius));
     // One rayon task per few output rows (of any channel).
     out.data.par_chunks_mut(w.max(1)).with_min_len(rows_per_task(w)).enumerate().for_each(|(row, dst)| {
         let (ch, y) = (row / h, row % h);
@@ -313,7 +313,14 @@ unsafe fn run_comparators_avx2(comparators: &[(usize, usize)], v: &mut [[f32; ME
     run_comparators(comparators, v)
 }
 
-fn median_network(taps: usize) -> MedianNetwork {
+/// The network of a (2 radius + 1)^2 window (radius <= 2), built once per radius.
+fn median_network(radius: usize) -> &'static MedianNetwork {
+    static NETWORKS: [std::sync::OnceLock<MedianNetwork>; 3] =
+        [std::sync::OnceLock::new(), std::sync::OnceLock::new(), std::sync::OnceLock::new()];
+    NETWORKS[radius].get_or_init(|| build_median_network((2 * radius + 1) * (2 * radius + 1)))
+}
+
+fn build_median_network(taps: usize) -> MedianNetwork {
     let n = taps.next_power_of_two();
     let mut all = Vec::new();
     let mut p = 1;

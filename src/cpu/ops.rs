@@ -180,28 +180,6 @@ fn avg_pool_region(input: &Tensor, region: (usize, usize, usize, usize), spec: &
     let mut out = Tensor::zeros(Shape3::new(input.shape.c, oh, ow));
     let div = (spec.kernel * spec.kernel) as f32;
     let iw = input.shape.w;
-    if spec.pad == 0 && spec.stride == spec.kernel {
-        // Non-overlapping windows, all inside (floor output size): each output row adds
-        // whole input rows' window sums, in the same order as the general path below.
-        let k = spec.kernel;
-        for c in 0..input.shape.c {
-            let plane = &input.data[c * input.shape.plane()..(c + 1) * input.shape.plane()];
-            let out_row_len = ow;
-            for oy in 0..oh {
-                let dst = &mut out.data[(c * oh + oy) * out_row_len..][..out_row_len];
-                for ky in 0..k {
-                    let row = (r0 + oy * k + ky) * iw + c0;
-                    for (d, window) in dst.iter_mut().zip(plane[row..row + ow * k].chunks_exact(k)) {
-                        *d += window.iter().sum::<f32>();
-                    }
-                }
-                for d in dst.iter_mut() {
-                    *d /= div;
-                }
-            }
-        }
-        return Ok(out);
-    }
     for c in 0..input.shape.c {
         let plane = &input.data[c * input.shape.plane()..(c + 1) * input.shape.plane()];
         for oy in 0..oh {
@@ -429,22 +407,23 @@ pub fn resize_bilinear(input: &Tensor, out_h: usize, out_w: usize, channel_scale
         .collect();
     let mut out = Tensor::zeros(Shape3::new(c, out_h, out_w));
     // One rayon task per few output rows (of any channel).
-    let rows_per_task = (4096 / out_w).max(1);
-    out.data.par_chunks_mut(out_w).with_min_len(rows_per_task).enumerate().for_each(|(row, dst)| {
-        let (ch, oy) = (row / out_h, row % out_h);
-        let scale = channel_scale.get(ch).copied().unwrap_or(1.0);
-        let sy = src(oy, h, out_h);
-        let y0 = (sy as usize).min(h - 1);
-        let y1 = (y0 + 1).min(h - 1);
-        let ay = sy - y0 as f32;
-        let top_row = &input.data[(ch * h + y0) * w..][..w];
-        let bottom_row = &input.data[(ch * h + y1) * w..][..w];
-        for (d, &(x0, x1, ax)) in dst.iter_mut().zip(&columns) {
-            let top = (1.0 - ax) * top_row[x0] + ax * top_row[x1];
-            let bottom = (1.0 - ax) * bottom_row[x0] + ax * bottom_row[x1];
-            *d = ((1.0 - ay) * top + ay * bottom) * scale;
-        }
-    });
+    out.data.par_chunks_mut(out_w).with_min_len(super::flow_ops::rows_per_task(out_w)).enumerate().for_each(
+        |(row, dst)| {
+            let (ch, oy) = (row / out_h, row % out_h);
+            let scale = channel_scale.get(ch).copied().unwrap_or(1.0);
+            let sy = src(oy, h, out_h);
+            let y0 = (sy as usize).min(h - 1);
+            let y1 = (y0 + 1).min(h - 1);
+            let ay = sy - y0 as f32;
+            let top_row = &input.data[(ch * h + y0) * w..][..w];
+            let bottom_row = &input.data[(ch * h + y1) * w..][..w];
+            for (d, &(x0, x1, ax)) in dst.iter_mut().zip(&columns) {
+                let top = (1.0 - ax) * top_row[x0] + ax * top_row[x1];
+                let bottom = (1.0 - ax) * bottom_row[x0] + ax * bottom_row[x1];
+                *d = ((1.0 - ay) * top + ay * bottom) * scale;
+            }
+        },
+    );
     Ok(out)
 }
 

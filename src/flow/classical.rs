@@ -196,6 +196,37 @@ pub fn frame_pyramid_cpu(config: &ClassicalConfig, grey: &Tensor) -> Result<Fram
     Ok(FramePyramid { levels, gradients })
 }
 
+/// The classical flow's two named settings (`deepavo flow --preset`, the bindings).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClassicalPreset {
+    /// The driving setting the odometry pipeline runs (`ClassicalConfig::odometry()`: 3 warps
+    /// of 5 iterations, solved down to a quarter of the resolution, coarse-level search).
+    Odometry,
+    /// The full-resolution setting (30 iterations, 5 warps): better on small, smooth motion
+    /// (Middlebury), worse on driving.
+    Accurate,
+}
+
+impl ClassicalPreset {
+    pub fn config(self) -> ClassicalConfig {
+        match self {
+            ClassicalPreset::Odometry => ClassicalConfig::odometry(),
+            ClassicalPreset::Accurate => ClassicalConfig::default(),
+        }
+    }
+    /// The name `--preset` and the bindings take.
+    pub fn name(self) -> &'static str {
+        match self {
+            ClassicalPreset::Odometry => "odometry",
+            ClassicalPreset::Accurate => "accurate",
+        }
+    }
+    /// Parses a preset name, listing the names when it is none of them.
+    pub fn parse(name: &str) -> Result<Self> {
+        crate::pipeline::parse_choice("flow preset", name)
+    }
+}
+
 /// The CPU reference of the whole algorithm: flow from frame 0 to frame 1.
 pub fn classical_flow_cpu(config: &ClassicalConfig, f0: &FramePyramid, f1: &FramePyramid) -> Result<Tensor> {
     let n = f0.levels.len();

@@ -34,10 +34,14 @@ pub fn resize_rgb8(img: &Rgb8, width: usize, height: usize) -> Rgb8 {
     if (img.width, img.height) == (width, height) {
         return img.clone();
     }
-    let src = image::RgbImage::from_raw(img.width as u32, img.height as u32, img.data.clone())
+    Rgb8 { width, height, data: resize_rgb8_pixels(&img.data, (img.width, img.height), (width, height)) }
+}
+
+/// `resize_rgb8` of packed pixels of size `from` (width, height) to `to`.
+pub fn resize_rgb8_pixels(data: &[u8], from: (usize, usize), to: (usize, usize)) -> Vec<u8> {
+    let src = image::ImageBuffer::<image::Rgb<u8>, &[u8]>::from_raw(from.0 as u32, from.1 as u32, data)
         .expect("buffer matches its size");
-    let out = image::imageops::resize(&src, width as u32, height as u32, image::imageops::FilterType::Triangle);
-    Rgb8 { width, height, data: out.into_raw() }
+    image::imageops::resize(&src, to.0 as u32, to.1 as u32, image::imageops::FilterType::Triangle).into_raw()
 }
 
 /// Writes an RGB8 PNG (through a temporary file).
