@@ -24,12 +24,23 @@ struct Params {
 
 const WG: u32 = 64u;
 const SPLIT: u32 = 512u;
-var<workgroup> xs: array<f32, SPLIT>;
+// As vec4s: on llvmpipe every workgroup-memory load is a loop over the lanes, so one
+// vec4 load costs about what one f32 load does.
+var<workgroup> xs: array<vec4<f32>, SPLIT / 4u>;
 
 fn activate(v: f32, code: u32) -> f32 {
     if code == 1u { return max(v, 0.0); }
     if code == 2u && v < 0.0 { return v * p.slope; }
     return v;
+}
+
+// Input i of this layer (0 past the end).
+fn input_value(i: u32) -> f32 {
+    if i >= p.in_features { return 0.0; }
+    if p.in_splits == 0u { return input[p.in_offset + i]; }
+    var x = in_bias[i];
+    for (var s = 0u; s < p.in_splits; s++) { x += input[s * p.in_features + i]; }
+    return activate(x, p.in_activation);
 }
 
 @compute @workgroup_size(64, 1, 1)
@@ -39,18 +50,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let c0 = split * p.chunks_per_split;
     let c1 = min(c0 + p.chunks_per_split, chunks);
     let i0 = 4u * c0;
-    for (var k = lid; k < 4u * (c1 - c0); k += WG) {
-        let i = i0 + k;
-        var x = 0.0;
-        if i < p.in_features {
-            if p.in_splits == 0u {
-                x = input[p.in_offset + i];
-            } else {
-                x = in_bias[i];
-                for (var s = 0u; s < p.in_splits; s++) { x += input[s * p.in_features + i]; }
-                x = activate(x, p.in_activation);
-            }
-        }
+    for (var k = lid; k < c1 - c0; k += WG) {
+        var x = vec4<f32>(0.0);
+        for (var j = 0u; j < 4u; j++) { x[j] = input_value(i0 + 4u * k + j); }
         xs[k] = x;
     }
     workgroupBarrier();
@@ -58,8 +60,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     if o >= p.out_features { return; }
     var acc = vec4<f32>(0.0);
     for (var c = c0; c < c1; c++) {
-        let k = 4u * (c - c0);
-        acc += weights[c * p.out_features + o] * vec4<f32>(xs[k], xs[k + 1u], xs[k + 2u], xs[k + 3u]);
+        acc = fma(weights[c * p.out_features + o], xs[c - c0], acc);
     }
     let sum = acc.x + acc.y + acc.z + acc.w;
     if p.out_direct == 1u {

@@ -9,6 +9,7 @@ mod common;
 
 use common::{assert_close, engine, Rng};
 use deepavo::cpu::{self, ChannelGateWeights, PixelOrder, SpatialGateWeights, Tensor};
+use deepavo::gpu::registry::Shader;
 use deepavo::gpu::{
     ContextOptions, Engine, GpuCbam, GpuConv, GpuConvTranspose, GpuHead, GpuPixels, GpuTensor, Schedule,
 };
@@ -47,19 +48,42 @@ fn check_channel_range(what: &str, out: &GpuTensor, c_off: usize, expected: &Ten
     assert_eq!(outside, 0, "{what}: {outside} values outside the output channel range were overwritten");
 }
 
+/// With the default engine the convolutions run `conv2d_subgroup.wgsl` where the adapter
+/// offers SUBGROUP with subgroups of at least 8 lanes (lavapipe's are 8); the second test
+/// runs `conv2d.wgsl`, the path of adapters without them.
 #[test]
 fn conv2d_matches_cpu() {
     let e = engine();
+    let f = e.ctx.features;
+    let want = if f.subgroup && f.subgroup_min_size as usize >= GpuConv::OUT_CHANNEL_BLOCK {
+        Shader::Conv2dSubgroup
+    } else {
+        Shader::Conv2d
+    };
+    conv2d_matches_cpu_on(e, want);
+}
+
+#[test]
+fn conv2d_matches_cpu_without_subgroups() {
+    let e = Engine::with_options(ContextOptions { subgroup: false }).expect("an engine without subgroups");
+    conv2d_matches_cpu_on(&e, Shader::Conv2d);
+}
+
+fn conv2d_matches_cpu_on(e: &Engine, shader: Shader) {
     let ops = e.ops();
+    let ctx = &e.ctx;
     let mut rng = Rng::new(1);
     // (in_c, h, w, out_c, kernel, stride, pad, dilation, activation, in extra channels, out extra)
     let cases = [
         (2, 47, 154, 64, 9, 2, 4, 1, Activation::Relu, (0, 0), (0, 0)),
+        (2, 23, 77, 64, 9, 2, 4, 1, Activation::Relu, (0, 0), (0, 0)),
         (5, 13, 11, 7, 3, 1, 1, 1, Activation::LeakyRelu(0.1), (3, 2), (2, 5)),
         (6, 17, 23, 5, 3, 1, 4, 4, Activation::None, (1, 0), (0, 3)),
         (3, 21, 19, 9, 3, 1, 16, 16, Activation::LeakyRelu(0.1), (0, 2), (4, 0)),
         (4, 9, 15, 3, 7, 2, 3, 1, Activation::Relu, (2, 2), (1, 1)),
         (64, 24, 77, 20, 3, 2, 1, 1, Activation::Relu, (0, 0), (0, 0)),
+        (64, 5, 19, 20, 3, 2, 1, 1, Activation::Relu, (0, 0), (0, 0)),
+        (17, 1, 1, 11, 3, 1, 1, 1, Activation::None, (0, 0), (0, 0)),
     ];
     for (n, &(ic, h, w, oc, k, s, p, d, act, (in_before, in_after), (out_before, out_after))) in
         cases.iter().enumerate()
@@ -68,9 +92,18 @@ fn conv2d_matches_cpu() {
         let x = rng.tensor(Shape3::new(ic, h, w), -1.0, 1.0);
         let wts = rng.conv(oc, ic, k, 1.0);
         let want = cpu::conv2d(&x, &wts, &spec).unwrap();
-        let input = embed(&x, in_before + ic + in_after, in_before);
-        let out = sentinel_tensor(out_before + oc + out_after, want.shape.h, want.shape.w);
-        let gw = GpuConv::upload(&e.ctx, &wts, "conv").unwrap();
+        let mut data = vec![SENTINEL; (in_before + ic + in_after) * x.shape.plane()];
+        data[in_before * x.shape.plane()..(in_before + ic) * x.shape.plane()].copy_from_slice(&x.data);
+        let input = GpuTensor::from_slice(ctx, &data, &[in_before + ic + in_after, h, w], "test input").unwrap();
+        let c_total = out_before + oc + out_after;
+        let out = GpuTensor::from_slice(
+            ctx,
+            &vec![SENTINEL; c_total * want.shape.plane()],
+            &[c_total, want.shape.h, want.shape.w],
+            "test output",
+        )
+        .unwrap();
+        let gw = GpuConv::upload(ctx, &wts, "conv").unwrap();
         let (dispatch, shape) = ops
             .conv2d(
                 "conv",
@@ -82,13 +115,17 @@ fn conv2d_matches_cpu() {
             )
             .unwrap();
         assert_eq!(shape, want.shape);
-        run(dispatch);
-        check_channel_range(
-            &format!("conv2d case {n} ({ic}x{h}x{w} -> {oc}, k{k} s{s} p{p} d{d})"),
-            &out,
-            out_before,
-            &want,
-        );
+        assert_eq!(dispatch.shader, shader, "the convolution shader this engine should use");
+        let mut schedule = Schedule::new();
+        schedule.push(dispatch);
+        schedule.run(ctx).expect("GPU run");
+        let what = format!("conv2d case {n} ({ic}x{h}x{w} -> {oc}, k{k} s{s} p{p} d{d}) on {shader:?}");
+        let all = out.download(ctx).unwrap();
+        let plane = want.shape.plane();
+        let (lo, hi) = (out_before * plane, (out_before + oc) * plane);
+        assert_close(&what, &all[lo..hi], &want.data, ATOL, RTOL);
+        let outside = all[..lo].iter().chain(&all[hi..]).filter(|&&v| v != SENTINEL).count();
+        assert_eq!(outside, 0, "{what}: {outside} values outside the output channel range were overwritten");
     }
 }
 

@@ -147,6 +147,14 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
     assert_eq!(const_u32(Shader::Conv2d, "PX") as usize, GpuConv::PIXEL_BLOCK);
     assert_eq!(const_u32(Shader::Conv2d, "OCB") as usize, GpuConv::OUT_CHANNEL_BLOCK);
     assert_eq!(const_u32(Shader::Conv2d, "OCV") * 4, const_u32(Shader::Conv2d, "OCB"));
+    // The subgroup convolution shares conv2d.wgsl's weight packing and blocks; its 1-D
+    // workgroup covers SUBGROUP_WORKGROUP * PIXEL_BLOCK pixels of the row-major order.
+    let sg = Shader::Conv2dSubgroup;
+    assert_eq!(workgroup_size(sg), [GpuConv::SUBGROUP_WORKGROUP as u32, 1, 1]);
+    assert_eq!(const_u32(sg, "WG") as usize, GpuConv::SUBGROUP_WORKGROUP);
+    assert_eq!(const_u32(sg, "PX") as usize, GpuConv::PIXEL_BLOCK);
+    assert_eq!(const_u32(sg, "OCB") as usize, GpuConv::OUT_CHANNEL_BLOCK);
+    assert_eq!(const_u32(sg, "MAX_PROBLEMS") as usize, GpuConv::MAX_BATCH);
     assert_eq!(workgroup_size(Shader::FullyConnected), [SPLIT_K_WORKGROUP as u32, 1, 1]);
     assert_eq!(const_u32(Shader::FullyConnected, "WG") as usize, SPLIT_K_WORKGROUP);
     assert_eq!(workgroup_size(Shader::FcReduce), [REDUCE_WORKGROUP as u32, 1, 1]);

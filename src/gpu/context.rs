@@ -13,8 +13,12 @@ pub struct OptionalFeatures {
     pub timestamp_query: bool,
     pub timestamp_query_inside_passes: bool,
     pub shader_f16: bool,
-    /// Subgroup operations in compute shaders (the CBAM channel statistics use them).
+    /// Subgroup operations in compute shaders (the CBAM channel statistics and the
+    /// convolutions use them).
     pub subgroup: bool,
+    /// The smallest subgroup the adapter may run (0 without SUBGROUP): the subgroup
+    /// convolution needs at least `GpuConv::OUT_CHANNEL_BLOCK` lanes.
+    pub subgroup_min_size: u32,
 }
 
 /// What a context may use of the adapter; `default()` takes every optional feature the
@@ -144,6 +148,11 @@ impl GpuContext {
             timestamp_query_inside_passes: wanted.contains(wgpu::Features::TIMESTAMP_QUERY_INSIDE_PASSES),
             shader_f16: wanted.contains(wgpu::Features::SHADER_F16),
             subgroup: wanted.contains(wgpu::Features::SUBGROUP),
+            subgroup_min_size: if wanted.contains(wgpu::Features::SUBGROUP) {
+                adapter_info.subgroup_min_size
+            } else {
+                0
+            },
         };
         Ok(GpuContext { device, queue, adapter, info, features, limits, allocated: Default::default() })
     }

@@ -73,6 +73,9 @@ impl GpuConv {
     pub const PIXEL_BLOCK: usize = 4;
     /// Its workgroup size (x: pixel blocks of a row, y: rows).
     pub const WORKGROUP: [usize; 2] = [8, 8];
+    /// `conv2d_subgroup.wgsl`'s one-dimensional workgroup (PIXEL_BLOCK pixels each, of
+    /// the row-major pixel order).
+    pub const SUBGROUP_WORKGROUP: usize = 64;
 
     /// conv2d.wgsl's MAX_PROBLEMS: convolutions one dispatch can run.
     pub const MAX_BATCH: usize = 4;
@@ -426,14 +429,26 @@ impl<'a> Ops<'a> {
             ("ACTIVATION", activation as f64),
             ("SLOPE", slope as f64),
         ];
-        let [wx, wy] = GpuConv::WORKGROUP;
-        let (max_w, max_h) = shapes.iter().fold((0, 0), |(a, b), s| (a.max(s.w), b.max(s.h)));
-        let wg =
-            [u(max_w.div_ceil(GpuConv::PIXEL_BLOCK).div_ceil(wx)), u(max_h.div_ceil(wy)), u(groups * problems.len())];
+        let subgroup =
+            self.ctx.features.subgroup && self.ctx.features.subgroup_min_size as usize >= GpuConv::OUT_CHANNEL_BLOCK;
+        let (shader, wg) = if subgroup {
+            let pixels = shapes.iter().map(|s| s.h * s.w).max().unwrap_or(0);
+            let per_group = GpuConv::PIXEL_BLOCK * GpuConv::SUBGROUP_WORKGROUP;
+            (Shader::Conv2dSubgroup, [u(pixels.div_ceil(per_group)), 1, u(groups * problems.len())])
+        } else {
+            let [wx, wy] = GpuConv::WORKGROUP;
+            let (max_w, max_h) = shapes.iter().fold((0, 0), |(a, b), s| (a.max(s.w), b.max(s.h)));
+            let wg = [
+                u(max_w.div_ceil(GpuConv::PIXEL_BLOCK).div_ceil(wx)),
+                u(max_h.div_ceil(wy)),
+                u(groups * problems.len()),
+            ];
+            (Shader::Conv2d, wg)
+        };
         let (input, output) = (problems[0].0, problems[0].2);
         let d = self
             .record_specialised(
-                Shader::Conv2d,
+                shader,
                 &constants,
                 label,
                 &params,
@@ -680,6 +695,7 @@ impl<'a> Ops<'a> {
 pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
     vec![
         (Shader::Conv2d, params_layout!(ConvParams { in_channels, out_channels, count, groups, problems })),
+        (Shader::Conv2dSubgroup, params_layout!(ConvParams { in_channels, out_channels, count, groups, problems })),
         (
             Shader::ConvTranspose2d,
             params_layout!(ConvTransposeParams {

@@ -17,6 +17,7 @@ pub enum Binding {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Shader {
     Conv2d,
+    Conv2dSubgroup,
     ConvTranspose2d,
     QuadrantPool,
     CbamChannelPool,
@@ -68,6 +69,7 @@ macro_rules! spec {
 /// Every shader of the engine, in `Shader` order.
 pub const SHADERS: &[ShaderSpec] = &[
     spec!(Conv2d, "conv2d.wgsl", [U, W, R, R, W]),
+    spec!(Conv2dSubgroup, "conv2d_subgroup.wgsl", [U, W, R, R, W], true),
     spec!(ConvTranspose2d, "conv_transpose2d.wgsl", [U, R, R, R, W]),
     spec!(QuadrantPool, "quadrant_pool.wgsl", [U, R, W]),
     spec!(CbamChannelPool, "cbam_channel_pool.wgsl", [U, R, W]),
