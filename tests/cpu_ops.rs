@@ -1,11 +1,12 @@
-//! The CPU backend's fast paths (im2col + GEMM convolution, blocked dot-product linear)
-//! against the definitions written as plain loops, on random inputs of awkward sizes.
+//! The CPU backend's fast paths (im2col + GEMM convolution, blocked dot-product linear,
+//! row-wise pooling) against the definitions written as plain loops, on random inputs of
+//! awkward sizes.
 
 mod common;
 
 use common::{assert_close, Rng};
 use deepavo::cpu::{self, ConvWeights, LinearWeights, Tensor};
-use deepavo::layers::{Activation, Conv2dSpec, Shape3};
+use deepavo::layers::{Activation, Conv2dSpec, PoolSpec, Shape3};
 
 /// The convolution's definition: zero padding, bias, activation.
 fn conv2d_direct(x: &Tensor, w: &ConvWeights, spec: &Conv2dSpec) -> Vec<f32> {
@@ -188,5 +189,66 @@ fn flow_search_matches_its_definition_exactly() {
         let flow = rng.tensor(Shape3::new(2, h, w), -4.0, 4.0);
         let got = cpu::flow_search(&i0, &i1, &flow, radius, patch).unwrap();
         assert_eq!(got.data, flow_search_direct(&i0, &i1, &flow, radius, patch), "r{radius} p{patch} {h}x{w}");
+    }
+}
+
+/// Average pooling's definition (count_include_pad: every window divides by kernel²), and
+/// the quadrant split followed by it.
+fn avg_pool_direct(x: &Tensor, r0: usize, c0: usize, rows: usize, cols: usize, spec: &PoolSpec) -> Vec<f32> {
+    let (oh, ow) = (spec.out_size(rows).unwrap(), spec.out_size(cols).unwrap());
+    let mut out = Vec::new();
+    for c in 0..x.shape.c {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let mut sum = 0.0f64;
+                for ky in 0..spec.kernel {
+                    for kx in 0..spec.kernel {
+                        let y = (oy * spec.stride + ky) as isize - spec.pad as isize;
+                        let xx = (ox * spec.stride + kx) as isize - spec.pad as isize;
+                        if y >= 0 && xx >= 0 && (y as usize) < rows && (xx as usize) < cols {
+                            sum += x.at(c, r0 + y as usize, c0 + xx as usize) as f64;
+                        }
+                    }
+                }
+                out.push((sum / (spec.kernel * spec.kernel) as f64) as f32);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn avg_pool_and_quadrant_pool_match_the_definition() {
+    let mut rng = Rng::new(23);
+    // (c, h, w, kernel, stride, pad): the pose network's pools and awkward others.
+    for &(c, h, w, k, s, p) in &[
+        (2, 185, 613, 4, 4, 2),
+        (64, 24, 77, 4, 4, 2),
+        (20, 3, 10, 2, 2, 1),
+        (3, 17, 13, 3, 2, 1),
+        (5, 9, 11, 2, 1, 0),
+    ] {
+        let spec = PoolSpec::new(k, s, p);
+        let x = rng.tensor(Shape3::new(c, h, w), -1.0, 1.0);
+        let got = cpu::avg_pool2d(&x, &spec).unwrap();
+        assert_close(
+            &format!("avg_pool2d {c}x{h}x{w} k{k} s{s} p{p}"),
+            &got.data,
+            &avg_pool_direct(&x, 0, 0, h, w, &spec),
+            1e-6,
+            1e-5,
+        );
+    }
+    let flow = rng.tensor(Shape3::new(2, 37, 51), -5.0, 5.0);
+    let spec = PoolSpec::new(4, 4, 2);
+    let got = cpu::quadrant_pool(&flow, &spec).unwrap();
+    for (q, &(r0, c0, rows, cols)) in deepavo::layers::quadrants(37, 51).iter().enumerate() {
+        assert_close(
+            &format!("quadrant {q}"),
+            &got[q].data,
+            &avg_pool_direct(&flow, r0, c0, rows, cols, &spec),
+            1e-6,
+            1e-5,
+        );
     }
 }
