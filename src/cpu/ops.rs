@@ -274,8 +274,30 @@ pub fn linear(x: &[f32], w: &LinearWeights, activation: Activation) -> Result<Ve
     Ok(out)
 }
 
-/// Dot product with 8 lanes of partial sums (vectorised by the compiler).
+/// Dot product with 8 lanes of partial sums (vectorised by the compiler), in an AVX2 build
+/// where the CPU has it: the same operations in the same order (no fused multiply-add), so
+/// the same result, with one 8-lane vector instead of two 4-lane ones.
 fn dot(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        return unsafe { dot_avx2(a, b) };
+    }
+    dot_lanes(a, b)
+}
+
+/// `dot_lanes` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    dot_lanes(a, b)
+}
+
+#[inline(always)]
+fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let (a8, b8) = (a.chunks_exact(8), b.chunks_exact(8));
     let tail: f32 = a8.remainder().iter().zip(b8.remainder()).map(|(x, y)| x * y).sum();
