@@ -54,8 +54,7 @@ fn check_channel_range(what: &str, out: &GpuTensor, c_off: usize, expected: &Ten
 #[test]
 fn conv2d_matches_cpu() {
     let e = engine();
-    let f = e.ctx.features;
-    let want = if f.subgroup && f.subgroup_min_size as usize >= GpuConv::OUT_CHANNEL_BLOCK {
+    let want = if e.ctx.features.subgroups_of_at_least(GpuConv::OUT_CHANNEL_BLOCK) {
         Shader::Conv2dSubgroup
     } else {
         Shader::Conv2d

@@ -14,8 +14,18 @@ pub fn run(_args: GpuArgs) -> deepavo::Result<()> {
         ctx.features.timestamp_query,
         ctx.features.timestamp_query_inside_passes,
         ctx.features.shader_f16,
-        ctx.features.subgroup
+        if ctx.features.subgroup {
+            format!("true (at least {} lanes)", ctx.features.subgroup_min_size)
+        } else {
+            "false".into()
+        }
     )?;
+    let conv = if ctx.features.subgroups_of_at_least(deepavo::gpu::GpuConv::OUT_CHANNEL_BLOCK) {
+        "conv2d_subgroup.wgsl"
+    } else {
+        "conv2d.wgsl"
+    };
+    outln!("convolutions: {conv}")?;
     let compiled = SHADERS.iter().filter(|s| !s.subgroup || ctx.features.subgroup).count();
     outln!("{compiled} shaders compiled")?;
     Ok(())

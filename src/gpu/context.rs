@@ -21,6 +21,13 @@ pub struct OptionalFeatures {
     pub subgroup_min_size: u32,
 }
 
+impl OptionalFeatures {
+    /// Whether subgroup operations are on and every subgroup has at least `lanes` lanes.
+    pub fn subgroups_of_at_least(&self, lanes: usize) -> bool {
+        self.subgroup && self.subgroup_min_size as usize >= lanes
+    }
+}
+
 /// What a context may use of the adapter; `default()` takes every optional feature the
 /// adapter offers. Tests turn features off to exercise the paths without them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

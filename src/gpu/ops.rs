@@ -55,7 +55,8 @@ fn pack_oc4(out_c: usize, in_c: usize, taps: usize, get: impl Fn(usize, usize, u
     pack_oc_blocks(4, out_c, in_c, taps, get)
 }
 
-/// Convolution weights on the GPU, packed for `conv2d.wgsl`.
+/// Convolution weights on the GPU, packed for `conv2d.wgsl` and `conv2d_subgroup.wgsl`
+/// (the same layout).
 #[derive(Debug)]
 pub struct GpuConv {
     pub out_channels: usize,
@@ -68,7 +69,8 @@ pub struct GpuConv {
 }
 
 impl GpuConv {
-    /// `conv2d.wgsl`'s register block: OCB output channels x PX output pixels per invocation.
+    /// Both conv shaders' register block: OCB output channels x PX output pixels per
+    /// invocation.
     pub const OUT_CHANNEL_BLOCK: usize = 8;
     pub const PIXEL_BLOCK: usize = 4;
     /// Its workgroup size (x: pixel blocks of a row, y: rows).
@@ -77,7 +79,7 @@ impl GpuConv {
     /// the row-major pixel order).
     pub const SUBGROUP_WORKGROUP: usize = 64;
 
-    /// conv2d.wgsl's MAX_PROBLEMS: convolutions one dispatch can run.
+    /// The conv shaders' MAX_PROBLEMS: convolutions one dispatch can run.
     pub const MAX_BATCH: usize = 4;
 
     pub fn upload(ctx: &GpuContext, w: &cpu::ConvWeights, label: &str) -> Result<Self> {
@@ -429,9 +431,10 @@ impl<'a> Ops<'a> {
             ("ACTIVATION", activation as f64),
             ("SLOPE", slope as f64),
         ];
-        let subgroup =
-            self.ctx.features.subgroup && self.ctx.features.subgroup_min_size as usize >= GpuConv::OUT_CHANNEL_BLOCK;
-        let (shader, wg) = if subgroup {
+        // The subgroup shader shares each tap's OUT_CHANNEL_BLOCK weights across lanes, so it
+        // needs subgroups at least that wide; its workgroups take PIXEL_BLOCK pixels per
+        // invocation in row-major order, conv2d.wgsl's take 2-D tiles.
+        let (shader, wg) = if self.ctx.features.subgroups_of_at_least(GpuConv::OUT_CHANNEL_BLOCK) {
             let pixels = shapes.iter().map(|s| s.h * s.w).max().unwrap_or(0);
             let per_group = GpuConv::PIXEL_BLOCK * GpuConv::SUBGROUP_WORKGROUP;
             (Shader::Conv2dSubgroup, [u(pixels.div_ceil(per_group)), 1, u(groups * problems.len())])
