@@ -8,6 +8,7 @@ use std::path::Path;
 
 use common::{assert_close, assert_mentions, engine, loader_error, Named, Rng};
 use deepavo::cpu::Tensor;
+use deepavo::gpu::{ContextOptions, Engine};
 use deepavo::layers::Shape3;
 use deepavo::model::pose::{forward_cpu, Attention, FlowSource, PoseConfig, PoseGpu, PoseWeights};
 use deepavo::model::{serialize, StoredDtype};
@@ -34,8 +35,20 @@ fn config(h: usize, w: usize, attention: Attention) -> PoseConfig {
 
 #[test]
 fn gpu_matches_cpu_for_every_variant_and_size() {
-    let e = engine();
-    for &(h, w) in &[(370, 1226), (101, 203)] {
+    gpu_matches_cpu_on(engine(), &[(370, 1226), (101, 203)]);
+}
+
+/// The same on an engine without subgroups: the workgroup-memory channel statistics and
+/// conv2d.wgsl's four-branch dispatches (the default engine on lavapipe runs the subgroup
+/// shaders).
+#[test]
+fn gpu_matches_cpu_without_subgroups() {
+    let e = Engine::with_options(ContextOptions { subgroup: false }).expect("an engine without subgroups");
+    gpu_matches_cpu_on(&e, &[(101, 203)]);
+}
+
+fn gpu_matches_cpu_on(e: &Engine, sizes: &[(usize, usize)]) {
+    for &(h, w) in sizes {
         for (v, attention) in [Attention::Cbam, Attention::Se, Attention::None].into_iter().enumerate() {
             let weights = PoseWeights::random(config(h, w, attention), &[64, 16], 100 + v as u64).unwrap();
             let flow = driving_flow(h, w, 7 + v as u64);

@@ -437,15 +437,25 @@ fn nan_in_a_tensor_is_named() {
 
 /// The dense block's premise: a conv (and the cost volume) may read and write disjoint
 /// channel ranges of ONE buffer. wgpu rejects a buffer bound read-only and read-write in
-/// one dispatch, which is why conv2d.wgsl's `input` and cost_volume.wgsl's `f1` are
+/// one dispatch, which is why the conv shaders' `input` and cost_volume.wgsl's `f1` are
 /// declared read_write.
 #[test]
 fn conv_and_cost_volume_read_and_write_one_buffer() {
+    one_buffer_on(engine());
+}
+
+/// The same with conv2d.wgsl, the convolution of adapters without subgroups.
+#[test]
+fn conv_and_cost_volume_read_and_write_one_buffer_without_subgroups() {
+    use deepavo::gpu::{ContextOptions, Engine};
+    one_buffer_on(&Engine::with_options(ContextOptions { subgroup: false }).expect("an engine without subgroups"));
+}
+
+fn one_buffer_on(e: &deepavo::gpu::Engine) {
     use deepavo::cpu;
     use deepavo::gpu::{GpuConv, GpuTensor, Schedule};
     use deepavo::layers::Shape3;
     use deepavo::model::pwc::DENSE_SPEC;
-    let e = engine();
     let mut rng = Rng::new(77);
     let (h, w) = (9, 13);
     let x = rng.tensor(Shape3::new(6, h, w), -1.0, 1.0);
