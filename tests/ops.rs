@@ -352,9 +352,27 @@ fn cbam_entries_reject_what_their_shaders_cannot_hold() {
     assert!(err.contains("at most 32"), "{err}");
 }
 
+/// With the default engine the layers run `fully_connected_subgroup.wgsl` where the adapter
+/// has subgroups of at least 8 lanes (lavapipe does); the second test runs
+/// `fully_connected.wgsl`.
 #[test]
 fn head_matches_cpu() {
     let e = engine();
+    let want = if e.ctx.features.subgroups_of_at_least(deepavo::gpu::head::SUBGROUP_SHARE) {
+        Shader::FullyConnectedSubgroup
+    } else {
+        Shader::FullyConnected
+    };
+    head_matches_cpu_on(e, want);
+}
+
+#[test]
+fn head_matches_cpu_without_subgroups() {
+    let e = Engine::with_options(ContextOptions { subgroup: false }).expect("an engine without subgroups");
+    head_matches_cpu_on(&e, Shader::FullyConnected);
+}
+
+fn head_matches_cpu_on(e: &Engine, shader: Shader) {
     let ops = e.ops();
     let mut rng = Rng::new(7);
     // Layer widths from the input on: the shipped shape, one layer only, awkward sizes
@@ -384,9 +402,12 @@ fn head_matches_cpu() {
         let input = GpuTensor::from_slice(&e.ctx, &padded, &[i + 3], "x").unwrap();
         let out = GpuTensor::from_slice(&e.ctx, &vec![SENTINEL; o + 4], &[o + 4], "y").unwrap();
         let head = GpuHead::upload(&e.ctx, &layers, "head").unwrap();
+        let mut schedule = Schedule::new();
         for d in ops.head("head", &head, input.slice(3, i).unwrap(), out.slice(2, o).unwrap()).unwrap() {
-            run(d);
+            assert!(d.shader == shader || d.shader == Shader::FcReduce, "head case {n}: ran {:?}", d.shader);
+            schedule.push(d);
         }
+        schedule.run(&e.ctx).expect("GPU run");
         let got = out.download(&e.ctx).unwrap();
         assert_close(&format!("head case {n} ({widths:?})"), &got[2..2 + o], &want, 1e-4, RTOL);
         assert!(got[..2].iter().chain(&got[2 + o..]).all(|&v| v == SENTINEL), "head case {n} wrote outside its range");

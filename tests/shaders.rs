@@ -159,6 +159,12 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
     assert_eq!(const_u32(Shader::FullyConnected, "WG") as usize, SPLIT_K_WORKGROUP);
     assert_eq!(workgroup_size(Shader::FcReduce), [REDUCE_WORKGROUP as u32, 1, 1]);
     assert_eq!(const_u32(Shader::FullyConnected, "SPLIT") as usize, deepavo::gpu::head::SPLIT_K_INPUTS);
+    // The subgroup variant: the same split and workgroup, SUBGROUP_SHARE lanes per round.
+    let fc = Shader::FullyConnectedSubgroup;
+    assert_eq!(workgroup_size(fc), [SPLIT_K_WORKGROUP as u32, 1, 1]);
+    assert_eq!(const_u32(fc, "WG") as usize, SPLIT_K_WORKGROUP);
+    assert_eq!(const_u32(fc, "SPLIT") as usize, deepavo::gpu::head::SPLIT_K_INPUTS);
+    assert_eq!(const_u32(fc, "SHARE") as usize, deepavo::gpu::head::SUBGROUP_SHARE);
     // The CBAM shaders' limits and blocks.
     use deepavo::gpu::cbam;
     assert_eq!(const_u32(Shader::CbamGateSpatialPool, "MAX_CHANNELS") as usize, cbam::MAX_CHANNELS);

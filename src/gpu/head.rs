@@ -22,6 +22,9 @@ use crate::layers::Activation;
 pub const SPLIT_K_WORKGROUP: usize = 64;
 /// Inputs per split-K workgroup (a multiple of 4: the weights are vec4 over inputs).
 pub const SPLIT_K_INPUTS: usize = 512;
+/// Input chunks `fully_connected_subgroup.wgsl` shares per round (the subgroup width it
+/// needs at least).
+pub const SUBGROUP_SHARE: usize = 8;
 /// `fc_reduce.wgsl`'s workgroup size.
 pub const REDUCE_WORKGROUP: usize = 64;
 
@@ -155,9 +158,15 @@ impl Ops<'_> {
                 slope: 0.0,
                 _pad: [0; 2],
             };
+            // The subgroup variant shares the staged inputs across SUBGROUP_SHARE lanes.
+            let shader = if self.ctx.features.subgroups_of_at_least(SUBGROUP_SHARE) {
+                Shader::FullyConnectedSubgroup
+            } else {
+                Shader::FullyConnected
+            };
             dispatches.push(
                 self.record(
-                    Shader::FullyConnected,
+                    shader,
                     &format!("{label}.fc{i}"),
                     &params,
                     &[&x.tensor.buffer, &l.weight.buffer, &in_bias.buffer, &l.bias.buffer, &y.tensor.buffer],
@@ -188,23 +197,24 @@ impl Ops<'_> {
 }
 
 pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
+    let split_k = || {
+        params_layout!(SplitKParams {
+            in_offset,
+            in_features,
+            out_features,
+            chunks_per_split,
+            in_splits,
+            in_activation,
+            out_direct,
+            out_activation,
+            out_offset,
+            slope,
+            _pad
+        })
+    };
     vec![
-        (
-            Shader::FullyConnected,
-            params_layout!(SplitKParams {
-                in_offset,
-                in_features,
-                out_features,
-                chunks_per_split,
-                in_splits,
-                in_activation,
-                out_direct,
-                out_activation,
-                out_offset,
-                slope,
-                _pad
-            }),
-        ),
+        (Shader::FullyConnected, split_k()),
+        (Shader::FullyConnectedSubgroup, split_k()),
         (
             Shader::FcReduce,
             params_layout!(FcReduceParams { splits, out_features, out_offset, activation, slope, _pad }),
