@@ -47,3 +47,4 @@ open(os.path.join(out, "gpu_check.md"), "w").write("\n".join(lines) + "\n")
 print("\n".join(lines))
 PY
 echo "gpu_check: wrote $OUT/gpu_check.json and $OUT/gpu_check.md"
+echo "gpu_check: no PyTorch-eager timings: benches/scripts/torch_reference.py is not written yet"
