@@ -7,9 +7,16 @@
 // gate may be off (flags bit 0: channel gate, bit 1: spatial gate). Workgroups: (tile x,
 // tile y, map).
 
+// The spatial gate's kernel and the pool's kernel, stride and padding are `override`
+// constants, so their loops have constant trip counts and unroll.
+override KERNEL: u32 = 7u;
+override POOL_KERNEL: u32 = 4u;
+override POOL_STRIDE: u32 = 4u;
+override POOL_PAD: u32 = 2u;
+
 struct Params {
-    channels: u32, count: u32, flags: u32, kernel: u32,
-    pool_kernel: u32, pool_stride: u32, pool_pad: u32, _pad0: u32,
+    channels: u32, count: u32, flags: u32, _pad0: u32,
+    _pad1: u32, _pad2: u32, _pad3: u32, _pad4: u32,
     // Map b: [3b] = (input offset, height, width, output offset),
     // [3b + 1] = (pooled height, pooled width, gate offset, spatial map offset),
     // [3b + 2] = (spatial weights offset: [2, k, k] then the bias, 0, 0, 0).
@@ -26,6 +33,8 @@ struct Params {
 const TILE: u32 = 8u;
 // Pixels under one tile: (TILE - 1) * pool_stride + pool_kernel per side, at most 32.
 const MAX_REGION_SIDE: u32 = 32u;
+// Taps of one pool window, POOL_KERNEL^2, at most.
+const MAX_POOL_TAPS: u32 = 16u;
 var<workgroup> s_tile: array<f32, MAX_REGION_SIDE * MAX_REGION_SIDE>;
 
 @compute @workgroup_size(8, 8, 1)
@@ -42,24 +51,24 @@ fn main(
     let width = g0.z;
     let plane = height * width;
     // The tile's pixel region starts here (may be negative: padding).
-    let ry0 = i32(wid.y * TILE * p.pool_stride) - i32(p.pool_pad);
-    let rx0 = i32(wid.x * TILE * p.pool_stride) - i32(p.pool_pad);
-    let side = (TILE - 1u) * p.pool_stride + p.pool_kernel;
-    let half = i32(p.kernel / 2u);
+    let ry0 = i32(wid.y * TILE * POOL_STRIDE) - i32(POOL_PAD);
+    let rx0 = i32(wid.x * TILE * POOL_STRIDE) - i32(POOL_PAD);
+    let side = (TILE - 1u) * POOL_STRIDE + POOL_KERNEL;
+    let half = i32(KERNEL / 2u);
     for (var i = lid; i < side * side; i += TILE * TILE) {
         let y = ry0 + i32(i / side);
         let x = rx0 + i32(i % side);
         var s = 1.0;
         if (p.flags & 2u) != 0u && y >= 0 && y < i32(height) && x >= 0 && x < i32(width) {
-            var z = spatial_weights[g2.x + 2u * p.kernel * p.kernel];
+            var z = spatial_weights[g2.x + 2u * KERNEL * KERNEL];
             for (var ch = 0u; ch < 2u; ch++) {
-                for (var ky = 0u; ky < p.kernel; ky++) {
+                for (var ky = 0u; ky < KERNEL; ky++) {
                     let yy = y + i32(ky) - half;
                     if yy < 0 || yy >= i32(height) { continue; }
-                    for (var kx = 0u; kx < p.kernel; kx++) {
+                    for (var kx = 0u; kx < KERNEL; kx++) {
                         let xx = x + i32(kx) - half;
                         if xx < 0 || xx >= i32(width) { continue; }
-                        z += spatial_weights[g2.x + (ch * p.kernel + ky) * p.kernel + kx]
+                        z += spatial_weights[g2.x + (ch * KERNEL + ky) * KERNEL + kx]
                             * spatial_map[g1.w + ch * plane + u32(yy) * width + u32(xx)];
                     }
                 }
@@ -72,20 +81,28 @@ fn main(
     let ox = wid.x * TILE + lid3.x;
     let oy = wid.y * TILE + lid3.y;
     if wid.z >= p.count || ox >= g1.y || oy >= g1.x { return; }
-    // This cell's window inside the tile region.
-    let ty = lid3.y * p.pool_stride;
-    let tx = lid3.x * p.pool_stride;
-    let div = f32(p.pool_kernel * p.pool_kernel);
-    for (var c = 0u; c < p.channels; c++) {
-        var sum = 0.0;
-        for (var ky = 0u; ky < p.pool_kernel; ky++) {
+    // This cell's window inside the tile region: each tap's spatial gate value (0 outside
+    // the map, so those taps add nothing) and pixel offset, taken once for all channels.
+    let ty = lid3.y * POOL_STRIDE;
+    let tx = lid3.x * POOL_STRIDE;
+    var sw: array<f32, MAX_POOL_TAPS>;
+    var at: array<u32, MAX_POOL_TAPS>;
+    for (var ky = 0u; ky < POOL_KERNEL; ky++) {
+        for (var kx = 0u; kx < POOL_KERNEL; kx++) {
             let y = ry0 + i32(ty + ky);
-            if y < 0 || y >= i32(height) { continue; }
-            for (var kx = 0u; kx < p.pool_kernel; kx++) {
-                let x = rx0 + i32(tx + kx);
-                if x < 0 || x >= i32(width) { continue; }
-                sum += input[g0.x + c * plane + u32(y) * width + u32(x)] * s_tile[(ty + ky) * side + tx + kx];
-            }
+            let x = rx0 + i32(tx + kx);
+            let inside = y >= 0 && y < i32(height) && x >= 0 && x < i32(width);
+            let t = ky * POOL_KERNEL + kx;
+            sw[t] = select(0.0, s_tile[(ty + ky) * side + tx + kx], inside);
+            at[t] = u32(clamp(y, 0, i32(height) - 1)) * width + u32(clamp(x, 0, i32(width) - 1));
+        }
+    }
+    let div = f32(POOL_KERNEL * POOL_KERNEL);
+    for (var c = 0u; c < p.channels; c++) {
+        let base = g0.x + c * plane;
+        var sum = 0.0;
+        for (var t = 0u; t < POOL_KERNEL * POOL_KERNEL; t++) {
+            sum += input[base + at[t]] * sw[t];
         }
         var g = 1.0;
         if (p.flags & 1u) != 0u { g = gates[g1.z + c]; }

@@ -174,5 +174,9 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
     assert_eq!(const_u32(Shader::CbamGatePool, "TILE") as usize, cbam::POOL_TILE);
     assert_eq!(workgroup_size(Shader::CbamGatePool), [cbam::POOL_TILE as u32, cbam::POOL_TILE as u32, 1]);
     assert_eq!(const_u32(Shader::CbamGatePool, "MAX_REGION_SIDE") as usize, cbam::POOL_MAX_REGION_SIDE);
+    assert_eq!(
+        const_u32(Shader::CbamGatePool, "MAX_POOL_TAPS") as usize,
+        cbam::POOL_MAX_KERNEL * cbam::POOL_MAX_KERNEL
+    );
     assert_eq!(const_u32(Shader::Conv2d, "MAX_PROBLEMS") as usize, GpuConv::MAX_BATCH);
 }

@@ -27,6 +27,8 @@ pub const GATE_WORKGROUP: usize = 64;
 /// under one tile ((TILE - 1) stride + kernel).
 pub const POOL_TILE: usize = 8;
 pub const POOL_MAX_REGION_SIDE: usize = 32;
+/// `cbam_gate_pool.wgsl`'s largest pool kernel (MAX_POOL_TAPS = its square).
+pub const POOL_MAX_KERNEL: usize = 4;
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -53,11 +55,7 @@ pub(crate) struct GatePoolParams {
     pub channels: u32,
     pub count: u32,
     pub flags: u32,
-    pub kernel: u32,
-    pub pool_kernel: u32,
-    pub pool_stride: u32,
-    pub pool_pad: u32,
-    pub _pad: u32,
+    pub _pad: [u32; 5],
     pub maps: [[u32; 4]; 3 * MAX_MAPS],
 }
 
@@ -269,10 +267,10 @@ impl Ops<'_> {
         let c = maps.first().map(|m| m.1.c).unwrap_or(0);
         check_maps(label, maps, c)?;
         let side = (POOL_TILE - 1) * pool.stride + pool.kernel;
-        if side > POOL_MAX_REGION_SIDE || outputs.len() != maps.len() {
+        if side > POOL_MAX_REGION_SIDE || pool.kernel > POOL_MAX_KERNEL || outputs.len() != maps.len() {
             return Err(Error::shape(format!(
-                "{label}: pool k{} s{} covers {side} pixels per tile side (at most {POOL_MAX_REGION_SIDE}), \
-                 {} outputs for {} maps",
+                "{label}: pool k{} s{} covers {side} pixels per tile side (at most {POOL_MAX_REGION_SIDE}, \
+                 kernel at most {POOL_MAX_KERNEL}), {} outputs for {} maps",
                 pool.kernel,
                 pool.stride,
                 outputs.len(),
@@ -309,20 +307,23 @@ impl Ops<'_> {
             channels: c as u32,
             count: maps.len() as u32,
             flags: has_gate as u32 | (has_spatial as u32) << 1,
-            kernel: w.map(|w| w.kernel).unwrap_or(0) as u32,
-            pool_kernel: pool.kernel as u32,
-            pool_stride: pool.stride as u32,
-            pool_pad: pool.pad as u32,
-            _pad: 0,
+            _pad: [0; 5],
             maps: table,
         };
+        let constants = [
+            ("KERNEL", w.map(|w| w.kernel).unwrap_or(1) as f64),
+            ("POOL_KERNEL", pool.kernel as f64),
+            ("POOL_STRIDE", pool.stride as f64),
+            ("POOL_PAD", pool.pad as f64),
+        ];
         // Unused read-only bindings take the input buffer.
         let gates_buffer = gates.map(|g| &g.tensor.buffer).unwrap_or(input);
         let map_buffer = spatial_map.map(|m| &m.tensor.buffer).unwrap_or(input);
         let weights_buffer = w.and_then(|w| w.spatial.as_ref()).map(|t| &t.buffer).unwrap_or(input);
         let (max_w, max_h) = shapes.iter().fold((1, 1), |(a, b), s| (a.max(s.w), b.max(s.h)));
-        let d = self.record(
+        let d = self.record_specialised(
             Shader::CbamGatePool,
+            &constants,
             label,
             &params,
             &[input, gates_buffer, map_buffer, weights_buffer, &outputs[0].tensor.buffer],
@@ -337,19 +338,6 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
         (Shader::CbamChannelPool, params_layout!(ChannelPoolParams { channels, count, _pad, maps })),
         (Shader::CbamChannelPoolSubgroup, params_layout!(ChannelPoolParams { channels, count, _pad, maps })),
         (Shader::CbamGateSpatialPool, params_layout!(GateSpatialPoolParams { channels, hidden, count, spatial, maps })),
-        (
-            Shader::CbamGatePool,
-            params_layout!(GatePoolParams {
-                channels,
-                count,
-                flags,
-                kernel,
-                pool_kernel,
-                pool_stride,
-                pool_pad,
-                _pad,
-                maps
-            }),
-        ),
+        (Shader::CbamGatePool, params_layout!(GatePoolParams { channels, count, flags, _pad, maps })),
     ]
 }

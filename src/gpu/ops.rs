@@ -231,10 +231,7 @@ struct QuadrantPoolParams {
     in_offset: u32,
     height: u32,
     width: u32,
-    kernel: u32,
-    stride: u32,
-    pad: u32,
-    _pad: [u32; 2],
+    _pad: [u32; 5],
     region: [[u32; 4]; 4],
     pooled: [[u32; 4]; 4],
 }
@@ -529,10 +526,7 @@ impl<'a> Ops<'a> {
             in_offset: u(flow.offset),
             height: u(h),
             width: u(w),
-            kernel: u(spec.kernel),
-            stride: u(spec.stride),
-            pad: u(spec.pad),
-            _pad: [0; 2],
+            _pad: [0; 5],
             region: [[0; 4]; 4],
             pooled: [[0; 4]; 4],
         };
@@ -545,8 +539,10 @@ impl<'a> Ops<'a> {
             max_h = max_h.max(shape.h);
             max_w = max_w.max(shape.w);
         }
-        self.record(
+        let constants = [("KERNEL", spec.kernel as f64), ("STRIDE", spec.stride as f64), ("PAD", spec.pad as f64)];
+        self.record_specialised(
             Shader::QuadrantPool,
+            &constants,
             label,
             &params,
             &[&flow.tensor.buffer, &output.tensor.buffer],
@@ -716,10 +712,7 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
                 _pad
             }),
         ),
-        (
-            Shader::QuadrantPool,
-            params_layout!(QuadrantPoolParams { in_offset, height, width, kernel, stride, pad, _pad, region, pooled }),
-        ),
+        (Shader::QuadrantPool, params_layout!(QuadrantPoolParams { in_offset, height, width, _pad, region, pooled })),
         (
             Shader::CostVolume,
             params_layout!(CostVolumeParams {
