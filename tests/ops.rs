@@ -350,6 +350,21 @@ fn cbam_entries_reject_what_their_shaders_cannot_hold() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("at most 32"), "{err}");
+    // A 5x5 window fits the tile region (7 * 3 + 5 = 26 pixels) but not MAX_POOL_TAPS.
+    let err = e
+        .ops()
+        .cbam_gate_pool(
+            "p",
+            None,
+            &PoolSpec::new(5, 3, 0),
+            &[(x.view(), Shape3::new(16, 40, 40))],
+            None,
+            None,
+            &[out.view()],
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("kernel at most 4"), "{err}");
 }
 
 /// With the default engine the layers run `fully_connected_subgroup.wgsl` where the adapter
