@@ -31,7 +31,7 @@ struct Params {
 @group(0) @binding(5) var<storage, read_write> output: array<f32>;
 
 const TILE: u32 = 8u;
-// Pixels under one tile: (TILE - 1) * pool_stride + pool_kernel per side, at most 32.
+// Pixels under one tile: (TILE - 1) * POOL_STRIDE + POOL_KERNEL per side, at most 32.
 const MAX_REGION_SIDE: u32 = 32u;
 // Taps of one pool window, POOL_KERNEL^2, at most.
 const MAX_POOL_TAPS: u32 = 16u;

@@ -9,9 +9,10 @@ mod common;
 
 use common::{assert_close, engine, Rng};
 use deepavo::cpu::{self, ChannelGateWeights, PixelOrder, SpatialGateWeights, Tensor};
-use deepavo::gpu::registry::Shader;
+
 use deepavo::gpu::{
-    ContextOptions, Engine, GpuCbam, GpuConv, GpuConvTranspose, GpuHead, GpuPixels, GpuTensor, Schedule,
+    ContextOptions, Engine, GpuCbam, GpuContext, GpuConv, GpuConvTranspose, GpuHead, GpuPixels, GpuTensor, Schedule,
+    Shader,
 };
 use deepavo::layers::{quadrant_pool_layout, Activation, Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
 
@@ -20,27 +21,42 @@ const RTOL: f32 = 1e-4;
 const SENTINEL: f32 = -777.0;
 
 fn run(d: deepavo::gpu::Dispatch) {
-    let e = engine();
+    run_on(&engine().ctx, d);
+}
+
+fn run_on(ctx: &GpuContext, d: deepavo::gpu::Dispatch) {
     let mut s = Schedule::new();
     s.push(d);
-    s.run(&e.ctx).expect("GPU run");
+    s.run(ctx).expect("GPU run");
 }
 
 /// A [c_total, h, w] GPU tensor holding `t` at channel `c_off` and SENTINEL elsewhere.
 fn embed(t: &Tensor, c_total: usize, c_off: usize) -> GpuTensor {
+    embed_on(&engine().ctx, t, c_total, c_off)
+}
+
+fn embed_on(ctx: &GpuContext, t: &Tensor, c_total: usize, c_off: usize) -> GpuTensor {
     let mut data = vec![SENTINEL; c_total * t.shape.plane()];
     let p = t.shape.plane();
     data[c_off * p..(c_off + t.shape.c) * p].copy_from_slice(&t.data);
-    GpuTensor::from_slice(&engine().ctx, &data, &[c_total, t.shape.h, t.shape.w], "test input").unwrap()
+    GpuTensor::from_slice(ctx, &data, &[c_total, t.shape.h, t.shape.w], "test input").unwrap()
 }
 
 fn sentinel_tensor(c_total: usize, h: usize, w: usize) -> GpuTensor {
-    GpuTensor::from_slice(&engine().ctx, &vec![SENTINEL; c_total * h * w], &[c_total, h, w], "test output").unwrap()
+    sentinel_tensor_on(&engine().ctx, c_total, h, w)
+}
+
+fn sentinel_tensor_on(ctx: &GpuContext, c_total: usize, h: usize, w: usize) -> GpuTensor {
+    GpuTensor::from_slice(ctx, &vec![SENTINEL; c_total * h * w], &[c_total, h, w], "test output").unwrap()
 }
 
 /// Checks the written channel range against `expected` and that nothing else changed.
 fn check_channel_range(what: &str, out: &GpuTensor, c_off: usize, expected: &Tensor) {
-    let all = out.download(&engine().ctx).unwrap();
+    check_channel_range_on(&engine().ctx, what, out, c_off, expected);
+}
+
+fn check_channel_range_on(ctx: &GpuContext, what: &str, out: &GpuTensor, c_off: usize, expected: &Tensor) {
+    let all = out.download(ctx).unwrap();
     let p = expected.shape.plane();
     let (lo, hi) = (c_off * p, (c_off + expected.shape.c) * p);
     assert_close(what, &all[lo..hi], &expected.data, ATOL, RTOL);
@@ -54,11 +70,9 @@ fn check_channel_range(what: &str, out: &GpuTensor, c_off: usize, expected: &Ten
 #[test]
 fn conv2d_matches_cpu() {
     let e = engine();
-    let want = if e.ctx.features.subgroups_of_at_least(GpuConv::OUT_CHANNEL_BLOCK) {
-        Shader::Conv2dSubgroup
-    } else {
-        Shader::Conv2d
-    };
+    let offered = e.ctx.adapter.features().contains(wgpu::Features::SUBGROUP);
+    let wide = e.ctx.features.subgroup_min_size as usize >= GpuConv::OUT_CHANNEL_BLOCK;
+    let want = if offered && wide { Shader::Conv2dSubgroup } else { Shader::Conv2d };
     conv2d_matches_cpu_on(e, want);
 }
 
@@ -91,17 +105,8 @@ fn conv2d_matches_cpu_on(e: &Engine, shader: Shader) {
         let x = rng.tensor(Shape3::new(ic, h, w), -1.0, 1.0);
         let wts = rng.conv(oc, ic, k, 1.0);
         let want = cpu::conv2d(&x, &wts, &spec).unwrap();
-        let mut data = vec![SENTINEL; (in_before + ic + in_after) * x.shape.plane()];
-        data[in_before * x.shape.plane()..(in_before + ic) * x.shape.plane()].copy_from_slice(&x.data);
-        let input = GpuTensor::from_slice(ctx, &data, &[in_before + ic + in_after, h, w], "test input").unwrap();
-        let c_total = out_before + oc + out_after;
-        let out = GpuTensor::from_slice(
-            ctx,
-            &vec![SENTINEL; c_total * want.shape.plane()],
-            &[c_total, want.shape.h, want.shape.w],
-            "test output",
-        )
-        .unwrap();
+        let input = embed_on(ctx, &x, in_before + ic + in_after, in_before);
+        let out = sentinel_tensor_on(ctx, out_before + oc + out_after, want.shape.h, want.shape.w);
         let gw = GpuConv::upload(ctx, &wts, "conv").unwrap();
         let (dispatch, shape) = ops
             .conv2d(
@@ -115,16 +120,9 @@ fn conv2d_matches_cpu_on(e: &Engine, shader: Shader) {
             .unwrap();
         assert_eq!(shape, want.shape);
         assert_eq!(dispatch.shader, shader, "the convolution shader this engine should use");
-        let mut schedule = Schedule::new();
-        schedule.push(dispatch);
-        schedule.run(ctx).expect("GPU run");
+        run_on(ctx, dispatch);
         let what = format!("conv2d case {n} ({ic}x{h}x{w} -> {oc}, k{k} s{s} p{p} d{d}) on {shader:?}");
-        let all = out.download(ctx).unwrap();
-        let plane = want.shape.plane();
-        let (lo, hi) = (out_before * plane, (out_before + oc) * plane);
-        assert_close(&what, &all[lo..hi], &want.data, ATOL, RTOL);
-        let outside = all[..lo].iter().chain(&all[hi..]).filter(|&&v| v != SENTINEL).count();
-        assert_eq!(outside, 0, "{what}: {outside} values outside the output channel range were overwritten");
+        check_channel_range_on(ctx, &what, &out, out_before, &want);
     }
 }
 
@@ -336,34 +334,16 @@ fn cbam_entries_reject_what_their_shaders_cannot_hold() {
     assert!(err.contains("different attention"), "{err}");
     let x = GpuTensor::zeros(&e.ctx, &[16 * 40 * 40], "x").unwrap();
     let out = GpuTensor::zeros(&e.ctx, &[16 * 40 * 40], "o").unwrap();
-    let err = e
-        .ops()
-        .cbam_gate_pool(
-            "p",
-            None,
-            &PoolSpec::new(8, 8, 0),
-            &[(x.view(), Shape3::new(16, 40, 40))],
-            None,
-            None,
-            &[out.view()],
-        )
-        .unwrap_err()
-        .to_string();
+    let pool_err = |spec: PoolSpec| {
+        e.ops()
+            .cbam_gate_pool("p", None, &spec, &[(x.view(), Shape3::new(16, 40, 40))], None, None, &[out.view()])
+            .unwrap_err()
+            .to_string()
+    };
+    let err = pool_err(PoolSpec::new(8, 8, 0));
     assert!(err.contains("at most 32"), "{err}");
     // A 5x5 window fits the tile region (7 * 3 + 5 = 26 pixels) but not MAX_POOL_TAPS.
-    let err = e
-        .ops()
-        .cbam_gate_pool(
-            "p",
-            None,
-            &PoolSpec::new(5, 3, 0),
-            &[(x.view(), Shape3::new(16, 40, 40))],
-            None,
-            None,
-            &[out.view()],
-        )
-        .unwrap_err()
-        .to_string();
+    let err = pool_err(PoolSpec::new(5, 3, 0));
     assert!(err.contains("kernel at most 4"), "{err}");
 }
 
@@ -373,11 +353,9 @@ fn cbam_entries_reject_what_their_shaders_cannot_hold() {
 #[test]
 fn head_matches_cpu() {
     let e = engine();
-    let want = if e.ctx.features.subgroups_of_at_least(deepavo::gpu::head::SUBGROUP_SHARE) {
-        Shader::FullyConnectedSubgroup
-    } else {
-        Shader::FullyConnected
-    };
+    let offered = e.ctx.adapter.features().contains(wgpu::Features::SUBGROUP);
+    let wide = e.ctx.features.subgroup_min_size as usize >= deepavo::gpu::head::SUBGROUP_SHARE;
+    let want = if offered && wide { Shader::FullyConnectedSubgroup } else { Shader::FullyConnected };
     head_matches_cpu_on(e, want);
 }
 

@@ -1,4 +1,4 @@
-use deepavo::gpu::{Engine, SHADERS};
+use deepavo::gpu::{Engine, GpuConv, SHADERS};
 
 #[derive(clap::Args)]
 pub struct GpuArgs {}
@@ -20,12 +20,11 @@ pub fn run(_args: GpuArgs) -> deepavo::Result<()> {
             "false".into()
         }
     )?;
-    let conv = if ctx.features.subgroups_of_at_least(deepavo::gpu::GpuConv::OUT_CHANNEL_BLOCK) {
-        "conv2d_subgroup.wgsl"
-    } else {
-        "conv2d.wgsl"
-    };
-    outln!("convolutions: {conv}")?;
+    outln!(
+        "convolutions: {}, fully connected: {}",
+        GpuConv::shader_for(&ctx.features).spec().file,
+        deepavo::gpu::head::shader_for(&ctx.features).spec().file
+    )?;
     let compiled = SHADERS.iter().filter(|s| !s.subgroup || ctx.features.subgroup).count();
     outln!("{compiled} shaders compiled")?;
     Ok(())

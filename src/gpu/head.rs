@@ -14,7 +14,7 @@ use super::ops::Ops;
 use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::{GpuTensor, View};
-use super::GpuContext;
+use super::{GpuContext, OptionalFeatures};
 use crate::cpu::LinearWeights;
 use crate::error::{Error, Result};
 use crate::layers::Activation;
@@ -28,6 +28,16 @@ pub const SPLIT_K_INPUTS: usize = 512;
 pub const SUBGROUP_SHARE: usize = 8;
 /// `fc_reduce.wgsl`'s workgroup size.
 pub const REDUCE_WORKGROUP: usize = 64;
+
+/// The fully connected shader a device with `features` runs: the subgroup one shares the
+/// staged inputs across SUBGROUP_SHARE lanes, so it needs subgroups at least that wide.
+pub fn shader_for(features: &OptionalFeatures) -> Shader {
+    if features.subgroups_of_at_least(SUBGROUP_SHARE) {
+        Shader::FullyConnectedSubgroup
+    } else {
+        Shader::FullyConnected
+    }
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -159,15 +169,9 @@ impl Ops<'_> {
                 slope: 0.0,
                 _pad: [0; 2],
             };
-            // The subgroup variant shares the staged inputs across SUBGROUP_SHARE lanes.
-            let shader = if self.ctx.features.subgroups_of_at_least(SUBGROUP_SHARE) {
-                Shader::FullyConnectedSubgroup
-            } else {
-                Shader::FullyConnected
-            };
             dispatches.push(
                 self.record(
-                    shader,
+                    shader_for(&self.ctx.features),
                     &format!("{label}.fc{i}"),
                     &params,
                     &[&x.tensor.buffer, &l.weight.buffer, &in_bias.buffer, &l.bias.buffer, &y.tensor.buffer],

@@ -9,7 +9,7 @@ use wgpu::util::DeviceExt;
 use super::registry::{params_layout, Kernels, Shader};
 use super::schedule::Dispatch;
 use super::tensor::{GpuTensor, View};
-use super::GpuContext;
+use super::{GpuContext, OptionalFeatures};
 use crate::cpu::{self, PixelOrder};
 use crate::error::{Error, Result};
 use crate::layers::{Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
@@ -73,7 +73,7 @@ impl GpuConv {
     /// invocation.
     pub const OUT_CHANNEL_BLOCK: usize = 8;
     pub const PIXEL_BLOCK: usize = 4;
-    /// Its workgroup size (x: pixel blocks of a row, y: rows).
+    /// `conv2d.wgsl`'s workgroup size (x: pixel blocks of a row, y: rows).
     pub const WORKGROUP: [usize; 2] = [8, 8];
     /// `conv2d_subgroup.wgsl`'s one-dimensional workgroup (PIXEL_BLOCK pixels each, of
     /// the row-major pixel order).
@@ -84,6 +84,16 @@ impl GpuConv {
 
     pub fn upload(ctx: &GpuContext, w: &cpu::ConvWeights, label: &str) -> Result<Self> {
         Self::upload_batch(ctx, &[w], label)
+    }
+
+    /// The convolution shader a device with `features` runs: the subgroup one shares each
+    /// tap's OUT_CHANNEL_BLOCK weights across lanes, so it needs subgroups at least that wide.
+    pub fn shader_for(features: &OptionalFeatures) -> Shader {
+        if features.subgroups_of_at_least(Self::OUT_CHANNEL_BLOCK) {
+            Shader::Conv2dSubgroup
+        } else {
+            Shader::Conv2d
+        }
     }
 
     /// Weights of up to MAX_BATCH convolutions with the same shape, in one buffer, for
@@ -428,10 +438,10 @@ impl<'a> Ops<'a> {
             ("ACTIVATION", activation as f64),
             ("SLOPE", slope as f64),
         ];
-        // The subgroup shader shares each tap's OUT_CHANNEL_BLOCK weights across lanes, so it
-        // needs subgroups at least that wide; its workgroups take PIXEL_BLOCK pixels per
-        // invocation in row-major order, conv2d.wgsl's take 2-D tiles.
-        let (shader, wg) = if self.ctx.features.subgroups_of_at_least(GpuConv::OUT_CHANNEL_BLOCK) {
+        // The subgroup shader's workgroups take PIXEL_BLOCK pixels per invocation in
+        // row-major order, conv2d.wgsl's take 2-D tiles.
+        let shader = GpuConv::shader_for(&self.ctx.features);
+        let (shader, wg) = if shader == Shader::Conv2dSubgroup {
             let pixels = shapes.iter().map(|s| s.h * s.w).max().unwrap_or(0);
             let per_group = GpuConv::PIXEL_BLOCK * GpuConv::SUBGROUP_WORKGROUP;
             (Shader::Conv2dSubgroup, [u(pixels.div_ceil(per_group)), 1, u(groups * problems.len())])
