@@ -136,7 +136,9 @@ fn a_closed_or_full_stdout_is_no_panic() {
     assert!(out.status.success() && !stderr.contains("panicked"), "closed pipe: {stderr}");
     // A full device: an error naming stdout, not a panic.
     if let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") {
-        for args in [vec!["gpu"], vec!["weights", "info", weights.to_str().unwrap()]] {
+        let flow = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pose_golden_flow.flo");
+        let pose = vec!["pose", "--backend", "cpu", "--flow", flow.to_str().unwrap()];
+        for args in [vec!["gpu"], vec!["weights", "info", weights.to_str().unwrap()], pose] {
             let out = Command::new(env!("CARGO_BIN_EXE_deepavo"))
                 .args(&args)
                 .stdout(full.try_clone().unwrap())
@@ -250,4 +252,50 @@ fn flow_checks_its_ground_truth_and_outputs_first_and_reads_kitti_pngs() {
         assert!(!out.status.success() && stderr.contains(needle), "{stderr}");
         assert!(!dir.path().join("out.flo").exists(), "the error came after the work: {stderr}");
     }
+}
+
+#[test]
+fn pose_without_weights_uses_the_built_in_model_from_any_folder() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let flow = root.join("tests/data/pose_golden_flow.flo");
+    let pose = |weights: Option<&std::path::Path>| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_deepavo"));
+        cmd.args(["pose", "--json", "--backend", "cpu", "--flow"]).arg(&flow).current_dir("/");
+        if let Some(w) = weights {
+            cmd.arg("--weights").arg(w);
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).expect("JSON output")
+    };
+    assert_eq!(pose(None), pose(Some(&root.join("weights/deepavo-synth.safetensors"))));
+}
+
+#[test]
+fn flow_to_stdout_keeps_the_flo_whole_and_prints_its_text_on_stderr() {
+    let dir = tempfile::tempdir().unwrap();
+    let frame = |k: u32| {
+        let path = dir.path().join(format!("f{k}.png"));
+        image::GrayImage::from_fn(80, 48, |x, y| image::Luma([((x + 2 * k) * 9 ^ y * 7) as u8])).save(&path).unwrap();
+        path
+    };
+    let (a, b) = (frame(0), frame(1));
+    let flow = |out: &std::path::Path| {
+        let o = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+            .arg("flow")
+            .arg(&a)
+            .arg(&b)
+            .arg("--out")
+            .arg(out)
+            .args(["--backend", "cpu", "--iterations", "2", "--warps", "1"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        o
+    };
+    let file = dir.path().join("f.flo");
+    flow(&file);
+    let o = flow(std::path::Path::new("/dev/stdout"));
+    assert_eq!(o.stdout, std::fs::read(&file).unwrap(), "stdout is not exactly the .flo");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("written to /dev/stdout"));
 }

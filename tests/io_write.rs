@@ -4,7 +4,7 @@
 
 use std::os::unix::fs::{symlink, FileTypeExt, PermissionsExt};
 
-use deepavo::io::write_atomically;
+use deepavo::io::{destination, write_atomically, Destination};
 
 fn leftovers(dir: &std::path::Path) -> Vec<String> {
     std::fs::read_dir(dir)
@@ -71,4 +71,27 @@ fn a_failure_names_the_users_path_and_leaves_nothing_behind() {
     let err = write_atomically(&missing, b"x").unwrap_err().to_string();
     assert!(err.contains("no/such/dir/out.flo") && !err.contains(".out.flo."), "{err}");
     assert!(leftovers(dir.path()).is_empty());
+}
+
+#[test]
+fn destinations_are_classified_through_links_and_descriptors() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a.flo");
+    assert_eq!(destination(&file).unwrap(), Destination::File(file.clone()));
+    std::fs::write(&file, b"x").unwrap();
+    let link = dir.path().join("l.flo");
+    symlink("a.flo", &link).unwrap();
+    assert_eq!(destination(&link).unwrap(), Destination::File(dir.path().join("a.flo")));
+    assert_eq!(destination(std::path::Path::new("/dev/null")).unwrap(), Destination::Stream);
+    // A descriptor is a stream whatever it holds: here a regular file, which a rename
+    // would have replaced behind the descriptor's back.
+    let held = std::fs::File::open(&file).unwrap();
+    use std::os::fd::AsRawFd;
+    let fd_path = std::path::PathBuf::from(format!("/proc/self/fd/{}", held.as_raw_fd()));
+    if fd_path.exists() {
+        assert_eq!(destination(&fd_path).unwrap(), Destination::Stream);
+        assert_eq!(destination(std::path::Path::new("/dev/stdout")).unwrap(), Destination::Stream);
+    }
+    let err = destination(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("folder"), "{err}");
 }

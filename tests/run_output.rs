@@ -107,3 +107,52 @@ fn frames_are_ordered_by_number_and_duplicates_or_empty_folders_are_handled() {
     let err = open_sequence(&seq).unwrap_err().to_string();
     assert!(err.contains("1.jpg") && err.contains("1.png") && err.contains("two files"), "{err}");
 }
+
+#[test]
+fn poses_to_stdout_or_a_full_device_stream_and_never_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = sequence(dir.path(), 4, None);
+    // --out /dev/stdout: the pose lines alone on stdout, the text on stderr, no .partial.
+    let o = run(&seq, Path::new("/dev/stdout"), &[]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(stdout.lines().count(), 4, "{stdout}");
+    assert!(stdout.lines().all(|l| l.split_whitespace().count() == 12), "{stdout}");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("poses: /dev/stdout"));
+    // stdout on a full device: an error naming it, exit 1, not a panic.
+    if let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") {
+        let out = dir.path().join("seq.txt");
+        let o = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+            .arg("run")
+            .arg(&seq)
+            .arg("--out")
+            .arg(&out)
+            .args(["--backend", "cpu", "--quiet"])
+            .stdout(full)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{stderr}");
+        assert!(stderr.contains("<stdout>") && !stderr.contains("panicked"), "{stderr}");
+        // The poses themselves were complete before the summary failed to print.
+        assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 4);
+    }
+}
+
+#[test]
+fn a_bad_ground_truth_or_plot_path_is_refused_before_the_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = sequence(dir.path(), 4, None);
+    let out = dir.path().join("seq.txt");
+    let gt = dir.path().join("gt.txt");
+    std::fs::write(&gt, "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+    let o = run(&seq, &out, &["--gt", gt.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && stderr.contains("gt.txt") && stderr.contains("1 poses for 4 frames"), "{stderr}");
+    std::fs::create_dir(dir.path().join("plots")).unwrap();
+    let o = run(&seq, &out, &["--plot", dir.path().join("plots").to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && stderr.contains("is a folder"), "{stderr}");
+    // Neither run started: no trajectory, no partial file.
+    assert!(!out.exists() && !dir.path().join("seq.txt.partial").exists());
+}

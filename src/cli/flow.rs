@@ -104,12 +104,11 @@ fn read_ground_truth(path: &std::path::Path) -> Result<FlowField> {
     }
 }
 
-/// An output path must be writable where it points: its folder exists and it is no folder.
+/// An output path must be writable where it points: a stream (a device, /dev/stdout), or
+/// a file whose folder exists.
 fn check_output_path(path: &std::path::Path) -> Result<()> {
-    if path.is_dir() {
-        return Err(Error::file(path, "is a folder, not a file"));
-    }
-    match path.parent().filter(|p| !p.as_os_str().is_empty()) {
+    let deepavo::io::Destination::File(target) = deepavo::io::destination(path)? else { return Ok(()) };
+    match target.parent().filter(|p| !p.as_os_str().is_empty()) {
         Some(parent) if !parent.is_dir() => {
             Err(Error::file(path, format!("folder {} does not exist", parent.display())))
         }
@@ -143,6 +142,7 @@ pub fn run(args: FlowArgs) -> Result<()> {
     for out in std::iter::once(&args.out).chain(args.png.as_ref()) {
         check_output_path(out)?;
     }
+    super::keep_stdout_for_data(std::iter::once(args.out.as_path()).chain(args.png.as_deref()));
     let engine = engine_for(args.backend, args.method == Method::Classical)?;
     let preset = args.preset.config();
     let config = ClassicalConfig {

@@ -5,14 +5,15 @@ use std::path::PathBuf;
 use deepavo::cpu::resize_bilinear;
 use deepavo::io::flo::read_flo;
 use deepavo::model::pose::{forward_cpu, FlowSource, PoseGpu, PoseOutput, PoseWeights};
-pub use deepavo::pipeline::{engine_for, Backend};
+pub use deepavo::pipeline::{engine_for, load_weights, Backend};
 use deepavo::{Error, Result};
 
 #[derive(clap::Args)]
 pub struct PoseArgs {
-    /// Pose-network weights (safetensors, see weights_format/README.md).
+    /// Pose-network weights (safetensors, see weights_format/README.md) [default: the
+    /// shipped model weights/deepavo-synth.safetensors, built into the binary].
     #[arg(long)]
-    pub weights: PathBuf,
+    pub weights: Option<PathBuf>,
     /// Optical flow from the first frame to the second (Middlebury .flo); resized
     /// (bilinear, u/v rescaled) to the model's input size if it differs. Unknown pixels
     /// enter as zero flow (a warning above 10 %); an all-unknown flow is an error.
@@ -29,7 +30,7 @@ pub struct PoseArgs {
 pub const UNKNOWN_SHARE_WARNING: f64 = 0.10;
 
 pub fn run(args: PoseArgs) -> Result<()> {
-    let weights = PoseWeights::load(&args.weights)?;
+    let weights = load_weights(args.weights.as_deref())?;
     let field = read_flo(&args.flow)?;
     let unknown = field.valid.iter().filter(|&&v| !v).count();
     if unknown == field.valid.len() {

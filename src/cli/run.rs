@@ -114,7 +114,24 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     if let Some(parent) = out_path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
     }
+    // The ground truth is read before the work, so a bad file costs nothing.
+    let gt_path = args.gt.clone().or(seq.ground_truth.clone());
+    let gt = match &gt_path {
+        Some(p) => {
+            let mut gt = read_poses(p)?;
+            if gt.len() < frames.len() {
+                return Err(Error::file(p, format!("{} poses for {} frames", gt.len(), frames.len())));
+            }
+            gt.truncate(frames.len());
+            Some(gt)
+        }
+        None => None,
+    };
+    if let Some(plot) = &args.plot {
+        deepavo::io::destination(plot)?;
+    }
     let mut writer = PoseWriter::create(&out_path)?;
+    super::keep_stdout_for_data([out_path.as_path()]);
     let mut tracker = Tracker::new(odometer, &weights);
     let mut poses: Vec<Pose> = Vec::with_capacity(frames.len());
     let mut latencies_ms = Vec::with_capacity(frames.len());
@@ -164,13 +181,22 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     };
     if let Err(e) = frame_loop() {
         bar.abandon();
-        eprintln!(
-            "note: the run stopped after {} of {} frames; their poses are in {} ({} was not touched)",
-            poses.len(),
-            frames.len(),
-            writer.partial().display(),
-            out_path.display()
-        );
+        if writer.is_stream() {
+            eprintln!(
+                "note: the run stopped after {} of {} frames; their poses went to {}",
+                poses.len(),
+                frames.len(),
+                out_path.display()
+            );
+        } else {
+            eprintln!(
+                "note: the run stopped after {} of {} frames; their poses are in {} ({} was not touched)",
+                poses.len(),
+                frames.len(),
+                writer.lines_path().display(),
+                out_path.display()
+            );
+        }
         return Err(e);
     }
     let out_path = writer.finish()?;
@@ -185,7 +211,6 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         percentile(&sorted, 99.0),
         tracker.describe()
     )?;
-    let gt_path = args.gt.clone().or(seq.ground_truth.clone());
     let mut summary = RunSummary {
         poses_path: out_path,
         frames: poses.len(),
@@ -193,17 +218,6 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         backend: tracker.describe(),
         t_rel_percent: None,
         r_rel_deg_per_100m: None,
-    };
-    let gt = match &gt_path {
-        Some(p) => {
-            let mut gt = read_poses(p)?;
-            if gt.len() < poses.len() {
-                return Err(Error::file(p, format!("{} poses for {} frames", gt.len(), poses.len())));
-            }
-            gt.truncate(poses.len());
-            Some(gt)
-        }
-        None => None,
     };
     if let Some(gt) = &gt {
         let report = evaluate_sequence(&seq.name, gt, &poses, Align::None)?;

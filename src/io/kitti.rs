@@ -120,10 +120,13 @@ pub fn write_poses(path: &Path, poses: &[Pose]) -> Result<()> {
 
 /// Appends poses line by line to `OUT.partial` and flushes each, so an interrupted or
 /// failed run keeps every completed frame on disk, in a file that does not look complete;
-/// `finish` puts the whole trajectory at `OUT`, which is not touched before.
+/// `finish` puts the whole trajectory at `OUT`, which is not touched before. When `OUT` is
+/// a device, pipe or descriptor (`--out /dev/stdout`), the lines go straight to it: there
+/// is nothing there to lose.
 pub struct PoseWriter {
     file: std::fs::File,
-    partial: std::path::PathBuf,
+    /// Where the lines go until `finish`: the `.partial` file, or `path` for a stream.
+    lines: std::path::PathBuf,
     path: std::path::PathBuf,
 }
 
@@ -135,33 +138,47 @@ impl PoseWriter {
         path.with_file_name(name)
     }
 
-    /// Starts `path.partial` (replacing an earlier one); `path` itself is not touched
-    /// before `finish`.
+    /// Starts `path.partial` (replacing an earlier one), or opens `path` itself when it is
+    /// a stream; a file at `path` is not touched before `finish`.
     pub fn create(path: &Path) -> Result<Self> {
-        let partial = Self::partial_path(path);
-        let file = std::fs::File::create(&partial).map_err(|e| Error::io(&partial, e))?;
-        Ok(PoseWriter { file, partial, path: path.to_path_buf() })
+        let lines = match crate::io::destination(path)? {
+            crate::io::Destination::Stream => {
+                let file = crate::io::open_stream(path)?;
+                return Ok(PoseWriter { file, lines: path.to_path_buf(), path: path.to_path_buf() });
+            }
+            crate::io::Destination::File(_) => Self::partial_path(path),
+        };
+        let file = std::fs::File::create(&lines).map_err(|e| Error::io(&lines, e))?;
+        Ok(PoseWriter { file, lines, path: path.to_path_buf() })
     }
 
     /// Appends one pose line in a single write and flushes it, so an interrupted run keeps
     /// whole lines.
     pub fn push(&mut self, p: &Pose) -> Result<()> {
         let line = format!("{}\n", format_pose(p));
-        self.file.write_all(line.as_bytes()).and_then(|()| self.file.flush()).map_err(|e| Error::io(&self.partial, e))
+        self.file.write_all(line.as_bytes()).and_then(|()| self.file.flush()).map_err(|e| Error::io(&self.lines, e))
     }
 
-    /// Puts the complete trajectory at `path` (atomically, through links, in place into
-    /// devices) and removes the `.partial` file.
+    /// Whether the lines go straight to `OUT` (a stream) rather than to `OUT.partial`.
+    pub fn is_stream(&self) -> bool {
+        self.lines == self.path
+    }
+
+    /// Puts the complete trajectory at `path` (atomically, through links) and removes the
+    /// `.partial` file; a stream has had every line already.
     pub fn finish(self) -> Result<std::path::PathBuf> {
-        self.file.sync_all().map_err(|e| Error::io(&self.partial, e))?;
-        let bytes = std::fs::read(&self.partial).map_err(|e| Error::io(&self.partial, e))?;
+        if self.is_stream() {
+            return Ok(self.path);
+        }
+        self.file.sync_all().map_err(|e| Error::io(&self.lines, e))?;
+        let bytes = std::fs::read(&self.lines).map_err(|e| Error::io(&self.lines, e))?;
         super::write_atomically(&self.path, &bytes)?;
-        std::fs::remove_file(&self.partial).map_err(|e| Error::io(&self.partial, e))?;
+        std::fs::remove_file(&self.lines).map_err(|e| Error::io(&self.lines, e))?;
         Ok(self.path)
     }
 
-    /// The `.partial` file this writer appends to.
-    pub fn partial(&self) -> &Path {
-        &self.partial
+    /// The file the lines go to until `finish`: `OUT.partial`, or `OUT` for a stream.
+    pub fn lines_path(&self) -> &Path {
+        &self.lines
     }
 }

@@ -15,27 +15,98 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{Error, Result};
 
+/// Where a write to a user's output path lands.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Destination {
+    /// A regular file, or a new one: the path it resolves to through symbolic links.
+    /// It is replaced whole (a temporary file renamed over it).
+    File(PathBuf),
+    /// A device, a pipe or an open file descriptor (`/dev/stdout`, `/dev/fd/N`,
+    /// `/proc/self/fd/N`): written in place, as a shell redirection would, never replaced.
+    Stream,
+}
+
+/// Classifies `path` for writing: symbolic links of its last component are followed (at
+/// most 40, as Linux), except into a process's descriptor table, whose entries are streams
+/// whatever they point at; a folder is an error naming `path`.
+pub fn destination(path: &Path) -> Result<Destination> {
+    let mut p = path.to_path_buf();
+    for _ in 0..40 {
+        if is_descriptor(&p) {
+            return Ok(Destination::Stream);
+        }
+        match std::fs::symlink_metadata(&p) {
+            Ok(m) if m.file_type().is_symlink() => {
+                let link = std::fs::read_link(&p).map_err(|e| Error::io(path, e))?;
+                p = match p.parent() {
+                    Some(parent) if link.is_relative() => parent.join(link),
+                    _ => link,
+                };
+            }
+            Ok(m) if m.is_dir() => return Err(Error::file(path, "is a folder, not a file")),
+            Ok(m) if m.is_file() => return Ok(Destination::File(p)),
+            Ok(_) => return Ok(Destination::Stream),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Destination::File(p)),
+            Err(e) => return Err(Error::io(path, e)),
+        }
+    }
+    Err(Error::file(path, "too many levels of symbolic links"))
+}
+
+/// An entry of a process's descriptor table (`/proc/PID/fd/N`, which `/dev/stdout` and
+/// `/dev/fd/N` lead to): its link names what the descriptor holds (`pipe:[…]` for a pipe),
+/// not a path to replace.
+fn is_descriptor(p: &Path) -> bool {
+    let Some(folder) = p.parent().and_then(|f| std::fs::canonicalize(f).ok()) else { return false };
+    let parts: Vec<_> = folder.components().map(|c| c.as_os_str().to_owned()).collect();
+    parts.len() == 4 && parts[1] == "proc" && parts[3] == "fd"
+}
+
+/// Opens a `Destination::Stream` for writing, appending (for a descriptor that holds a
+/// regular file, the end of what was written through it).
+pub fn open_stream(path: &Path) -> Result<std::fs::File> {
+    std::fs::OpenOptions::new().append(true).open(path).map_err(|e| Error::io(path, e))
+}
+
+/// Whether writing to `path` reaches this process's standard output (`--out /dev/stdout`,
+/// or the file stdout is redirected to), so that the commands print their text to stderr.
+pub fn is_stdout(path: &Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::fd::AsFd;
+        use std::os::unix::fs::MetadataExt;
+        let stdout = std::io::stdout();
+        let Ok(fd) = stdout.as_fd().try_clone_to_owned() else { return false };
+        let (Ok(out), Ok(target)) = (std::fs::File::from(fd).metadata(), std::fs::metadata(path)) else {
+            return false;
+        };
+        out.dev() == target.dev() && out.ino() == target.ino()
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        false
+    }
+}
+
 /// Writes `bytes` to the file at `path` so that a failure never leaves it truncated or
-/// half-written, and never replaces what is not a regular file:
+/// half-written, and never replaces what is not a regular file (`destination`):
 /// - a regular file (or a new one) is written through a uniquely named temporary file in
 ///   the same folder, synced and renamed over it (keeping an existing file's permissions);
 ///   the temporary file is removed on every error path;
 /// - a symbolic link is followed: its target is replaced that way and the link stays;
-/// - anything else that exists (a device such as /dev/stdout or /dev/full, a pipe) is
-///   written in place, as a shell redirection would; a folder is an error.
+/// - a device, pipe or descriptor (/dev/stdout, /dev/full) is written in place, as a shell
+///   redirection would; a folder is an error.
 ///
 /// Errors name `path`, never the temporary name.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let target = resolve_links(path)?;
-    match std::fs::metadata(&target) {
-        Ok(m) if m.is_dir() => return Err(Error::file(path, "is a folder, not a file")),
-        Ok(m) if !m.is_file() => {
-            // A device or pipe: write through it.
-            let mut f = std::fs::OpenOptions::new().write(true).open(&target).map_err(|e| Error::io(path, e))?;
+    let target = match destination(path)? {
+        Destination::Stream => {
+            let mut f = open_stream(path)?;
             return f.write_all(bytes).and_then(|()| f.flush()).map_err(|e| Error::io(path, e));
         }
-        _ => {}
-    }
+        Destination::File(target) => target,
+    };
     let dir = match target.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
@@ -62,22 +133,4 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
         let _ = std::fs::remove_file(&tmp);
         Error::io(path, e)
     })
-}
-
-/// `path` with every symbolic link of its last component followed (at most 40, as Linux).
-fn resolve_links(path: &Path) -> Result<PathBuf> {
-    let mut p = path.to_path_buf();
-    for _ in 0..40 {
-        match std::fs::symlink_metadata(&p) {
-            Ok(m) if m.file_type().is_symlink() => {
-                let link = std::fs::read_link(&p).map_err(|e| Error::io(path, e))?;
-                p = match p.parent() {
-                    Some(parent) if link.is_relative() => parent.join(link),
-                    _ => link,
-                };
-            }
-            _ => return Ok(p),
-        }
-    }
-    Err(Error::file(path, "too many levels of symbolic links"))
 }
