@@ -4,9 +4,11 @@
 
 use std::path::Path;
 
+use deepavo::flow::classical::ClassicalConfig;
 use deepavo::io::flo::{decode_flo, encode_flo, FlowField};
 use deepavo::io::kitti::parse_poses;
 use deepavo::model::pose::PoseWeights;
+use deepavo::pipeline::{parse_size, MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
 use proptest::prelude::*;
 
 /// A valid input and mutations of it: bytes overwritten, a cut, bytes appended.
@@ -63,6 +65,38 @@ proptest! {
         if let Ok(poses) = parse_poses(&text, Path::new("fuzz.txt")) {
             let lines = text.trim_start_matches('\u{feff}').lines().filter(|l| !l.trim().is_empty()).count();
             prop_assert_eq!(poses.len(), lines);
+        }
+    }
+
+    #[test]
+    fn sizes_never_panic_and_accept_only_bounded_sides(text in prop_oneof![
+        ".{0,30}",
+        "[0-9]{0,25}x[0-9]{0,25}",
+        (any::<u64>(), any::<u64>()).prop_map(|(a, b)| format!("{}x{}", a % 20000, b)),
+        (1usize..=9000, 1usize..=9000).prop_map(|(a, b)| format!("{a}x{b}")),
+        "[+-]?[0-9]{1,5}x[+-]?[0-9]{1,5}",
+    ]) {
+        if let Ok((a, b)) = parse_size(&text, "WxH") {
+            prop_assert!((1..=MAX_FRAME_SIDE).contains(&a) && (1..=MAX_FRAME_SIDE).contains(&b));
+            prop_assert!(a * b <= MAX_FRAME_PIXELS);
+            let (left, right) = text.split_once('x').unwrap();
+            prop_assert!(left.bytes().chain(right.bytes()).all(|c| c.is_ascii_digit()), "accepted {}", text);
+            prop_assert_eq!((left.parse::<usize>().unwrap(), right.parse::<usize>().unwrap()), (a, b));
+        }
+    }
+
+    #[test]
+    fn flow_specs_never_panic_and_accept_only_valid_settings(spec in prop_oneof![
+        ".{0,60}",
+        mutated(ClassicalConfig::odometry().to_spec().into_bytes())
+            .prop_map(|b| String::from_utf8_lossy(&b).into_owned()),
+        ("(lambda|theta|tau|warps|iterations|median_radius|min_size|max_levels|finest_level|search_radius|search_patch|search_min_level)",
+            "-?[0-9]{0,12}(\\.[0-9]{0,3})?(e[0-9]{1,3})?|inf|NaN")
+            .prop_map(|(k, v)| format!("{} {k}={v}", ClassicalConfig::odometry().to_spec())),
+    ]) {
+        if let Ok(config) = ClassicalConfig::from_spec(&spec) {
+            prop_assert!(config.validate().is_ok());
+            prop_assert_eq!(ClassicalConfig::from_spec(&config.to_spec()).unwrap(), config);
         }
     }
 }

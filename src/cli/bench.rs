@@ -25,8 +25,8 @@ use deepavo::pipeline::{CpuOdometer, GpuOdometer, Odometer};
 use deepavo::{Error, Result};
 use serde::Serialize;
 
-use super::features::parse_size;
 use super::run::percentile;
+use deepavo::pipeline::parse_size;
 
 const TARGET_MS: f64 = 12.0;
 /// Upper bound of --frames and --slow-frames.

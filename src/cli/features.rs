@@ -36,27 +36,8 @@ pub struct FeaturesArgs {
     pub stride: usize,
 }
 
-/// Parses "AxB" into (A, B); `form` (e.g. "HxW") names the order in the error.
-/// Largest side and pixel count a `--size` may ask for (a 8K frame is 7680 x 4320).
-pub const MAX_SIDE: usize = 8192;
-pub const MAX_PIXELS: usize = 1 << 25;
-
-pub fn parse_size(s: &str, form: &str) -> Result<(usize, usize)> {
-    let bad = || {
-        Error::Invalid(format!(
-            "size '{s}': expected {form}, positive integers of at most {MAX_SIDE} and {MAX_PIXELS} pixels in all"
-        ))
-    };
-    let (a, b) = s.split_once('x').ok_or_else(bad)?;
-    let (a, b): (usize, usize) = (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?);
-    if a == 0 || b == 0 || a > MAX_SIDE || b > MAX_SIDE || a * b > MAX_PIXELS {
-        return Err(bad());
-    }
-    Ok((a, b))
-}
-
 pub fn run(args: FeaturesArgs) -> Result<()> {
-    let (height, width) = parse_size(&args.size, "HxW")?;
+    let (height, width) = deepavo::pipeline::parse_size(&args.size, "HxW")?;
     let flow = match &args.flow {
         Some(spec) => ClassicalConfig::from_spec(spec)?,
         None => ClassicalConfig::odometry(),
