@@ -1,5 +1,6 @@
 //! Layer descriptions shared by the CPU reference and the GPU ops: shapes, kernel sizes,
-//! strides, activations and the output-size rules. Neither side computes anything here.
+//! strides, activations and the output-size rules, and the bounds on a frame's size.
+//! Neither side computes anything here.
 
 use crate::error::{Error, Result};
 
@@ -157,4 +158,28 @@ pub fn quadrant_pool_layout(h: usize, w: usize, spec: &PoolSpec) -> Result<[(Sha
         offset += shape.len();
     }
     Ok(out)
+}
+
+/// The largest frame side the engine takes: a `Tracker`'s frames, decoded images, `--size`.
+pub const MAX_FRAME_SIDE: usize = 8192;
+/// Largest pixel count a `--size` may ask for (2^25: an 8K frame, 7680 x 4320, fits).
+pub const MAX_FRAME_PIXELS: usize = 1 << 25;
+
+/// Parses a `--size` "AxB" into (A, B); `form` (e.g. "HxW") names the order in the error.
+/// Each side is 1..=`MAX_FRAME_SIDE` and their product at most `MAX_FRAME_PIXELS`.
+pub fn parse_size(s: &str, form: &str) -> Result<(usize, usize)> {
+    let bad = || {
+        Error::Invalid(format!(
+            "size '{s}': expected {form}, positive integers of at most {MAX_FRAME_SIDE} and {MAX_FRAME_PIXELS} pixels in all"
+        ))
+    };
+    let (a, b) = s.split_once('x').ok_or_else(bad)?;
+    if !(a.bytes().chain(b.bytes())).all(|c| c.is_ascii_digit()) {
+        return Err(bad());
+    }
+    let (a, b): (usize, usize) = (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?);
+    if a == 0 || b == 0 || a > MAX_FRAME_SIDE || b > MAX_FRAME_SIDE || a * b > MAX_FRAME_PIXELS {
+        return Err(bad());
+    }
+    Ok((a, b))
 }

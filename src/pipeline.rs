@@ -16,6 +16,7 @@ use crate::flow::FlowStage;
 use crate::gpu::Engine;
 use crate::io::image::{resize_rgb8_pixels, Rgb8};
 use crate::io::kitti::Pose;
+use crate::layers::MAX_FRAME_SIDE;
 use crate::model::pose::{forward_cpu, FlowSource, PoseGpu, PoseOutput, PoseWeights};
 use crate::odometry::{Integrator, Step};
 
@@ -278,30 +279,6 @@ pub struct Frame<'a> {
     pub height: usize,
     pub stride: usize,
     pub format: PixelFormat,
-}
-
-/// The largest frame side a `Tracker` takes (the CLI's `--size` bound).
-pub const MAX_FRAME_SIDE: usize = 8192;
-/// Largest pixel count a `--size` may ask for (2^25: an 8K frame, 7680 x 4320, fits).
-pub const MAX_FRAME_PIXELS: usize = 1 << 25;
-
-/// Parses a `--size` "AxB" into (A, B); `form` (e.g. "HxW") names the order in the error.
-/// Each side is 1..=`MAX_FRAME_SIDE` and their product at most `MAX_FRAME_PIXELS`.
-pub fn parse_size(s: &str, form: &str) -> Result<(usize, usize)> {
-    let bad = || {
-        Error::Invalid(format!(
-            "size '{s}': expected {form}, positive integers of at most {MAX_FRAME_SIDE} and {MAX_FRAME_PIXELS} pixels in all"
-        ))
-    };
-    let (a, b) = s.split_once('x').ok_or_else(bad)?;
-    if !(a.bytes().chain(b.bytes())).all(|c| c.is_ascii_digit()) {
-        return Err(bad());
-    }
-    let (a, b): (usize, usize) = (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?);
-    if a == 0 || b == 0 || a > MAX_FRAME_SIDE || b > MAX_FRAME_SIDE || a * b > MAX_FRAME_PIXELS {
-        return Err(bad());
-    }
-    Ok((a, b))
 }
 
 impl Frame<'_> {

@@ -1,14 +1,15 @@
 //! Property tests of every input parser on random and mutated bytes: none may panic, and
 //! what they accept must be what the input says (a `.flo` only at its exact size, poses
-//! only as whole 12-number lines). Thousands of cases in a few seconds.
+//! only as whole 12-number lines). Thousands of cases in a few seconds. (calib.txt and
+//! times.txt are written by the generator, never read by the engine: no parser to test.)
 
 use std::path::Path;
 
 use deepavo::flow::classical::ClassicalConfig;
 use deepavo::io::flo::{decode_flo, encode_flo, FlowField};
 use deepavo::io::kitti::parse_poses;
+use deepavo::layers::{parse_size, MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
 use deepavo::model::pose::PoseWeights;
-use deepavo::pipeline::{parse_size, MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
 use proptest::prelude::*;
 
 /// A valid input and mutations of it: bytes overwritten, a cut, bytes appended.
@@ -112,6 +113,17 @@ proptest! {
     }
 
     #[test]
+    fn frames_never_panic_and_decode_to_their_size(bytes in mutated(frame_png())) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("frame.png");
+        std::fs::write(&path, &bytes).unwrap();
+        if let Ok(frame) = deepavo::io::image::load_rgb8(&path) {
+            prop_assert_eq!(frame.data.len(), 3 * frame.width * frame.height);
+            prop_assert!(frame.width <= deepavo::layers::MAX_FRAME_SIDE && frame.height <= deepavo::layers::MAX_FRAME_SIDE);
+        }
+    }
+
+    #[test]
     fn kitti_flow_pngs_never_panic(bytes in mutated(kitti_png())) {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("flow.png");
@@ -120,6 +132,13 @@ proptest! {
             prop_assert_eq!(field.valid.len(), field.width() * field.height());
         }
     }
+}
+
+fn frame_png() -> Vec<u8> {
+    let img = image::RgbImage::from_fn(9, 5, |x, y| image::Rgb([(x * 20) as u8, (y * 40) as u8, 7]));
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png).unwrap();
+    out.into_inner()
 }
 
 fn kitti_png() -> Vec<u8> {

@@ -26,7 +26,7 @@ use deepavo::{Error, Result};
 use serde::Serialize;
 
 use super::run::percentile;
-use deepavo::pipeline::parse_size;
+use deepavo::layers::parse_size;
 
 const TARGET_MS: f64 = 12.0;
 /// Upper bound of --frames and --slow-frames.

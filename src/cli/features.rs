@@ -37,7 +37,7 @@ pub struct FeaturesArgs {
 }
 
 pub fn run(args: FeaturesArgs) -> Result<()> {
-    let (height, width) = deepavo::pipeline::parse_size(&args.size, "HxW")?;
+    let (height, width) = deepavo::layers::parse_size(&args.size, "HxW")?;
     let flow = match &args.flow {
         Some(spec) => ClassicalConfig::from_spec(spec)?,
         None => ClassicalConfig::odometry(),

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::layers::MAX_FRAME_SIDE;
 
 /// An 8-bit RGB frame, interleaved.
 #[derive(Debug, Clone, PartialEq)]
@@ -13,19 +14,33 @@ pub struct Rgb8 {
     pub data: Vec<u8>,
 }
 
+/// The frame at `path` as 8-bit RGB (grey is replicated, 16-bit samples scaled).
 pub fn load_rgb8(path: &Path) -> Result<Rgb8> {
-    let img = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .decode()
-        .map_err(|e| Error::file(path, format!("cannot decode image: {e}")))?;
+    let img = decode_image(path)?;
     let rgb = img.to_rgb8();
     let (w, h) = rgb.dimensions();
     if w == 0 || h == 0 {
         return Err(Error::file(path, "empty image"));
     }
     Ok(Rgb8 { width: w as usize, height: h as usize, data: rgb.into_raw() })
+}
+
+/// Decodes the image at `path` (format from its bytes), refusing a header above
+/// `MAX_FRAME_SIDE` per side before any pixel is allocated.
+pub fn decode_image(path: &Path) -> Result<image::DynamicImage> {
+    use image::ImageDecoder;
+    let cannot = |e: image::ImageError| Error::file(path, format!("cannot decode image: {e}"));
+    let decoder = image::ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .into_decoder()
+        .map_err(cannot)?;
+    let (w, h) = decoder.dimensions();
+    if w as usize > MAX_FRAME_SIDE || h as usize > MAX_FRAME_SIDE {
+        return Err(Error::file(path, format!("is {w}x{h}; frames are at most {MAX_FRAME_SIDE} pixels per side")));
+    }
+    image::DynamicImage::from_decoder(decoder).map_err(cannot)
 }
 
 /// Bilinear resize of an 8-bit RGB frame (align_corners=False), used when a sequence's

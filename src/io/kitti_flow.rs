@@ -9,10 +9,7 @@ use crate::error::{Error, Result};
 use crate::layers::Shape3;
 
 pub fn read_kitti_flow_png(path: &Path) -> Result<FlowField> {
-    let img = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .decode()
-        .map_err(|e| Error::file(path, format!("cannot decode PNG: {e}")))?;
+    let img = crate::io::image::decode_image(path)?;
     let image::DynamicImage::ImageRgb16(rgb) = img else {
         return Err(Error::file(path, "a KITTI flow PNG is 16-bit RGB"));
     };
