@@ -276,7 +276,9 @@ fn flow_to_stdout_keeps_the_flo_whole_and_prints_its_text_on_stderr() {
     let dir = tempfile::tempdir().unwrap();
     let frame = |k: u32| {
         let path = dir.path().join(format!("f{k}.png"));
-        image::GrayImage::from_fn(80, 48, |x, y| image::Luma([((x + 2 * k) * 9 ^ y * 7) as u8])).save(&path).unwrap();
+        image::GrayImage::from_fn(80, 48, |x, y| image::Luma([(((x + 2 * k) * 9) ^ (y * 7)) as u8]))
+            .save(&path)
+            .unwrap();
         path
     };
     let (a, b) = (frame(0), frame(1));
