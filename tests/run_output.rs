@@ -156,3 +156,46 @@ fn a_bad_ground_truth_or_plot_path_is_refused_before_the_work() {
     // Neither run started: no trajectory, no partial file.
     assert!(!out.exists() && !dir.path().join("seq.txt.partial").exists());
 }
+
+#[test]
+fn an_interrupted_run_stops_between_frames_and_says_where_its_poses_are() {
+    let dir = tempfile::tempdir().unwrap();
+    // 3000 frames (hard links to two), about 6 s of work, so the run is still going when
+    // the signal comes, however slow the machine.
+    let seq = sequence(dir.path(), 2, None);
+    for k in 2..3000 {
+        let name = |k: usize| seq.join("image_2").join(format!("{k:06}.png"));
+        std::fs::hard_link(name(k % 2), name(k)).unwrap();
+    }
+    let out = dir.path().join("seq.txt");
+    std::fs::write(&out, "an earlier trajectory\n").unwrap();
+    let partial = dir.path().join("seq.txt.partial");
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pose_golden_cbam.safetensors");
+    let child = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .arg("run")
+        .arg(&seq)
+        .arg("--weights")
+        .arg(weights)
+        .arg("--out")
+        .arg(&out)
+        .args(["--backend", "cpu", "--quiet"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until a few frames are done, then Ctrl-C it.
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&partial).map_or(0, |t| t.lines().count()) < 3 {
+        assert!(start.elapsed().as_secs() < 120, "the run wrote no poses");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(kill.success());
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted") && stderr.contains("seq.txt.partial"), "{stderr}");
+    let text = std::fs::read_to_string(&partial).unwrap();
+    assert!(text.ends_with('\n') && text.lines().all(|l| l.split_whitespace().count() == 12), "{text}");
+    assert!(stderr.contains(&format!("after {} of 3000 frames", text.lines().count())), "{stderr}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier trajectory\n");
+}

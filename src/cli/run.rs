@@ -39,7 +39,9 @@ pub struct RunArgs {
     #[arg(long)]
     pub flow_weights: Option<PathBuf>,
     /// Where to write the KITTI poses [default: ./XX.txt]. They go to OUT.partial frame by
-    /// frame and become OUT when the run succeeds; a failed run leaves OUT untouched.
+    /// frame and become OUT when the run succeeds; a failed or interrupted run (Ctrl-C and
+    /// SIGTERM stop it between frames, exit code 130) leaves OUT untouched. A device or
+    /// /dev/stdout gets the lines as they come.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Write the x-z trajectory plot (PNG), with the ground truth when known.
@@ -154,9 +156,16 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         h,
         weights.config.attention.name()
     );
+    // Ctrl-C or SIGTERM stops the run between frames, so it can say where its poses are.
+    let interrupted = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = interrupted.clone();
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
     let mut first_size = None;
     let mut frame_loop = || -> Result<()> {
         for path in &frames {
+            if interrupted.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(Error::Invalid("interrupted".into()));
+            }
             let img = load_rgb8(path)?;
             match first_size {
                 None => first_size = Some((img.width, img.height)),
@@ -196,6 +205,11 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
                 writer.lines_path().display(),
                 out_path.display()
             );
+        }
+        if interrupted.load(std::sync::atomic::Ordering::Relaxed) {
+            // 128 + SIGINT, as a shell reports a command stopped by Ctrl-C.
+            eprintln!("error: {e}");
+            std::process::exit(130);
         }
         return Err(e);
     }
