@@ -114,9 +114,7 @@ proptest! {
 
     #[test]
     fn frames_never_panic_and_decode_to_their_size(bytes in mutated(frame_png())) {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("frame.png");
-        std::fs::write(&path, &bytes).unwrap();
+        let (_dir, path) = in_a_file("frame.png", &bytes);
         if let Ok(frame) = deepavo::io::image::load_rgb8(&path) {
             prop_assert_eq!(frame.data.len(), 3 * frame.width * frame.height);
             prop_assert!(frame.width <= deepavo::layers::MAX_FRAME_SIDE && frame.height <= deepavo::layers::MAX_FRAME_SIDE);
@@ -125,13 +123,19 @@ proptest! {
 
     #[test]
     fn kitti_flow_pngs_never_panic(bytes in mutated(kitti_png())) {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("flow.png");
-        std::fs::write(&path, &bytes).unwrap();
+        let (_dir, path) = in_a_file("flow.png", &bytes);
         if let Ok(field) = deepavo::io::kitti_flow::read_kitti_flow_png(&path) {
             prop_assert_eq!(field.valid.len(), field.width() * field.height());
         }
     }
+}
+
+/// `bytes` in a file `name` of a fresh folder (removed when the guard drops).
+fn in_a_file(name: &str, bytes: &[u8]) -> (tempfile::TempDir, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(name);
+    std::fs::write(&path, bytes).unwrap();
+    (dir, path)
 }
 
 fn frame_png() -> Vec<u8> {

@@ -25,19 +25,17 @@ fn sequence(root: &Path, n: usize, bad: Option<usize>) -> PathBuf {
     dir
 }
 
-fn run(seq: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+/// `deepavo run SEQ --out OUT` with a small model on the CPU backend.
+fn run_command(seq: &Path, out: &Path, extra: &[&str]) -> Command {
     let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pose_golden_cbam.safetensors");
-    Command::new(env!("CARGO_BIN_EXE_deepavo"))
-        .arg("run")
-        .arg(seq)
-        .arg("--weights")
-        .arg(weights)
-        .arg("--out")
-        .arg(out)
-        .args(["--backend", "cpu", "--quiet"])
-        .args(extra)
-        .output()
-        .unwrap()
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_deepavo"));
+    cmd.arg("run").arg(seq).arg("--weights").arg(weights).arg("--out").arg(out);
+    cmd.args(["--backend", "cpu", "--quiet"]).args(extra);
+    cmd
+}
+
+fn run(seq: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    run_command(seq, out, extra).output().unwrap()
 }
 
 #[test]
@@ -122,15 +120,7 @@ fn poses_to_stdout_or_a_full_device_stream_and_never_panic() {
     // stdout on a full device: an error naming it, exit 1, not a panic.
     if let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") {
         let out = dir.path().join("seq.txt");
-        let o = Command::new(env!("CARGO_BIN_EXE_deepavo"))
-            .arg("run")
-            .arg(&seq)
-            .arg("--out")
-            .arg(&out)
-            .args(["--backend", "cpu", "--quiet"])
-            .stdout(full)
-            .output()
-            .unwrap();
+        let o = run_command(&seq, &out, &[]).stdout(full).output().unwrap();
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(1), "{stderr}");
         assert!(stderr.contains("<stdout>") && !stderr.contains("panicked"), "{stderr}");
@@ -170,18 +160,7 @@ fn an_interrupted_run_stops_between_frames_and_says_where_its_poses_are() {
     let out = dir.path().join("seq.txt");
     std::fs::write(&out, "an earlier trajectory\n").unwrap();
     let partial = dir.path().join("seq.txt.partial");
-    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pose_golden_cbam.safetensors");
-    let child = Command::new(env!("CARGO_BIN_EXE_deepavo"))
-        .arg("run")
-        .arg(&seq)
-        .arg("--weights")
-        .arg(weights)
-        .arg("--out")
-        .arg(&out)
-        .args(["--backend", "cpu", "--quiet"])
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = run_command(&seq, &out, &[]).stderr(std::process::Stdio::piped()).spawn().unwrap();
     // Wait until a few frames are done, then Ctrl-C it.
     let start = std::time::Instant::now();
     while std::fs::read_to_string(&partial).map_or(0, |t| t.lines().count()) < 3 {
