@@ -59,25 +59,52 @@ pub fn parse_choice<T: clap::ValueEnum>(what: &str, name: &str) -> Result<T> {
 /// which is faster on the same cores (`deepavo bench --backend cpu|gpu --size 614x186`: the
 /// full pipeline about 3.5x faster on the CPU backend than on llvmpipe), unless the work
 /// runs on the GPU only (`cpu_can_run` false: PWC-Net). `gpu` always takes the adapter.
-/// The notices go to stderr.
+/// The CLI prints why `auto` took the CPU backend to stderr (`choose_engine` returns it
+/// instead, for the library front ends, which print nothing).
 pub fn engine_for(backend: Backend, cpu_can_run: bool) -> Result<Option<Engine>> {
+    let (engine, why) = choose_engine(backend, cpu_can_run)?;
+    match why {
+        Some(why @ CpuInstead::SoftwareAdapter(_)) => eprintln!("note: {why} (--backend gpu forces the adapter)"),
+        Some(why) => eprintln!("note: {why}"),
+        None => {}
+    }
+    Ok(engine)
+}
+
+/// Why `auto` took the CPU backend.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CpuInstead {
+    /// The only adapter (named) is a software rasteriser, slower than the CPU backend.
+    SoftwareAdapter(String),
+    /// No adapter was found (the error's text).
+    NoAdapter(String),
+}
+
+impl std::fmt::Display for CpuInstead {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CpuInstead::SoftwareAdapter(name) => write!(
+                f,
+                "the only GPU adapter is a software one ({name}); the CPU backend is faster on the same cores, \
+                 so backend auto uses it"
+            ),
+            CpuInstead::NoAdapter(error) => write!(f, "{error}; running on the CPU backend instead"),
+        }
+    }
+}
+
+/// `engine_for` without printing: the engine (None: the CPU backend) and, when `auto` took
+/// the CPU backend, why.
+pub fn choose_engine(backend: Backend, cpu_can_run: bool) -> Result<(Option<Engine>, Option<CpuInstead>)> {
     match backend {
-        Backend::Cpu => Ok(None),
-        Backend::Gpu => Engine::new().map(Some),
+        Backend::Cpu => Ok((None, None)),
+        Backend::Gpu => Ok((Some(Engine::new()?), None)),
         Backend::Auto => match Engine::new() {
             Ok(e) if cpu_can_run && e.ctx.info.device_type == "Cpu" => {
-                eprintln!(
-                    "note: the only GPU adapter is a software one ({}); the CPU backend is faster on the same cores, \
-                     so --backend auto uses it (--backend gpu forces the adapter)",
-                    e.ctx.info.name
-                );
-                Ok(None)
+                Ok((None, Some(CpuInstead::SoftwareAdapter(e.ctx.info.name.clone()))))
             }
-            Ok(e) => Ok(Some(e)),
-            Err(e @ Error::NoAdapter { .. }) => {
-                eprintln!("note: {e}\nnote: running on the CPU backend instead");
-                Ok(None)
-            }
+            Ok(e) => Ok((Some(e), None)),
+            Err(e @ Error::NoAdapter { .. }) => Ok((None, Some(CpuInstead::NoAdapter(e.to_string())))),
             Err(e) => Err(e),
         },
     }
@@ -241,16 +268,19 @@ impl Odometer for CpuOdometer {
     }
 }
 
-/// The classical-flow pipeline on `backend` (see `engine_for`).
+/// The classical-flow pipeline on `backend` (see `choose_engine`), and why `auto` took
+/// the CPU backend when it did.
 pub fn classical_odometer(
     backend: Backend,
     config: &ClassicalConfig,
     weights: &PoseWeights,
-) -> Result<Box<dyn Odometer>> {
-    Ok(match engine_for(backend, true)? {
+) -> Result<(Box<dyn Odometer>, Option<CpuInstead>)> {
+    let (engine, why) = choose_engine(backend, true)?;
+    let odometer: Box<dyn Odometer> = match engine {
         Some(engine) => Box::new(GpuOdometer::classical(Arc::new(engine), config, weights)?),
         None => Box::new(CpuOdometer::new(config, weights)?),
-    })
+    };
+    Ok((odometer, why))
 }
 
 /// How a frame's pixels are laid out: 8-bit samples, rows `stride` bytes apart.
@@ -344,6 +374,8 @@ pub struct Tracker {
     integrator: Integrator,
     last_step: Option<Step>,
     frames: usize,
+    /// Why `auto` took the CPU backend, when it did (part of `describe`).
+    backend_note: Option<CpuInstead>,
 }
 
 impl Tracker {
@@ -356,6 +388,7 @@ impl Tracker {
             integrator: Integrator::new(),
             last_step: None,
             frames: 0,
+            backend_note: None,
         }
     }
 
@@ -363,7 +396,10 @@ impl Tracker {
     pub fn classical(weights: Option<&Path>, backend: Backend, preset: FlowPreset) -> Result<Self> {
         let weights = load_weights(weights)?;
         let config = preset.config(&weights)?;
-        Ok(Self::new(classical_odometer(backend, &config, &weights)?, &weights))
+        let (odometer, why) = classical_odometer(backend, &config, &weights)?;
+        let mut tracker = Self::new(odometer, &weights);
+        tracker.backend_note = why;
+        Ok(tracker)
     }
 
     /// Pushes the next frame; returns the step from the previous one (None for the first
@@ -439,7 +475,10 @@ impl Tracker {
     }
 
     pub fn describe(&self) -> String {
-        self.odometer.describe()
+        match &self.backend_note {
+            Some(why) => format!("{} ({why})", self.odometer.describe()),
+            None => self.odometer.describe(),
+        }
     }
 
     /// Starts a new sequence: the next frame is frame 0 at the identity, of any size.

@@ -141,4 +141,6 @@ fn the_readme_c_example_compiles_and_runs() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("pose"), "unexpected output:\n{stdout}");
+    // A library prints nothing of its own: why `auto` took the CPU backend is in describe.
+    assert!(out.stderr.is_empty(), "the library wrote to stderr:\n{}", String::from_utf8_lossy(&out.stderr));
 }

@@ -10,7 +10,7 @@ use engine::eval::align::Align;
 use engine::flow::classical::{classical_flow_pair, ClassicalPreset};
 use engine::gpu::Engine;
 use engine::io::kitti::Pose;
-use engine::pipeline::{engine_for, Backend, FlowPreset, Frame, PixelFormat, Tracker};
+use engine::pipeline::{choose_engine, Backend, FlowPreset, Frame, PixelFormat, Tracker};
 use engine::Error;
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
@@ -107,7 +107,7 @@ fn shared_engine(backend: Backend) -> engine::Result<Option<Arc<Engine>>> {
     if let Some((_, e)) = engines.iter().find(|(b, _)| *b == backend) {
         return Ok(e.clone());
     }
-    let e = engine_for(backend, true)?.map(Arc::new);
+    let e = choose_engine(backend, true)?.0.map(Arc::new);
     engines.push((backend, e.clone()));
     Ok(e)
 }

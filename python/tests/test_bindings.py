@@ -256,3 +256,5 @@ def test_the_readme_python_example_runs(deepavo, tmp_path):
     out = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert "pose" in out.stdout, out.stdout
+    # A library prints nothing of its own: why "auto" took the CPU backend is in describe().
+    assert out.stderr == "", out.stderr
