@@ -1,6 +1,7 @@
-//! Property tests of every input parser on random and mutated bytes: none may panic, and
-//! what they accept must be what the input says (a `.flo` only at its exact size, poses
-//! only as whole 12-number lines). Thousands of cases in a few seconds. (calib.txt and
+//! Property tests of every input parser on random and mutated bytes: none may panic, none
+//! may allocate more than its input justifies (the largest single allocation is measured
+//! by a counting allocator), and what they accept must be what the input says (a `.flo`
+//! only at its exact size, poses only as whole 12-number lines). Thousands of cases in a few seconds. (calib.txt and
 //! times.txt are written by the generator, never read by the engine: no parser to test.)
 
 use std::path::Path;
@@ -11,6 +12,52 @@ use deepavo::io::kitti::parse_poses;
 use deepavo::layers::{parse_size, MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
 use deepavo::model::pose::PoseWeights;
 use proptest::prelude::*;
+
+/// Records each thread's largest single allocation (no allocation of its own: a const
+/// thread-local `Cell`).
+struct LargestAllocation;
+
+thread_local! {
+    static LARGEST: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+fn note(size: usize) {
+    let _ = LARGEST.try_with(|c| c.set(c.get().max(size)));
+}
+
+// SAFETY: every call is passed on to the system allocator unchanged.
+unsafe impl std::alloc::GlobalAlloc for LargestAllocation {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        note(layout.size());
+        std::alloc::System.alloc(layout)
+    }
+    unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
+        note(layout.size());
+        std::alloc::System.alloc_zeroed(layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
+        note(new_size);
+        std::alloc::System.realloc(ptr, layout, new_size)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        std::alloc::System.dealloc(ptr, layout)
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: LargestAllocation = LargestAllocation;
+
+/// Runs `parse` and fails when one of its allocations exceeds what `input_len` bytes of
+/// input justify: 16 bytes per input byte (a `.flo` pixel's 8 bytes become 9, a pose
+/// line's 24 or more become 96 with a vector's doubling) plus 64 KiB of fixed tables.
+fn within_input_budget<T>(input_len: usize, parse: impl FnOnce() -> T) -> Result<T, TestCaseError> {
+    LARGEST.with(|c| c.set(0));
+    let out = parse();
+    let largest = LARGEST.with(|c| c.get());
+    let budget = 16 * input_len + (64 << 10);
+    prop_assert!(largest <= budget, "{} bytes of input made a {largest}-byte allocation", input_len);
+    Ok(out)
+}
 
 /// A valid input and mutations of it: bytes overwritten, a cut, bytes appended.
 fn mutated(valid: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
@@ -51,7 +98,7 @@ proptest! {
         proptest::collection::vec(any::<u8>(), 0..200),
         mutated(small_flo()),
     ]) {
-        if let Ok(field) = decode_flo(&bytes) {
+        if let Ok(field) = within_input_budget(bytes.len(), || decode_flo(&bytes))? {
             prop_assert_eq!(bytes.len(), 12 + 8 * field.width() * field.height());
         }
     }
@@ -63,7 +110,7 @@ proptest! {
         mutated(b"1 0 0 0.5 0 1 0 -2 0 0 1 3e1\n0 0 1 1 0 1 0 2 -1 0 0 3\n".to_vec())
             .prop_map(|b| String::from_utf8_lossy(&b).into_owned()),
     ]) {
-        if let Ok(poses) = parse_poses(&text, Path::new("fuzz.txt")) {
+        if let Ok(poses) = within_input_budget(text.len(), || parse_poses(&text, Path::new("fuzz.txt")))? {
             let lines = text.trim_start_matches('\u{feff}').lines().filter(|l| !l.trim().is_empty()).count();
             prop_assert_eq!(poses.len(), lines);
         }
@@ -77,7 +124,7 @@ proptest! {
         (1usize..=9000, 1usize..=9000).prop_map(|(a, b)| format!("{a}x{b}")),
         "[+-]?[0-9]{1,5}x[+-]?[0-9]{1,5}",
     ]) {
-        if let Ok((a, b)) = parse_size(&text, "WxH") {
+        if let Ok((a, b)) = within_input_budget(text.len(), || parse_size(&text, "WxH"))? {
             prop_assert!((1..=MAX_FRAME_SIDE).contains(&a) && (1..=MAX_FRAME_SIDE).contains(&b));
             prop_assert!(a * b <= MAX_FRAME_PIXELS);
             let (left, right) = text.split_once('x').unwrap();
@@ -95,7 +142,7 @@ proptest! {
             "-?[0-9]{0,12}(\\.[0-9]{0,3})?(e[0-9]{1,3})?|inf|NaN")
             .prop_map(|(k, v)| format!("{} {k}={v}", ClassicalConfig::odometry().to_spec())),
     ]) {
-        if let Ok(config) = ClassicalConfig::from_spec(&spec) {
+        if let Ok(config) = within_input_budget(spec.len(), || ClassicalConfig::from_spec(&spec))? {
             prop_assert!(config.validate().is_ok());
             prop_assert_eq!(ClassicalConfig::from_spec(&config.to_spec()).unwrap(), config);
         }
@@ -109,13 +156,13 @@ proptest! {
     fn weights_files_never_panic(bytes in mutated(
         std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/pose_golden_cbam.safetensors")).unwrap()
     )) {
-        let _ = PoseWeights::from_bytes(&bytes, Path::new("fuzz.safetensors"));
+        let _ = within_input_budget(bytes.len(), || PoseWeights::from_bytes(&bytes, Path::new("fuzz.safetensors")))?;
     }
 
     #[test]
     fn frames_never_panic_and_decode_to_their_size(bytes in mutated(frame_png())) {
         let (_dir, path) = in_a_file("frame.png", &bytes);
-        if let Ok(frame) = deepavo::io::image::load_rgb8(&path) {
+        if let Ok(frame) = within_input_budget(bytes.len(), || deepavo::io::image::load_rgb8(&path))? {
             prop_assert_eq!(frame.data.len(), 3 * frame.width * frame.height);
             prop_assert!(frame.width <= deepavo::layers::MAX_FRAME_SIDE && frame.height <= deepavo::layers::MAX_FRAME_SIDE);
         }
@@ -124,7 +171,7 @@ proptest! {
     #[test]
     fn kitti_flow_pngs_never_panic(bytes in mutated(kitti_png())) {
         let (_dir, path) = in_a_file("flow.png", &bytes);
-        if let Ok(field) = deepavo::io::kitti_flow::read_kitti_flow_png(&path) {
+        if let Ok(field) = within_input_budget(bytes.len(), || deepavo::io::kitti_flow::read_kitti_flow_png(&path))? {
             prop_assert_eq!(field.valid.len(), field.width() * field.height());
         }
     }
@@ -152,4 +199,14 @@ fn kitti_png() -> Vec<u8> {
     let mut out = std::io::Cursor::new(Vec::new());
     img.write_to(&mut out, image::ImageFormat::Png).unwrap();
     out.into_inner()
+}
+
+#[test]
+fn a_header_that_claims_a_huge_size_allocates_nothing_for_it() {
+    let mut flo = b"PIEH".to_vec();
+    flo.extend_from_slice(&100_000i32.to_le_bytes());
+    flo.extend_from_slice(&100_000i32.to_le_bytes());
+    flo.extend_from_slice(&[0u8; 64]);
+    let result = within_input_budget(flo.len(), || decode_flo(&flo)).unwrap();
+    assert!(result.unwrap_err().contains("needs 80000000012 bytes"));
 }
