@@ -169,7 +169,8 @@ impl GpuContext {
         self.allocated.fetch_add(bytes, std::sync::atomic::Ordering::Relaxed);
     }
 
-    /// Bytes of GPU buffers created through the engine so far.
+    /// Bytes of GPU buffers created through the engine so far (every `create_buffer` notes
+    /// its size): constant over a sequence's frames, since the frame path creates none.
     pub fn allocated_bytes(&self) -> u64 {
         self.allocated.load(std::sync::atomic::Ordering::Relaxed)
     }

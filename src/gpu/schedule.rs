@@ -133,6 +133,7 @@ impl Profiler {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        ctx.note_allocation(2 * bytes);
         Some(Profiler { query_set, resolve, readback, count, period_ns: ctx.queue.get_timestamp_period() })
     }
 

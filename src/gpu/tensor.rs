@@ -145,6 +145,7 @@ impl View<'_> {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        ctx.note_allocation(bytes);
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
         encoder.copy_buffer_to_buffer(&self.tensor.buffer, (self.offset * 4) as u64, &staging, 0, bytes);
         ctx.queue.submit([encoder.finish()]);
