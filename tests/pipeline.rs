@@ -23,7 +23,7 @@ fn a_gpu_tracker_creates_no_buffer_per_frame() {
     let frame = |t: usize| Rgb8 {
         width: w,
         height: h,
-        data: (0..h * w * 3).map(|i| (((i / 3) % w + 2 * t) * 7 ^ ((i / 3) / w) * 13) as u8).collect(),
+        data: (0..h * w * 3).map(|i| ((((i / 3) % w + 2 * t) * 7) ^ (((i / 3) / w) * 13)) as u8).collect(),
     };
     let mut after = Vec::new();
     for t in 0..24 {
