@@ -103,7 +103,18 @@ fn median_direct(x: &Tensor, r: usize) -> Vec<f32> {
 #[test]
 fn median_network_matches_the_sorted_window() {
     let mut rng = Rng::new(41);
-    for (r, (c, h, w)) in [(2, (2, 13, 29)), (1, (2, 7, 5)), (2, (1, 3, 2)), (0, (2, 4, 9)), (2, (2, 40, 17))] {
+    // Widths below, at and well above the 32 pixels the network takes side by side, so
+    // that edge blocks, interior blocks and their seams are all checked.
+    for (r, (c, h, w)) in [
+        (2, (2, 13, 29)),
+        (1, (2, 7, 5)),
+        (2, (1, 3, 2)),
+        (0, (2, 4, 9)),
+        (2, (2, 40, 17)),
+        (2, (2, 9, 71)),
+        (1, (1, 5, 100)),
+        (2, (1, 4, 36)),
+    ] {
         let mut x = rng.tensor(Shape3::new(c, h, w), -8.0, 8.0);
         // Ties and repeated values, as a flow field has them.
         for v in x.data.iter_mut().step_by(3) {

@@ -77,21 +77,6 @@ fn bilinear(t: &Tensor, ch: usize, sx: f32, sy: f32) -> f32 {
         + ay * ((1.0 - ax) * t.at(ch, y1, x0) + ax * t.at(ch, y1, x1))
 }
 
-/// `bilinear` of channel 0 for coordinates already clamped into the image: the same
-/// arithmetic, with floor taken by truncation (equal for non-negative values, and no libm
-/// call in the search's innermost loop).
-#[inline(always)]
-fn bilinear_clamped(t: &Tensor, sx: f32, sy: f32) -> f32 {
-    let w = t.shape.w;
-    let (x0, y0) = (sx as usize, sy as usize);
-    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(t.shape.h - 1));
-    let (fx, fy) = (x0 as f32, y0 as f32);
-    let (ax, ay) = (sx - fx, sy - fy);
-    let row0 = &t.data[y0 * w..][..w];
-    let row1 = &t.data[y1 * w..][..w];
-    (1.0 - ay) * ((1.0 - ax) * row0[x0] + ax * row0[x1]) + ay * ((1.0 - ax) * row1[x0] + ax * row1[x1])
-}
-
 /// TV-L1 linearisation around `flow`: [gx, gy, |g|^2, rho_c] per pixel, zeros where x + u0
 /// falls outside the image.
 pub fn tvl1_warp(i0: &Tensor, i1: &Tensor, grad1: &Tensor, flow: &Tensor) -> Result<Tensor> {
@@ -267,8 +252,12 @@ pub fn median_filter(input: &Tensor, radius: usize) -> Result<Tensor> {
     Ok(out)
 }
 
-/// Pixels one pass of the median network handles side by side.
-const MEDIAN_LANES: usize = 8;
+/// Pixels one pass of the median network handles side by side: 32, four AVX2 vectors a
+/// wire, so each comparator's four min/max pairs are independent and the network runs at
+/// the vector units' throughput rather than at the latency of its chain of dependent
+/// comparators (with 8 the median was about 25 % of the CPU pipeline's time, with 32 about
+/// 7 %, in `perf record` of `deepavo run` at 614x186).
+const MEDIAN_LANES: usize = 32;
 
 /// A comparison network whose wire `taps / 2` ends up holding the median of `taps` inputs:
 /// Batcher's odd-even merge sort over the next power of two (the extra wires hold +inf),
@@ -370,6 +359,25 @@ fn build_median_network(taps: usize) -> MedianNetwork {
     MedianNetwork { wires: n, comparators }
 }
 
+/// One axis of a bilinear sample at `s`, clamped into [0, n - 1]: the two pixel indices
+/// and the weight of the second (`bilinear`'s arithmetic, with floor taken by truncation:
+/// equal for non-negative values, and no libm call in the search's innermost loop).
+#[derive(Clone, Copy)]
+struct AxisTap {
+    i0: usize,
+    i1: usize,
+    a: f32,
+}
+
+impl AxisTap {
+    #[inline(always)]
+    fn new(s: f32, n: usize) -> Self {
+        let s = s.clamp(0.0, (n - 1) as f32);
+        let i0 = s as usize;
+        AxisTap { i0, i1: (i0 + 1).min(n - 1), a: s - i0 as f32 }
+    }
+}
+
 /// The search for one image row (`flow_search`'s per-row work), inlined into each of the
 /// instruction-set variants below.
 #[inline(always)]
@@ -387,6 +395,8 @@ fn search_row(i0: &Tensor, i1: &Tensor, flow: &Tensor, y: usize, radius: usize, 
     let n = (2 * r + 1) as usize;
     let mut p0 = vec![0.0f32; side * side];
     let mut grid = vec![0.0f32; grid_side * stride];
+    let mut xs = vec![AxisTap { i0: 0, i1: 0, a: 0.0 }; grid_side];
+    let (mut xa, mut xb) = (vec![0.0f32; grid_side], vec![0.0f32; grid_side]);
     let mut out = Vec::with_capacity(w);
     for x in 0..w {
         out.push({
@@ -395,11 +405,34 @@ fn search_row(i0: &Tensor, i1: &Tensor, flow: &Tensor, y: usize, radius: usize, 
             }
             let mean0 = p0.iter().sum::<f32>() / area;
             let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
+            // The grid's sample columns and rows, each worked out once; each sample is then
+            // `bilinear`'s expression over them.
+            for (g, tap) in xs.iter_mut().enumerate() {
+                *tap = AxisTap::new((x as isize + g as isize - reach) as f32 + u, w);
+            }
+            // Away from the image's sides the columns are consecutive pixels: contiguous
+            // loads, which the compiler vectorises.
+            let first = xs[0].i0;
+            let consecutive = xs.iter().enumerate().all(|(g, c)| c.i0 == first + g && c.i1 == c.i0 + 1);
+            for (g, c) in xs.iter().enumerate() {
+                (xa[g], xb[g]) = (c.a, 1.0 - c.a);
+            }
             for gy in 0..grid_side {
-                let sy = ((y as isize + gy as isize - reach) as f32 + v).clamp(0.0, (h - 1) as f32);
-                for gx in 0..grid_side {
-                    let sx = ((x as isize + gx as isize - reach) as f32 + u).clamp(0.0, (w - 1) as f32);
-                    grid[gy * stride + gx] = bilinear_clamped(i1, sx, sy);
+                let row = AxisTap::new((y as isize + gy as isize - reach) as f32 + v, h);
+                let (ra, rb) = (row.a, 1.0 - row.a);
+                let row0 = &i1.data[row.i0 * w..][..w];
+                let row1 = &i1.data[row.i1 * w..][..w];
+                let cells = &mut grid[gy * stride..][..grid_side];
+                if consecutive {
+                    let (r0, r1) = (&row0[first..][..grid_side + 1], &row1[first..][..grid_side + 1]);
+                    for g in 0..grid_side {
+                        cells[g] = rb * (xb[g] * r0[g] + xa[g] * r0[g + 1]) + ra * (xb[g] * r1[g] + xa[g] * r1[g + 1]);
+                    }
+                } else {
+                    for (g, (cell, c)) in cells.iter_mut().zip(&xs).enumerate() {
+                        *cell = rb * (xb[g] * row0[c.i0] + xa[g] * row0[c.i1])
+                            + ra * (xb[g] * row1[c.i0] + xa[g] * row1[c.i1]);
+                    }
                 }
             }
             // Best so far: (cost, dx, dy, |d|^2). The costs of one row of candidates
