@@ -252,11 +252,16 @@ impl Odometer for CpuOdometer {
         if rgb.len() != w * h * 3 {
             return Err(Error::shape(format!("frame of {} bytes for a {w}x{h} RGB model input", rgb.len())));
         }
-        let pyramid = frame_pyramid_cpu(&self.config, &grey_from_pixels(rgb, w, h, 3)?)?;
-        let out = match &self.previous {
-            None => None,
-            Some(prev) => Some(forward_cpu(&self.weights, &classical_flow_cpu(&self.config, prev, &pyramid)?)?),
-        };
+        // The whole frame on one rayon worker (`cpu::on_worker`): one hand-over a frame.
+        let (config, weights, previous) = (&self.config, &self.weights, &self.previous);
+        let (pyramid, out) = crate::cpu::on_worker(|| -> Result<_> {
+            let pyramid = frame_pyramid_cpu(config, &grey_from_pixels(rgb, w, h, 3)?)?;
+            let out = match previous {
+                None => None,
+                Some(prev) => Some(forward_cpu(weights, &classical_flow_cpu(config, prev, &pyramid)?)?),
+            };
+            Ok((pyramid, out))
+        })?;
         self.previous = Some(pyramid);
         Ok(out)
     }

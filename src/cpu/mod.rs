@@ -9,6 +9,15 @@ mod ops;
 pub use flow_ops::*;
 pub use ops::*;
 
+/// Runs `work` on one of rayon's worker threads (directly when already on one). A group of
+/// ops (a frame's flow, the pose network) goes through this once, so that each op's
+/// parallel loop starts on a worker: called from any other thread, every loop would be
+/// handed to the pool and waited for, a thread wake-up per op (`perf stat` of `deepavo run`
+/// at 614x186: 21,681 context switches for 150 frames, 3,560 with this).
+pub fn on_worker<T: Send>(work: impl FnOnce() -> T + Send) -> T {
+    rayon::scope(|_| work())
+}
+
 use crate::layers::Shape3;
 
 /// A CHW float tensor.

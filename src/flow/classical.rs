@@ -182,6 +182,10 @@ pub struct FramePyramid {
 }
 
 pub fn frame_pyramid_cpu(config: &ClassicalConfig, grey: &Tensor) -> Result<FramePyramid> {
+    cpu::on_worker(|| frame_pyramid_on_worker(config, grey))
+}
+
+fn frame_pyramid_on_worker(config: &ClassicalConfig, grey: &Tensor) -> Result<FramePyramid> {
     let sizes = config.level_sizes(grey.shape.h, grey.shape.w)?;
     let mut levels = vec![grey.clone()];
     for _ in 1..sizes.len() {
@@ -229,6 +233,10 @@ impl ClassicalPreset {
 
 /// The CPU reference of the whole algorithm: flow from frame 0 to frame 1.
 pub fn classical_flow_cpu(config: &ClassicalConfig, f0: &FramePyramid, f1: &FramePyramid) -> Result<Tensor> {
+    cpu::on_worker(|| classical_flow_on_worker(config, f0, f1))
+}
+
+fn classical_flow_on_worker(config: &ClassicalConfig, f0: &FramePyramid, f1: &FramePyramid) -> Result<Tensor> {
     let n = f0.levels.len();
     let mut flow: Option<Tensor> = None;
     for l in (config.finest_level..n).rev() {

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 /// Runs the network on one 2 x H x W flow field (H, W = the model's input size).
 pub fn forward_cpu(w: &PoseWeights, flow: &Tensor) -> Result<PoseOutput> {
-    head_cpu(w, features_cpu(w, flow)?)
+    crate::cpu::on_worker(|| head_cpu(w, features_cpu(w, flow)?))
 }
 
 /// The four GAP-pooled quadrants, concatenated in the layout of

@@ -180,6 +180,10 @@ pub fn upscale_cpu(refined: &Tensor, geometry: &PwcGeometry) -> Result<Tensor> {
 
 /// The whole network on two RGB frames (H x W x 3 bytes each).
 pub fn forward_cpu(w: &PwcWeights, rgb1: &[u8], rgb2: &[u8], height: usize, width: usize) -> Result<PwcCpuOutput> {
+    crate::cpu::on_worker(|| forward_on_worker(w, rgb1, rgb2, height, width))
+}
+
+fn forward_on_worker(w: &PwcWeights, rgb1: &[u8], rgb2: &[u8], height: usize, width: usize) -> Result<PwcCpuOutput> {
     let geometry = PwcGeometry::new(height, width)?;
     let image1 = prepare_cpu(rgb1, height, width)?;
     let image2 = prepare_cpu(rgb2, height, width)?;
