@@ -263,3 +263,88 @@ fn avg_pool_and_quadrant_pool_match_the_definition() {
         );
     }
 }
+
+/// TV-L1's primal step by its definition, pixel by pixel: thresholding of the linearised
+/// data term, then u = v + theta div p (backward differences, p = 0 outside and across the
+/// last column and row).
+fn tvl1_update_u_direct(state: &Tensor, dual: &Tensor, flow: &Tensor, lambda: f32, theta: f32) -> Vec<f32> {
+    let (h, w) = (flow.shape.h, flow.shape.w);
+    let lt = lambda * theta;
+    let mut out = flow.data.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let (gx, gy, g2, rho_c) = (state.at(0, y, x), state.at(1, y, x), state.at(2, y, x), state.at(3, y, x));
+            let (mut u, mut v) = (flow.at(0, y, x), flow.at(1, y, x));
+            let rho = rho_c + gx * u + gy * v;
+            if rho < -lt * g2 {
+                u += lt * gx;
+                v += lt * gy;
+            } else if rho > lt * g2 {
+                u -= lt * gx;
+                v -= lt * gy;
+            } else if g2 > 1e-10 {
+                u -= rho * gx / g2;
+                v -= rho * gy / g2;
+            }
+            let div = |cx: usize, cy: usize| {
+                let px_here = if x == w - 1 { 0.0 } else { dual.at(cx, y, x) };
+                let px_left = if x > 0 { dual.at(cx, y, x - 1) } else { 0.0 };
+                let py_here = if y == h - 1 { 0.0 } else { dual.at(cy, y, x) };
+                let py_above = if y > 0 { dual.at(cy, y - 1, x) } else { 0.0 };
+                (px_here - px_left) + (py_here - py_above)
+            };
+            out[y * w + x] = u + theta * div(0, 1);
+            out[h * w + y * w + x] = v + theta * div(2, 3);
+        }
+    }
+    out
+}
+
+/// TV-L1's dual step by its definition: forward differences (0 across the last column and
+/// row), p = (p + k grad) / (1 + k |grad|).
+fn tvl1_update_p_direct(flow: &Tensor, dual: &Tensor, tau: f32, theta: f32) -> Vec<f32> {
+    let (h, w) = (flow.shape.h, flow.shape.w);
+    let k = tau / theta;
+    let mut out = dual.data.clone();
+    for ch in 0..2 {
+        for y in 0..h {
+            for x in 0..w {
+                let here = flow.at(ch, y, x);
+                let dx = if x + 1 < w { flow.at(ch, y, x + 1) - here } else { 0.0 };
+                let dy = if y + 1 < h { flow.at(ch, y + 1, x) - here } else { 0.0 };
+                let denom = 1.0 + k * (dx * dx + dy * dy).sqrt();
+                let (ix, iy) = (((2 * ch) * h + y) * w + x, ((2 * ch + 1) * h + y) * w + x);
+                out[ix] = (dual.data[ix] + k * dx) / denom;
+                out[iy] = (dual.data[iy] + k * dy) / denom;
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn tvl1_steps_match_their_definitions_bit_for_bit() {
+    let mut rng = Rng::new(77);
+    for (h, w) in [(1, 1), (1, 2), (2, 1), (3, 2), (5, 3), (9, 40), (17, 33)] {
+        let mut state = rng.tensor(Shape3::new(4, h, w), -2.0, 2.0);
+        // |grad|^2 as the warp makes it, and some flat pixels (g2 = 0) for the last branch.
+        for i in 0..h * w {
+            let (gx, gy) = (state.data[i], state.data[h * w + i]);
+            state.data[2 * h * w + i] = if i % 7 == 3 { 0.0 } else { gx * gx + gy * gy };
+            if i % 7 == 3 {
+                state.data[i] = 0.0;
+                state.data[h * w + i] = 0.0;
+            }
+        }
+        let dual = rng.tensor(Shape3::new(4, h, w), -0.5, 0.5);
+        let flow = rng.tensor(Shape3::new(2, h, w), -3.0, 3.0);
+        let mut got = flow.clone();
+        cpu::tvl1_update_u(&state, &dual, &mut got, 0.15, 0.3);
+        let want = tvl1_update_u_direct(&state, &dual, &flow, 0.15, 0.3);
+        assert!(got.data.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()), "tvl1_update_u {h}x{w}");
+        let mut got = dual.clone();
+        cpu::tvl1_update_p(&flow, &mut got, 0.25, 0.3);
+        let want = tvl1_update_p_direct(&flow, &dual, 0.25, 0.3);
+        assert!(got.data.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()), "tvl1_update_p {h}x{w}");
+    }
+}

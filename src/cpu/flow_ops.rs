@@ -123,39 +123,124 @@ pub fn tvl1_update_u(state: &Tensor, dual: &Tensor, flow: &mut Tensor, lambda: f
         let w = t.shape.w;
         &t.data[(ch * t.shape.h + y) * w..][..w]
     }
+    // The dual rows `divergence` reads, with zeros where it reads none (p = 0 outside and
+    // across the last row).
+    let zeros = vec![0.0f32; w];
     rows.with_min_len(rows_per_task(w)).enumerate().for_each(|(y, (urow, vrow))| {
-        let (gxs, gys, g2s, rhos) =
-            (row_of(state, 0, y), row_of(state, 1, y), row_of(state, 2, y), row_of(state, 3, y));
-        // The dual rows `divergence` reads, with zeros where it reads none.
-        let (p1x, p1y, p2x, p2y) = (row_of(dual, 0, y), row_of(dual, 1, y), row_of(dual, 2, y), row_of(dual, 3, y));
-        let up = |ch: usize| if y > 0 { Some(row_of(dual, ch, y - 1)) } else { None };
-        let (p1y_up, p2y_up) = (up(1), up(3));
-        for x in 0..w {
-            let (gx, gy, g2, rho_c) = (gxs[x], gys[x], g2s[x], rhos[x]);
-            let (mut u, mut v) = (urow[x], vrow[x]);
-            let rho = rho_c + gx * u + gy * v;
-            if rho < -lt * g2 {
-                u += lt * gx;
-                v += lt * gy;
-            } else if rho > lt * g2 {
-                u -= lt * gx;
-                v -= lt * gy;
-            } else if g2 > 1e-10 {
-                u -= rho * gx / g2;
-                v -= rho * gy / g2;
-            }
-            // div p with backward differences, p = 0 outside and across the last column/row.
-            let div = |px: &[f32], py: &[f32], py_up: Option<&[f32]>| {
-                let px_here = if x == w - 1 { 0.0 } else { px[x] };
-                let px_left = if x > 0 { px[x - 1] } else { 0.0 };
-                let py_here = if y == h - 1 { 0.0 } else { py[x] };
-                let py_above = py_up.map_or(0.0, |r| r[x]);
-                (px_here - px_left) + (py_here - py_above)
-            };
-            urow[x] = u + theta * div(p1x, p1y, p1y_up);
-            vrow[x] = v + theta * div(p2x, p2y, p2y_up);
-        }
+        let py_here = |ch: usize| if y == h - 1 { &zeros[..] } else { row_of(dual, ch, y) };
+        let py_above = |ch: usize| if y > 0 { row_of(dual, ch, y - 1) } else { &zeros[..] };
+        let row = PrimalRow {
+            gx: row_of(state, 0, y),
+            gy: row_of(state, 1, y),
+            g2: row_of(state, 2, y),
+            rho_c: row_of(state, 3, y),
+            p1x: row_of(dual, 0, y),
+            p2x: row_of(dual, 2, y),
+            p1y_here: py_here(1),
+            p2y_here: py_here(3),
+            p1y_above: py_above(1),
+            p2y_above: py_above(3),
+        };
+        primal_row(&row, urow, vrow, lt, theta);
     });
+}
+
+/// The rows `tvl1_update_u` reads for one output row.
+struct PrimalRow<'a> {
+    gx: &'a [f32],
+    gy: &'a [f32],
+    g2: &'a [f32],
+    rho_c: &'a [f32],
+    p1x: &'a [f32],
+    p2x: &'a [f32],
+    p1y_here: &'a [f32],
+    p2y_here: &'a [f32],
+    p1y_above: &'a [f32],
+    p2y_above: &'a [f32],
+}
+
+fn primal_row(row: &PrimalRow<'_>, urow: &mut [f32], vrow: &mut [f32], lt: f32, theta: f32) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        return unsafe { primal_row_avx2(row, urow, vrow, lt, theta) };
+    }
+    primal_row_any(row, urow, vrow, lt, theta)
+}
+
+/// `primal_row_any` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn primal_row_avx2(row: &PrimalRow<'_>, urow: &mut [f32], vrow: &mut [f32], lt: f32, theta: f32) {
+    primal_row_any(row, urow, vrow, lt, theta)
+}
+
+/// One row of `tvl1_update_u`: thresholding, then u = v + theta div p with backward
+/// differences (p = 0 left of the first and across the last column). The two edge pixels
+/// are taken out of the loop so that it vectorises; each pixel's arithmetic is the same.
+#[inline(always)]
+fn primal_row_any(r: &PrimalRow<'_>, urow: &mut [f32], vrow: &mut [f32], lt: f32, theta: f32) {
+    let w = urow.len();
+    if w == 0 {
+        return;
+    }
+    // One pixel, given p1x and p2x here and to the left (0 where div reads none); the
+    // thresholding is written as selects so that the loop vectorises.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn pixel(
+        (gx, gy, g2, rho_c): (f32, f32, f32, f32),
+        (u, v): (f32, f32),
+        div1: f32,
+        div2: f32,
+        lt: f32,
+        theta: f32,
+    ) -> (f32, f32) {
+        let rho = rho_c + gx * u + gy * v;
+        let (uu, vv) = if rho < -lt * g2 {
+            (u + lt * gx, v + lt * gy)
+        } else if rho > lt * g2 {
+            (u - lt * gx, v - lt * gy)
+        } else if g2 > 1e-10 {
+            (u - rho * gx / g2, v - rho * gy / g2)
+        } else {
+            (u, v)
+        };
+        (uu + theta * div1, vv + theta * div2)
+    }
+    let state = |x: usize| (r.gx[x], r.gy[x], r.g2[x], r.rho_c[x]);
+    let last = w - 1;
+    let here = |p: &[f32], x: usize| if x == last { 0.0 } else { p[x] };
+    let left = |p: &[f32], x: usize| if x > 0 { p[x - 1] } else { 0.0 };
+    let vertical = |x: usize| (r.p1y_here[x] - r.p1y_above[x], r.p2y_here[x] - r.p2y_above[x]);
+    let mut edge = |x: usize| {
+        let (dy1, dy2) = vertical(x);
+        let div1 = (here(r.p1x, x) - left(r.p1x, x)) + dy1;
+        let div2 = (here(r.p2x, x) - left(r.p2x, x)) + dy2;
+        (urow[x], vrow[x]) = pixel(state(x), (urow[x], vrow[x]), div1, div2, lt, theta);
+    };
+    edge(0);
+    if last > 0 {
+        edge(last);
+    }
+    if last < 2 {
+        return;
+    }
+    // The interior, 1..last, on slices of one length (no bounds checks in the loop).
+    let n = last - 1;
+    let (gx, gy, g2, rho_c) = (&r.gx[1..][..n], &r.gy[1..][..n], &r.g2[1..][..n], &r.rho_c[1..][..n]);
+    let (p1, p1_left, p2, p2_left) = (&r.p1x[1..][..n], &r.p1x[..n], &r.p2x[1..][..n], &r.p2x[..n]);
+    let (p1y, p1y_above) = (&r.p1y_here[1..][..n], &r.p1y_above[1..][..n]);
+    let (p2y, p2y_above) = (&r.p2y_here[1..][..n], &r.p2y_above[1..][..n]);
+    let (us, vs) = (&mut urow[1..][..n], &mut vrow[1..][..n]);
+    for i in 0..n {
+        let div1 = (p1[i] - p1_left[i]) + (p1y[i] - p1y_above[i]);
+        let div2 = (p2[i] - p2_left[i]) + (p2y[i] - p2y_above[i]);
+        (us[i], vs[i]) = pixel((gx[i], gy[i], g2[i], rho_c[i]), (us[i], vs[i]), div1, div2, lt, theta);
+    }
 }
 
 /// TV-L1 dual step, in place on `dual` ([p1x, p1y, p2x, p2y]).
@@ -174,16 +259,61 @@ pub fn tvl1_update_p(flow: &Tensor, dual: &mut Tensor, tau: f32, theta: f32) {
         for (ch, (pxs, pys)) in [(0, (a, b)), (1, (c, d))] {
             let here_row = &flow.data[ch * plane + y * w..][..w];
             let below_row = (y + 1 < h).then(|| &flow.data[ch * plane + (y + 1) * w..][..w]);
-            for x in 0..w {
-                let here = here_row[x];
-                let dx = if x + 1 < w { here_row[x + 1] - here } else { 0.0 };
-                let dy = below_row.map_or(0.0, |r| r[x] - here);
-                let denom = 1.0 + k * (dx * dx + dy * dy).sqrt();
-                pxs[x] = (pxs[x] + k * dx) / denom;
-                pys[x] = (pys[x] + k * dy) / denom;
-            }
+            dual_row(here_row, below_row, pxs, pys, k);
         }
     });
+}
+
+/// One row of `tvl1_update_p` for one flow channel: forward differences (0 across the last
+/// column, and across the last row when `below` is None). The edges are taken out of the
+/// loop so that it vectorises; each pixel's arithmetic is the same.
+fn dual_row(here: &[f32], below: Option<&[f32]>, pxs: &mut [f32], pys: &mut [f32], k: f32) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        return unsafe { dual_row_avx2(here, below, pxs, pys, k) };
+    }
+    dual_row_any(here, below, pxs, pys, k)
+}
+
+/// `dual_row_any` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dual_row_avx2(here: &[f32], below: Option<&[f32]>, pxs: &mut [f32], pys: &mut [f32], k: f32) {
+    dual_row_any(here, below, pxs, pys, k)
+}
+
+#[inline(always)]
+fn dual_row_any(here: &[f32], below: Option<&[f32]>, pxs: &mut [f32], pys: &mut [f32], k: f32) {
+    let w = here.len();
+    if w == 0 {
+        return;
+    }
+    let step = |px: &mut f32, py: &mut f32, dx: f32, dy: f32| {
+        let denom = 1.0 + k * (dx * dx + dy * dy).sqrt();
+        *px = (*px + k * dx) / denom;
+        *py = (*py + k * dy) / denom;
+    };
+    let (inner_px, last_px) = pxs.split_at_mut(w - 1);
+    let (inner_py, last_py) = pys.split_at_mut(w - 1);
+    let pairs = here[..w - 1].iter().zip(&here[1..]);
+    match below {
+        Some(below) => {
+            for (((px, py), (&c, &right)), &b) in inner_px.iter_mut().zip(inner_py.iter_mut()).zip(pairs).zip(below) {
+                step(px, py, right - c, b - c);
+            }
+            step(&mut last_px[0], &mut last_py[0], 0.0, below[w - 1] - here[w - 1]);
+        }
+        None => {
+            for ((px, py), (&c, &right)) in inner_px.iter_mut().zip(inner_py.iter_mut()).zip(pairs) {
+                step(px, py, right - c, 0.0);
+            }
+            step(&mut last_px[0], &mut last_py[0], 0.0, 0.0);
+        }
+    }
 }
 
 /// Median of each channel over a (2r+1)^2 window, edges clamped (r <= 2).
