@@ -345,22 +345,31 @@ pub fn median_filter(input: &Tensor, radius: usize) -> Result<Tensor> {
         };
         match &network {
             Some(net) => {
-                // MEDIAN_LANES pixels side by side through the network (vectorised).
+                // MEDIAN_LANES pixels side by side through the network (vectorised). The
+                // window's rows are padded with their edge values (what clamping reads) and
+                // by a block past the end, so every block loads contiguous runs; the lanes
+                // past the row's end are computed and dropped.
+                let padded: Vec<Vec<f32>> = rows
+                    .iter()
+                    .map(|row| {
+                        let mut p = Vec::with_capacity(w + 2 * radius + MEDIAN_LANES);
+                        p.extend(std::iter::repeat_n(row[0], radius));
+                        p.extend_from_slice(row);
+                        p.extend(std::iter::repeat_n(row[w - 1], radius + MEDIAN_LANES));
+                        p
+                    })
+                    .collect();
                 let mut v = vec![[f32::INFINITY; MEDIAN_LANES]; net.wires];
                 for x0 in (0..w).step_by(MEDIAN_LANES) {
                     let lanes = MEDIAN_LANES.min(w - x0);
-                    let interior = x0 >= radius && x0 + MEDIAN_LANES + radius <= w;
                     for (k, wire) in v.iter_mut().enumerate() {
                         if k >= taps {
                             *wire = [f32::INFINITY; MEDIAN_LANES];
-                        } else if interior {
-                            let (dy, dx) = offsets[k];
-                            let start = (x0 as isize + dx) as usize;
-                            wire.copy_from_slice(&rows[dy][start..start + MEDIAN_LANES]);
                         } else {
-                            for (lane, value) in wire.iter_mut().enumerate() {
-                                *value = tap(k, x0 + lane.min(lanes - 1));
-                            }
+                            // Tap (dy, dx) of pixel x0 + lane is padded[dy][x0 + lane + dx + radius].
+                            let (dy, dx) = offsets[k];
+                            let start = (x0 as isize + dx + r) as usize;
+                            wire.copy_from_slice(&padded[dy][start..start + MEDIAN_LANES]);
                         }
                     }
                     net.run(&mut v);
