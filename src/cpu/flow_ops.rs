@@ -190,7 +190,6 @@ fn primal_row_any(r: &PrimalRow<'_>, urow: &mut [f32], vrow: &mut [f32], lt: f32
     // One pixel, given p1x and p2x here and to the left (0 where div reads none); the
     // thresholding is written as selects so that the loop vectorises.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
     fn pixel(
         (gx, gy, g2, rho_c): (f32, f32, f32, f32),
         (u, v): (f32, f32),
