@@ -44,14 +44,18 @@
 // The CPU backend.
 #define DEEPAVO_BACKEND_CPU 2
 
-// The classical-flow setting the pose model was trained with (recommended).
+// The weight-free flow the pose model was trained with (recommended; dense inverse search
+// for the shipped model).
 #define DEEPAVO_FLOW_MODEL 0
 
-// The odometry setting (quarter-resolution solve with the coarse search).
+// TV-L1, the odometry preset (quarter-resolution solve with the coarse search).
 #define DEEPAVO_FLOW_ODOMETRY 1
 
-// The full-resolution setting of `deepavo flow`.
+// TV-L1, the full-resolution preset of `deepavo flow --method tvl1 --preset accurate`.
 #define DEEPAVO_FLOW_ACCURATE 2
+
+// Dense inverse search with its default parameters (`deepavo flow`'s default).
+#define DEEPAVO_FLOW_DIS 3
 
 // Interleaved 8-bit R, G, B.
 #define DEEPAVO_PIXELS_RGB8 0
@@ -104,7 +108,7 @@ const char *deepavo_last_error(void);
 // - `weights_path`: a pose model (safetensors, weights_format/README.md), or NULL for the
 //   shipped model built into the library.
 // - `backend`: DEEPAVO_BACKEND_AUTO, _GPU or _CPU.
-// - `flow_preset`: DEEPAVO_FLOW_MODEL (recommended), _ODOMETRY or _ACCURATE.
+// - `flow_preset`: DEEPAVO_FLOW_MODEL (recommended), _DIS, _ODOMETRY or _ACCURATE.
 // - `out`: receives the odometer (NULL on failure); destroy it with deepavo_odometer_destroy.
 //
 // # Safety

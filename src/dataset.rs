@@ -3,18 +3,15 @@
 //! `forward_from_quadrants_cpu` on them equals `forward_cpu` on the flow) and the targets
 //! (Δp, Δφ) from the ground-truth poses (Eq. 16-17).
 //!
-//! The flow is the engine's own front end (classical TV-L1), on the GPU or on its CPU
-//! reference (the same algorithm, matched to 2e-3 px in the tests; on a machine without a
-//! real GPU the CPU reference is the faster of the two).
+//! The flow is the engine's own weight-free front end (`FlowConfig`: dense inverse search
+//! by default), on the GPU or on its CPU backend (the same algorithm, matched in the tests;
+//! on a machine without a real GPU the CPU backend is the faster of the two).
 
 use rayon::prelude::*;
 
 use crate::cpu;
 use crate::error::{Error, Result};
-use crate::flow::classical::{
-    classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu,
-};
-use crate::flow::FlowStage;
+use crate::flow::{grey_from_pixels, FlowConfig};
 use crate::gpu::{Engine, GpuTensor, Schedule};
 use crate::io::image::{load_rgb8, resize_rgb8};
 use crate::io::kitti::read_poses;
@@ -56,7 +53,7 @@ pub fn export_sequence(
     seq: &Sequence,
     height: usize,
     width: usize,
-    flow: &ClassicalConfig,
+    flow: &FlowConfig,
     engine: Option<&Engine>,
     stride: usize,
     mut progress: impl FnMut(usize, usize),
@@ -78,7 +75,7 @@ pub fn export_sequence(
     let mut quadrants = vec![0.0f32; pairs * geometry.gap_len];
     match engine {
         Some(engine) => {
-            let mut stage = ClassicalFlowGpu::new(engine, flow, width, height, 3)?;
+            let mut stage = flow.gpu_stage(engine, width, height, 3)?;
             let pooled = GpuTensor::zeros(&engine.ctx, &[geometry.gap_len], "dataset.quadrants")?;
             let mut pool = Schedule::new();
             pool.push(engine.ops().quadrant_pool(
@@ -119,7 +116,7 @@ pub fn export_sequence(
                     .collect::<Result<_>>()?;
                 let pyramids = frames
                     .par_iter()
-                    .map(|rgb| frame_pyramid_cpu(flow, &grey_from_pixels(rgb, width, height, 3)?))
+                    .map(|rgb| flow.frame_pyramid_cpu(&grey_from_pixels(rgb, width, height, 3)?))
                     .collect::<Result<Vec<_>>>()?;
                 let mut all = Vec::with_capacity(pyramids.len() + 1);
                 if let Some(p) = previous.take() {
@@ -130,7 +127,7 @@ pub fn export_sequence(
                 let rows = (1..all.len())
                     .into_par_iter()
                     .map(|k| {
-                        let f = classical_flow_cpu(flow, &all[k - 1], &all[k])?;
+                        let f = flow.flow_cpu(&all[k - 1], &all[k])?;
                         Ok(cpu::quadrant_pool(&f, &GAP)?.iter().flat_map(|q| q.data.clone()).collect::<Vec<f32>>())
                     })
                     .collect::<Result<Vec<_>>>()?;

@@ -53,3 +53,15 @@ impl Error {
         Error::Shape(message.into())
     }
 }
+
+/// Parses `name` as one of `T`'s CLI values, the error listing them all: the one spelling
+/// of every choice is clap's.
+pub fn parse_choice<T: clap::ValueEnum>(what: &str, name: &str) -> Result<T> {
+    T::from_str(name, false).map_err(|_| {
+        let names: Vec<String> = T::value_variants()
+            .iter()
+            .filter_map(|v| v.to_possible_value().map(|p| p.get_name().to_string()))
+            .collect();
+        Error::Invalid(format!("{what} '{name}': expected one of {}", names.join(", ")))
+    })
+}

@@ -8,11 +8,9 @@ use std::path::Path;
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::flow::classical::{
-    classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu, ClassicalPreset,
-    FramePyramid,
-};
-use crate::flow::FlowStage;
+use crate::flow::classical::ClassicalConfig;
+use crate::flow::pyramid::FramePyramid;
+use crate::flow::{grey_from_pixels, FlowConfig, FlowSetting, FlowStage};
 use crate::gpu::Engine;
 use crate::io::image::{resize_rgb8_pixels, Rgb8};
 use crate::io::kitti::Pose;
@@ -40,17 +38,7 @@ impl Backend {
     }
 }
 
-/// Parses `name` as one of `T`'s CLI values, the error listing them all: the one spelling
-/// of every choice is clap's.
-pub fn parse_choice<T: clap::ValueEnum>(what: &str, name: &str) -> Result<T> {
-    T::from_str(name, false).map_err(|_| {
-        let names: Vec<String> = T::value_variants()
-            .iter()
-            .filter_map(|v| v.to_possible_value().map(|p| p.get_name().to_string()))
-            .collect();
-        Error::Invalid(format!("{what} '{name}': expected one of {}", names.join(", ")))
-    })
-}
+pub use crate::error::parse_choice;
 
 /// Creates the GPU engine for `backend`: None means "use the CPU backend".
 ///
@@ -110,43 +98,45 @@ pub fn choose_engine(backend: Backend, cpu_can_run: bool) -> Result<(Option<Engi
     }
 }
 
-/// Which classical-flow setting a pipeline runs.
+/// Which weight-free flow a pipeline runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum FlowPreset {
-    /// The setting the pose model was trained with (its `flow` metadata; `odometry` when it
-    /// records none). Any other setting feeds the model a flow it has not seen.
+    /// The flow the pose model was trained with (its `flow` metadata; TV-L1 `odometry` when
+    /// it records none, as files from before the metadata). Any other setting feeds the
+    /// model a flow it has not seen.
     #[default]
     Model,
-    /// One of the named classical settings.
-    Named(ClassicalPreset),
+    /// One of the named weight-free settings.
+    Named(FlowSetting),
 }
 
 impl FlowPreset {
-    /// Parses "model" or a `ClassicalPreset` name, naming the choices if neither.
+    /// Parses "model" or a `FlowSetting` name (dis, odometry, accurate), naming the choices
+    /// if neither.
     pub fn parse(name: &str) -> Result<Self> {
         if name == "model" {
             return Ok(FlowPreset::Model);
         }
-        ClassicalPreset::parse(name)
+        FlowSetting::parse(name)
             .map(FlowPreset::Named)
-            .map_err(|_| Error::Invalid(format!("flow preset '{name}': expected one of model, odometry, accurate")))
+            .map_err(|_| Error::Invalid(format!("flow '{name}': expected one of model, dis, odometry, accurate")))
     }
 
     /// The configuration this preset means for `weights`.
-    pub fn config(self, weights: &PoseWeights) -> Result<ClassicalConfig> {
+    pub fn config(self, weights: &PoseWeights) -> Result<FlowConfig> {
         match self {
             FlowPreset::Model => flow_config_for(weights),
-            FlowPreset::Named(preset) => Ok(preset.config()),
+            FlowPreset::Named(setting) => Ok(setting.config()),
         }
     }
 }
 
-/// The flow configuration a model was trained with (its `flow` metadata), or the odometry
-/// setting when it records none.
-pub fn flow_config_for(weights: &PoseWeights) -> Result<ClassicalConfig> {
+/// The flow configuration a model was trained with (its `flow` metadata), or the TV-L1
+/// odometry setting when it records none.
+pub fn flow_config_for(weights: &PoseWeights) -> Result<FlowConfig> {
     match weights.metadata.get("flow") {
-        Some(spec) => ClassicalConfig::from_spec(spec),
-        None => Ok(ClassicalConfig::odometry()),
+        Some(spec) => FlowConfig::from_spec(spec),
+        None => Ok(FlowConfig::Tvl1(ClassicalConfig::odometry())),
     }
 }
 
@@ -193,11 +183,11 @@ impl GpuOdometer {
         Ok(GpuOdometer { engine, flow, pose, flow_name: flow_name.to_string() })
     }
 
-    /// The default pipeline: weight-free classical flow + pose network.
-    pub fn classical(engine: Arc<Engine>, config: &ClassicalConfig, weights: &PoseWeights) -> Result<Self> {
+    /// The default pipeline: a weight-free flow + the pose network.
+    pub fn weight_free(engine: Arc<Engine>, config: &FlowConfig, weights: &PoseWeights) -> Result<Self> {
         let (h, w) = (weights.config.input_height, weights.config.input_width);
-        let flow = ClassicalFlowGpu::new(&engine, config, w, h, 3)?;
-        Self::new(engine, Box::new(flow), "classical", weights)
+        let flow = config.gpu_stage(&engine, w, h, 3)?;
+        Self::new(engine, flow, config.method(), weights)
     }
 
     pub fn flow_stage(&self) -> &dyn FlowStage {
@@ -234,13 +224,13 @@ impl Odometer for GpuOdometer {
 
 /// The same pipeline on the CPU reference (no GPU adapter).
 pub struct CpuOdometer {
-    config: ClassicalConfig,
+    config: FlowConfig,
     weights: PoseWeights,
     previous: Option<FramePyramid>,
 }
 
 impl CpuOdometer {
-    pub fn new(config: &ClassicalConfig, weights: &PoseWeights) -> Result<Self> {
+    pub fn new(config: &FlowConfig, weights: &PoseWeights) -> Result<Self> {
         config.level_sizes(weights.config.input_height, weights.config.input_width)?;
         Ok(CpuOdometer { config: config.clone(), weights: weights.clone(), previous: None })
     }
@@ -255,10 +245,10 @@ impl Odometer for CpuOdometer {
         // The whole frame on one rayon worker (`cpu::on_worker`): one hand-over a frame.
         let (config, weights, previous) = (&self.config, &self.weights, &self.previous);
         let (pyramid, out) = crate::cpu::on_worker(|| -> Result<_> {
-            let pyramid = frame_pyramid_cpu(config, &grey_from_pixels(rgb, w, h, 3)?)?;
+            let pyramid = config.frame_pyramid_cpu(&grey_from_pixels(rgb, w, h, 3)?)?;
             let out = match previous {
                 None => None,
-                Some(prev) => Some(forward_cpu(weights, &classical_flow_cpu(config, prev, &pyramid)?)?),
+                Some(prev) => Some(forward_cpu(weights, &config.flow_cpu(prev, &pyramid)?)?),
             };
             Ok((pyramid, out))
         })?;
@@ -266,23 +256,23 @@ impl Odometer for CpuOdometer {
         Ok(out)
     }
     fn describe(&self) -> String {
-        "CPU reference (classical flow)".to_string()
+        format!("CPU reference ({} flow)", self.config.method())
     }
     fn reset(&mut self) {
         self.previous = None;
     }
 }
 
-/// The classical-flow pipeline on `backend` (see `choose_engine`), and why `auto` took
+/// The weight-free-flow pipeline on `backend` (see `choose_engine`), and why `auto` took
 /// the CPU backend when it did.
-pub fn classical_odometer(
+pub fn weight_free_odometer(
     backend: Backend,
-    config: &ClassicalConfig,
+    config: &FlowConfig,
     weights: &PoseWeights,
 ) -> Result<(Box<dyn Odometer>, Option<CpuInstead>)> {
     let (engine, why) = choose_engine(backend, true)?;
     let odometer: Box<dyn Odometer> = match engine {
-        Some(engine) => Box::new(GpuOdometer::classical(Arc::new(engine), config, weights)?),
+        Some(engine) => Box::new(GpuOdometer::weight_free(Arc::new(engine), config, weights)?),
         None => Box::new(CpuOdometer::new(config, weights)?),
     };
     Ok((odometer, why))
@@ -397,11 +387,11 @@ impl Tracker {
         }
     }
 
-    /// The classical-flow tracker: `weights` (None: the built-in shipped model) on `backend`.
-    pub fn classical(weights: Option<&Path>, backend: Backend, preset: FlowPreset) -> Result<Self> {
+    /// The weight-free-flow tracker: `weights` (None: the built-in shipped model) on `backend`.
+    pub fn weight_free(weights: Option<&Path>, backend: Backend, preset: FlowPreset) -> Result<Self> {
         let weights = load_weights(weights)?;
         let config = preset.config(&weights)?;
-        let (odometer, why) = classical_odometer(backend, &config, &weights)?;
+        let (odometer, why) = weight_free_odometer(backend, &config, &weights)?;
         let mut tracker = Self::new(odometer, &weights);
         tracker.backend_note = why;
         Ok(tracker)

@@ -17,7 +17,7 @@ fn a_gpu_tracker_creates_no_buffer_per_frame() {
     let (h, w) = (weights.config.input_height, weights.config.input_width);
     let engine = Arc::new(Engine::new().expect("GPU tests need an adapter (CI installs lavapipe)"));
     let config = flow_config_for(&weights).unwrap();
-    let odometer = GpuOdometer::classical(engine.clone(), &config, &weights).unwrap();
+    let odometer = GpuOdometer::weight_free(engine.clone(), &config, &weights).unwrap();
     let mut tracker = Tracker::new(Box::new(odometer), &weights);
     // A texture sliding 2 px per frame.
     let frame = |t: usize| Rgb8 {

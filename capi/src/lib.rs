@@ -10,7 +10,7 @@ use std::ffi::{c_char, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 
-use engine::flow::classical::ClassicalPreset;
+use engine::flow::FlowSetting;
 use engine::pipeline::{Backend, FlowPreset, Frame, PixelFormat, Tracker};
 use engine::Error;
 
@@ -45,12 +45,15 @@ pub const DEEPAVO_BACKEND_GPU: u32 = 1;
 /// The CPU backend.
 pub const DEEPAVO_BACKEND_CPU: u32 = 2;
 
-/// The classical-flow setting the pose model was trained with (recommended).
+/// The weight-free flow the pose model was trained with (recommended; dense inverse search
+/// for the shipped model).
 pub const DEEPAVO_FLOW_MODEL: u32 = 0;
-/// The odometry setting (quarter-resolution solve with the coarse search).
+/// TV-L1, the odometry preset (quarter-resolution solve with the coarse search).
 pub const DEEPAVO_FLOW_ODOMETRY: u32 = 1;
-/// The full-resolution setting of `deepavo flow`.
+/// TV-L1, the full-resolution preset of `deepavo flow --method tvl1 --preset accurate`.
 pub const DEEPAVO_FLOW_ACCURATE: u32 = 2;
+/// Dense inverse search with its default parameters (`deepavo flow`'s default).
+pub const DEEPAVO_FLOW_DIS: u32 = 3;
 
 /// Interleaved 8-bit R, G, B.
 pub const DEEPAVO_PIXELS_RGB8: u32 = 0;
@@ -152,7 +155,7 @@ pub extern "C" fn deepavo_last_error() -> *const c_char {
 /// - `weights_path`: a pose model (safetensors, weights_format/README.md), or NULL for the
 ///   shipped model built into the library.
 /// - `backend`: DEEPAVO_BACKEND_AUTO, _GPU or _CPU.
-/// - `flow_preset`: DEEPAVO_FLOW_MODEL (recommended), _ODOMETRY or _ACCURATE.
+/// - `flow_preset`: DEEPAVO_FLOW_MODEL (recommended), _DIS, _ODOMETRY or _ACCURATE.
 /// - `out`: receives the odometer (NULL on failure); destroy it with deepavo_odometer_destroy.
 ///
 /// # Safety
@@ -178,16 +181,17 @@ pub unsafe extern "C" fn deepavo_odometer_create(
         };
         let preset = match flow_preset {
             DEEPAVO_FLOW_MODEL => FlowPreset::Model,
-            DEEPAVO_FLOW_ODOMETRY => FlowPreset::Named(ClassicalPreset::Odometry),
-            DEEPAVO_FLOW_ACCURATE => FlowPreset::Named(ClassicalPreset::Accurate),
+            DEEPAVO_FLOW_ODOMETRY => FlowPreset::Named(FlowSetting::Odometry),
+            DEEPAVO_FLOW_ACCURATE => FlowPreset::Named(FlowSetting::Accurate),
+            DEEPAVO_FLOW_DIS => FlowPreset::Named(FlowSetting::Dis),
             other => {
                 return Err(invalid(format!(
-                    "flow_preset {other}: expected DEEPAVO_FLOW_MODEL, _ODOMETRY or _ACCURATE (0-2)"
+                    "flow_preset {other}: expected DEEPAVO_FLOW_MODEL, _ODOMETRY, _ACCURATE or _DIS (0-3)"
                 )))
             }
         };
         let path = if weights_path.is_null() { None } else { Some(path_from_c(CStr::from_ptr(weights_path))) };
-        let tracker = Tracker::classical(path.as_deref(), backend, preset)?;
+        let tracker = Tracker::weight_free(path.as_deref(), backend, preset)?;
         let description = CString::new(tracker.describe().replace('\0', " ")).unwrap_or_default();
         *out = Box::into_raw(Box::new(DeepavoOdometer { tracker, description }));
         Ok(())

@@ -2,7 +2,7 @@
 of the deepavo engine, in-process.
 
 This module checks and converts arrays; the work is done by the Rust engine (``_native``,
-a thin layer over ``pipeline::Tracker``, ``flow::classical`` and ``eval``), which releases
+a thin layer over ``pipeline::Tracker``, ``flow`` and ``eval``), which releases
 the GIL while it runs.
 """
 
@@ -44,8 +44,8 @@ class Odometer:
 
     ``weights``: a pose model (safetensors); None uses the shipped model built into the
     library. ``backend``: "auto" (a hardware GPU if there is one, else the CPU backend),
-    "gpu" or "cpu". ``flow``: "model" (the flow setting the model was trained with),
-    "odometry" or "accurate".
+    "gpu" or "cpu". ``flow``: "model" (the flow setting the model was trained with), "dis"
+    (dense inverse search, the default flow), or the TV-L1 presets "odometry" and "accurate".
     """
 
     def __init__(self, weights: Optional[str | os.PathLike] = None, backend: str = "auto", flow: str = "model"):
@@ -82,10 +82,11 @@ class Odometer:
         return f"deepavo.Odometer({self.describe()}, {self.frames} frames)"
 
 
-def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto", preset: str = "odometry") -> np.ndarray:
+def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto", preset: str = "dis") -> np.ndarray:
     """Dense optical flow from img1 to img2 (same shape, (H, W, 3) RGB or (H, W) grey uint8)
-    with the weight-free classical flow; ``preset`` is that of ``deepavo flow --preset``:
-    "odometry" (the driving setting, the default of both) or "accurate". Returns (H, W, 2)
+    with a weight-free flow: ``preset`` "dis" (dense inverse search, the default, as
+    ``deepavo flow``) or the TV-L1 presets "odometry" and "accurate" (``deepavo flow
+    --method tvl1 --preset``). Returns (H, W, 2)
     float32: [..., 0] = u (pixels, +x right), [..., 1] = v (+y down)."""
     a, width, height, channels = _frame("img1", img1)
     b, *other = _frame("img2", img2)

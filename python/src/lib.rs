@@ -1,5 +1,5 @@
 //! The native half of the `deepavo` Python package: thin PyO3 wrappers over
-//! `deepavo::pipeline::Tracker`, `deepavo::flow::classical` and `deepavo::eval`. Arrays are
+//! `deepavo::pipeline::Tracker`, `deepavo::flow` and `deepavo::eval`. Arrays are
 //! checked and converted in `python/deepavo/__init__.py`; this side takes packed bytes and
 //! releases the GIL while the engine works.
 
@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 use engine::eval::align::Align;
-use engine::flow::classical::{classical_flow_pair, ClassicalPreset};
+use engine::flow::{flow_pair, FlowSetting};
 use engine::gpu::Engine;
 use engine::io::kitti::Pose;
 use engine::pipeline::{choose_engine, Backend, FlowPreset, Frame, PixelFormat, Tracker};
@@ -50,7 +50,7 @@ impl NativeOdometer {
     fn new(py: Python<'_>, weights: Option<PathBuf>, backend: &str, flow: &str) -> PyResult<Self> {
         let backend = Backend::parse(backend).map_err(to_py)?;
         let preset = FlowPreset::parse(flow).map_err(to_py)?;
-        let tracker = py.detach(|| Tracker::classical(weights.as_deref(), backend, preset)).map_err(to_py)?;
+        let tracker = py.detach(|| Tracker::weight_free(weights.as_deref(), backend, preset)).map_err(to_py)?;
         Ok(NativeOdometer { tracker: Mutex::new(tracker) })
     }
 
@@ -112,9 +112,9 @@ fn shared_engine(backend: Backend) -> engine::Result<Option<Arc<Engine>>> {
     Ok(e)
 }
 
-/// The classical flow from `first` to `second` (packed uint8 frames of (width, height,
-/// channels)) at `preset` (the
-/// presets of `deepavo flow --preset`): float32 bytes, 2 x H x W.
+/// The weight-free flow from `first` to `second` (packed uint8 frames of (width, height,
+/// channels)) with the setting `preset` names (dis, odometry or accurate): float32 bytes,
+/// 2 x H x W.
 #[pyfunction]
 fn flow<'py>(
     py: Python<'py>,
@@ -127,7 +127,7 @@ fn flow<'py>(
     let (width, height, channels) = shape;
     let format = pixel_format(channels)?;
     let backend = Backend::parse(backend).map_err(to_py)?;
-    let config = ClassicalPreset::parse(preset).map_err(to_py)?.config();
+    let config = FlowSetting::parse(preset).map_err(to_py)?.config();
     let (a, b) = (first.as_bytes(), second.as_bytes());
     for (name, data) in [("img1", a), ("img2", b)] {
         Frame { pixels: data, width, height, stride: width * channels, format }
@@ -137,7 +137,7 @@ fn flow<'py>(
     let field = py
         .detach(|| -> engine::Result<Vec<f32>> {
             let engine = shared_engine(backend)?;
-            Ok(classical_flow_pair(engine.as_deref(), &config, a, b, (width, height), channels)?.data)
+            Ok(flow_pair(engine.as_deref(), &config, a, b, (width, height), channels)?.data)
         })
         .map_err(to_py)?;
     Ok(PyBytes::new(py, bytemuck::cast_slice(&field)))

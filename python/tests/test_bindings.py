@@ -210,7 +210,7 @@ def test_bad_arrays_raise_value_errors_that_say_what_was_expected(deepavo):
         odo.push(np.zeros((48, 32, 3), np.uint8))
     with pytest.raises(ValueError, match="img2: shape"):
         deepavo.flow(frame, frame[:, :32].copy())
-    with pytest.raises(ValueError, match="expected one of odometry, accurate"):
+    with pytest.raises(ValueError, match="expected one of dis, odometry, accurate"):
         deepavo.flow(frame, frame, preset="fast")
     with pytest.raises(ValueError, match="expected one of auto, gpu, cpu"):
         deepavo.Odometer(backend="tpu")

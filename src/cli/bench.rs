@@ -432,7 +432,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     }
                 }
                 if want("pipeline") {
-                    let mut odo = CpuOdometer::new(&ClassicalConfig::odometry(), &weights)?;
+                    let mut odo = CpuOdometer::new(&deepavo::flow::FlowConfig::default(), &weights)?;
                     let ms = time_frames(args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
                     timings.push(Timing::new("full pipeline (odometry flow + pose)", ms));
                 }

@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use deepavo::flow::classical::classical_flow_pair;
+use deepavo::flow::flow_pair;
 use deepavo::io::flo::FlowField;
 use deepavo::io::flow_color::flow_to_rgb;
 use deepavo::io::image::{load_rgb8, resize_rgb8, save_png_rgb8};
@@ -67,7 +67,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let run_args = RunArgs {
         seq_dir: seq_dir.clone(),
         weights: weights_path,
-        flow: FlowChoice::Classical,
+        flow: FlowChoice::Model,
         flow_weights: None,
         out: Some(out.join("estimate_00.txt")),
         plot: Some(out.join("trajectory_00.png")),
@@ -86,7 +86,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let (a, b) = (frame(k)?, frame(k + 1)?);
     let flow_config = flow_config_for(&weights)?;
     let engine = engine_for(args.backend, true)?;
-    let flow = classical_flow_pair(engine.as_ref(), &flow_config, &a, &b, (w, h), 3)?;
+    let flow = flow_pair(engine.as_ref(), &flow_config, &a, &b, (w, h), 3)?;
     let field = FlowField::from_tensor(flow);
     let (rgb, scale) = flow_to_rgb(&field, None);
     let flow_png = out.join(format!("flow_{k:06}.png"));

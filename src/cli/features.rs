@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use deepavo::dataset::export_sequence;
-use deepavo::flow::classical::ClassicalConfig;
+use deepavo::flow::FlowConfig;
 use deepavo::io::npy::{write_npy_f32, write_npy_f64};
 use deepavo::io::sequence::open_sequence;
 use deepavo::{Error, Result};
@@ -24,7 +24,8 @@ pub struct FeaturesArgs {
     #[arg(long, default_value = "186x614")]
     pub size: String,
     /// Flow configuration (the `to_spec` line); stored in the export and, by the trainer,
-    /// in the model, so inference uses the same flow [default: ClassicalConfig::odometry()].
+    /// in the model, so inference uses the same flow [default: the default flow,
+    /// `dis` with its default parameters].
     #[arg(long)]
     pub flow: Option<String>,
     /// Flow backend: the CPU reference is faster than lavapipe on machines without a GPU.
@@ -39,8 +40,8 @@ pub struct FeaturesArgs {
 pub fn run(args: FeaturesArgs) -> Result<()> {
     let (height, width) = deepavo::layers::parse_size(&args.size, "HxW")?;
     let flow = match &args.flow {
-        Some(spec) => ClassicalConfig::from_spec(spec)?,
-        None => ClassicalConfig::odometry(),
+        Some(spec) => FlowConfig::from_spec(spec)?,
+        None => FlowConfig::default(),
     };
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     let engine = engine_for(args.backend, true)?;

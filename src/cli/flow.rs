@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use deepavo::flow::classical::{classical_flow_pair, ClassicalConfig, ClassicalPreset};
+use deepavo::flow::classical::ClassicalPreset;
+use deepavo::flow::{flow_pair, FlowConfig};
 use deepavo::io::flo::{read_flo, write_flo, FlowField};
 use deepavo::io::flow_color::flow_to_rgb;
 use deepavo::io::image::{load_rgb8, save_png_rgb8};
@@ -13,8 +14,11 @@ use deepavo::{Error, Result};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Method {
-    /// Weight-free coarse-to-fine TV-L1 (the default).
-    Classical,
+    /// Weight-free dense inverse search (the default).
+    Dis,
+    /// Weight-free coarse-to-fine TV-L1 (`--preset` picks its setting).
+    #[value(alias = "classical")]
+    Tvl1,
     /// PWC-Net with the official weights converted by weights_format/convert_pwc.py (--weights).
     Pwc,
 }
@@ -25,8 +29,9 @@ pub struct FlowArgs {
     pub img1: PathBuf,
     /// Second frame, same size.
     pub img2: PathBuf,
-    #[arg(long, value_enum, default_value_t = Method::Classical)]
-    pub method: Method,
+    /// The flow method [default: dis; tvl1 when --preset is given].
+    #[arg(long, value_enum)]
+    pub method: Option<Method>,
     /// PWC-Net weights (safetensors, weights_format/pwcnet.md); required with --method pwc.
     #[arg(long)]
     pub weights: Option<PathBuf>,
@@ -40,24 +45,27 @@ pub struct FlowArgs {
     /// the mean end-point error over its known pixels. Read and checked before the work.
     #[arg(long)]
     pub gt: Option<PathBuf>,
-    /// Classical flow: the setting to start from (the flags below override single values;
-    /// the line printed names the result).
-    #[arg(long, value_enum, default_value_t = ClassicalPreset::Odometry)]
-    pub preset: ClassicalPreset,
-    /// Classical flow: primal-dual iterations per warp [default: the preset's].
+    /// TV-L1: the setting to start from [default: odometry] (the flags below override
+    /// single values; the line printed names the result).
+    #[arg(long, value_enum)]
+    pub preset: Option<ClassicalPreset>,
+    /// Gauss-Newton iterations per patch (dis) or primal-dual iterations per warp (tvl1)
+    /// [default: the setting's].
     #[arg(long)]
     pub iterations: Option<usize>,
-    /// Classical flow: warps per pyramid level [default: the preset's].
+    /// TV-L1: warps per pyramid level [default: the preset's].
     #[arg(long)]
     pub warps: Option<usize>,
-    /// Classical flow: solve down to this pyramid level only, 0 = full resolution
-    /// [default: the preset's].
+    /// Solve down to this pyramid level only, 0 = full resolution [default: the setting's].
     #[arg(long)]
     pub finest_level: Option<usize>,
-    /// Classical flow: radius of the discrete search at the coarse levels, 0 = off
-    /// [default: the preset's].
+    /// Radius of the discrete search at the coarse levels, 0 = off [default: the setting's].
     #[arg(long)]
     pub search_radius: Option<usize>,
+    /// Any parameter of the method's spec as KEY=VALUE (repeatable; the keys are those of
+    /// the printed spec line, e.g. `--set patch_stride=4 --set alpha=10`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
     /// Where the classical flow runs (PWC-Net runs on the GPU only).
     #[arg(long, value_enum, default_value_t = Backend::Auto)]
     pub backend: Backend,
@@ -143,34 +151,35 @@ pub fn run(args: FlowArgs) -> Result<()> {
         check_output_path(out)?;
     }
     super::keep_stdout_for_data(std::iter::once(args.out.as_path()).chain(args.png.as_deref()));
-    let engine = engine_for(args.backend, args.method == Method::Classical)?;
-    let preset = args.preset.config();
-    let config = ClassicalConfig {
-        iterations: args.iterations.unwrap_or(preset.iterations),
-        warps: args.warps.unwrap_or(preset.warps),
-        finest_level: args.finest_level.unwrap_or(preset.finest_level),
-        search_radius: args.search_radius.unwrap_or(preset.search_radius),
-        ..preset
+    let engine = engine_for(args.backend, args.method != Some(Method::Pwc))?;
+    let method = args.method.unwrap_or(if args.preset.is_some() { Method::Tvl1 } else { Method::Dis });
+    let config = match method {
+        Method::Pwc => None,
+        Method::Dis if args.preset.is_some() => {
+            return Err(Error::Invalid("--preset is a TV-L1 setting: use it with --method tvl1".into()));
+        }
+        Method::Dis | Method::Tvl1 => Some(flow_config(&args, method)?),
     };
-    config.validate()?;
-    if args.method == Method::Classical {
-        let changed = config != args.preset.config();
+    if let Some(config) = &config {
+        let base = match method {
+            Method::Dis => "default setting".to_string(),
+            _ => format!("preset {}", args.preset.unwrap_or(ClassicalPreset::Odometry).name()),
+        };
+        let changed = config != &base_config(&args, method);
         outln!(
-            "classical flow: preset {}{} ({})",
-            args.preset.name(),
+            "{} flow: {base}{} ({})",
+            config.method(),
             if changed { " with overrides" } else { "" },
             config.to_spec()
         )?;
     }
     let start = Instant::now();
-    let flow = match (args.method, &engine) {
-        (Method::Classical, engine) => {
-            classical_flow_pair(engine.as_ref(), &config, &a.data, &b.data, (a.width, a.height), 3)?
-        }
-        (Method::Pwc, None) => {
+    let flow = match (&config, &engine) {
+        (Some(config), engine) => flow_pair(engine.as_ref(), config, &a.data, &b.data, (a.width, a.height), 3)?,
+        (None, None) => {
             return Err(Error::Invalid("--method pwc runs on the GPU backend only".into()));
         }
-        (Method::Pwc, Some(engine)) => {
+        (None, Some(engine)) => {
             let path = args
                 .weights
                 .as_ref()
@@ -201,4 +210,45 @@ pub fn run(args: FlowArgs) -> Result<()> {
         outln!("EPE {epe:.4} px over {count} known pixels; {:.2} % above 3 px", bad * 100.0)?;
     }
     Ok(())
+}
+
+/// The setting `--method`/`--preset` name, before the single-value flags.
+fn base_config(args: &FlowArgs, method: Method) -> FlowConfig {
+    match method {
+        Method::Tvl1 => FlowConfig::Tvl1(args.preset.unwrap_or(ClassicalPreset::Odometry).config()),
+        _ => FlowConfig::default(),
+    }
+}
+
+/// The flow configuration the flags describe: the setting, then `--iterations` and the
+/// other single-value flags, then every `--set KEY=VALUE` (applied through the spec, so
+/// the keys and their checks are the spec's).
+fn flow_config(args: &FlowArgs, method: Method) -> Result<FlowConfig> {
+    let mut config = base_config(args, method);
+    match &mut config {
+        FlowConfig::Tvl1(c) => {
+            c.iterations = args.iterations.unwrap_or(c.iterations);
+            c.warps = args.warps.unwrap_or(c.warps);
+            c.finest_level = args.finest_level.unwrap_or(c.finest_level);
+            c.search_radius = args.search_radius.unwrap_or(c.search_radius);
+        }
+        FlowConfig::Dis(c) => {
+            if args.warps.is_some() {
+                return Err(Error::Invalid("--warps is a TV-L1 parameter: use it with --method tvl1".into()));
+            }
+            c.iterations = args.iterations.unwrap_or(c.iterations);
+            c.finest_level = args.finest_level.unwrap_or(c.finest_level);
+            c.search_radius = args.search_radius.unwrap_or(c.search_radius);
+        }
+    }
+    config.validate()?;
+    if args.set.is_empty() {
+        return Ok(config);
+    }
+    for kv in &args.set {
+        if !kv.contains('=') {
+            return Err(Error::Invalid(format!("--set '{kv}': expected KEY=VALUE")));
+        }
+    }
+    FlowConfig::from_spec(&format!("{} {}", config.to_spec(), args.set.join(" ")))
 }

@@ -18,8 +18,10 @@ use super::pose::{engine_for, Backend};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum FlowChoice {
-    /// Weight-free coarse-to-fine TV-L1 (default).
-    Classical,
+    /// The weight-free flow the pose model was trained with (its `flow` metadata): dense
+    /// inverse search for the shipped model (default).
+    #[value(alias = "classical")]
+    Model,
     /// PWC-Net (needs --flow-weights; GPU backend only).
     Pwc,
 }
@@ -33,7 +35,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Flow front end.
-    #[arg(long, value_enum, default_value_t = FlowChoice::Classical)]
+    #[arg(long, value_enum, default_value_t = FlowChoice::Model)]
     pub flow: FlowChoice,
     /// PWC-Net weights for --flow pwc (weights_format/pwcnet.md).
     #[arg(long)]
@@ -87,9 +89,9 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let weights = load_weights(args.weights.as_deref())?;
     let flow_config = flow_config_for(&weights)?;
     let (h, w) = (weights.config.input_height, weights.config.input_width);
-    let engine = engine_for(args.backend, args.flow == FlowChoice::Classical)?;
+    let engine = engine_for(args.backend, args.flow == FlowChoice::Model)?;
     let odometer: Box<dyn Odometer> = match (engine.map(Arc::new), args.flow) {
-        (Some(e), FlowChoice::Classical) => Box::new(GpuOdometer::classical(e, &flow_config, &weights)?),
+        (Some(e), FlowChoice::Model) => Box::new(GpuOdometer::weight_free(e, &flow_config, &weights)?),
         (Some(e), FlowChoice::Pwc) => {
             let path = args
                 .flow_weights
@@ -98,7 +100,7 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
             let net = PwcGpu::new(&e, &PwcWeights::load(path)?, h, w)?;
             Box::new(GpuOdometer::new(e, Box::new(net), "pwc", &weights)?)
         }
-        (None, FlowChoice::Classical) => Box::new(CpuOdometer::new(&flow_config, &weights)?),
+        (None, FlowChoice::Model) => Box::new(CpuOdometer::new(&flow_config, &weights)?),
         (None, FlowChoice::Pwc) => {
             return Err(Error::Invalid("--flow pwc runs on the GPU backend only (no adapter was found)".into()));
         }

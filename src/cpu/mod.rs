@@ -4,8 +4,10 @@
 //!
 //! All feature maps are batch-1 CHW `Tensor`s; weights use PyTorch layouts.
 
+mod dis_ops;
 mod flow_ops;
 mod ops;
+pub use dis_ops::*;
 pub use flow_ops::*;
 pub use ops::*;
 

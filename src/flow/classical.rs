@@ -33,6 +33,8 @@
 
 use crate::cpu::{self, Tensor};
 use crate::error::{Error, Result};
+use crate::flow::pyramid::pyramid_sizes;
+pub use crate::flow::pyramid::FramePyramid;
 use crate::layers::Shape3;
 
 mod gpu;
@@ -147,57 +149,13 @@ impl ClassicalConfig {
     /// (height, width) of each pyramid level, finest first.
     pub fn level_sizes(&self, height: usize, width: usize) -> Result<Vec<(usize, usize)>> {
         self.validate()?;
-        if height < self.min_size || width < self.min_size {
-            return Err(Error::Invalid(format!(
-                "image {width}x{height} is smaller than the flow's minimum size {}",
-                self.min_size
-            )));
-        }
-        let mut sizes = vec![(height, width)];
-        while sizes.len() < self.max_levels {
-            let (h, w) = *sizes.last().expect("non-empty");
-            let next = (cpu::pyramid_down_size(h), cpu::pyramid_down_size(w));
-            if next.0.min(next.1) < self.min_size {
-                break;
-            }
-            sizes.push(next);
-        }
-        if sizes.len() <= self.finest_level {
-            return Err(Error::Invalid(format!(
-                "finest_level {} but a {width}x{height} image has only {} pyramid levels",
-                self.finest_level,
-                sizes.len()
-            )));
-        }
-        Ok(sizes)
+        pyramid_sizes(height, width, self.min_size, self.max_levels, self.finest_level, "classical")
     }
-}
-
-/// The per-frame part: grey pyramid (0..255) and the gradient of every level the solver
-/// visits (None below `finest_level`).
-#[derive(Debug, Clone)]
-pub struct FramePyramid {
-    pub levels: Vec<Tensor>,
-    pub gradients: Vec<Option<Tensor>>,
 }
 
 pub fn frame_pyramid_cpu(config: &ClassicalConfig, grey: &Tensor) -> Result<FramePyramid> {
-    cpu::on_worker(|| frame_pyramid_on_worker(config, grey))
-}
-
-fn frame_pyramid_on_worker(config: &ClassicalConfig, grey: &Tensor) -> Result<FramePyramid> {
-    let sizes = config.level_sizes(grey.shape.h, grey.shape.w)?;
-    let mut levels = vec![grey.clone()];
-    for _ in 1..sizes.len() {
-        let next = cpu::pyramid_down(levels.last().expect("non-empty"));
-        levels.push(next);
-    }
-    let gradients = levels
-        .iter()
-        .enumerate()
-        .map(|(l, level)| (l >= config.finest_level).then(|| cpu::image_gradient(level)).transpose())
-        .collect::<Result<Vec<_>>>()?;
-    Ok(FramePyramid { levels, gradients })
+    let levels = config.level_sizes(grey.shape.h, grey.shape.w)?.len();
+    crate::flow::pyramid::frame_pyramid_cpu(grey, levels, config.finest_level)
 }
 
 /// The classical flow's two named settings (`deepavo flow --preset`, the bindings).
@@ -227,7 +185,7 @@ impl ClassicalPreset {
     }
     /// Parses a preset name, listing the names when it is none of them.
     pub fn parse(name: &str) -> Result<Self> {
-        crate::pipeline::parse_choice("flow preset", name)
+        crate::error::parse_choice("flow preset", name)
     }
 }
 
@@ -277,37 +235,7 @@ fn classical_flow_on_worker(config: &ClassicalConfig, f0: &FramePyramid, f1: &Fr
     cpu::resize_bilinear(&flow, h, w, scale)
 }
 
-/// The flow between two frames (interleaved 8-bit pixels, `channels` per pixel) as a
-/// 2 x H x W field: on the GPU when `engine` is given, else on the CPU reference. The one
-/// pair entry the CLI, the demo and the bindings share.
-pub fn classical_flow_pair(
-    engine: Option<&crate::gpu::Engine>,
-    config: &ClassicalConfig,
-    first: &[u8],
-    second: &[u8],
-    (width, height): (usize, usize),
-    channels: usize,
-) -> Result<Tensor> {
-    let data = match engine {
-        Some(engine) => {
-            let mut stage = ClassicalFlowGpu::new(engine, config, width, height, channels)?;
-            stage.compute_pair(&engine.ctx, first, second)?;
-            crate::flow::FlowStage::flow(&stage).download(&engine.ctx)?
-        }
-        None => {
-            let p0 = frame_pyramid_cpu(config, &grey_from_pixels(first, width, height, channels)?)?;
-            let p1 = frame_pyramid_cpu(config, &grey_from_pixels(second, width, height, channels)?)?;
-            return classical_flow_cpu(config, &p0, &p1);
-        }
-    };
-    Ok(Tensor::from_vec(Shape3::new(2, height, width), data))
-}
-
-/// Grey 0..255 image from interleaved 8-bit pixels (1 or 3 channels), as the GPU path
-/// prepares it.
-pub fn grey_from_pixels(pixels: &[u8], width: usize, height: usize, channels: usize) -> Result<Tensor> {
-    cpu::prepare_image(pixels, width, height, channels, cpu::PixelOrder::Grey, 1.0)
-}
+pub use crate::flow::grey_from_pixels;
 
 impl ClassicalConfig {
     /// A one-line description (`key=value` pairs) stored in trained weights' metadata, so

@@ -2,13 +2,186 @@
 //! flow in pixels from frame t-1 to frame t (channel 0 = u, +x right; channel 1 = v, +y
 //! down) that stays on the GPU for the pose network.
 //!
-//! - `classical`: weight-free coarse-to-fine TV-L1 (the default, no weights needed).
+//! - `dis`: weight-free dense inverse search (the default, no weights needed).
+//! - `classical`: weight-free coarse-to-fine TV-L1 (`--method tvl1`).
 //! - PWC-Net (`crate::model::pwc::PwcGpu`) when its weights are given.
+//!
+//! `FlowConfig` is the one description of a weight-free flow: what `deepavo flow`, `run`,
+//! `features`, the bindings and a model's `flow` metadata name.
 
 pub mod classical;
+pub mod dis;
+pub mod pyramid;
 
-use crate::error::Result;
-use crate::gpu::{GpuContext, View};
+use crate::cpu::Tensor;
+use crate::error::{Error, Result};
+use crate::gpu::{Engine, GpuContext, View};
+use crate::layers::Shape3;
+use classical::{ClassicalConfig, ClassicalFlowGpu, ClassicalPreset};
+use dis::{DisConfig, DisFlowGpu};
+use pyramid::FramePyramid;
+
+/// A weight-free flow and its parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FlowConfig {
+    /// Dense inverse search (the default).
+    Dis(DisConfig),
+    /// Coarse-to-fine TV-L1.
+    Tvl1(ClassicalConfig),
+}
+
+impl Default for FlowConfig {
+    fn default() -> Self {
+        FlowConfig::Dis(DisConfig::default())
+    }
+}
+
+/// The named weight-free settings (`deepavo flow --method/--preset`, the bindings).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum FlowSetting {
+    /// Dense inverse search with its default parameters (the default flow).
+    #[default]
+    Dis,
+    /// TV-L1, the `odometry` preset (solved at a quarter of the resolution).
+    Odometry,
+    /// TV-L1, the `accurate` preset (full resolution, 5 warps of 30 iterations).
+    Accurate,
+}
+
+impl FlowSetting {
+    pub fn config(self) -> FlowConfig {
+        match self {
+            FlowSetting::Dis => FlowConfig::default(),
+            FlowSetting::Odometry => FlowConfig::Tvl1(ClassicalPreset::Odometry.config()),
+            FlowSetting::Accurate => FlowConfig::Tvl1(ClassicalPreset::Accurate.config()),
+        }
+    }
+    /// Parses a setting name, listing the names when it is none of them.
+    pub fn parse(name: &str) -> Result<Self> {
+        crate::error::parse_choice("flow setting", name)
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            FlowSetting::Dis => "dis",
+            FlowSetting::Odometry => "odometry",
+            FlowSetting::Accurate => "accurate",
+        }
+    }
+}
+
+impl FlowConfig {
+    pub fn validate(&self) -> Result<()> {
+        match self {
+            FlowConfig::Dis(c) => c.validate(),
+            FlowConfig::Tvl1(c) => c.validate(),
+        }
+    }
+
+    /// The method's name: "dis" or "tvl1".
+    pub fn method(&self) -> &'static str {
+        match self {
+            FlowConfig::Dis(_) => "dis",
+            FlowConfig::Tvl1(_) => "tvl1",
+        }
+    }
+
+    /// (height, width) of each pyramid level, finest first.
+    pub fn level_sizes(&self, height: usize, width: usize) -> Result<Vec<(usize, usize)>> {
+        match self {
+            FlowConfig::Dis(c) => c.level_sizes(height, width),
+            FlowConfig::Tvl1(c) => c.level_sizes(height, width),
+        }
+    }
+
+    pub fn finest_level(&self) -> usize {
+        match self {
+            FlowConfig::Dis(c) => c.finest_level,
+            FlowConfig::Tvl1(c) => c.finest_level,
+        }
+    }
+
+    /// One line, `method key=value ...`: what a model's `flow` metadata stores.
+    pub fn to_spec(&self) -> String {
+        match self {
+            FlowConfig::Dis(c) => c.to_spec(),
+            FlowConfig::Tvl1(c) => c.to_spec(),
+        }
+    }
+
+    /// Parses `to_spec` output ("dis ..." or "classical ..."), naming what is wrong.
+    pub fn from_spec(spec: &str) -> Result<Self> {
+        match spec.split_whitespace().next() {
+            Some("dis") => DisConfig::from_spec(spec).map(FlowConfig::Dis),
+            Some("classical") => ClassicalConfig::from_spec(spec).map(FlowConfig::Tvl1),
+            _ => Err(Error::Invalid(format!("flow spec '{spec}' starts with neither 'dis' nor 'classical'"))),
+        }
+    }
+
+    /// The per-frame part on the CPU.
+    pub fn frame_pyramid_cpu(&self, grey: &Tensor) -> Result<FramePyramid> {
+        let levels = self.level_sizes(grey.shape.h, grey.shape.w)?.len();
+        pyramid::frame_pyramid_cpu(grey, levels, self.finest_level())
+    }
+
+    /// The flow from frame 0 to frame 1 on the CPU.
+    pub fn flow_cpu(&self, f0: &FramePyramid, f1: &FramePyramid) -> Result<Tensor> {
+        match self {
+            FlowConfig::Dis(c) => dis::dis_flow_cpu(c, f0, f1),
+            FlowConfig::Tvl1(c) => classical::classical_flow_cpu(c, f0, f1),
+        }
+    }
+
+    /// The GPU stage for `width` x `height` frames with `channels` bytes per pixel.
+    pub fn gpu_stage(
+        &self,
+        engine: &Engine,
+        width: usize,
+        height: usize,
+        channels: usize,
+    ) -> Result<Box<dyn FlowStage + Send>> {
+        Ok(match self {
+            FlowConfig::Dis(c) => Box::new(DisFlowGpu::new(engine, c, width, height, channels)?),
+            FlowConfig::Tvl1(c) => Box::new(ClassicalFlowGpu::new(engine, c, width, height, channels)?),
+        })
+    }
+}
+
+/// The flow between two frames (interleaved 8-bit pixels, `channels` per pixel) as a
+/// 2 x H x W field: on the GPU when `engine` is given, else on the CPU backend. The one
+/// pair entry the CLI, the demo and the bindings share.
+pub fn flow_pair(
+    engine: Option<&Engine>,
+    config: &FlowConfig,
+    first: &[u8],
+    second: &[u8],
+    (width, height): (usize, usize),
+    channels: usize,
+) -> Result<Tensor> {
+    match engine {
+        Some(engine) => {
+            let mut stage = config.gpu_stage(engine, width, height, channels)?;
+            let ctx = &engine.ctx;
+            let mut encoder = ctx.device.create_command_encoder(&Default::default());
+            stage.encode_frame(ctx, &mut encoder, first)?;
+            stage.encode_frame(ctx, &mut encoder, second)?;
+            ctx.queue.submit([encoder.finish()]);
+            ctx.wait()?;
+            let data = stage.flow().download(ctx)?;
+            Ok(Tensor::from_vec(Shape3::new(2, height, width), data))
+        }
+        None => {
+            let p0 = config.frame_pyramid_cpu(&grey_from_pixels(first, width, height, channels)?)?;
+            let p1 = config.frame_pyramid_cpu(&grey_from_pixels(second, width, height, channels)?)?;
+            config.flow_cpu(&p0, &p1)
+        }
+    }
+}
+
+/// Grey 0..255 image from interleaved 8-bit pixels (1 or 3 channels), as the GPU path
+/// prepares it.
+pub fn grey_from_pixels(pixels: &[u8], width: usize, height: usize, channels: usize) -> Result<Tensor> {
+    crate::cpu::prepare_image(pixels, width, height, channels, crate::cpu::PixelOrder::Grey, 1.0)
+}
 
 /// A streaming flow front end: frames are pushed one at a time, per-frame work (pyramids,
 /// gradients, features) is done once per frame and reused by the next pair.

@@ -2,6 +2,7 @@
 
 pub mod cbam;
 mod context;
+mod dis_ops;
 mod flow_ops;
 pub mod head;
 pub mod ops;
@@ -11,6 +12,7 @@ mod tensor;
 
 pub use cbam::GpuCbam;
 pub use context::{AdapterSummary, ContextOptions, GpuContext, OptionalFeatures};
+pub use dis_ops::{GpuPatchInit, MAX_REFINE_SWEEPS};
 pub use flow_ops::{MAX_SEARCH_PATCH, MAX_SEARCH_RADIUS};
 pub use head::GpuHead;
 pub use ops::{GpuConv, GpuConvTranspose, GpuPixels, Ops};

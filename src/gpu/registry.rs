@@ -38,6 +38,10 @@ pub enum Shader {
     Tvl1UpdateP,
     MedianFilter,
     FlowSearch,
+    DisPatchSearch,
+    DisDensify,
+    DisRefine,
+    FlowUpsample,
 }
 
 pub struct ShaderSpec {
@@ -91,6 +95,10 @@ pub const SHADERS: &[ShaderSpec] = &[
     spec!(Tvl1UpdateP, "tvl1_update_p.wgsl", [U, R, W]),
     spec!(MedianFilter, "median_filter.wgsl", [U, R, W]),
     spec!(FlowSearch, "flow_search.wgsl", [U, R, R, R, W]),
+    spec!(DisPatchSearch, "dis_patch_search.wgsl", [U, R, R, R, R, W]),
+    spec!(DisDensify, "dis_densify.wgsl", [U, R, R, R, W]),
+    spec!(DisRefine, "dis_refine.wgsl", [U, R, R, R, R, R, W]),
+    spec!(FlowUpsample, "flow_upsample.wgsl", [U, R, W]),
 ];
 
 impl Shader {
@@ -275,6 +283,7 @@ pub fn params_layouts() -> Vec<(Shader, ParamsLayout)> {
     let mut all = super::ops::params_layouts();
     all.extend(super::cbam::params_layouts());
     all.extend(super::flow_ops::params_layouts());
+    all.extend(super::dis_ops::params_layouts());
     all.extend(super::head::params_layouts());
     all
 }

@@ -1,0 +1,74 @@
+// Dense inverse search, stage 2: every pixel averages the vectors of the patches that
+// cover it (gathered, not scattered), each weighted by 1 / max(1, |I1(x + u_i) - I0(x)|).
+// CPU twin `cpu::dis_densify`: the same patches in the same order.
+
+struct Params {
+    height: u32, width: u32, nx: u32, ny: u32,
+    size: u32, stride: u32, i0_offset: u32, i1_offset: u32,
+    patch_offset: u32, out_offset: u32, _pad0: u32, _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> i0: array<f32>;
+@group(0) @binding(2) var<storage, read> i1: array<f32>;
+@group(0) @binding(3) var<storage, read> patches: array<f32>;      // 2 x ny x nx
+@group(0) @binding(4) var<storage, read_write> result: array<f32>; // 2 x H x W
+
+fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
+    let w = i32(p.width);
+    let h = i32(p.height);
+    let x0 = u32(clamp(x, 0, w - 1));
+    let x1 = u32(clamp(x + 1, 0, w - 1));
+    let y0 = u32(clamp(y, 0, h - 1));
+    let y1 = u32(clamp(y + 1, 0, h - 1));
+    let o = p.i1_offset;
+    let a = i1[o + y0 * p.width + x0];
+    let b = i1[o + y0 * p.width + x1];
+    let c = i1[o + y1 * p.width + x0];
+    let d = i1[o + y1 * p.width + x1];
+    return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
+}
+
+// The patches covering pixel `q` of an axis of `n` pixels and `count` patches: lo..=hi,
+// and (z = 1) the flush last patch when it covers q outside that range.
+fn covering(q: u32, count: u32, n: u32) -> vec3<u32> {
+    let lo = (max(q + 1u, p.size) - p.size + p.stride - 1u) / p.stride;
+    let hi = min(q / p.stride, count - 1u);
+    let extra = select(0u, 1u, hi < count - 1u && q >= n - p.size);
+    return vec3<u32>(lo, hi, extra);
+}
+
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let x = gid.x;
+    let y = gid.y;
+    if x >= p.width || y >= p.height { return; }
+    let cy = covering(y, p.ny, p.height);
+    let cx = covering(x, p.nx, p.width);
+    let np = p.nx * p.ny;
+    let i0v = i0[p.i0_offset + y * p.width + x];
+    var su = 0.0;
+    var sv = 0.0;
+    var sw = 0.0;
+    let j_end = cy.y + 1u + cy.z;
+    let i_end = cx.y + 1u + cx.z;
+    for (var jj = cy.x; jj < j_end; jj++) {
+        let j = select(jj, p.ny - 1u, jj > cy.y);
+        for (var ii = cx.x; ii < i_end; ii++) {
+            let i = select(ii, p.nx - 1u, ii > cx.y);
+            let at = p.patch_offset + j * p.nx + i;
+            let pu = patches[at];
+            let pv = patches[at + np];
+            let fu = floor(pu);
+            let fv = floor(pv);
+            let warped = sample_i1(i32(x) + i32(fu), i32(y) + i32(fv), pu - fu, pv - fv);
+            let weight = 1.0 / max(abs(warped - i0v), 1.0);
+            su += weight * pu;
+            sv += weight * pv;
+            sw += weight;
+        }
+    }
+    let plane = p.height * p.width;
+    result[p.out_offset + y * p.width + x] = su / sw;
+    result[p.out_offset + plane + y * p.width + x] = sv / sw;
+}

@@ -1,0 +1,175 @@
+// Dense inverse search, stage 1: inverse-compositional Gauss-Newton of every patch of the
+// grid (one invocation per patch; CPU twin `cpu::dis_patch_search`, same sums in the same
+// order). The template is the patch of i0 at its origin, its gradients (from `grad0`) are
+// made mean-free and give the 2x2 Hessian once; each step samples the patch of i1 moved by
+// the current vector (one shared bilinear fraction, indices clamped), mean-normalises the
+// difference and moves by -H^-1 sum(g d). The result is the evaluated vector of lowest
+// SSD, or the start value when that lies farther than the patch size from it.
+
+override PATCH: u32 = 8u;                 // patch side, one of cpu::PATCH_SIZES
+const MAX_PATCH_PIXELS: u32 = 144u;       // cpu::MAX_PATCH_SIZE squared
+
+struct Params {
+    height: u32, width: u32, nx: u32, ny: u32,
+    stride: u32, iterations: u32, i0_offset: u32, g0_offset: u32,
+    i1_offset: u32, init_offset: u32, init_height: u32, init_width: u32,
+    init_factor: f32, has_init: u32, out_offset: u32, _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> i0: array<f32>;            // first image
+@group(0) @binding(2) var<storage, read> grad0: array<f32>;         // its gradient, 2 x H x W
+@group(0) @binding(3) var<storage, read> i1: array<f32>;            // second image
+@group(0) @binding(4) var<storage, read> init: array<f32>;          // start flow, 2 x Hi x Wi
+@group(0) @binding(5) var<storage, read_write> result: array<f32>;  // 2 x ny x nx
+
+var<private> diff: array<f32, MAX_PATCH_PIXELS>;
+
+fn lerp2(a: f32, b: f32, c: f32, d: f32, ax: f32, ay: f32) -> f32 {
+    return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
+}
+
+fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
+    let w = i32(p.width);
+    let h = i32(p.height);
+    let x0 = u32(clamp(x, 0, w - 1));
+    let x1 = u32(clamp(x + 1, 0, w - 1));
+    let y0 = u32(clamp(y, 0, h - 1));
+    let y1 = u32(clamp(y + 1, 0, h - 1));
+    let o = p.i1_offset;
+    return lerp2(i1[o + y0 * p.width + x0], i1[o + y0 * p.width + x1],
+                 i1[o + y1 * p.width + x0], i1[o + y1 * p.width + x1], ax, ay);
+}
+
+// The start flow at a real coordinate, clamped into it first (cpu::sample_at).
+fn sample_init(channel: u32, sx_in: f32, sy_in: f32) -> f32 {
+    let w = p.init_width;
+    let h = p.init_height;
+    let sx = clamp(sx_in, 0.0, f32(w - 1u));
+    let sy = clamp(sy_in, 0.0, f32(h - 1u));
+    let fx = floor(sx);
+    let fy = floor(sy);
+    let x0 = u32(clamp(i32(fx), 0, i32(w) - 1));
+    let x1 = u32(clamp(i32(fx) + 1, 0, i32(w) - 1));
+    let y0 = u32(clamp(i32(fy), 0, i32(h) - 1));
+    let y1 = u32(clamp(i32(fy) + 1, 0, i32(h) - 1));
+    let o = p.init_offset + channel * w * h;
+    return lerp2(init[o + y0 * w + x0], init[o + y0 * w + x1], init[o + y1 * w + x0], init[o + y1 * w + x1],
+                 sx - fx, sy - fy);
+}
+
+// (SSD, sum gx d, sum gy d) of the mean-normalised difference at (u, v).
+fn evaluate(ox: u32, oy: u32, u: f32, v: f32, mgx: f32, mgy: f32) -> vec3<f32> {
+    let fu = floor(u);
+    let fv = floor(v);
+    let ax = u - fu;
+    let ay = v - fv;
+    let x = i32(ox) + i32(fu);
+    let y = i32(oy) + i32(fv);
+    let inv_n = 1.0 / f32(PATCH * PATCH);
+    var sd = 0.0;
+    for (var r = 0u; r < PATCH; r++) {
+        for (var c = 0u; c < PATCH; c++) {
+            let t = i0[p.i0_offset + (oy + r) * p.width + ox + c];
+            let e = sample_i1(x + i32(c), y + i32(r), ax, ay) - t;
+            diff[r * PATCH + c] = e;
+            sd += e;
+        }
+    }
+    let md = sd * inv_n;
+    let plane = p.height * p.width;
+    var ssd = 0.0;
+    var bx = 0.0;
+    var by = 0.0;
+    for (var r = 0u; r < PATCH; r++) {
+        for (var c = 0u; c < PATCH; c++) {
+            let at = p.g0_offset + (oy + r) * p.width + ox + c;
+            let e = diff[r * PATCH + c] - md;
+            ssd += e * e;
+            bx += (grad0[at] - mgx) * e;
+            by += (grad0[plane + at] - mgy) * e;
+        }
+    }
+    return vec3<f32>(ssd, bx, by);
+}
+
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let px = gid.x;
+    let py = gid.y;
+    if px >= p.nx || py >= p.ny { return; }
+    let ox = min(px * p.stride, p.width - PATCH);
+    let oy = min(py * p.stride, p.height - PATCH);
+    let half = (f32(PATCH) - 1.0) * 0.5;
+    var u = 0.0;
+    var v = 0.0;
+    if p.has_init != 0u {
+        let sx = (f32(ox) + half) / p.init_factor;
+        let sy = (f32(oy) + half) / p.init_factor;
+        u = sample_init(0u, sx, sy) * p.init_factor;
+        v = sample_init(1u, sx, sy) * p.init_factor;
+    }
+
+    let plane = p.height * p.width;
+    let inv_n = 1.0 / f32(PATCH * PATCH);
+    var sgx = 0.0;
+    var sgy = 0.0;
+    for (var r = 0u; r < PATCH; r++) {
+        for (var c = 0u; c < PATCH; c++) {
+            let at = p.g0_offset + (oy + r) * p.width + ox + c;
+            sgx += grad0[at];
+            sgy += grad0[plane + at];
+        }
+    }
+    let mgx = sgx * inv_n;
+    let mgy = sgy * inv_n;
+    var hxx = 0.0;
+    var hxy = 0.0;
+    var hyy = 0.0;
+    for (var r = 0u; r < PATCH; r++) {
+        for (var c = 0u; c < PATCH; c++) {
+            let at = p.g0_offset + (oy + r) * p.width + ox + c;
+            let gx = grad0[at] - mgx;
+            let gy = grad0[plane + at] - mgy;
+            hxx += gx * gx;
+            hxy += gx * gy;
+            hyy += gy * gy;
+        }
+    }
+    let damping = 1e-3 * (hxx + hyy) + 1.0;
+    hxx += damping;
+    hyy += damping;
+    let det = hxx * hyy - hxy * hxy;
+
+    var first = evaluate(ox, oy, u, v, mgx, mgy);
+    var best_ssd = first.x;
+    var bx = first.y;
+    var by = first.z;
+    var best_u = u;
+    var best_v = v;
+    let start_u = u;
+    let start_v = v;
+    for (var it = 0u; it < p.iterations; it++) {
+        let du = (hyy * bx - hxy * by) / det;
+        let dv = (hxx * by - hxy * bx) / det;
+        u -= du;
+        v -= dv;
+        let e = evaluate(ox, oy, u, v, mgx, mgy);
+        if e.x < best_ssd {
+            best_ssd = e.x;
+            best_u = u;
+            best_v = v;
+        }
+        bx = e.y;
+        by = e.z;
+        if du * du + dv * dv < 1e-4 { break; }
+    }
+    let moved = (best_u - start_u) * (best_u - start_u) + (best_v - start_v) * (best_v - start_v);
+    if moved > f32(PATCH * PATCH) {
+        best_u = start_u;
+        best_v = start_v;
+    }
+    let cell = py * p.nx + px;
+    result[p.out_offset + cell] = best_u;
+    result[p.out_offset + p.nx * p.ny + cell] = best_v;
+}

@@ -1,0 +1,768 @@
+//! CPU twins of the dense-inverse-search shaders (`dis_patch_search`, `dis_densify`,
+//! `dis_refine`, `flow_upsample`): the reference the GPU tests compare against, and the
+//! CPU backend of the default flow (row tasks on rayon; the patch loops are written over
+//! fixed-size rows so they vectorise).
+//!
+//! One sampling rule everywhere: a displacement `d` is split into `floor(d)` and its
+//! fraction, the integer part is added to the pixel index, both indices of the bilinear
+//! pair are clamped to the image, and the value is
+//! `(1 - ay) ((1 - ax) a + ax b) + ay ((1 - ax) c + ax d)`. For a patch moved by one vector
+//! every pixel shares the weights, so a patch row is two contiguous loads away from the
+//! sides.
+
+use rayon::prelude::*;
+
+use super::Tensor;
+use crate::error::{Error, Result};
+use crate::layers::Shape3;
+
+/// Largest patch side the patch search has room for (its private arrays on the GPU).
+pub const MAX_PATCH_SIZE: usize = 12;
+
+/// Where the patches of one pyramid level lie: patch i starts at `min(i * stride, n - size)`
+/// on each axis, so the last patch is flush with the far side and every pixel is covered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PatchGrid {
+    pub size: usize,
+    pub stride: usize,
+    /// Patches per row and per column.
+    pub nx: usize,
+    pub ny: usize,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl PatchGrid {
+    pub fn new(height: usize, width: usize, size: usize, stride: usize) -> Result<Self> {
+        if size == 0 || stride == 0 || stride > size || height < size || width < size {
+            return Err(Error::shape(format!(
+                "patch grid of {size}x{size} patches at stride {stride} on a {width}x{height} level \
+                 (the level must be at least one patch and the stride at most the patch size)"
+            )));
+        }
+        let count = |n: usize| (n - size).div_ceil(stride) + 1;
+        Ok(PatchGrid { size, stride, nx: count(width), ny: count(height), width, height })
+    }
+
+    /// First pixel of patch `i` along an axis of `n` pixels.
+    #[inline]
+    pub fn origin(&self, i: usize, n: usize) -> usize {
+        (i * self.stride).min(n - self.size)
+    }
+
+    /// The patches (indices along one axis) whose span covers pixel `p` of an axis with
+    /// `count` patches and `n` pixels, as an inclusive range plus the flush last patch when
+    /// it covers `p` outside that range.
+    #[inline]
+    pub fn covering(&self, p: usize, count: usize, n: usize) -> (usize, usize, bool) {
+        let (s, size) = (self.stride, self.size);
+        let lo = (p + 1).saturating_sub(size).div_ceil(s);
+        let hi = (p / s).min(count - 1);
+        let last_extra = hi < count - 1 && p >= n - size;
+        (lo, hi, last_extra)
+    }
+}
+
+/// Splits a displacement into its integer part and fraction (the one sampling rule).
+#[inline(always)]
+fn split(d: f32) -> (isize, f32) {
+    let f = d.floor();
+    (f as isize, d - f)
+}
+
+#[inline(always)]
+fn clampi(v: isize, n: usize) -> usize {
+    v.clamp(0, n as isize - 1) as usize
+}
+
+#[inline(always)]
+fn lerp2(a: f32, b: f32, c: f32, d: f32, ax: f32, ay: f32) -> f32 {
+    (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d)
+}
+
+/// Bilinear sample of plane `data` (h x w) at integer pixel (x, y) moved by (ix, iy) whole
+/// pixels plus the fraction (ax, ay), indices clamped.
+#[inline(always)]
+pub(crate) fn sample(data: &[f32], h: usize, w: usize, x: isize, y: isize, ax: f32, ay: f32) -> f32 {
+    let (x0, x1) = (clampi(x, w), clampi(x + 1, w));
+    let (y0, y1) = (clampi(y, h), clampi(y + 1, h));
+    lerp2(data[y0 * w + x0], data[y0 * w + x1], data[y1 * w + x0], data[y1 * w + x1], ax, ay)
+}
+
+/// Bilinear sample at a real coordinate (sx, sy), clamped into the image first (the
+/// coarse-to-fine reads of a coarser flow).
+#[inline(always)]
+pub(crate) fn sample_at(data: &[f32], h: usize, w: usize, sx: f32, sy: f32) -> f32 {
+    let sx = sx.clamp(0.0, (w - 1) as f32);
+    let sy = sy.clamp(0.0, (h - 1) as f32);
+    let (ix, ax) = split(sx);
+    let (iy, ay) = split(sy);
+    sample(data, h, w, ix, iy, ax, ay)
+}
+
+fn check(name: &str, t: &Tensor, c: usize, h: usize, w: usize, op: &str) -> Result<()> {
+    if t.shape != Shape3::new(c, h, w) {
+        return Err(Error::shape(format!("{op}: {name} is {} where {c}x{h}x{w} is needed", t.shape)));
+    }
+    Ok(())
+}
+
+/// Where a patch search starts: a dense flow of this level (`factor` 1) or of the next
+/// coarser one (`factor` 2, read at half the coordinates and doubled), or zero.
+#[derive(Clone, Copy)]
+pub struct PatchInit<'a> {
+    pub flow: Option<&'a Tensor>,
+    pub factor: f32,
+}
+
+/// Inverse-compositional Gauss-Newton search of every patch of `grid` (Kroeger et al. 2016):
+/// the template is the mean-normalised patch of `i0` with its gradients `grad0` (their
+/// 2x2 Hessian once per patch), the patch of `i1` moved by the current vector is sampled
+/// and mean-normalised, and the vector moves by -H^-1 sum(g (I1(x + u) - I0(x))).
+/// The start value is the initial flow read at the patch centre. `iterations` steps are
+/// taken (fewer when a step is below 1e-2 px); the result is the vector with the lowest
+/// mean-normalised SSD of all those evaluated, so a patch whose error grows keeps its start
+/// value. Returns 2 x ny x nx patch vectors.
+pub fn dis_patch_search(
+    i0: &Tensor,
+    grad0: &Tensor,
+    i1: &Tensor,
+    init: PatchInit<'_>,
+    grid: PatchGrid,
+    iterations: usize,
+) -> Result<Tensor> {
+    let (h, w) = (grid.height, grid.width);
+    let op = "dis_patch_search";
+    check("i0", i0, 1, h, w, op)?;
+    check("grad0", grad0, 2, h, w, op)?;
+    check("i1", i1, 1, h, w, op)?;
+    if let Some(f) = init.flow {
+        if f.shape.c != 2 {
+            return Err(Error::shape(format!("{op}: initial flow is {}, needs 2 channels", f.shape)));
+        }
+    }
+    if grid.size > MAX_PATCH_SIZE {
+        return Err(Error::shape(format!("{op}: patch size {} above {MAX_PATCH_SIZE}", grid.size)));
+    }
+    let n = grid.nx * grid.ny;
+    let mut out = Tensor::zeros(Shape3::new(2, grid.ny, grid.nx));
+    let (us, vs) = out.data.split_at_mut(n);
+    let rows = us.par_chunks_mut(grid.nx).zip(vs.par_chunks_mut(grid.nx)).enumerate();
+    rows.for_each(|(py, (urow, vrow))| {
+        let row = SearchRow { i0, grad0, i1, init, grid: &grid, py, iterations };
+        match grid.size {
+            4 => search_row::<4>(&row, urow, vrow),
+            6 => search_row::<6>(&row, urow, vrow),
+            8 => search_row::<8>(&row, urow, vrow),
+            10 => search_row::<10>(&row, urow, vrow),
+            12 => search_row::<12>(&row, urow, vrow),
+            _ => unreachable!("patch sizes are validated"),
+        }
+    });
+    Ok(out)
+}
+
+/// What the patches of one grid row read.
+struct SearchRow<'a> {
+    i0: &'a Tensor,
+    grad0: &'a Tensor,
+    i1: &'a Tensor,
+    init: PatchInit<'a>,
+    grid: &'a PatchGrid,
+    py: usize,
+    iterations: usize,
+}
+
+fn search_row<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        return unsafe { search_row_avx2::<P>(row, urow, vrow) };
+    }
+    search_row_any::<P>(row, urow, vrow)
+}
+
+/// `search_row_any` compiled for AVX2 (a patch row of 8 is one vector).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn search_row_avx2<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+    search_row_any::<P>(row, urow, vrow)
+}
+
+#[inline(always)]
+fn search_row_any<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+    for px in 0..row.grid.nx {
+        let (u, v) = search_one::<P>(row.i0, row.grad0, row.i1, row.init, row.grid, px, row.py, row.iterations);
+        urow[px] = u;
+        vrow[px] = v;
+    }
+}
+
+/// Patch sizes the patch search is built for.
+pub const PATCH_SIZES: [usize; 5] = [4, 6, 8, 10, 12];
+
+/// The initial vector of the patch whose centre is (cx, cy).
+#[inline(always)]
+pub(crate) fn initial_vector(init: PatchInit<'_>, cx: f32, cy: f32) -> (f32, f32) {
+    match init.flow {
+        None => (0.0, 0.0),
+        Some(f) => {
+            let (hc, wc) = (f.shape.h, f.shape.w);
+            let plane = hc * wc;
+            let (sx, sy) = (cx / init.factor, cy / init.factor);
+            let u = sample_at(&f.data[..plane], hc, wc, sx, sy) * init.factor;
+            let v = sample_at(&f.data[plane..2 * plane], hc, wc, sx, sy) * init.factor;
+            (u, v)
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn search_one<const P: usize>(
+    i0: &Tensor,
+    grad0: &Tensor,
+    i1: &Tensor,
+    init: PatchInit<'_>,
+    grid: &PatchGrid,
+    px: usize,
+    py: usize,
+    iterations: usize,
+) -> (f32, f32) {
+    let (h, w) = (grid.height, grid.width);
+    let plane = h * w;
+    let (ox, oy) = (grid.origin(px, w), grid.origin(py, h));
+    let half = (P as f32 - 1.0) * 0.5;
+    let (mut u, mut v) = initial_vector(init, ox as f32 + half, oy as f32 + half);
+
+    // Template, its gradients and their means.
+    let mut t = [[0.0f32; P]; P];
+    let mut gx = [[0.0f32; P]; P];
+    let mut gy = [[0.0f32; P]; P];
+    let (mut sgx, mut sgy) = (0.0f32, 0.0f32);
+    for r in 0..P {
+        let base = (oy + r) * w + ox;
+        t[r].copy_from_slice(&i0.data[base..base + P]);
+        gx[r].copy_from_slice(&grad0.data[base..base + P]);
+        gy[r].copy_from_slice(&grad0.data[plane + base..plane + base + P]);
+    }
+    for r in 0..P {
+        for c in 0..P {
+            sgx += gx[r][c];
+            sgy += gy[r][c];
+        }
+    }
+    let inv_n = 1.0 / (P * P) as f32;
+    let (mgx, mgy) = (sgx * inv_n, sgy * inv_n);
+    let (mut hxx, mut hxy, mut hyy) = (0.0f32, 0.0f32, 0.0f32);
+    for r in 0..P {
+        for c in 0..P {
+            gx[r][c] -= mgx;
+            gy[r][c] -= mgy;
+            hxx += gx[r][c] * gx[r][c];
+            hxy += gx[r][c] * gy[r][c];
+            hyy += gy[r][c] * gy[r][c];
+        }
+    }
+    // Levenberg-style damping keeps edge patches (aperture problem) moving along their
+    // gradient only; a textureless patch barely moves and keeps its start value.
+    let damping = 1e-3 * (hxx + hyy) + 1.0;
+    let (hxx, hyy) = (hxx + damping, hyy + damping);
+    let det = hxx * hyy - hxy * hxy;
+
+    let patch = Template { t: &t, gx: &gx, gy: &gy, i1: &i1.data, h, w, ox, oy };
+    let evaluate = |u, v| evaluate_patch::<P>(&patch, u, v);
+    let (mut best_ssd, mut bx, mut by) = evaluate(u, v);
+    let (mut best_u, mut best_v) = (u, v);
+    let start = (u, v);
+    for _ in 0..iterations {
+        let du = (hyy * bx - hxy * by) / det;
+        let dv = (hxx * by - hxy * bx) / det;
+        u -= du;
+        v -= dv;
+        let (ssd, nbx, nby) = evaluate(u, v);
+        if ssd < best_ssd {
+            best_ssd = ssd;
+            best_u = u;
+            best_v = v;
+        }
+        (bx, by) = (nbx, nby);
+        if du * du + dv * dv < 1e-4 {
+            break;
+        }
+    }
+    // A patch that wandered farther than its own size has locked onto something else.
+    let (su, sv) = start;
+    let moved = (best_u - su) * (best_u - su) + (best_v - sv) * (best_v - sv);
+    if moved > (P * P) as f32 {
+        return start;
+    }
+    (best_u, best_v)
+}
+
+/// A patch's template (mean not yet removed), its mean-free gradients, and where it lies.
+struct Template<'a, const P: usize> {
+    t: &'a [[f32; P]; P],
+    gx: &'a [[f32; P]; P],
+    gy: &'a [[f32; P]; P],
+    i1: &'a [f32],
+    h: usize,
+    w: usize,
+    ox: usize,
+    oy: usize,
+}
+
+/// The mean-normalised residual of the patch moved by (u, v): (SSD, sum gx d, sum gy d).
+#[inline(always)]
+fn evaluate_patch<const P: usize>(p: &Template<'_, P>, u: f32, v: f32) -> (f32, f32, f32) {
+    let (h, w) = (p.h, p.w);
+    let (iu, ax) = split(u);
+    let (iv, ay) = split(v);
+    let x = p.ox as isize + iu;
+    let y = p.oy as isize + iv;
+    let mut d = [[0.0f32; P]; P];
+    let inside = x >= 0 && y >= 0 && x + P as isize + 1 <= w as isize && y + P as isize + 1 <= h as isize;
+    for r in 0..P {
+        let yy = y + r as isize;
+        if inside {
+            let top = &p.i1[yy as usize * w + x as usize..][..P + 1];
+            let bottom = &p.i1[(yy as usize + 1) * w + x as usize..][..P + 1];
+            for c in 0..P {
+                d[r][c] = lerp2(top[c], top[c + 1], bottom[c], bottom[c + 1], ax, ay) - p.t[r][c];
+            }
+        } else {
+            for c in 0..P {
+                d[r][c] = sample(p.i1, h, w, x + c as isize, yy, ax, ay) - p.t[r][c];
+            }
+        }
+    }
+    let inv_n = 1.0 / (P * P) as f32;
+    let mut sd = 0.0f32;
+    for row in &d {
+        for &e in row {
+            sd += e;
+        }
+    }
+    let md = sd * inv_n;
+    let (mut ssd, mut bx, mut by) = (0.0f32, 0.0f32, 0.0f32);
+    for r in 0..P {
+        for c in 0..P {
+            let e = d[r][c] - md;
+            ssd += e * e;
+            bx += p.gx[r][c] * e;
+            by += p.gy[r][c] * e;
+        }
+    }
+    (ssd, bx, by)
+}
+
+/// Densification: each pixel's flow is the average of the vectors of the patches that cover
+/// it, each weighted by 1 / max(1, |I1(x + u_i) - I0(x)|). Returns 2 x h x w.
+pub fn dis_densify(i0: &Tensor, i1: &Tensor, patches: &Tensor, grid: PatchGrid) -> Result<Tensor> {
+    let (h, w) = (grid.height, grid.width);
+    let op = "dis_densify";
+    check("i0", i0, 1, h, w, op)?;
+    check("i1", i1, 1, h, w, op)?;
+    check("patches", patches, 2, grid.ny, grid.nx, op)?;
+    let mut out = Tensor::zeros(Shape3::new(2, h, w));
+    let (us, vs) = out.data.split_at_mut(h * w);
+    let rows = us.par_chunks_mut(w).zip(vs.par_chunks_mut(w)).enumerate();
+    rows.with_min_len(super::flow_ops::rows_per_task(w)).for_each(|(y, (urow, vrow))| {
+        let row = DensifyRow { i0, i1, patches, grid: &grid, y };
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 was detected at run time.
+            return unsafe { densify_row_avx2(&row, urow, vrow) };
+        }
+        densify_row_any(&row, urow, vrow)
+    });
+    Ok(out)
+}
+
+struct DensifyRow<'a> {
+    i0: &'a Tensor,
+    i1: &'a Tensor,
+    patches: &'a Tensor,
+    grid: &'a PatchGrid,
+    y: usize,
+}
+
+/// `densify_row_any` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn densify_row_avx2(row: &DensifyRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+    densify_row_any(row, urow, vrow)
+}
+
+#[inline(always)]
+fn densify_row_any(row: &DensifyRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+    let DensifyRow { i0, i1, patches, grid, y } = *row;
+    let (h, w) = (grid.height, grid.width);
+    let np = grid.nx * grid.ny;
+    let (ylo, yhi, ylast) = grid.covering(y, grid.ny, h);
+    for x in 0..w {
+        let (xlo, xhi, xlast) = grid.covering(x, grid.nx, w);
+        let i0v = i0.data[y * w + x];
+        let (mut su, mut sv, mut sw) = (0.0f32, 0.0f32, 0.0f32);
+        for j in (ylo..=yhi).chain(ylast.then_some(grid.ny - 1)) {
+            for i in (xlo..=xhi).chain(xlast.then_some(grid.nx - 1)) {
+                let (pu, pv) = (patches.data[j * grid.nx + i], patches.data[np + j * grid.nx + i]);
+                let (iu, ax) = split(pu);
+                let (iv, ay) = split(pv);
+                let warped = sample(&i1.data, h, w, x as isize + iu, y as isize + iv, ax, ay);
+                let weight = 1.0 / (warped - i0v).abs().max(1.0);
+                su += weight * pu;
+                sv += weight * pv;
+                sw += weight;
+            }
+        }
+        urow[x] = su / sw;
+        vrow[x] = sv / sw;
+    }
+}
+
+/// Weights of the variational refinement (OpenCV's `VariationalRefinement`, intensities in
+/// 0..255): brightness constancy `delta`, gradient constancy `gamma`, smoothness `alpha`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineWeights {
+    pub delta: f32,
+    pub gamma: f32,
+    pub alpha: f32,
+}
+
+/// Normalisation of each data term by its gradient magnitude (zeta^2) and the robust
+/// penalty's epsilon^2 (both OpenCV's).
+pub const REFINE_ZETA2: f32 = 0.01;
+pub const REFINE_EPS2: f32 = 1e-6;
+
+/// The linearised data term of one pixel: [A11, A12, A22, b1, b2] of the 2x2 system
+/// A (du, dv) = b, at flow (u, v).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn refine_data_term(
+    i0: &[f32],
+    g0: &[f32],
+    i1: &[f32],
+    g1: &[f32],
+    h: usize,
+    w: usize,
+    x: usize,
+    y: usize,
+    u: f32,
+    v: f32,
+    weights: RefineWeights,
+) -> [f32; 5] {
+    let plane = h * w;
+    let (g1x, g1y) = (&g1[..plane], &g1[plane..]);
+    let (iu, ax) = split(u);
+    let (iv, ay) = split(v);
+    let (sx, sy) = (x as isize + iu, y as isize + iv);
+    let s = |d: &[f32], dx: isize, dy: isize| sample(d, h, w, sx + dx, sy + dy, ax, ay);
+    let p = y * w + x;
+    let (i0v, i0x, i0y) = (i0[p], g0[p], g0[plane + p]);
+    let (wx, wy) = (s(g1x, 0, 0), s(g1y, 0, 0));
+    let iz = s(i1, 0, 0) - i0v;
+    let ix = 0.5 * (wx + i0x);
+    let iy = 0.5 * (wy + i0y);
+    let ixx = 0.5 * (s(g1x, 1, 0) - s(g1x, -1, 0));
+    let iyy = 0.5 * (s(g1y, 0, 1) - s(g1y, 0, -1));
+    let ixy = 0.25 * ((s(g1x, 0, 1) - s(g1x, 0, -1)) + (s(g1y, 1, 0) - s(g1y, -1, 0)));
+    let ixz = wx - i0x;
+    let iyz = wy - i0y;
+    // Each constancy term is normalised by its gradient's magnitude and robustly weighted.
+    let robust = |strength: f32, gx: f32, gy: f32, z: f32| {
+        let norm = gx * gx + gy * gy + REFINE_ZETA2;
+        0.5 * strength / (z * z / norm + REFINE_EPS2).sqrt() / norm
+    };
+    let wb = robust(weights.delta, ix, iy, iz);
+    let wgx = robust(weights.gamma, ixx, ixy, ixz);
+    let wgy = robust(weights.gamma, ixy, iyy, iyz);
+    [
+        wb * ix * ix + wgx * ixx * ixx + wgy * ixy * ixy,
+        wb * ix * iy + wgx * ixx * ixy + wgy * ixy * iyy,
+        wb * iy * iy + wgx * ixy * ixy + wgy * iyy * iyy,
+        -(wb * ix * iz + wgx * ixx * ixz + wgy * ixy * iyz),
+        -(wb * iy * iz + wgx * ixy * ixz + wgy * iyy * iyz),
+    ]
+}
+
+/// Smoothness weight of pixel (x, y): alpha/2 / sqrt(|grad u|^2 + |grad v|^2 + eps^2), forward
+/// differences (0 past the last column and row). It weighs the edges to the right and
+/// below neighbours.
+#[inline(always)]
+pub(crate) fn smoothness_weight(u: &[f32], v: &[f32], h: usize, w: usize, x: usize, y: usize, alpha: f32) -> f32 {
+    let p = y * w + x;
+    let (mut ux, mut vx, mut uy, mut vy) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+    if x + 1 < w {
+        ux = u[p + 1] - u[p];
+        vx = v[p + 1] - v[p];
+    }
+    if y + 1 < h {
+        uy = u[p + w] - u[p];
+        vy = v[p + w] - v[p];
+    }
+    0.5 * alpha / (ux * ux + uy * uy + vx * vx + vy * vy + REFINE_EPS2).sqrt()
+}
+
+/// One outer iteration of the variational refinement: the data term is linearised at
+/// `flow` (I1 and its gradients sampled at x + u; second derivatives by central differences
+/// of the sampled gradients), the robust weights are taken there too, and `sweeps` Jacobi
+/// sweeps solve for the increment, each pixel's 2x2 system solved exactly with its
+/// neighbours' increments from the previous sweep:
+///   [A11 + S, A12; A12, A22 + S] (du, dv) = b + sum_n w_n (u_n + du_n - u),  S = sum_n w_n,
+/// the neighbours taken left, right, above, below (an edge out of the image has weight 0).
+/// Returns flow + increment.
+pub fn dis_refine(
+    i0: &Tensor,
+    grad0: &Tensor,
+    i1: &Tensor,
+    grad1: &Tensor,
+    flow: &Tensor,
+    weights: RefineWeights,
+    sweeps: usize,
+) -> Result<Tensor> {
+    let Shape3 { h, w, .. } = i0.shape;
+    let op = "dis_refine";
+    check("i0", i0, 1, h, w, op)?;
+    check("grad0", grad0, 2, h, w, op)?;
+    check("i1", i1, 1, h, w, op)?;
+    check("grad1", grad1, 2, h, w, op)?;
+    check("flow", flow, 2, h, w, op)?;
+    let plane = h * w;
+    let (u, v) = flow.data.split_at(plane);
+    let per_task = super::flow_ops::rows_per_task(w);
+    // Data terms (A11, A12, A22, b1, b2 planes) and smoothness weights at the current flow.
+    let mut terms = vec![0.0f32; 6 * plane];
+    {
+        let (a11, rest) = terms.split_at_mut(plane);
+        let (a12, rest) = rest.split_at_mut(plane);
+        let (a22, rest) = rest.split_at_mut(plane);
+        let (b1, rest) = rest.split_at_mut(plane);
+        let (b2, smooth) = rest.split_at_mut(plane);
+        let rows = a11
+            .par_chunks_mut(w)
+            .zip(a12.par_chunks_mut(w))
+            .zip(a22.par_chunks_mut(w))
+            .zip(b1.par_chunks_mut(w))
+            .zip(b2.par_chunks_mut(w))
+            .zip(smooth.par_chunks_mut(w))
+            .enumerate();
+        rows.with_min_len(per_task).for_each(|(y, (((((r11, r12), r22), rb1), rb2), rs))| {
+            let row = TermsRow { i0, grad0, i1, grad1, u, v, weights, y };
+            let out = [r11, r12, r22, rb1, rb2, rs];
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: AVX2 was detected at run time.
+                return unsafe { terms_row_avx2(&row, out) };
+            }
+            terms_row_any(&row, out)
+        });
+    }
+    let system = System { terms: &terms, plane, u, v, h, w };
+    let mut du = vec![0.0f32; 2 * plane];
+    let mut next = vec![0.0f32; 2 * plane];
+    for _ in 0..sweeps {
+        let (nu, nv) = next.split_at_mut(plane);
+        let (du_u, du_v) = du.split_at(plane);
+        nu.par_chunks_mut(w).zip(nv.par_chunks_mut(w)).enumerate().with_min_len(per_task).for_each(
+            |(y, (urow, vrow))| {
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 was detected at run time.
+                    return unsafe { jacobi_row_avx2(&system, du_u, du_v, y, urow, vrow) };
+                }
+                jacobi_row_any(&system, du_u, du_v, y, urow, vrow)
+            },
+        );
+        std::mem::swap(&mut du, &mut next);
+    }
+    let mut out = flow.clone();
+    for (o, d) in out.data.iter_mut().zip(&du) {
+        *o += d;
+    }
+    Ok(out)
+}
+
+struct TermsRow<'a> {
+    i0: &'a Tensor,
+    grad0: &'a Tensor,
+    i1: &'a Tensor,
+    grad1: &'a Tensor,
+    u: &'a [f32],
+    v: &'a [f32],
+    weights: RefineWeights,
+    y: usize,
+}
+
+/// `terms_row_any` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn terms_row_avx2(row: &TermsRow<'_>, out: [&mut [f32]; 6]) {
+    terms_row_any(row, out)
+}
+
+#[inline(always)]
+fn terms_row_any(row: &TermsRow<'_>, out: [&mut [f32]; 6]) {
+    let TermsRow { i0, grad0, i1, grad1, u, v, weights, y } = *row;
+    let Shape3 { h, w, .. } = i0.shape;
+    let [r11, r12, r22, rb1, rb2, rs] = out;
+    for x in 0..w {
+        let p = y * w + x;
+        let t = refine_data_term(&i0.data, &grad0.data, &i1.data, &grad1.data, h, w, x, y, u[p], v[p], weights);
+        r11[x] = t[0];
+        r12[x] = t[1];
+        r22[x] = t[2];
+        rb1[x] = t[3];
+        rb2[x] = t[4];
+        rs[x] = smoothness_weight(u, v, h, w, x, y, weights.alpha);
+    }
+}
+
+/// The refinement's linear system: six planes (A11, A12, A22, b1, b2, smoothness weight)
+/// and the flow it was linearised at.
+struct System<'a> {
+    terms: &'a [f32],
+    plane: usize,
+    u: &'a [f32],
+    v: &'a [f32],
+    h: usize,
+    w: usize,
+}
+
+/// `jacobi_row_any` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn jacobi_row_avx2(s: &System<'_>, du: &[f32], dv: &[f32], y: usize, urow: &mut [f32], vrow: &mut [f32]) {
+    jacobi_row_any(s, du, dv, y, urow, vrow)
+}
+
+/// One row of a Jacobi sweep. The edge pixels are taken out of the loop (their missing
+/// neighbours have weight 0, which adds exactly nothing), so the interior vectorises.
+#[inline(always)]
+fn jacobi_row_any(s: &System<'_>, du: &[f32], dv: &[f32], y: usize, urow: &mut [f32], vrow: &mut [f32]) {
+    let (w, h, plane) = (s.w, s.h, s.plane);
+    let row = |k: usize, yy: usize| &s.terms[k * plane + yy * w..][..w];
+    let (a11, a12, a22, b1, b2, sm) = (row(0, y), row(1, y), row(2, y), row(3, y), row(4, y), row(5, y));
+    let above = y.saturating_sub(1);
+    let below = (y + 1).min(h - 1);
+    let up_scale = if y > 0 { 1.0 } else { 0.0 };
+    let down_scale = if y + 1 < h { 1.0 } else { 0.0 };
+    let sm_up = row(5, above);
+    fn line(d: &[f32], yy: usize, w: usize) -> &[f32] {
+        &d[yy * w..][..w]
+    }
+    let (u, v) = (line(s.u, y, w), line(s.v, y, w));
+    let (uu, vu, ud, vd) = (line(s.u, above, w), line(s.v, above, w), line(s.u, below, w), line(s.v, below, w));
+    let (du_, dv_) = (line(du, y, w), line(dv, y, w));
+    let (duu, dvu, dud, dvd) = (line(du, above, w), line(dv, above, w), line(du, below, w), line(dv, below, w));
+    let r = JacobiRows { a11, a12, a22, b1, b2, sm, sm_up, u, v, uu, vu, ud, vd, du_, dv_, duu, dvu, dud, dvd };
+    let pixel = |x, xl, xr, wl, wr| jacobi_pixel(&r, x, xl, xr, wl, wr, up_scale, down_scale);
+    if w == 1 {
+        (urow[0], vrow[0]) = pixel(0, 0, 0, 0.0, 0.0);
+        return;
+    }
+    (urow[0], vrow[0]) = pixel(0, 0, 1, 0.0, sm[0]);
+    for x in 1..w - 1 {
+        (urow[x], vrow[x]) = jacobi_pixel(&r, x, x - 1, x + 1, sm[x - 1], sm[x], up_scale, down_scale);
+    }
+    (urow[w - 1], vrow[w - 1]) = pixel(w - 1, w - 2, w - 1, sm[w - 2], 0.0);
+}
+
+/// The rows one Jacobi row reads: the system's planes (this row, and the smoothness
+/// weights of the row above), the flow and the increment on this row and the rows above
+/// and below.
+struct JacobiRows<'a> {
+    a11: &'a [f32],
+    a12: &'a [f32],
+    a22: &'a [f32],
+    b1: &'a [f32],
+    b2: &'a [f32],
+    sm: &'a [f32],
+    sm_up: &'a [f32],
+    u: &'a [f32],
+    v: &'a [f32],
+    uu: &'a [f32],
+    vu: &'a [f32],
+    ud: &'a [f32],
+    vd: &'a [f32],
+    du_: &'a [f32],
+    dv_: &'a [f32],
+    duu: &'a [f32],
+    dvu: &'a [f32],
+    dud: &'a [f32],
+    dvd: &'a [f32],
+}
+
+/// One pixel of a Jacobi sweep: its left and right neighbours are `xl` and `xr` with edge
+/// weights `wl` and `wr`, the rows above and below count with `up` and `down` (0 or 1).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn jacobi_pixel(
+    r: &JacobiRows<'_>,
+    x: usize,
+    xl: usize,
+    xr: usize,
+    wl: f32,
+    wr: f32,
+    up: f32,
+    down: f32,
+) -> (f32, f32) {
+    let wu = up * r.sm_up[x];
+    let wd = down * r.sm[x];
+    let (uc, vc) = (r.u[x], r.v[x]);
+    let mut sum = wl;
+    let mut ru = r.b1[x] + wl * (r.u[xl] + r.du_[xl] - uc);
+    let mut rv = r.b2[x] + wl * (r.v[xl] + r.dv_[xl] - vc);
+    sum += wr;
+    ru += wr * (r.u[xr] + r.du_[xr] - uc);
+    rv += wr * (r.v[xr] + r.dv_[xr] - vc);
+    sum += wu;
+    ru += wu * (r.uu[x] + r.duu[x] - uc);
+    rv += wu * (r.vu[x] + r.dvu[x] - vc);
+    sum += wd;
+    ru += wd * (r.ud[x] + r.dud[x] - uc);
+    rv += wd * (r.vd[x] + r.dvd[x] - vc);
+    solve2(r.a11[x] + sum, r.a12[x], r.a22[x] + sum, ru, rv)
+}
+
+/// The solution of [m11, m12; m12, m22] (a, b) = (r1, r2); 0 for a singular system.
+#[inline(always)]
+pub(crate) fn solve2(m11: f32, m12: f32, m22: f32, r1: f32, r2: f32) -> (f32, f32) {
+    let det = m11 * m22 - m12 * m12;
+    let ok = det.abs() >= 1e-20;
+    let inv = if ok { 1.0 / det } else { 0.0 };
+    ((m22 * r1 - m12 * r2) * inv, (m11 * r2 - m12 * r1) * inv)
+}
+
+/// A flow at level k of the pyramid brought to a finer level: output pixel x reads the
+/// input at x / factor (the pyramid keeps the even pixels, so pixel x of a level is pixel
+/// 2x of the one below), bilinear with the coordinate clamped, values times `factor`.
+pub fn flow_upsample(flow: &Tensor, out_h: usize, out_w: usize, factor: f32) -> Result<Tensor> {
+    let Shape3 { c, h, w } = flow.shape;
+    if c != 2 || h == 0 || w == 0 || out_h == 0 || out_w == 0 || factor <= 0.0 {
+        return Err(Error::shape(format!("flow_upsample of {} to {out_h}x{out_w} by {factor}", flow.shape)));
+    }
+    let mut out = Tensor::zeros(Shape3::new(2, out_h, out_w));
+    out.data.par_chunks_mut(out_w).with_min_len(super::flow_ops::rows_per_task(out_w)).enumerate().for_each(
+        |(row, dst)| {
+            let (ch, y) = (row / out_h, row % out_h);
+            let src = &flow.data[ch * h * w..(ch + 1) * h * w];
+            for (x, d) in dst.iter_mut().enumerate() {
+                *d = sample_at(src, h, w, x as f32 / factor, y as f32 / factor) * factor;
+            }
+        },
+    );
+    Ok(out)
+}

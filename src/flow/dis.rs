@@ -1,0 +1,281 @@
+//! Weight-free optical flow by dense inverse search (Kroeger, Timofte, Dai & Van Gool,
+//! "Fast Optical Flow using Dense Inverse Search", ECCV 2016): the default front end.
+//!
+//! Per frame (streamed, reused by the next pair): grey conversion, the binomial pyramid and
+//! the gradient of every level the solver visits (the classical flow's frame part). Per
+//! pair, from the coarsest level down to `finest_level`:
+//! 1. on the coarse levels (index >= `search_min_level`), the discrete search of the
+//!    classical flow (`flow_search`: every integer offset within `search_radius` of the
+//!    coarser flow, zero-mean SAD) and a median filter give the start values: DIS alone
+//!    starts from the coarser level's flow, which misses the 40-140 px of near road and
+//!    facades at driving speed;
+//! 2. `dis_patch_search`: a grid of `patch_size` patches at `patch_stride`, each refined
+//!    from its start value by inverse-compositional Gauss-Newton on mean-normalised
+//!    patches (robust to exposure changes; the template's Hessian once per patch), keeping
+//!    the vector of lowest error seen;
+//! 3. `dis_densify`: every pixel averages the vectors of the patches covering it, weighted
+//!    by 1 / max(1, |I1(x + u) - I0(x)|);
+//! 4. `refine_iterations` x `dis_refine`: the variational refinement (brightness and
+//!    gradient constancy, smoothness, robust penalties, each linearised once and solved by
+//!    `refine_sweeps` Jacobi sweeps).
+//!
+//! The flow of `finest_level` is then brought to full resolution (`flow_upsample`).
+//! Every stage is one dispatch on the GPU (`DisFlowGpu`) and one function of `cpu::dis_ops`
+//! on the CPU, which is also the CPU backend.
+
+use crate::cpu::{self, PatchGrid, PatchInit, RefineWeights, Tensor};
+use crate::error::{Error, Result};
+use crate::flow::pyramid::{pyramid_sizes, FramePyramid};
+use crate::layers::Shape3;
+
+mod gpu;
+pub use gpu::DisFlowGpu;
+
+/// Parameters of the dense inverse search.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DisConfig {
+    /// Side of the square patches (one of `cpu::PATCH_SIZES`).
+    pub patch_size: usize,
+    /// Distance between patch origins (1 to `patch_size`).
+    pub patch_stride: usize,
+    /// Gauss-Newton iterations per patch.
+    pub iterations: usize,
+    /// The solver stops this many levels above full resolution, then upsamples.
+    pub finest_level: usize,
+    /// Pyramid levels stop before the short side gets below this (and below a patch).
+    pub min_size: usize,
+    /// At most this many levels.
+    pub max_levels: usize,
+    /// Discrete search radius on the coarse levels (0 = off).
+    pub search_radius: usize,
+    /// Radius of the search's zero-mean SAD patch.
+    pub search_patch: usize,
+    /// Levels at or above this index start with the discrete search.
+    pub search_min_level: usize,
+    /// Median radius after the search (0 = off, at most 2).
+    pub median_radius: usize,
+    /// Linearisations of the variational refinement per level (0 = no refinement).
+    pub refine_iterations: usize,
+    /// Jacobi sweeps per linearisation.
+    pub refine_sweeps: usize,
+    /// Linearisations of the refinement at full resolution, after the flow of
+    /// `finest_level` is upsampled (0 = none).
+    pub full_refine_iterations: usize,
+    /// Brightness-constancy weight.
+    pub delta: f32,
+    /// Gradient-constancy weight.
+    pub gamma: f32,
+    /// Smoothness weight.
+    pub alpha: f32,
+}
+
+impl Default for DisConfig {
+    /// The default flow of the engine (see the README's flow tables for how it was chosen).
+    fn default() -> Self {
+        DisConfig {
+            patch_size: 8,
+            patch_stride: 3,
+            iterations: 8,
+            finest_level: 1,
+            min_size: 12,
+            max_levels: 8,
+            search_radius: 6,
+            search_patch: 2,
+            search_min_level: 2,
+            median_radius: 2,
+            refine_iterations: 3,
+            refine_sweeps: 8,
+            full_refine_iterations: 0,
+            delta: 5.0,
+            gamma: 10.0,
+            alpha: 10.0,
+        }
+    }
+}
+
+impl DisConfig {
+    pub const MAX_ITERATIONS: usize = 200;
+    pub const MAX_REFINE: usize = 50;
+    pub const MAX_SWEEPS: usize = crate::gpu::MAX_REFINE_SWEEPS;
+    pub const MAX_LEVELS: usize = 16;
+
+    /// Checks every parameter against its stated range; the error names the parameter, its
+    /// value and the range.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |name: &str, value: String, range: String| {
+            Err(Error::Invalid(format!("dis flow parameter '{name}' = {value}: expected {range}")))
+        };
+        if !cpu::PATCH_SIZES.contains(&self.patch_size) {
+            let sizes: Vec<String> = cpu::PATCH_SIZES.iter().map(|s| s.to_string()).collect();
+            return bad("patch_size", self.patch_size.to_string(), format!("one of {}", sizes.join(", ")));
+        }
+        for (name, v, lo, hi) in [
+            ("patch_stride", self.patch_stride, 1, self.patch_size),
+            ("iterations", self.iterations, 1, Self::MAX_ITERATIONS),
+            ("finest_level", self.finest_level, 0, Self::MAX_LEVELS - 1),
+            ("min_size", self.min_size, 2, 4096),
+            ("max_levels", self.max_levels, self.finest_level + 1, Self::MAX_LEVELS),
+            ("search_radius", self.search_radius, 0, crate::gpu::MAX_SEARCH_RADIUS),
+            ("search_patch", self.search_patch, 1, crate::gpu::MAX_SEARCH_PATCH),
+            ("search_min_level", self.search_min_level, 0, Self::MAX_LEVELS),
+            ("median_radius", self.median_radius, 0, 2),
+            ("refine_iterations", self.refine_iterations, 0, Self::MAX_REFINE),
+            ("refine_sweeps", self.refine_sweeps, 1, Self::MAX_SWEEPS),
+            ("full_refine_iterations", self.full_refine_iterations, 0, Self::MAX_REFINE),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                return bad(name, v.to_string(), format!("{lo} to {hi}"));
+            }
+        }
+        for (name, v) in [("delta", self.delta), ("gamma", self.gamma), ("alpha", self.alpha)] {
+            if !(v >= 0.0 && v <= 1e4) {
+                return bad(name, v.to_string(), "a number in [0, 10000]".to_string());
+            }
+        }
+        Ok(())
+    }
+
+    /// (height, width) of each pyramid level, finest first: levels stop before the short
+    /// side drops below `min_size` or a patch.
+    pub fn level_sizes(&self, height: usize, width: usize) -> Result<Vec<(usize, usize)>> {
+        self.validate()?;
+        pyramid_sizes(height, width, self.min_size.max(self.patch_size), self.max_levels, self.finest_level, "dis")
+    }
+
+    /// Whether level `level` starts with the discrete search.
+    pub fn searches_level(&self, level: usize) -> bool {
+        self.search_radius > 0 && level >= self.search_min_level
+    }
+
+    pub fn refine_weights(&self) -> RefineWeights {
+        RefineWeights { delta: self.delta, gamma: self.gamma, alpha: self.alpha }
+    }
+
+    /// A one-line description (`key=value` pairs), stored in trained weights' metadata.
+    pub fn to_spec(&self) -> String {
+        format!(
+            "dis patch_size={} patch_stride={} iterations={} finest_level={} min_size={} max_levels={} \
+             search_radius={} search_patch={} search_min_level={} median_radius={} refine_iterations={} \
+             refine_sweeps={} full_refine_iterations={} delta={} gamma={} alpha={}",
+            self.patch_size,
+            self.patch_stride,
+            self.iterations,
+            self.finest_level,
+            self.min_size,
+            self.max_levels,
+            self.search_radius,
+            self.search_patch,
+            self.search_min_level,
+            self.median_radius,
+            self.refine_iterations,
+            self.refine_sweeps,
+            self.full_refine_iterations,
+            self.delta,
+            self.gamma,
+            self.alpha
+        )
+    }
+
+    /// Parses `to_spec` output (keys may be left out: they keep the default); unknown keys
+    /// or bad values are errors naming them.
+    pub fn from_spec(spec: &str) -> Result<Self> {
+        let mut parts = spec.split_whitespace();
+        if parts.next() != Some("dis") {
+            return Err(Error::Invalid(format!("flow spec '{spec}' does not start with 'dis'")));
+        }
+        let mut c = DisConfig::default();
+        for kv in parts {
+            let (k, v) =
+                kv.split_once('=').ok_or_else(|| Error::Invalid(format!("flow spec item '{kv}' is not key=value")))?;
+            let bad = || Error::Invalid(format!("flow spec: bad value '{v}' for '{k}'"));
+            let int = || v.parse::<usize>().map_err(|_| bad());
+            let real = || v.parse::<f32>().map_err(|_| bad());
+            match k {
+                "patch_size" => c.patch_size = int()?,
+                "patch_stride" => c.patch_stride = int()?,
+                "iterations" => c.iterations = int()?,
+                "finest_level" => c.finest_level = int()?,
+                "min_size" => c.min_size = int()?,
+                "max_levels" => c.max_levels = int()?,
+                "search_radius" => c.search_radius = int()?,
+                "search_patch" => c.search_patch = int()?,
+                "search_min_level" => c.search_min_level = int()?,
+                "median_radius" => c.median_radius = int()?,
+                "refine_iterations" => c.refine_iterations = int()?,
+                "refine_sweeps" => c.refine_sweeps = int()?,
+                "full_refine_iterations" => c.full_refine_iterations = int()?,
+                "delta" => c.delta = real()?,
+                "gamma" => c.gamma = real()?,
+                "alpha" => c.alpha = real()?,
+                _ => return Err(Error::Invalid(format!("flow spec: unknown key '{k}'"))),
+            }
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// The CPU flow (reference and CPU backend): frame 0 to frame 1, 2 x H x W.
+pub fn dis_flow_cpu(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) -> Result<Tensor> {
+    cpu::on_worker(|| dis_flow_on_worker(config, f0, f1))
+}
+
+fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) -> Result<Tensor> {
+    let n = f0.levels.len();
+    if f1.levels.len() != n || n <= config.finest_level {
+        return Err(Error::shape(format!(
+            "dis flow: pyramids of {} and {} levels for finest level {}",
+            n,
+            f1.levels.len(),
+            config.finest_level
+        )));
+    }
+    let gradient = |p: &FramePyramid, l: usize| -> Result<Tensor> {
+        match p.gradients.get(l) {
+            Some(Some(g)) => Ok(g.clone()),
+            _ => cpu::image_gradient(&p.levels[l]),
+        }
+    };
+    let weights = config.refine_weights();
+    let mut flow: Option<Tensor> = None;
+    for l in (config.finest_level..n).rev() {
+        let (i0, i1) = (&f0.levels[l], &f1.levels[l]);
+        let (h, w) = (i0.shape.h, i0.shape.w);
+        let (g0, g1) = (gradient(f0, l)?, gradient(f1, l)?);
+        let searched;
+        let init = if config.searches_level(l) {
+            let start = match &flow {
+                None => Tensor::zeros(Shape3::new(2, h, w)),
+                Some(coarse) => cpu::flow_upsample(coarse, h, w, 2.0)?,
+            };
+            let mut s = cpu::flow_search(i0, i1, &start, config.search_radius, config.search_patch)?;
+            if config.median_radius > 0 {
+                s = cpu::median_filter(&s, config.median_radius)?;
+            }
+            searched = s;
+            PatchInit { flow: Some(&searched), factor: 1.0 }
+        } else {
+            PatchInit { flow: flow.as_ref(), factor: 2.0 }
+        };
+        let grid = PatchGrid::new(h, w, config.patch_size, config.patch_stride)?;
+        let patches = cpu::dis_patch_search(i0, &g0, i1, init, grid, config.iterations)?;
+        let mut dense = cpu::dis_densify(i0, i1, &patches, grid)?;
+        for _ in 0..config.refine_iterations {
+            dense = cpu::dis_refine(i0, &g0, i1, &g1, &dense, weights, config.refine_sweeps)?;
+        }
+        flow = Some(dense);
+    }
+    let flow = flow.expect("at least one level");
+    let (h, w) = (f0.levels[0].shape.h, f0.levels[0].shape.w);
+    if config.finest_level == 0 {
+        return Ok(flow);
+    }
+    let mut flow = cpu::flow_upsample(&flow, h, w, (1u32 << config.finest_level) as f32)?;
+    if config.full_refine_iterations > 0 {
+        let (g0, g1) = (gradient(f0, 0)?, gradient(f1, 0)?);
+        for _ in 0..config.full_refine_iterations {
+            flow = cpu::dis_refine(&f0.levels[0], &g0, &f1.levels[0], &g1, &flow, weights, config.refine_sweeps)?;
+        }
+    }
+    Ok(flow)
+}

@@ -1,0 +1,296 @@
+//! The dense inverse search on the GPU: per-frame pyramids in two slots used in turn and two
+//! pre-recorded pair schedules (one per slot parity), as `ClassicalFlowGpu` does, so a frame
+//! is one frame schedule plus one pair schedule in the caller's encoder.
+
+use super::DisConfig;
+use crate::cpu::{PatchGrid, PixelOrder};
+use crate::error::{Error, Result};
+use crate::flow::FlowStage;
+use crate::gpu::{Engine, GpuContext, GpuPatchInit, GpuPixels, GpuTensor, Schedule, View};
+use crate::layers::Shape3;
+
+/// One frame's pyramid: grey levels and their gradients.
+struct FrameSlot {
+    pixels: GpuPixels,
+    levels: Vec<GpuTensor>,
+    gradients: Vec<GpuTensor>,
+}
+
+/// One level's solver buffers: two dense flows used in turn and the patch vectors.
+struct LevelBuffers {
+    dense: [GpuTensor; 2],
+    patches: GpuTensor,
+    grid: PatchGrid,
+}
+
+pub struct DisFlowGpu {
+    config: DisConfig,
+    width: usize,
+    height: usize,
+    channels: usize,
+    slots: [FrameSlot; 2],
+    frame_schedules: [Schedule; 2],
+    /// pair_schedules[s]: the previous frame in slot 1 - s, the current one in slot s.
+    pair_schedules: [Schedule; 2],
+    output: GpuTensor,
+    frames: usize,
+}
+
+impl DisFlowGpu {
+    /// A flow stage for `width` x `height` frames with `channels` (1 grey or 3 RGB) bytes per pixel.
+    pub fn new(engine: &Engine, config: &DisConfig, width: usize, height: usize, channels: usize) -> Result<Self> {
+        let ctx = &engine.ctx;
+        let ops = engine.ops();
+        let sizes = config.level_sizes(height, width)?;
+        let n = sizes.len();
+        let full_refine = config.finest_level > 0 && config.full_refine_iterations > 0;
+        // Levels whose gradient the solver reads.
+        let has_gradient = |l: usize| l >= config.finest_level || (l == 0 && full_refine);
+        let make_slot = |s: usize| -> Result<FrameSlot> {
+            let pixels = GpuPixels::new(ctx, width, height, channels, &format!("dis.slot{s}.pixels"))?;
+            let mut levels = Vec::new();
+            let mut gradients = Vec::new();
+            for (l, &(h, w)) in sizes.iter().enumerate() {
+                levels.push(GpuTensor::zeros(ctx, &[1, h, w], &format!("dis.slot{s}.l{l}"))?);
+                let g = if has_gradient(l) { [2, h, w] } else { [2, 1, 1] };
+                gradients.push(GpuTensor::zeros(ctx, &g, &format!("dis.slot{s}.l{l}.grad"))?);
+            }
+            Ok(FrameSlot { pixels, levels, gradients })
+        };
+        let slots = [make_slot(0)?, make_slot(1)?];
+        let mut frame_schedules = [Schedule::new(), Schedule::new()];
+        for (s, slot) in slots.iter().enumerate() {
+            let sched = &mut frame_schedules[s];
+            let (d, _) =
+                ops.image_prepare("dis.frame.grey", &slot.pixels, PixelOrder::Grey, 1.0, slot.levels[0].view())?;
+            sched.push(d);
+            for l in 1..n {
+                let (h, w) = sizes[l - 1];
+                let (d, _) = ops.pyramid_down(
+                    &format!("dis.frame.pyramid.l{l}"),
+                    slot.levels[l - 1].view(),
+                    Shape3::new(1, h, w),
+                    slot.levels[l].view(),
+                )?;
+                sched.push(d);
+            }
+            for (l, &(h, w)) in sizes.iter().enumerate().filter(|(l, _)| has_gradient(*l)) {
+                sched.push(ops.image_gradient(
+                    &format!("dis.frame.gradient.l{l}"),
+                    slot.levels[l].view(),
+                    h,
+                    w,
+                    slot.gradients[l].view(),
+                )?);
+            }
+        }
+
+        let output = GpuTensor::zeros(ctx, &[2, height, width], "dis.flow")?;
+        let full_scratch = GpuTensor::zeros(ctx, &[2, height, width], "dis.full_refine")?;
+        let mut buffers = Vec::new();
+        for (l, &(h, w)) in sizes.iter().enumerate() {
+            let grid = PatchGrid::new(h, w, config.patch_size, config.patch_stride)?;
+            let solved = l >= config.finest_level;
+            let dense_shape = if solved { [2, h, w] } else { [2, 1, 1] };
+            let patch_shape = if solved { [2, grid.ny, grid.nx] } else { [2, 1, 1] };
+            buffers.push(LevelBuffers {
+                dense: [
+                    GpuTensor::zeros(ctx, &dense_shape, &format!("dis.l{l}.dense_a"))?,
+                    GpuTensor::zeros(ctx, &dense_shape, &format!("dis.l{l}.dense_b"))?,
+                ],
+                patches: GpuTensor::zeros(ctx, &patch_shape, &format!("dis.l{l}.patches"))?,
+                grid,
+            });
+        }
+        let weights = config.refine_weights();
+        let mut pair_schedules = [Schedule::new(), Schedule::new()];
+        for (cur, sched) in pair_schedules.iter_mut().enumerate() {
+            let (f0, f1) = (&slots[1 - cur], &slots[cur]);
+            // The latest dense flow: (level, buffer index).
+            let mut latest: Option<(usize, usize)> = None;
+            for l in (config.finest_level..n).rev() {
+                let (h, w) = sizes[l];
+                let b = &buffers[l];
+                let (i0, i1) = (f0.levels[l].view(), f1.levels[l].view());
+                let (g0, g1) = (f0.gradients[l].view(), f1.gradients[l].view());
+                let init = if config.searches_level(l) {
+                    match latest {
+                        None => sched.clear_each_run(&b.dense[0]),
+                        Some((cl, ci)) => sched.push(ops.flow_upsample(
+                            &format!("dis.l{l}.upsample"),
+                            buffers[cl].dense[ci].view(),
+                            sizes[cl],
+                            (h, w),
+                            2.0,
+                            b.dense[0].view(),
+                        )?),
+                    }
+                    sched.push(ops.flow_search(
+                        &format!("dis.l{l}.search"),
+                        h,
+                        w,
+                        i0,
+                        i1,
+                        b.dense[0].view(),
+                        config.search_radius,
+                        config.search_patch,
+                        b.dense[1].view(),
+                    )?);
+                    let mut searched = 1;
+                    if config.median_radius > 0 {
+                        sched.push(ops.median_filter(
+                            &format!("dis.l{l}.search.median"),
+                            b.dense[1].view(),
+                            Shape3::new(2, h, w),
+                            config.median_radius,
+                            b.dense[0].view(),
+                        )?);
+                        searched = 0;
+                    }
+                    GpuPatchInit { flow: Some((b.dense[searched].view(), h, w)), factor: 1.0 }
+                } else {
+                    match latest {
+                        None => GpuPatchInit { flow: None, factor: 1.0 },
+                        Some((cl, ci)) => {
+                            let (ch, cw) = sizes[cl];
+                            GpuPatchInit { flow: Some((buffers[cl].dense[ci].view(), ch, cw)), factor: 2.0 }
+                        }
+                    }
+                };
+                sched.push(ops.dis_patch_search(
+                    &format!("dis.l{l}.patches"),
+                    b.grid,
+                    i0,
+                    g0,
+                    i1,
+                    init,
+                    config.iterations,
+                    b.patches.view(),
+                )?);
+                // The densified flow goes to the buffer the refinement reads first.
+                let mut current = 0;
+                sched.push(ops.dis_densify(
+                    &format!("dis.l{l}.densify"),
+                    b.grid,
+                    i0,
+                    i1,
+                    b.patches.view(),
+                    b.dense[current].view(),
+                )?);
+                for k in 0..config.refine_iterations {
+                    sched.push(ops.dis_refine(
+                        &format!("dis.l{l}.refine{k}"),
+                        (h, w),
+                        i0,
+                        g0,
+                        i1,
+                        g1,
+                        b.dense[current].view(),
+                        weights,
+                        config.refine_sweeps,
+                        b.dense[1 - current].view(),
+                    )?);
+                    current = 1 - current;
+                }
+                latest = Some((l, current));
+            }
+            let (l, i) = latest.expect("at least one level");
+            let finest = buffers[l].dense[i].view();
+            if config.finest_level == 0 {
+                // The flow of level 0 is the result: copied to the output (factor 1 is exact).
+                sched.push(ops.flow_upsample("dis.output", finest, sizes[0], sizes[0], 1.0, output.view())?);
+            } else {
+                // Upsampled, then refined at full resolution; the last step lands in `output`.
+                let steps = if full_refine { config.full_refine_iterations } else { 0 };
+                let targets = [&output, &full_scratch];
+                let mut target = steps % 2;
+                let factor = (1u32 << config.finest_level) as f32;
+                sched.push(ops.flow_upsample(
+                    "dis.output",
+                    finest,
+                    sizes[l],
+                    sizes[0],
+                    factor,
+                    targets[target].view(),
+                )?);
+                for k in 0..steps {
+                    sched.push(ops.dis_refine(
+                        &format!("dis.l0.refine{k}"),
+                        sizes[0],
+                        f0.levels[0].view(),
+                        f0.gradients[0].view(),
+                        f1.levels[0].view(),
+                        f1.gradients[0].view(),
+                        targets[target].view(),
+                        weights,
+                        config.refine_sweeps,
+                        targets[1 - target].view(),
+                    )?);
+                    target = 1 - target;
+                }
+            }
+        }
+        Ok(DisFlowGpu {
+            config: config.clone(),
+            width,
+            height,
+            channels,
+            slots,
+            frame_schedules,
+            pair_schedules,
+            output,
+            frames: 0,
+        })
+    }
+
+    pub fn config(&self) -> &DisConfig {
+        &self.config
+    }
+
+    /// The schedules of one frame (frame part, pair part), for profiling and counting.
+    pub fn schedules(&self) -> (&Schedule, &Schedule) {
+        (&self.frame_schedules[0], &self.pair_schedules[0])
+    }
+
+    /// The grey pyramid level `l` of the most recent frame (tests).
+    pub fn latest_level(&self, l: usize) -> Option<&GpuTensor> {
+        (self.frames > 0).then(|| &self.slots[(self.frames - 1) % 2].levels[l])
+    }
+}
+
+impl FlowStage for DisFlowGpu {
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
+    fn encode_frame(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, pixels: &[u8]) -> Result<bool> {
+        if pixels.len() != self.width * self.height * self.channels {
+            return Err(Error::shape(format!(
+                "frame of {} bytes for a {}x{} flow stage with {} channels",
+                pixels.len(),
+                self.width,
+                self.height,
+                self.channels
+            )));
+        }
+        let slot = self.frames % 2;
+        // Queue writes are ordered with submits: this upload lands after the previous
+        // frame's commands (which read this slot as their first image) have run.
+        self.slots[slot].pixels.upload(ctx, pixels)?;
+        self.frame_schedules[slot].encode(encoder);
+        let has_pair = self.frames > 0;
+        if has_pair {
+            self.pair_schedules[slot].encode(encoder);
+        }
+        self.frames += 1;
+        Ok(has_pair)
+    }
+
+    fn flow(&self) -> View<'_> {
+        self.output.view()
+    }
+
+    fn reset(&mut self) {
+        self.frames = 0;
+    }
+}

@@ -1,0 +1,304 @@
+//! The dense-inverse-search shaders against their CPU twins (`cpu::dis_ops`) on inputs of
+//! awkward sizes, the whole GPU stage against the CPU flow, and the algorithm on a shift
+//! it must recover. Images are smooth random textures (0..255): on white noise a
+//! Gauss-Newton step is chaotic, and the last-bit differences the shader compiler may make
+//! (contractions, division) would pick other vectors.
+
+mod common;
+
+use common::{assert_close, engine, Rng};
+use deepavo::cpu::{self, PatchGrid, PatchInit, RefineWeights, Tensor};
+use deepavo::flow::dis::{DisConfig, DisFlowGpu};
+use deepavo::flow::{flow_pair, FlowConfig, FlowStage};
+use deepavo::gpu::{GpuPatchInit, GpuTensor, Schedule};
+use deepavo::layers::Shape3;
+
+fn upload(t: &Tensor) -> GpuTensor {
+    GpuTensor::from_slice(&engine().ctx, &t.data, &[t.shape.c, t.shape.h, t.shape.w], "t").unwrap()
+}
+
+fn run(d: deepavo::gpu::Dispatch) {
+    let mut s = Schedule::new();
+    s.push(d);
+    s.run(&engine().ctx).unwrap();
+}
+
+/// A smooth random texture: noise blurred by three pyramid-style binomial passes at full
+/// resolution, scaled to 0..255.
+fn texture(rng: &mut Rng, h: usize, w: usize) -> Tensor {
+    let mut t = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+    for _ in 0..3 {
+        let mut next = t.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = 0.0;
+                let mut n = 0.0;
+                for (dy, dx) in [(0i64, 0i64), (-1, 0), (1, 0), (0, -1), (0, 1)] {
+                    let (yy, xx) = (y as i64 + dy, x as i64 + dx);
+                    if yy >= 0 && xx >= 0 && (yy as usize) < h && (xx as usize) < w {
+                        s += t.at(0, yy as usize, xx as usize);
+                        n += 1.0;
+                    }
+                }
+                *next.at_mut(0, y, x) = s / n;
+            }
+        }
+        t = next;
+    }
+    let (lo, hi) = t.data.iter().fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    for v in &mut t.data {
+        *v = (*v - lo) / (hi - lo).max(1e-6) * 255.0;
+    }
+    t
+}
+
+/// The texture moved by (dx, dy) pixels (bilinear, edges clamped): I1(x) = I0(x - d).
+fn shifted(t: &Tensor, dx: f32, dy: f32) -> Tensor {
+    let Shape3 { h, w, .. } = t.shape;
+    let mut out = t.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let sx = (x as f32 - dx).clamp(0.0, (w - 1) as f32);
+            let sy = (y as f32 - dy).clamp(0.0, (h - 1) as f32);
+            let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (ax, ay) = (sx - x0 as f32, sy - y0 as f32);
+            *out.at_mut(0, y, x) = (1.0 - ay) * ((1.0 - ax) * t.at(0, y0, x0) + ax * t.at(0, y0, x1))
+                + ay * ((1.0 - ax) * t.at(0, y1, x0) + ax * t.at(0, y1, x1));
+        }
+    }
+    out
+}
+
+/// A smooth random flow field of up to `reach` px.
+fn smooth_flow(rng: &mut Rng, h: usize, w: usize, reach: f32) -> Tensor {
+    let (a, b, c) = (rng.uniform(-reach, reach), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0));
+    let (d, e) = (rng.uniform(-reach, reach), rng.uniform(-1.0, 1.0));
+    let mut f = Tensor::zeros(Shape3::new(2, h, w));
+    for y in 0..h {
+        for x in 0..w {
+            let (fx, fy) = (x as f32 / w as f32, y as f32 / h as f32);
+            *f.at_mut(0, y, x) = a + reach * 0.3 * (b * (6.0 * fx).sin() + c * (5.0 * fy).cos());
+            *f.at_mut(1, y, x) = d + reach * 0.3 * e * (4.0 * (fx + fy)).sin();
+        }
+    }
+    f
+}
+
+#[test]
+fn patch_grid_covers_every_pixel_with_patches_that_contain_it() {
+    for (n, size, stride) in [(8usize, 8usize, 3usize), (20, 8, 3), (21, 8, 3), (37, 6, 4), (100, 12, 12), (9, 4, 1)] {
+        let grid = PatchGrid::new(n, n, size, stride).unwrap();
+        assert!(
+            grid.origin(grid.nx - 1, n) + size == n,
+            "the last patch is flush with the side ({n}, {size}, {stride})"
+        );
+        for p in 0..n {
+            let (lo, hi, extra) = grid.covering(p, grid.nx, n);
+            let listed: Vec<usize> = (lo..=hi).chain(extra.then_some(grid.nx - 1)).collect();
+            let truth: Vec<usize> =
+                (0..grid.nx).filter(|&i| grid.origin(i, n) <= p && p < grid.origin(i, n) + size).collect();
+            assert_eq!(listed, truth, "pixel {p} of {n}, patches of {size} at stride {stride}");
+        }
+    }
+    assert!(PatchGrid::new(7, 20, 8, 3).is_err(), "a level smaller than a patch");
+    assert!(PatchGrid::new(20, 20, 8, 9).is_err(), "a stride above the patch size");
+}
+
+#[test]
+fn flow_upsample_matches_cpu() {
+    let e = engine();
+    let mut rng = Rng::new(41);
+    for ((h, w), (oh, ow), factor) in
+        [((1, 1), (2, 1), 2.0), ((7, 13), (13, 25), 2.0), ((12, 39), (47, 154), 4.0), ((5, 6), (5, 6), 1.0)]
+    {
+        let x = rng.tensor(Shape3::new(2, h, w), -20.0, 20.0);
+        let want = cpu::flow_upsample(&x, oh, ow, factor).unwrap();
+        let out = GpuTensor::zeros(&e.ctx, &[2, oh, ow], "o").unwrap();
+        run(e.ops().flow_upsample("up", upload(&x).view(), (h, w), (oh, ow), factor, out.view()).unwrap());
+        assert_close(
+            &format!("flow_upsample {h}x{w} -> {oh}x{ow}"),
+            &out.download(&e.ctx).unwrap(),
+            &want.data,
+            1e-5,
+            1e-5,
+        );
+    }
+    // Factor 1 onto the same size is an exact copy (the stage's level-0 output).
+    let x = rng.tensor(Shape3::new(2, 9, 11), -5.0, 5.0);
+    assert_eq!(cpu::flow_upsample(&x, 9, 11, 1.0).unwrap(), x);
+}
+
+#[test]
+fn dis_densify_matches_cpu() {
+    let e = engine();
+    let mut rng = Rng::new(42);
+    for ((h, w), size, stride) in [((8, 8), 8, 3), ((13, 29), 6, 4), ((47, 61), 8, 3), ((24, 77), 12, 5)] {
+        let i0 = texture(&mut rng, h, w);
+        let i1 = texture(&mut rng, h, w);
+        let grid = PatchGrid::new(h, w, size, stride).unwrap();
+        let patches = smooth_flow(&mut rng, grid.ny, grid.nx, 6.0);
+        let want = cpu::dis_densify(&i0, &i1, &patches, grid).unwrap();
+        let out = GpuTensor::zeros(&e.ctx, &[2, h, w], "o").unwrap();
+        let (g0, g1, gp) = (upload(&i0), upload(&i1), upload(&patches));
+        run(e.ops().dis_densify("densify", grid, g0.view(), g1.view(), gp.view(), out.view()).unwrap());
+        assert_close(&format!("dis_densify {h}x{w}"), &out.download(&e.ctx).unwrap(), &want.data, 1e-4, 1e-4);
+    }
+}
+
+#[test]
+fn dis_refine_matches_cpu_for_every_sweep_count() {
+    let e = engine();
+    let mut rng = Rng::new(43);
+    let weights = RefineWeights { delta: 5.0, gamma: 10.0, alpha: 10.0 };
+    for ((h, w), sweeps) in [((1, 1), 1), ((5, 3), 2), ((13, 29), 8), ((37, 61), 5), ((47, 154), 8), ((20, 9), 3)] {
+        let i0 = texture(&mut rng, h, w);
+        let i1 = texture(&mut rng, h, w);
+        let (g0, g1) = (cpu::image_gradient(&i0).unwrap(), cpu::image_gradient(&i1).unwrap());
+        let flow = smooth_flow(&mut rng, h, w, 3.0);
+        let want = cpu::dis_refine(&i0, &g0, &i1, &g1, &flow, weights, sweeps).unwrap();
+        let out = GpuTensor::zeros(&e.ctx, &[2, h, w], "o").unwrap();
+        let bufs = [upload(&i0), upload(&g0), upload(&i1), upload(&g1), upload(&flow)];
+        run(e
+            .ops()
+            .dis_refine(
+                "refine",
+                (h, w),
+                bufs[0].view(),
+                bufs[1].view(),
+                bufs[2].view(),
+                bufs[3].view(),
+                bufs[4].view(),
+                weights,
+                sweeps,
+                out.view(),
+            )
+            .unwrap());
+        assert_close(
+            &format!("dis_refine {h}x{w}, {sweeps} sweeps"),
+            &out.download(&e.ctx).unwrap(),
+            &want.data,
+            2e-3,
+            1e-3,
+        );
+    }
+}
+
+#[test]
+fn dis_patch_search_matches_cpu_and_finds_the_shift() {
+    let e = engine();
+    let mut rng = Rng::new(44);
+    for ((h, w), size, stride, shift) in [
+        ((8, 8), 8, 3, (1.0, -1.0)),
+        ((29, 43), 6, 2, (1.0, 1.0)),
+        ((47, 61), 8, 3, (-2.0, 1.0)),
+        ((40, 50), 12, 4, (0.0, 2.0)),
+    ] {
+        let i0 = texture(&mut rng, h, w);
+        let i1 = shifted(&i0, shift.0, shift.1);
+        let g0 = cpu::image_gradient(&i0).unwrap();
+        let grid = PatchGrid::new(h, w, size, stride).unwrap();
+        // Start from a coarser flow near the shift (factor 2: read at half the coordinates).
+        let (hc, wc) = (h.div_ceil(2), w.div_ceil(2));
+        let mut coarse = Tensor::zeros(Shape3::new(2, hc, wc));
+        for (i, v) in coarse.data.iter_mut().enumerate() {
+            *v = if i < hc * wc { shift.0 / 2.0 - 0.3 } else { shift.1 / 2.0 + 0.2 };
+        }
+        let init = PatchInit { flow: Some(&coarse), factor: 2.0 };
+        let want = cpu::dis_patch_search(&i0, &g0, &i1, init, grid, 25).unwrap();
+        let out = GpuTensor::zeros(&e.ctx, &[2, grid.ny, grid.nx], "o").unwrap();
+        let (b0, bg, b1, bc) = (upload(&i0), upload(&g0), upload(&i1), upload(&coarse));
+        let gpu_init = GpuPatchInit { flow: Some((bc.view(), hc, wc)), factor: 2.0 };
+        run(e
+            .ops()
+            .dis_patch_search("patches", grid, b0.view(), bg.view(), b1.view(), gpu_init, 25, out.view())
+            .unwrap());
+        let got = out.download(&e.ctx).unwrap();
+        assert_close(&format!("dis_patch_search {h}x{w} patch {size}/{stride}"), &got, &want.data, 2e-3, 1e-3);
+        // Away from the sides (where the shifted image repeats its edge) the vectors are
+        // the shift: on average to 0.1 px, each to 0.5 px.
+        let n = grid.nx * grid.ny;
+        let (mut checked, mut sum) = (0, 0.0f32);
+        for j in 0..grid.ny {
+            for i in 0..grid.nx {
+                let (ox, oy) = (grid.origin(i, w), grid.origin(j, h));
+                if ox < 4 || oy < 4 || ox + size + 4 > w || oy + size + 4 > h {
+                    continue;
+                }
+                let (u, v) = (want.data[j * grid.nx + i], want.data[n + j * grid.nx + i]);
+                let err = (u - shift.0).hypot(v - shift.1);
+                assert!(err < 0.5, "patch ({i}, {j}): ({u}, {v}) for {shift:?}");
+                sum += err;
+                checked += 1;
+            }
+        }
+        assert!(checked > 0 || h < 20, "no interior patch checked on {h}x{w}");
+        assert!(checked == 0 || sum / (checked as f32) < 0.1, "{h}x{w}: mean error {} px", sum / checked as f32);
+    }
+    // No start flow: zero.
+    let i0 = texture(&mut rng, 16, 16);
+    let g0 = cpu::image_gradient(&i0).unwrap();
+    let grid = PatchGrid::new(16, 16, 8, 4).unwrap();
+    let none = PatchInit { flow: None, factor: 1.0 };
+    let same = cpu::dis_patch_search(&i0, &g0, &i0, none, grid, 5).unwrap();
+    assert!(same.data.iter().all(|v| v.abs() < 1e-3), "identical frames give zero vectors: {:?}", same.data);
+}
+
+/// The whole stage (pyramids, search, patches, densification, refinement, upsampling)
+/// against the CPU flow on a textured pair moved by a smooth field; both recover it.
+#[test]
+fn dis_stage_matches_the_cpu_flow() {
+    let e = engine();
+    let mut rng = Rng::new(45);
+    for (h, w) in [(48, 64), (61, 93)] {
+        let i0 = texture(&mut rng, h, w);
+        let i1 = shifted(&i0, 2.5, -1.25);
+        let to_u8 = |t: &Tensor| t.data.iter().map(|v| v.round().clamp(0.0, 255.0) as u8).collect::<Vec<u8>>();
+        let (a, b) = (to_u8(&i0), to_u8(&i1));
+        let config = FlowConfig::Dis(DisConfig { min_size: 8, ..DisConfig::default() });
+        let cpu_flow = flow_pair(None, &config, &a, &b, (w, h), 1).unwrap();
+        let gpu_flow = flow_pair(Some(e), &config, &a, &b, (w, h), 1).unwrap();
+        let plane = h * w;
+        let (mut sum, mut near) = (0.0f64, 0usize);
+        for i in 0..plane {
+            let d = (gpu_flow.data[i] - cpu_flow.data[i]).hypot(gpu_flow.data[plane + i] - cpu_flow.data[plane + i]);
+            sum += d as f64;
+            near += usize::from(d < 0.05);
+        }
+        assert!(sum / (plane as f64) < 0.01, "{h}x{w}: mean |gpu - cpu| {} px", sum / plane as f64);
+        assert!(near as f64 > 0.98 * plane as f64, "{h}x{w}: {near} of {plane} pixels within 0.05 px");
+        // Interior pixels recover the shift.
+        let (mut err, mut n) = (0.0f64, 0usize);
+        for y in 6..h - 6 {
+            for x in 6..w - 6 {
+                let i = y * w + x;
+                err += ((cpu_flow.data[i] - 2.5).hypot(cpu_flow.data[plane + i] + 1.25)) as f64;
+                n += 1;
+            }
+        }
+        assert!(err / (n as f64) < 0.15, "{h}x{w}: interior EPE {} px", err / n as f64);
+    }
+}
+
+#[test]
+fn dis_stage_streams_pairs_and_rejects_bad_frames() {
+    let e = engine();
+    let config = DisConfig { min_size: 8, ..DisConfig::default() };
+    let mut stage = DisFlowGpu::new(e, &config, 64, 48, 3).unwrap();
+    let mut encoder = e.ctx.device.create_command_encoder(&Default::default());
+    assert!(!stage.encode_frame(&e.ctx, &mut encoder, &vec![7u8; 64 * 48 * 3]).unwrap(), "the first frame has no pair");
+    assert!(stage.encode_frame(&e.ctx, &mut encoder, &vec![9u8; 64 * 48 * 3]).unwrap(), "the second one has");
+    let err = stage.encode_frame(&e.ctx, &mut encoder, &[0u8; 5]).unwrap_err().to_string();
+    assert!(err.contains("frame of 5 bytes"), "{err}");
+    assert!(DisFlowGpu::new(e, &DisConfig::default(), 7, 7, 1).is_err(), "an image smaller than a patch");
+}
+
+/// The default flow's dispatches per pair at the shipped model's size (the budget:
+/// at most 40, the frame part included).
+#[test]
+fn default_flow_records_at_most_40_dispatches_per_pair_at_614x186() {
+    let stage = DisFlowGpu::new(engine(), &DisConfig::default(), 614, 186, 3).unwrap();
+    let (frame, pair) = stage.schedules();
+    let total = frame.len() + pair.len();
+    assert!(total <= 40, "{} frame + {} pair dispatches", frame.len(), pair.len());
+}
