@@ -26,15 +26,21 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             n++;
         }
     }
-    // Insertion sort of at most 25 values.
-    for (var i = 1u; i < n; i++) {
-        let key = vals[i];
-        var j = i;
-        while j > 0u && vals[j - 1u] > key {
-            vals[j] = vals[j - 1u];
-            j--;
+    // The value at sorted position n / 2: the one with at most n / 2 values below it and
+    // more than n / 2 at or below it (a selection by counting, with no writes into `vals`:
+    // an insertion sort's shifting writes came out wrong on Mesa's GL driver).
+    let k = n / 2u;
+    var median = vals[0];
+    for (var i = 0u; i < n; i++) {
+        var below = 0u;
+        var at_or_below = 0u;
+        for (var j = 0u; j < n; j++) {
+            below += select(0u, 1u, vals[j] < vals[i]);
+            at_or_below += select(0u, 1u, vals[j] <= vals[i]);
         }
-        vals[j] = key;
+        if below <= k && k < at_or_below {
+            median = vals[i];
+        }
     }
-    output[p.out_offset + (c * p.height + gid.y) * p.width + gid.x] = vals[n / 2u];
+    output[p.out_offset + (c * p.height + gid.y) * p.width + gid.x] = median;
 }

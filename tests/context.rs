@@ -232,7 +232,7 @@ fn flow_checks_its_ground_truth_and_outputs_first_and_reads_kitti_pngs() {
             .arg(&b)
             .arg("--out")
             .arg(dir.path().join("out.flo"))
-            .args(["--iterations", "2", "--warps", "1"])
+            .args(["--method", "tvl1", "--iterations", "2", "--warps", "1"])
             .args(extra)
             .output()
             .unwrap()
@@ -289,7 +289,7 @@ fn flow_to_stdout_keeps_the_flo_whole_and_prints_its_text_on_stderr() {
             .arg(&b)
             .arg("--out")
             .arg(out)
-            .args(["--backend", "cpu", "--iterations", "2", "--warps", "1"])
+            .args(["--backend", "cpu", "--method", "tvl1", "--iterations", "2", "--warps", "1"])
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

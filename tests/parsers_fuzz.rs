@@ -7,6 +7,8 @@
 use std::path::Path;
 
 use deepavo::flow::classical::ClassicalConfig;
+use deepavo::flow::dis::DisConfig;
+use deepavo::flow::FlowConfig;
 use deepavo::io::flo::{decode_flo, encode_flo, FlowField};
 use deepavo::io::kitti::parse_poses;
 use deepavo::layers::{parse_size, MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
@@ -145,6 +147,21 @@ proptest! {
         if let Ok(config) = within_input_budget(spec.len(), || ClassicalConfig::from_spec(&spec))? {
             prop_assert!(config.validate().is_ok());
             prop_assert_eq!(ClassicalConfig::from_spec(&config.to_spec()).unwrap(), config);
+        }
+    }
+
+    #[test]
+    fn dis_specs_never_panic_and_accept_only_valid_settings(spec in prop_oneof![
+        ".{0,60}",
+        mutated(DisConfig::default().to_spec().into_bytes())
+            .prop_map(|b| String::from_utf8_lossy(&b).into_owned()),
+        ("(patch_size|patch_stride|iterations|finest_level|min_size|max_levels|search_radius|search_patch|search_min_level|median_radius|refine_iterations|refine_sweeps|full_refine_iterations|delta|gamma|alpha)",
+            "-?[0-9]{0,12}(\\.[0-9]{0,3})?(e[0-9]{1,3})?|inf|NaN")
+            .prop_map(|(k, v)| format!("{} {k}={v}", DisConfig::default().to_spec())),
+    ]) {
+        if let Ok(config) = within_input_budget(spec.len(), || FlowConfig::from_spec(&spec))? {
+            prop_assert!(config.validate().is_ok());
+            prop_assert_eq!(FlowConfig::from_spec(&config.to_spec()).unwrap(), config);
         }
     }
 }

@@ -46,7 +46,7 @@ def test_one_epoch_trains_exports_and_reloads(dataset, tmp_path):
         meta = f.metadata()
     for key in ("train_sequences", "flow", "epochs", "alpha", "train_loss", "val_loss"):
         assert key in meta, key
-    assert meta["flow"].startswith("classical ")
+    assert meta["flow"].startswith("dis ")
     info = deepavo("weights", "info", str(out))
     assert "attention:   cbam" in info and f"{W}x{H}" in info
 
