@@ -302,3 +302,99 @@ fn default_flow_records_at_most_40_dispatches_per_pair_at_614x186() {
     let total = frame.len() + pair.len();
     assert!(total <= 40, "{} frame + {} pair dispatches", frame.len(), pair.len());
 }
+
+#[test]
+fn flow_specs_name_the_method_and_round_trip() {
+    let dis = FlowConfig::default();
+    assert!(matches!(dis, FlowConfig::Dis(_)), "the default flow is dense inverse search");
+    assert_eq!(FlowConfig::from_spec(&dis.to_spec()).unwrap(), dis);
+    let tvl1 = deepavo::flow::FlowSetting::Odometry.config();
+    assert_eq!(FlowConfig::from_spec(&tvl1.to_spec()).unwrap(), tvl1);
+    // Keys left out keep their defaults; unknown keys, bad values and ranges are named.
+    assert_eq!(FlowConfig::from_spec("dis").unwrap(), dis);
+    let strided = FlowConfig::from_spec("dis patch_stride=4").unwrap();
+    assert!(matches!(strided, FlowConfig::Dis(ref c) if c.patch_stride == 4 && c.patch_size == 8));
+    for (spec, needle) in [
+        ("dis colour=3", "unknown key 'colour'"),
+        ("dis patch_size=7", "'patch_size' = 7: expected one of 4, 6, 8, 10, 12"),
+        ("dis patch_stride=9", "'patch_stride' = 9: expected 1 to 8"),
+        ("dis refine_sweeps=9", "'refine_sweeps' = 9: expected 1 to 8"),
+        ("dis alpha=-1", "'alpha' = -1"),
+        ("dis iterations=x", "bad value 'x' for 'iterations'"),
+        ("farneback x=1", "starts with neither 'dis' nor 'classical'"),
+    ] {
+        let err = FlowConfig::from_spec(spec).unwrap_err().to_string();
+        assert!(err.contains(needle), "{spec}: {err}");
+    }
+}
+
+#[test]
+fn the_cli_prints_the_flow_it_ran_and_bench_marks_the_default() {
+    use std::process::Command;
+    let dir = tempfile::tempdir().unwrap();
+    let frame = |k: u32| {
+        let path = dir.path().join(format!("f{k}.png"));
+        image::GrayImage::from_fn(80, 48, |x, y| image::Luma([(((x + 2 * k) * 9) ^ (y * 7)) as u8]))
+            .save(&path)
+            .unwrap();
+        path
+    };
+    let (a, b) = (frame(0), frame(1));
+    let flow = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_deepavo"))
+            .arg("flow")
+            .arg(&a)
+            .arg(&b)
+            .arg("--out")
+            .arg(dir.path().join("f.flo"))
+            .args(["--backend", "cpu"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = flow(&[]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("dis flow: default setting (dis patch_size=8"), "{text}");
+    let out = flow(&["--set", "patch_stride=4"]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("with overrides (dis patch_size=8 patch_stride=4"));
+    let out = flow(&["--method", "tvl1"]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("tvl1 flow: preset odometry (classical "));
+    for (extra, needle) in [
+        (vec!["--method", "dis", "--preset", "accurate"], "--preset is a TV-L1 setting"),
+        (vec!["--warps", "2"], "--warps is a TV-L1 parameter"),
+        (vec!["--set", "patch_size"], "--set 'patch_size': expected KEY=VALUE"),
+        (vec!["--set", "stride=2"], "unknown key 'stride'"),
+    ] {
+        let out = flow(&extra);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(needle), "{extra:?}: {err}");
+    }
+    let bench = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .args([
+            "bench",
+            "--backend",
+            "cpu",
+            "--only",
+            "flow",
+            "--size",
+            "96x64",
+            "--frames",
+            "1",
+            "--slow-frames",
+            "1",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(bench.status.success(), "{}", String::from_utf8_lossy(&bench.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&bench.stdout).unwrap();
+    let defaults: Vec<&str> = report["timings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["default"] == serde_json::Value::Bool(true))
+        .map(|t| t["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(defaults, ["dis flow (default)"], "{report}");
+}

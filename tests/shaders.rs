@@ -179,4 +179,34 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
         cbam::POOL_MAX_KERNEL * cbam::POOL_MAX_KERNEL
     );
     assert_eq!(const_u32(Shader::Conv2d, "MAX_PROBLEMS") as usize, GpuConv::MAX_BATCH);
+    // The dense-inverse-search shaders: 2-D tiles of the dispatch arithmetic, and the
+    // limits their private and workgroup arrays are sized for.
+    use deepavo::gpu::ops::TILE;
+    for shader in [Shader::DisPatchSearch, Shader::DisDensify, Shader::DisRefine, Shader::FlowUpsample] {
+        assert_eq!(workgroup_size(shader), [TILE, TILE, 1], "{}", shader.spec().file);
+    }
+    let max_patch = deepavo::cpu::MAX_PATCH_SIZE as u32;
+    assert_eq!(const_u32(Shader::DisPatchSearch, "MAX_PATCH_PIXELS"), max_patch * max_patch);
+    let refine = Shader::DisRefine;
+    let sweeps = deepavo::gpu::MAX_REFINE_SWEEPS as u32;
+    assert_eq!(const_u32(refine, "TILE"), TILE);
+    assert_eq!(const_u32(refine, "MAX_SWEEPS"), sweeps);
+    assert_eq!(const_u32(refine, "MAX_SIDE"), TILE + 2 * sweeps);
+    assert_eq!(const_u32(refine, "MAX_CELLS"), (TILE + 2 * sweeps) * (TILE + 2 * sweeps));
+    assert!(const_u32(refine, "CELLS_PER_INVOCATION") * TILE * TILE >= const_u32(refine, "MAX_CELLS"));
+    assert_eq!(const_f32(refine, "ZETA2"), deepavo::cpu::REFINE_ZETA2);
+    assert_eq!(const_f32(refine, "EPS2"), deepavo::cpu::REFINE_EPS2);
+}
+
+fn const_f32(shader: Shader, name: &str) -> f32 {
+    let module = validate(shader.spec()).unwrap();
+    let (_, c) = module
+        .constants
+        .iter()
+        .find(|(_, c)| c.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("{}: no const {name}", shader.spec().file));
+    match module.global_expressions[c.init] {
+        naga::Expression::Literal(naga::Literal::F32(v)) => v,
+        ref e => panic!("{}: const {name} is {e:?}", shader.spec().file),
+    }
 }

@@ -1,10 +1,11 @@
-"""Side-by-side flow benchmark: deepavo's weight-free flow (`deepavo flow --backend B`, its
-presets) vs OpenCV's DIS optical flow (presets MEDIUM and FAST, and Farneback) on the same
+"""Side-by-side flow benchmark: deepavo's weight-free flows (`deepavo flow --backend B`: the
+default dense inverse search and the TV-L1 presets) vs OpenCV's DIS optical flow (presets MEDIUM and FAST, and Farneback) on the same
 machine in one run. Accuracy on Middlebury RubberWhale (frame10 -> frame11, unknown pixels
 excluded) and the per-frame time (the flow time `deepavo flow` reports, without file I/O)
 on the RubberWhale pair and on synthetic driving pairs at 614x186 and 1226x370 (KITTI's
-size, rendered by `deepavo synth`; the accurate preset is left out at the driving sizes
-unless `--accurate-at-driving-sizes`).
+size, rendered by `deepavo synth`; the accurate TV-L1 preset is left out at the driving
+sizes unless `--accurate-at-driving-sizes`). deepavo's time is what `deepavo flow` reports:
+both frames' pyramids and the pair's flow, in a fresh process.
 
 OpenCV is a benchmark-only dependency (never a dependency of the project):
     pip install opencv-python-headless
@@ -56,10 +57,10 @@ def timed(fn, runs):
     return out, statistics.median(times)
 
 
-# deepavo settings: the two presets of `deepavo flow`, and the odometry one without the search.
-SETTINGS = [("deepavo classical (accurate)", ("--preset", "accurate")),
-            ("deepavo classical (odometry, default)", ("--preset", "odometry")),
-            ("deepavo classical (odometry, no search)", ("--preset", "odometry", "--search-radius", "0"))]
+# deepavo settings: the default flow and the two TV-L1 presets.
+SETTINGS = [("deepavo dis (default)", ()),
+            ("deepavo tvl1 (accurate)", ("--method", "tvl1", "--preset", "accurate")),
+            ("deepavo tvl1 (odometry)", ("--method", "tvl1", "--preset", "odometry"))]
 
 
 def main():

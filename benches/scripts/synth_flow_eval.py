@@ -1,12 +1,15 @@
 """Accuracy of the weight-free flow on synthetic driving against the exact ground truth,
 per speed bucket: mean end-point error and the share of pixels above 3 px.
 
-Renders one sequence with `deepavo synth --gt-flow` (614x186, the shipped model's input
-size), runs `deepavo flow` on every `--every`-th pair with each setting below,
-and prints one table row per (setting, speed bucket). Only numpy is needed; with OpenCV
-installed (`pip install opencv-python-headless`, a benchmark-only dependency) the same
-pairs also go through OpenCV's DIS optical flow (preset MEDIUM) for comparison.
-    python3 benches/scripts/synth_flow_eval.py [--frames 400] [--every 10] [--seed 9100]
+Renders one sequence with `deepavo synth --gt-flow` (614x186 by default, the shipped
+model's input size; `--size 1226x370` for KITTI's), runs `deepavo flow` on every
+`--every`-th pair with each setting below, and prints one table row per (setting, speed
+bucket). Only numpy is needed; with OpenCV installed (`pip install opencv-python-headless`,
+a benchmark-only dependency) the same pairs also go through OpenCV's DIS optical flow
+(presets MEDIUM and FAST) for comparison, and the last column is the ratio of each mean
+EPE to DIS MEDIUM's in the same bucket.
+    python3 benches/scripts/synth_flow_eval.py [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
+        [--settings dis (default),tvl1 odometry] [--setting 'NAME=FLAGS' ...]
 Run from the repository root after `cargo build --release`.
 """
 
@@ -22,11 +25,12 @@ import numpy as np
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 EXE = os.path.join(ROOT, "target", "release", "deepavo")
 
-# The CLI flags of each setting: the two presets of `deepavo flow` (odometry is its default).
+# The CLI flags of each setting: `deepavo flow`'s default (dense inverse search) and the
+# two TV-L1 presets.
 SETTINGS = {
-    "accurate": ["--preset", "accurate"],
-    "odometry": ["--preset", "odometry"],
-    "odometry-no-search": ["--preset", "odometry", "--search-radius", "0"],
+    "dis (default)": [],
+    "tvl1 odometry": ["--method", "tvl1", "--preset", "odometry"],
+    "tvl1 accurate": ["--method", "tvl1", "--preset", "accurate"],
 }
 
 
@@ -41,20 +45,30 @@ def main():
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--seed", type=int, default=9100)
+    ap.add_argument("--size", default="614x186", help="frame size WxH")
     ap.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated subset of: " + ", ".join(SETTINGS))
+    ap.add_argument("--setting", action="append", default=[], metavar="NAME=FLAGS",
+                    help="one more row: `deepavo flow` with these flags, e.g. 'stride 2=--set patch_stride=2'")
     args = ap.parse_args()
+    for extra in args.setting:
+        name, _, flags = extra.partition("=")
+        SETTINGS[name] = flags.split()
+        args.settings += "," + name
+    width, height = (int(v) for v in args.size.split("x"))
     names = args.settings.split(",")
+    opencv = {}
     try:
         import cv2
-        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-        names.append("OpenCV DIS MEDIUM")
+        opencv = {"OpenCV DIS MEDIUM": cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM),
+                  "OpenCV DIS FAST": cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_FAST)}
+        names += list(opencv)
     except ImportError:
         cv2 = None
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
     with tempfile.TemporaryDirectory() as tmp:
         data = os.path.join(tmp, "synth")
         subprocess.run([EXE, "synth", "--out", data, "--sequences", "1", "--frames", str(args.frames),
-                        "--seed", str(args.seed), "--width", "614", "--height", "186", "--gt-flow"],
+                        "--seed", str(args.seed), "--width", str(width), "--height", str(height), "--gt-flow"],
                        check=True, capture_output=True, env=env)
         version = json.load(open(os.path.join(data, "meta.json")))["version"]
         poses = np.loadtxt(os.path.join(data, "poses", "00.txt")).reshape(-1, 3, 4)
@@ -73,20 +87,31 @@ def main():
                     est = read_flo(out)
                 else:
                     grey = [cv2.cvtColor(cv2.imread(p), cv2.COLOR_BGR2GRAY) for p in (a, b)]
-                    est = dis.calc(grey[0], grey[1], None)
+                    est = opencv[name].calc(grey[0], grey[1], None)
                 err = np.linalg.norm(est - gt, axis=-1)[valid]
                 rows[(name, min(int(speed[f] // 5), 4))].append((err.mean(), (err > 3).mean()))
-    print(f"synthetic driving, seed {args.seed}, generator version {version}, every {args.every}th pair")
-    print("setting | speed m/s | pairs | mean EPE px | > 3 px %")
+    print(f"synthetic driving {width}x{height}, seed {args.seed}, generator version {version}, "
+          f"every {args.every}th pair")
+    print("setting | speed m/s | pairs | mean EPE px | > 3 px % | EPE / DIS MEDIUM")
+    peer = "OpenCV DIS MEDIUM"
+
+    def mean_epe(name, bucket):
+        v = [r for (n, b), rs in rows.items() if n == name and bucket in (None, b) for r in rs]
+        return np.array(v)
+
     for name in names:
-        for bucket in range(5):
-            v = np.array(rows.get((name, bucket), []))
-            if len(v):
+        for bucket in list(range(5)) + [None]:
+            v = mean_epe(name, bucket)
+            if not len(v):
+                continue
+            if bucket is None:
+                label = "all"
+            else:
                 lo = 5 * bucket
                 label = f"{lo}-{lo + 5}" if bucket < 4 else f">= {lo}"
-                print(f"{name} | {label} | {len(v)} | {v[:, 0].mean():.2f} | {100 * v[:, 1].mean():.1f}")
-        v = np.array([r for (n, _), rs in rows.items() if n == name for r in rs])
-        print(f"{name} | all | {len(v)} | {v[:, 0].mean():.2f} | {100 * v[:, 1].mean():.1f}")
+            ref = mean_epe(peer, bucket) if peer in names else np.zeros((0, 2))
+            ratio = f"{v[:, 0].mean() / ref[:, 0].mean():.2f}" if len(ref) else "-"
+            print(f"{name} | {label} | {len(v)} | {v[:, 0].mean():.2f} | {100 * v[:, 1].mean():.1f} | {ratio}")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
-//! `deepavo bench`: per-frame latency of the pose network, PWC-Net, the classical flow and
-//! the full pipeline, on the GPU or on the CPU backend. Wall time per frame always (median,
+//! `deepavo bench`: per-frame latency of the pose network, PWC-Net, the weight-free flows
+//! (the default dense inverse search, TV-L1) and the full pipeline, on the GPU or on the CPU backend. Wall time per frame always (median,
 //! p95, p99); on the GPU also the time of every dispatch from timestamp queries where the
 //! adapter has them, which gives the per-layer table (ms and GFLOP/s = 2·M·N·K / time) and the
 //! per-stage and per-shader sums; on the CPU the pose network's layers are timed one by one.
@@ -11,10 +11,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use deepavo::cpu::{self, ConvWeights, Tensor};
-use deepavo::flow::classical::{
-    classical_flow_cpu, frame_pyramid_cpu, grey_from_pixels, ClassicalConfig, ClassicalFlowGpu,
-};
-use deepavo::flow::FlowStage;
+use deepavo::flow::classical::{ClassicalConfig, ClassicalFlowGpu};
+use deepavo::flow::dis::DisFlowGpu;
+use deepavo::flow::{grey_from_pixels, FlowConfig, FlowStage};
 use deepavo::gpu::{Engine, GpuConv, GpuTensor, Profiler, Schedule};
 use deepavo::layers::{Activation, Conv2dSpec, Shape3};
 use deepavo::model::pose::{
@@ -49,7 +48,7 @@ pub struct BenchArgs {
     /// Timed frames per measurement (after warm-up frames), at most 100000.
     #[arg(long, default_value_t = 30)]
     pub frames: usize,
-    /// Timed frames of the slow entries (PWC-Net, the full classical flow), at most 100000.
+    /// Timed frames of the slow entries (PWC-Net, the accurate TV-L1 flow), at most 100000.
     #[arg(long, default_value_t = 3)]
     pub slow_frames: usize,
     /// Which implementation to time.
@@ -83,6 +82,8 @@ struct Layer {
 #[derive(Serialize)]
 struct Timing {
     name: String,
+    /// The entry of the default flow (what `deepavo flow`, `run` and the bindings use).
+    default: bool,
     wall_ms_p50: f64,
     wall_ms_p95: f64,
     wall_ms_p99: f64,
@@ -103,6 +104,7 @@ impl Timing {
         let (p50, p95, p99) = wall_stats(ms);
         Timing {
             name: name.to_string(),
+            default: false,
             wall_ms_p50: p50,
             wall_ms_p95: p95,
             wall_ms_p99: p99,
@@ -354,9 +356,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let [f0, f1] = frames(width, height);
         let frame = |i: usize| if i % 2 == 0 { &f0 } else { &f1 };
         let flow_host: Vec<f32> = (0..2 * width * height).map(|i| ((i % 97) as f32 - 48.0) * 0.1).collect();
+        // (name, configuration, timed frames, the default flow).
         let flow_configs = [
-            ("classical flow (odometry)", ClassicalConfig::odometry(), args.frames),
-            ("classical flow (full)", ClassicalConfig::default(), args.slow_frames),
+            ("dis flow (default)", FlowConfig::default(), args.frames, true),
+            ("tvl1 flow (odometry)", FlowConfig::Tvl1(ClassicalConfig::odometry()), args.frames, false),
+            ("tvl1 flow (accurate)", FlowConfig::Tvl1(ClassicalConfig::default()), args.slow_frames, false),
         ];
         match &engine {
             Some(engine) => {
@@ -381,24 +385,26 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     )?);
                 }
                 if want("flow") {
-                    for (name, cfg, n) in &flow_configs {
-                        let mut stage = ClassicalFlowGpu::new(engine, cfg, width, height, 3)?;
+                    for (name, cfg, n, default) in &flow_configs {
+                        let mut stage = GpuFlow::new(engine, cfg, width, height)?;
                         let ms = time_frames(*n, |i| {
                             let mut encoder = ctx.device.create_command_encoder(&Default::default());
-                            stage.encode_frame(ctx, &mut encoder, frame(i))?;
+                            stage.as_stage().encode_frame(ctx, &mut encoder, frame(i))?;
                             ctx.queue.submit([encoder.finish()]);
                             ctx.wait()
                         })?;
                         let (fs, pair) = stage.schedules();
-                        timings.push(Timing::new(name, ms).with_gpu(engine, &[fs, pair], 3)?);
+                        let mut t = Timing::new(name, ms).with_gpu(engine, &[fs, pair], 3)?;
+                        t.default = *default;
+                        timings.push(t);
                     }
                 }
                 if want("pipeline") {
-                    let flow = ClassicalFlowGpu::new(engine, &ClassicalConfig::odometry(), width, height, 3)?;
+                    let flow = GpuFlow::new(engine, &FlowConfig::default(), width, height)?;
                     let flow_dispatches = flow.schedules().0.len() + flow.schedules().1.len();
-                    let mut odo = GpuOdometer::new(engine.clone(), Box::new(flow), "classical", &weights)?;
+                    let mut odo = GpuOdometer::new(engine.clone(), flow.into_stage(), "dis", &weights)?;
                     let ms = time_frames(args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
-                    let mut t = Timing::new("full pipeline (odometry flow + pose)", ms);
+                    let mut t = Timing::new("full pipeline (default flow + pose)", ms);
                     t.dispatches = Some(flow_dispatches + odo.pose().schedule().len());
                     timings.push(t);
                 }
@@ -420,21 +426,28 @@ pub fn run(args: BenchArgs) -> Result<()> {
                     timings.push(Timing::new("pwc-net (random weights, official shapes; both pyramids per pair)", ms));
                 }
                 if want("flow") {
-                    for (name, cfg, n) in &flow_configs {
-                        let mut previous = frame_pyramid_cpu(cfg, &grey_from_pixels(&f1, width, height, 3)?)?;
+                    for (name, cfg, n, default) in &flow_configs {
+                        // The frame's pyramid and the pair's flow on one worker, as the
+                        // pipeline runs them.
+                        let mut previous = cfg.frame_pyramid_cpu(&grey_from_pixels(&f1, width, height, 3)?)?;
                         let ms = time_frames(*n, |i| {
-                            let next = frame_pyramid_cpu(cfg, &grey_from_pixels(frame(i), width, height, 3)?)?;
-                            classical_flow_cpu(cfg, &previous, &next)?;
+                            let next = cpu::on_worker(|| -> Result<_> {
+                                let next = cfg.frame_pyramid_cpu(&grey_from_pixels(frame(i), width, height, 3)?)?;
+                                cfg.flow_cpu(&previous, &next)?;
+                                Ok(next)
+                            })?;
                             previous = next;
                             Ok(())
                         })?;
-                        timings.push(Timing::new(name, ms));
+                        let mut t = Timing::new(name, ms);
+                        t.default = *default;
+                        timings.push(t);
                     }
                 }
                 if want("pipeline") {
-                    let mut odo = CpuOdometer::new(&deepavo::flow::FlowConfig::default(), &weights)?;
+                    let mut odo = CpuOdometer::new(&FlowConfig::default(), &weights)?;
                     let ms = time_frames(args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
-                    timings.push(Timing::new("full pipeline (odometry flow + pose)", ms));
+                    timings.push(Timing::new("full pipeline (default flow + pose)", ms));
                 }
             }
         }
@@ -507,4 +520,37 @@ fn table(report: &Report, engine: Option<&Engine>) -> String {
         }
     }
     o
+}
+
+/// A weight-free flow stage of either method, with its schedules for the profile.
+enum GpuFlow {
+    Dis(DisFlowGpu),
+    Tvl1(ClassicalFlowGpu),
+}
+
+impl GpuFlow {
+    fn new(engine: &Engine, config: &FlowConfig, width: usize, height: usize) -> Result<Self> {
+        Ok(match config {
+            FlowConfig::Dis(c) => GpuFlow::Dis(DisFlowGpu::new(engine, c, width, height, 3)?),
+            FlowConfig::Tvl1(c) => GpuFlow::Tvl1(ClassicalFlowGpu::new(engine, c, width, height, 3)?),
+        })
+    }
+    fn schedules(&self) -> (&Schedule, &Schedule) {
+        match self {
+            GpuFlow::Dis(s) => s.schedules(),
+            GpuFlow::Tvl1(s) => s.schedules(),
+        }
+    }
+    fn as_stage(&mut self) -> &mut dyn FlowStage {
+        match self {
+            GpuFlow::Dis(s) => s,
+            GpuFlow::Tvl1(s) => s,
+        }
+    }
+    fn into_stage(self) -> Box<dyn FlowStage + Send> {
+        match self {
+            GpuFlow::Dis(s) => Box::new(s),
+            GpuFlow::Tvl1(s) => Box::new(s),
+        }
+    }
 }

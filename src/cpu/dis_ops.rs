@@ -89,6 +89,28 @@ pub(crate) fn sample(data: &[f32], h: usize, w: usize, x: isize, y: isize, ax: f
     lerp2(data[y0 * w + x0], data[y0 * w + x1], data[y1 * w + x0], data[y1 * w + x1], ax, ay)
 }
 
+/// `sample` at (sx + dx, sy + dy); `interior` says the whole 2x2 footprint of every offset
+/// |dx|, |dy| <= 1 lies in the image, and `base` is then the index of (sx, sy).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn sample_near(
+    data: &[f32],
+    h: usize,
+    w: usize,
+    (sx, sy): (isize, isize),
+    (dx, dy): (isize, isize),
+    (ax, ay): (f32, f32),
+    interior: bool,
+    base: usize,
+) -> f32 {
+    if interior {
+        let i = (base as isize + dy * w as isize + dx) as usize;
+        lerp2(data[i], data[i + 1], data[i + w], data[i + w + 1], ax, ay)
+    } else {
+        sample(data, h, w, sx + dx, sy + dy, ax, ay)
+    }
+}
+
 /// Bilinear sample at a real coordinate (sx, sy), clamped into the image first (the
 /// coarse-to-fine reads of a coarser flow).
 #[inline(always)]
@@ -463,7 +485,11 @@ pub(crate) fn refine_data_term(
     let (iu, ax) = split(u);
     let (iv, ay) = split(v);
     let (sx, sy) = (x as isize + iu, y as isize + iv);
-    let s = |d: &[f32], dx: isize, dy: isize| sample(d, h, w, sx + dx, sy + dy, ax, ay);
+    // Away from the sides every index of the 4x4 neighbourhood is in the image: no clamps
+    // (the same values, so the same result).
+    let interior = sx >= 1 && sy >= 1 && sx + 2 < w as isize && sy + 2 < h as isize;
+    let base = if interior { sy as usize * w + sx as usize } else { 0 };
+    let s = |d: &[f32], dx: isize, dy: isize| sample_near(d, h, w, (sx, sy), (dx, dy), (ax, ay), interior, base);
     let p = y * w + x;
     let (i0v, i0x, i0y) = (i0[p], g0[p], g0[plane + p]);
     let (wx, wy) = (s(g1x, 0, 0), s(g1y, 0, 0));

@@ -1,4 +1,4 @@
-//! Weight-free optical flow: coarse-to-fine TV-L1 (Zach, Pock & Bischof 2007, in the form
+//! Weight-free optical flow by name (`--method tvl1`): coarse-to-fine TV-L1 (Zach, Pock & Bischof 2007, in the form
 //! of Sánchez, Meinhardt-Llopis & Facciolo, IPOL 2013) with a median filter after every
 //! warp (Wedel et al. 2009), built from the same shader family as PWC-Net.
 //!
@@ -96,8 +96,9 @@ impl ClassicalConfig {
     pub const MAX_ITERATIONS: usize = 1000;
     pub const MAX_LEVELS: usize = 16;
 
-    /// The setting the odometry pipeline uses by default: solved down to a quarter of the
-    /// input resolution (the pose network's first layer averages 4x4 blocks anyway), with
+    /// The TV-L1 driving setting (`--method tvl1`; the default before dense inverse search):
+    /// solved down to a quarter of the input resolution (the pose network's first layer
+    /// averages 4x4 blocks anyway), with
     /// the coarse-level search and only 5 TV iterations per warp (more of them shrink the
     /// large motions the search found; also cheaper on long sequences).
     pub fn odometry() -> Self {
@@ -161,7 +162,7 @@ pub fn frame_pyramid_cpu(config: &ClassicalConfig, grey: &Tensor) -> Result<Fram
 /// The classical flow's two named settings (`deepavo flow --preset`, the bindings).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ClassicalPreset {
-    /// The driving setting the odometry pipeline runs (`ClassicalConfig::odometry()`: 3 warps
+    /// The TV-L1 driving setting (`ClassicalConfig::odometry()`: 3 warps
     /// of 5 iterations, solved down to a quarter of the resolution, coarse-level search).
     Odometry,
     /// The full-resolution setting (30 iterations, 5 warps): better on small, smooth motion

@@ -14,7 +14,8 @@ use crate::cpu::{self, PixelOrder};
 use crate::error::{Error, Result};
 use crate::layers::{Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
 
-const TILE: u32 = 8;
+/// The side of the 2-D workgroups of the pointwise and stencil shaders (`tiles`).
+pub const TILE: u32 = 8;
 
 pub(super) fn tiles(n: usize) -> u32 {
     (n as u32).div_ceil(TILE)
