@@ -1,8 +1,11 @@
 //! The per-frame part every weight-free flow shares: the grey binomial pyramid and the
-//! gradients of the levels its solver visits.
+//! gradients of the levels its solver visits, on the CPU (`FramePyramid`) and on the GPU
+//! (`GpuPyramids`).
 
-use crate::cpu::{self, Tensor};
+use crate::cpu::{self, PixelOrder, Tensor};
 use crate::error::{Error, Result};
+use crate::gpu::{Engine, GpuContext, GpuPixels, GpuTensor, Schedule};
+use crate::layers::Shape3;
 
 /// The per-frame part: grey pyramid (0..255) and the gradient of every level the solver
 /// visits (None below `finest_level`).
@@ -60,4 +63,126 @@ pub fn frame_pyramid_cpu(grey: &Tensor, levels: usize, finest_level: usize) -> R
             .collect::<Result<Vec<_>>>()?;
         Ok(FramePyramid { levels: pyramid, gradients })
     })
+}
+
+/// One frame's pyramid on the GPU: its pixels, grey levels and the gradients of the levels
+/// a solver reads (a 2x1x1 placeholder elsewhere).
+pub struct GpuFrameSlot {
+    pub pixels: GpuPixels,
+    pub levels: Vec<GpuTensor>,
+    pub gradients: Vec<GpuTensor>,
+}
+
+/// The per-frame part of a weight-free flow on the GPU: two frame slots used in turn, each
+/// with its frame schedule (grey, pyramid, gradients) recorded once. A flow stage records
+/// one pair schedule per parity against `slots` (the previous frame in slot 1 - s, the
+/// current one in slot s), so a frame is a frame schedule plus a pair schedule and nothing
+/// is created per frame.
+pub struct GpuPyramids {
+    width: usize,
+    height: usize,
+    channels: usize,
+    pub slots: [GpuFrameSlot; 2],
+    frame_schedules: [Schedule; 2],
+    frames: usize,
+}
+
+impl GpuPyramids {
+    /// Slots for `width` x `height` frames of `channels` (1 grey or 3 RGB) bytes per pixel
+    /// with the pyramid `sizes` (finest first); `has_gradient(l)`: level l's gradient is read.
+    pub fn new(
+        engine: &Engine,
+        label: &str,
+        sizes: &[(usize, usize)],
+        (width, height, channels): (usize, usize, usize),
+        has_gradient: impl Fn(usize) -> bool,
+    ) -> Result<Self> {
+        let ctx = &engine.ctx;
+        let ops = engine.ops();
+        let make_slot = |s: usize| -> Result<GpuFrameSlot> {
+            let pixels = GpuPixels::new(ctx, width, height, channels, &format!("{label}.slot{s}.pixels"))?;
+            let mut levels = Vec::new();
+            let mut gradients = Vec::new();
+            for (l, &(h, w)) in sizes.iter().enumerate() {
+                levels.push(GpuTensor::zeros(ctx, &[1, h, w], &format!("{label}.slot{s}.l{l}"))?);
+                let shape = if has_gradient(l) { [2, h, w] } else { [2, 1, 1] };
+                gradients.push(GpuTensor::zeros(ctx, &shape, &format!("{label}.slot{s}.l{l}.grad"))?);
+            }
+            Ok(GpuFrameSlot { pixels, levels, gradients })
+        };
+        let slots = [make_slot(0)?, make_slot(1)?];
+        let mut frame_schedules = [Schedule::new(), Schedule::new()];
+        for (slot, sched) in slots.iter().zip(frame_schedules.iter_mut()) {
+            let (d, _) = ops.image_prepare(
+                &format!("{label}.frame.grey"),
+                &slot.pixels,
+                PixelOrder::Grey,
+                1.0,
+                slot.levels[0].view(),
+            )?;
+            sched.push(d);
+            for l in 1..sizes.len() {
+                let (h, w) = sizes[l - 1];
+                let (d, _) = ops.pyramid_down(
+                    &format!("{label}.frame.pyramid.l{l}"),
+                    slot.levels[l - 1].view(),
+                    Shape3::new(1, h, w),
+                    slot.levels[l].view(),
+                )?;
+                sched.push(d);
+            }
+            for (l, &(h, w)) in sizes.iter().enumerate().filter(|(l, _)| has_gradient(*l)) {
+                sched.push(ops.image_gradient(
+                    &format!("{label}.frame.gradient.l{l}"),
+                    slot.levels[l].view(),
+                    h,
+                    w,
+                    slot.gradients[l].view(),
+                )?);
+            }
+        }
+        Ok(GpuPyramids { width, height, channels, slots, frame_schedules, frames: 0 })
+    }
+
+    /// The frame schedule (one slot's; both are alike), for profiling and counting.
+    pub fn frame_schedule(&self) -> &Schedule {
+        &self.frame_schedules[0]
+    }
+
+    /// Uploads a frame into its slot and encodes its frame schedule. Returns the slot and
+    /// whether the previous frame makes a pair with it.
+    pub fn encode_frame(
+        &mut self,
+        ctx: &GpuContext,
+        encoder: &mut wgpu::CommandEncoder,
+        pixels: &[u8],
+    ) -> Result<(usize, bool)> {
+        if pixels.len() != self.width * self.height * self.channels {
+            return Err(Error::shape(format!(
+                "frame of {} bytes for a {}x{} flow stage with {} channels",
+                pixels.len(),
+                self.width,
+                self.height,
+                self.channels
+            )));
+        }
+        let slot = self.frames % 2;
+        // Queue writes are ordered with submits: this upload lands after the previous
+        // frame's commands (which read this slot as their first image) have run.
+        self.slots[slot].pixels.upload(ctx, pixels)?;
+        self.frame_schedules[slot].encode(encoder);
+        let has_pair = self.frames > 0;
+        self.frames += 1;
+        Ok((slot, has_pair))
+    }
+
+    /// The most recent frame's slot.
+    pub fn latest(&self) -> Option<&GpuFrameSlot> {
+        (self.frames > 0).then(|| &self.slots[(self.frames - 1) % 2])
+    }
+
+    /// Forgets the previous frame (the next frame starts a new sequence).
+    pub fn reset(&mut self) {
+        self.frames = 0;
+    }
 }

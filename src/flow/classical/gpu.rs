@@ -3,30 +3,20 @@
 //! plus one pair schedule in the caller's encoder and nothing is created per frame.
 
 use super::ClassicalConfig;
-use crate::cpu::PixelOrder;
-use crate::error::{Error, Result};
+use crate::error::Result;
+use crate::flow::pyramid::GpuPyramids;
 use crate::flow::FlowStage;
-use crate::gpu::{Engine, GpuContext, GpuPixels, GpuTensor, Schedule, View};
+use crate::gpu::{Engine, GpuContext, GpuTensor, Schedule, View};
 use crate::layers::Shape3;
-
-/// One frame's pyramid: grey levels and their gradients.
-struct FrameSlot {
-    pixels: GpuPixels,
-    levels: Vec<GpuTensor>,
-    gradients: Vec<GpuTensor>,
-}
 
 pub struct ClassicalFlowGpu {
     config: ClassicalConfig,
     width: usize,
     height: usize,
-    channels: usize,
-    slots: [FrameSlot; 2],
-    frame_schedules: [Schedule; 2],
+    pyramids: GpuPyramids,
     /// pair_schedules[s]: the previous frame in slot 1 - s, the current one in slot s.
     pair_schedules: [Schedule; 2],
     output: GpuTensor,
-    frames: usize,
 }
 
 impl ClassicalFlowGpu {
@@ -41,44 +31,10 @@ impl ClassicalFlowGpu {
         let ctx = &engine.ctx;
         let ops = engine.ops();
         let sizes = config.level_sizes(height, width)?;
-        let make_slot = |s: usize| -> Result<FrameSlot> {
-            let pixels = GpuPixels::new(ctx, width, height, channels, &format!("classical.slot{s}.pixels"))?;
-            let mut levels = Vec::new();
-            let mut gradients = Vec::new();
-            for (l, &(h, w)) in sizes.iter().enumerate() {
-                levels.push(GpuTensor::zeros(ctx, &[1, h, w], &format!("classical.slot{s}.l{l}"))?);
-                gradients.push(GpuTensor::zeros(ctx, &[2, h, w], &format!("classical.slot{s}.l{l}.grad"))?);
-            }
-            Ok(FrameSlot { pixels, levels, gradients })
-        };
-        let slots = [make_slot(0)?, make_slot(1)?];
-        let mut frame_schedules = [Schedule::new(), Schedule::new()];
-        for (s, slot) in slots.iter().enumerate() {
-            let sched = &mut frame_schedules[s];
-            let (d, _) =
-                ops.image_prepare("classical.frame.grey", &slot.pixels, PixelOrder::Grey, 1.0, slot.levels[0].view())?;
-            sched.push(d);
-            for l in 1..sizes.len() {
-                let (h, w) = sizes[l - 1];
-                let (d, _) = ops.pyramid_down(
-                    &format!("classical.frame.pyramid.l{l}"),
-                    slot.levels[l - 1].view(),
-                    Shape3::new(1, h, w),
-                    slot.levels[l].view(),
-                )?;
-                sched.push(d);
-            }
-            // Gradients only where the solver runs (levels below finest_level are never read).
-            for (l, &(h, w)) in sizes.iter().enumerate().skip(config.finest_level) {
-                sched.push(ops.image_gradient(
-                    &format!("classical.frame.gradient.l{l}"),
-                    slot.levels[l].view(),
-                    h,
-                    w,
-                    slot.gradients[l].view(),
-                )?);
-            }
-        }
+        // Gradients only where the solver runs (levels below finest_level are never read).
+        let pyramids =
+            GpuPyramids::new(engine, "classical", &sizes, (width, height, channels), |l| l >= config.finest_level)?;
+        let slots = &pyramids.slots;
 
         // Solver buffers, shared by both parities (frames run one after another).
         let output = GpuTensor::zeros(ctx, &[2, height, width], "classical.flow")?;
@@ -214,17 +170,7 @@ impl ClassicalFlowGpu {
                 sched.push(d);
             }
         }
-        Ok(ClassicalFlowGpu {
-            config: config.clone(),
-            width,
-            height,
-            channels,
-            slots,
-            frame_schedules,
-            pair_schedules,
-            output,
-            frames: 0,
-        })
+        Ok(ClassicalFlowGpu { config: config.clone(), width, height, pyramids, pair_schedules, output })
     }
 
     pub fn config(&self) -> &ClassicalConfig {
@@ -233,12 +179,12 @@ impl ClassicalFlowGpu {
 
     /// The schedules of one frame (frame part, pair part), for profiling.
     pub fn schedules(&self) -> (&Schedule, &Schedule) {
-        (&self.frame_schedules[0], &self.pair_schedules[0])
+        (self.pyramids.frame_schedule(), &self.pair_schedules[0])
     }
 
     /// The grey pyramid level `l` of the most recent frame (tests).
     pub fn latest_level(&self, l: usize) -> Option<&GpuTensor> {
-        (self.frames > 0).then(|| &self.slots[(self.frames - 1) % 2].levels[l])
+        self.pyramids.latest().map(|slot| &slot.levels[l])
     }
 
     /// Flow between two frames in one submit (tests and one-off use).
@@ -258,25 +204,10 @@ impl FlowStage for ClassicalFlowGpu {
     }
 
     fn encode_frame(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, pixels: &[u8]) -> Result<bool> {
-        if pixels.len() != self.width * self.height * self.channels {
-            return Err(Error::shape(format!(
-                "frame of {} bytes for a {}x{} flow stage with {} channels",
-                pixels.len(),
-                self.width,
-                self.height,
-                self.channels
-            )));
-        }
-        let slot = self.frames % 2;
-        // Queue writes are ordered with submits: this upload lands after the previous
-        // frame's commands (which read this slot as their first image) have run.
-        self.slots[slot].pixels.upload(ctx, pixels)?;
-        self.frame_schedules[slot].encode(encoder);
-        let has_pair = self.frames > 0;
+        let (slot, has_pair) = self.pyramids.encode_frame(ctx, encoder, pixels)?;
         if has_pair {
             self.pair_schedules[slot].encode(encoder);
         }
-        self.frames += 1;
         Ok(has_pair)
     }
 
@@ -285,6 +216,6 @@ impl FlowStage for ClassicalFlowGpu {
     }
 
     fn reset(&mut self) {
-        self.frames = 0;
+        self.pyramids.reset();
     }
 }

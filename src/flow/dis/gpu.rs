@@ -3,18 +3,12 @@
 //! is one frame schedule plus one pair schedule in the caller's encoder.
 
 use super::DisConfig;
-use crate::cpu::{PatchGrid, PixelOrder};
-use crate::error::{Error, Result};
+use crate::cpu::PatchGrid;
+use crate::error::Result;
+use crate::flow::pyramid::GpuPyramids;
 use crate::flow::FlowStage;
-use crate::gpu::{Engine, GpuContext, GpuPatchInit, GpuPixels, GpuTensor, Schedule, View};
+use crate::gpu::{Engine, GpuContext, GpuPatchInit, GpuTensor, Schedule, View};
 use crate::layers::Shape3;
-
-/// One frame's pyramid: grey levels and their gradients.
-struct FrameSlot {
-    pixels: GpuPixels,
-    levels: Vec<GpuTensor>,
-    gradients: Vec<GpuTensor>,
-}
 
 /// One level's solver buffers: two dense flows used in turn and the patch vectors.
 struct LevelBuffers {
@@ -27,13 +21,10 @@ pub struct DisFlowGpu {
     config: DisConfig,
     width: usize,
     height: usize,
-    channels: usize,
-    slots: [FrameSlot; 2],
-    frame_schedules: [Schedule; 2],
+    pyramids: GpuPyramids,
     /// pair_schedules[s]: the previous frame in slot 1 - s, the current one in slot s.
     pair_schedules: [Schedule; 2],
     output: GpuTensor,
-    frames: usize,
 }
 
 impl DisFlowGpu {
@@ -46,44 +37,8 @@ impl DisFlowGpu {
         let full_refine = config.finest_level > 0 && config.full_refine_iterations > 0;
         // Levels whose gradient the solver reads.
         let has_gradient = |l: usize| l >= config.finest_level || (l == 0 && full_refine);
-        let make_slot = |s: usize| -> Result<FrameSlot> {
-            let pixels = GpuPixels::new(ctx, width, height, channels, &format!("dis.slot{s}.pixels"))?;
-            let mut levels = Vec::new();
-            let mut gradients = Vec::new();
-            for (l, &(h, w)) in sizes.iter().enumerate() {
-                levels.push(GpuTensor::zeros(ctx, &[1, h, w], &format!("dis.slot{s}.l{l}"))?);
-                let g = if has_gradient(l) { [2, h, w] } else { [2, 1, 1] };
-                gradients.push(GpuTensor::zeros(ctx, &g, &format!("dis.slot{s}.l{l}.grad"))?);
-            }
-            Ok(FrameSlot { pixels, levels, gradients })
-        };
-        let slots = [make_slot(0)?, make_slot(1)?];
-        let mut frame_schedules = [Schedule::new(), Schedule::new()];
-        for (s, slot) in slots.iter().enumerate() {
-            let sched = &mut frame_schedules[s];
-            let (d, _) =
-                ops.image_prepare("dis.frame.grey", &slot.pixels, PixelOrder::Grey, 1.0, slot.levels[0].view())?;
-            sched.push(d);
-            for l in 1..n {
-                let (h, w) = sizes[l - 1];
-                let (d, _) = ops.pyramid_down(
-                    &format!("dis.frame.pyramid.l{l}"),
-                    slot.levels[l - 1].view(),
-                    Shape3::new(1, h, w),
-                    slot.levels[l].view(),
-                )?;
-                sched.push(d);
-            }
-            for (l, &(h, w)) in sizes.iter().enumerate().filter(|(l, _)| has_gradient(*l)) {
-                sched.push(ops.image_gradient(
-                    &format!("dis.frame.gradient.l{l}"),
-                    slot.levels[l].view(),
-                    h,
-                    w,
-                    slot.gradients[l].view(),
-                )?);
-            }
-        }
+        let pyramids = GpuPyramids::new(engine, "dis", &sizes, (width, height, channels), has_gradient)?;
+        let slots = &pyramids.slots;
 
         let output = GpuTensor::zeros(ctx, &[2, height, width], "dis.flow")?;
         let full_scratch = GpuTensor::zeros(ctx, &[2, height, width], "dis.full_refine")?;
@@ -230,17 +185,7 @@ impl DisFlowGpu {
                 }
             }
         }
-        Ok(DisFlowGpu {
-            config: config.clone(),
-            width,
-            height,
-            channels,
-            slots,
-            frame_schedules,
-            pair_schedules,
-            output,
-            frames: 0,
-        })
+        Ok(DisFlowGpu { config: config.clone(), width, height, pyramids, pair_schedules, output })
     }
 
     pub fn config(&self) -> &DisConfig {
@@ -249,12 +194,12 @@ impl DisFlowGpu {
 
     /// The schedules of one frame (frame part, pair part), for profiling and counting.
     pub fn schedules(&self) -> (&Schedule, &Schedule) {
-        (&self.frame_schedules[0], &self.pair_schedules[0])
+        (self.pyramids.frame_schedule(), &self.pair_schedules[0])
     }
 
     /// The grey pyramid level `l` of the most recent frame (tests).
     pub fn latest_level(&self, l: usize) -> Option<&GpuTensor> {
-        (self.frames > 0).then(|| &self.slots[(self.frames - 1) % 2].levels[l])
+        self.pyramids.latest().map(|slot| &slot.levels[l])
     }
 }
 
@@ -264,25 +209,10 @@ impl FlowStage for DisFlowGpu {
     }
 
     fn encode_frame(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, pixels: &[u8]) -> Result<bool> {
-        if pixels.len() != self.width * self.height * self.channels {
-            return Err(Error::shape(format!(
-                "frame of {} bytes for a {}x{} flow stage with {} channels",
-                pixels.len(),
-                self.width,
-                self.height,
-                self.channels
-            )));
-        }
-        let slot = self.frames % 2;
-        // Queue writes are ordered with submits: this upload lands after the previous
-        // frame's commands (which read this slot as their first image) have run.
-        self.slots[slot].pixels.upload(ctx, pixels)?;
-        self.frame_schedules[slot].encode(encoder);
-        let has_pair = self.frames > 0;
+        let (slot, has_pair) = self.pyramids.encode_frame(ctx, encoder, pixels)?;
         if has_pair {
             self.pair_schedules[slot].encode(encoder);
         }
-        self.frames += 1;
         Ok(has_pair)
     }
 
@@ -291,6 +221,6 @@ impl FlowStage for DisFlowGpu {
     }
 
     fn reset(&mut self) {
-        self.frames = 0;
+        self.pyramids.reset();
     }
 }
