@@ -26,21 +26,20 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             n++;
         }
     }
-    // The value at sorted position n / 2: the one with at most n / 2 values below it and
-    // more than n / 2 at or below it (a selection by counting, with no writes into `vals`:
-    // an insertion sort's shifting writes came out wrong on Mesa's GL driver).
-    let k = n / 2u;
-    var median = vals[0];
-    for (var i = 0u; i < n; i++) {
-        var below = 0u;
-        var at_or_below = 0u;
-        for (var j = 0u; j < n; j++) {
-            below += select(0u, 1u, vals[j] < vals[i]);
-            at_or_below += select(0u, 1u, vals[j] <= vals[i]);
+    // Insertion sort of at most 25 values. The inner loop tests `j == 0` before it reads
+    // vals[j - 1]: written as one `while j > 0u && vals[j - 1u] > key` condition, the sort
+    // came out wrong on Mesa's OpenGL driver.
+    for (var i = 1u; i < n; i++) {
+        let key = vals[i];
+        var j = i;
+        loop {
+            if j == 0u { break; }
+            let previous = vals[j - 1u];
+            if !(previous > key) { break; }
+            vals[j] = previous;
+            j--;
         }
-        if below <= k && k < at_or_below {
-            median = vals[i];
-        }
+        vals[j] = key;
     }
-    output[p.out_offset + (c * p.height + gid.y) * p.width + gid.x] = median;
+    output[p.out_offset + (c * p.height + gid.y) * p.width + gid.x] = vals[n / 2u];
 }

@@ -338,7 +338,9 @@ struct Template<'a, const P: usize> {
 }
 
 /// The mean-normalised residual of the patch moved by (u, v): (SSD, sum gx d, sum gy d).
+/// Indexed loops: the same sums in the same order as the shader's.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)]
 fn evaluate_patch<const P: usize>(p: &Template<'_, P>, u: f32, v: f32) -> (f32, f32, f32) {
     let (h, w) = (p.h, p.w);
     let (iu, ax) = split(u);
@@ -346,7 +348,7 @@ fn evaluate_patch<const P: usize>(p: &Template<'_, P>, u: f32, v: f32) -> (f32, 
     let x = p.ox as isize + iu;
     let y = p.oy as isize + iv;
     let mut d = [[0.0f32; P]; P];
-    let inside = x >= 0 && y >= 0 && x + P as isize + 1 <= w as isize && y + P as isize + 1 <= h as isize;
+    let inside = x >= 0 && y >= 0 && x + (P as isize) < w as isize && y + (P as isize) < h as isize;
     for r in 0..P {
         let yy = y + r as isize;
         if inside {

@@ -128,7 +128,7 @@ impl DisConfig {
             }
         }
         for (name, v) in [("delta", self.delta), ("gamma", self.gamma), ("alpha", self.alpha)] {
-            if !(v >= 0.0 && v <= 1e4) {
+            if !(0.0..=1e4).contains(&v) {
                 return bad(name, v.to_string(), "a number in [0, 10000]".to_string());
             }
         }

@@ -114,9 +114,9 @@ impl Ops<'_> {
         let (init_view, ih, iw) = match &init.flow {
             Some((v, h, w)) => {
                 v.require(2 * h * w, label)?;
-                (v.clone(), *h, *w)
+                (*v, *h, *w)
             }
-            None => (i0.clone(), 1, 1),
+            None => (i0, 1, 1),
         };
         let params = PatchSearchParams {
             height: u(grid.height),
