@@ -398,3 +398,24 @@ fn the_cli_prints_the_flow_it_ran_and_bench_marks_the_default() {
         .collect();
     assert_eq!(defaults, ["dis flow (default)"], "{report}");
 }
+
+/// The default flow on a real pair, GPU against the CPU backend (which made the shipped
+/// model's training data). The discrete search is an argmin, so a pixel whose two best
+/// costs agree to the last bits may take another offset: the bounds are on the mean and on
+/// the share of values off by more than 0.01 px.
+#[test]
+fn default_flow_on_the_gpu_matches_the_cpu_backend_on_a_real_pair() {
+    let e = engine();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/middlebury/RubberWhale");
+    let load = |name: &str| deepavo::io::image::load_rgb8(&dir.join(name)).unwrap();
+    let (a, b) = (load("frame10.png"), load("frame11.png"));
+    let config = FlowConfig::default();
+    let want = flow_pair(None, &config, &a.data, &b.data, (a.width, a.height), 3).unwrap();
+    let got = flow_pair(Some(e), &config, &a.data, &b.data, (a.width, a.height), 3).unwrap();
+    let diffs: Vec<f32> = got.data.iter().zip(&want.data).map(|(g, c)| (g - c).abs()).collect();
+    let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
+    let off = diffs.iter().filter(|&&d| d > 0.01).count() as f32 / diffs.len() as f32;
+    eprintln!("dis default, RubberWhale: mean |GPU - CPU| {mean} px, {off} of values > 0.01 px");
+    assert!(mean <= 1e-3, "mean |GPU - CPU| = {mean} px (tolerance 1e-3 px)");
+    assert!(off <= 0.02, "{:.3} % of flow values differ by > 0.01 px (tolerance 2 %)", 100.0 * off);
+}
