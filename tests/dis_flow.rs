@@ -255,18 +255,39 @@ fn dis_stage_matches_the_cpu_flow() {
         let i1 = shifted(&i0, 2.5, -1.25);
         let to_u8 = |t: &Tensor| t.data.iter().map(|v| v.round().clamp(0.0, 255.0) as u8).collect::<Vec<u8>>();
         let (a, b) = (to_u8(&i0), to_u8(&i1));
-        let config = FlowConfig::Dis(DisConfig { min_size: 8, ..DisConfig::default() });
-        let cpu_flow = flow_pair(None, &config, &a, &b, (w, h), 1).unwrap();
-        let gpu_flow = flow_pair(Some(e), &config, &a, &b, (w, h), 1).unwrap();
-        let plane = h * w;
-        let (mut sum, mut near) = (0.0f64, 0usize);
-        for i in 0..plane {
-            let d = (gpu_flow.data[i] - cpu_flow.data[i]).hypot(gpu_flow.data[plane + i] - cpu_flow.data[plane + i]);
-            sum += d as f64;
-            near += usize::from(d < 0.05);
+        let base = DisConfig { min_size: 8, ..DisConfig::default() };
+        // The default, and the variants that take other paths through the stage: solved at
+        // full resolution (the level-0 copy), refined at full resolution, no search, no
+        // refinement, odd refinement counts.
+        let variants = [
+            base.clone(),
+            DisConfig { finest_level: 0, ..base.clone() },
+            DisConfig { full_refine_iterations: 2, ..base.clone() },
+            DisConfig { full_refine_iterations: 1, refine_iterations: 1, ..base.clone() },
+            DisConfig { search_radius: 0, refine_iterations: 0, ..base.clone() },
+            DisConfig { median_radius: 0, patch_size: 6, patch_stride: 2, refine_sweeps: 3, ..base.clone() },
+        ];
+        let mut cpu_flow = None;
+        for (k, variant) in variants.into_iter().enumerate() {
+            let config = FlowConfig::Dis(variant);
+            let want = flow_pair(None, &config, &a, &b, (w, h), 1).unwrap();
+            let got = flow_pair(Some(e), &config, &a, &b, (w, h), 1).unwrap();
+            let plane = h * w;
+            let (mut sum, mut near) = (0.0f64, 0usize);
+            for i in 0..plane {
+                let d = (got.data[i] - want.data[i]).hypot(got.data[plane + i] - want.data[plane + i]);
+                sum += d as f64;
+                near += usize::from(d < 0.05);
+            }
+            let spec = config.to_spec();
+            assert!(sum / (plane as f64) < 0.01, "{h}x{w} {spec}: mean |gpu - cpu| {} px", sum / plane as f64);
+            assert!(near as f64 > 0.98 * plane as f64, "{h}x{w} {spec}: {near} of {plane} pixels within 0.05 px");
+            if k == 0 {
+                cpu_flow = Some(want);
+            }
         }
-        assert!(sum / (plane as f64) < 0.01, "{h}x{w}: mean |gpu - cpu| {} px", sum / plane as f64);
-        assert!(near as f64 > 0.98 * plane as f64, "{h}x{w}: {near} of {plane} pixels within 0.05 px");
+        let cpu_flow = cpu_flow.unwrap();
+        let plane = h * w;
         // Interior pixels recover the shift.
         let (mut err, mut n) = (0.0f64, 0usize);
         for y in 6..h - 6 {
