@@ -2,8 +2,8 @@
 # The GPU check for any machine with a GPU: takes a prebuilt release binary, prints the
 # adapter (`deepavo gpu`), then runs `deepavo bench --json` on the GPU backend at 1226x370
 # (all entries: pose network, PWC-Net with random weights of the official shapes, the
-# classical flow, the full pipeline) and the pose network on the shipped model, and writes
-# one JSON file and one Markdown table. It needs no network and nothing but the binary and
+# weight-free flows (the dis default, TV-L1), the full pipeline) and the pose network on the
+# shipped model, and writes one JSON file and one Markdown table. It needs no network and nothing but the binary and
 # this repository's weights/. (A PyTorch-eager reference, benches/scripts/torch_reference.py,
 # does not exist yet.)
 #
