@@ -274,14 +274,7 @@ fn pose_without_weights_uses_the_built_in_model_from_any_folder() {
 #[test]
 fn flow_to_stdout_keeps_the_flo_whole_and_prints_its_text_on_stderr() {
     let dir = tempfile::tempdir().unwrap();
-    let frame = |k: u32| {
-        let path = dir.path().join(format!("f{k}.png"));
-        image::GrayImage::from_fn(80, 48, |x, y| image::Luma([(((x + 2 * k) * 9) ^ (y * 7)) as u8]))
-            .save(&path)
-            .unwrap();
-        path
-    };
-    let (a, b) = (frame(0), frame(1));
+    let (a, b) = (common::sliding_frame(dir.path(), 0), common::sliding_frame(dir.path(), 1));
     let flow = |out: &std::path::Path| {
         let o = Command::new(env!("CARGO_BIN_EXE_deepavo"))
             .arg("flow")

@@ -6,22 +6,12 @@
 
 mod common;
 
-use common::{assert_close, engine, Rng};
+use common::{assert_close, engine, run, upload, Rng};
 use deepavo::cpu::{self, PatchGrid, PatchInit, RefineWeights, Tensor};
 use deepavo::flow::dis::{DisConfig, DisFlowGpu};
 use deepavo::flow::{flow_pair, FlowConfig, FlowStage};
-use deepavo::gpu::{GpuPatchInit, GpuTensor, Schedule};
+use deepavo::gpu::{GpuPatchInit, GpuTensor};
 use deepavo::layers::Shape3;
-
-fn upload(t: &Tensor) -> GpuTensor {
-    GpuTensor::from_slice(&engine().ctx, &t.data, &[t.shape.c, t.shape.h, t.shape.w], "t").unwrap()
-}
-
-fn run(d: deepavo::gpu::Dispatch) {
-    let mut s = Schedule::new();
-    s.push(d);
-    s.run(&engine().ctx).unwrap();
-}
 
 /// A smooth random texture: noise blurred by three pyramid-style binomial passes at full
 /// resolution, scaled to 0..255.
@@ -353,14 +343,7 @@ fn flow_specs_name_the_method_and_round_trip() {
 fn the_cli_prints_the_flow_it_ran_and_bench_marks_the_default() {
     use std::process::Command;
     let dir = tempfile::tempdir().unwrap();
-    let frame = |k: u32| {
-        let path = dir.path().join(format!("f{k}.png"));
-        image::GrayImage::from_fn(80, 48, |x, y| image::Luma([(((x + 2 * k) * 9) ^ (y * 7)) as u8]))
-            .save(&path)
-            .unwrap();
-        path
-    };
-    let (a, b) = (frame(0), frame(1));
+    let (a, b) = (common::sliding_frame(dir.path(), 0), common::sliding_frame(dir.path(), 1));
     let flow = |extra: &[&str]| {
         Command::new(env!("CARGO_BIN_EXE_deepavo"))
             .arg("flow")

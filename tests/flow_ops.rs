@@ -3,20 +3,10 @@
 
 mod common;
 
-use common::{assert_close, engine, Rng};
+use common::{assert_close, engine, run, upload, Rng};
 use deepavo::cpu::{self, Tensor};
-use deepavo::gpu::{GpuTensor, Schedule};
+use deepavo::gpu::GpuTensor;
 use deepavo::layers::Shape3;
-
-fn upload(t: &Tensor) -> GpuTensor {
-    GpuTensor::from_slice(&engine().ctx, &t.data, &[t.shape.c, t.shape.h, t.shape.w], "t").unwrap()
-}
-
-fn run(d: deepavo::gpu::Dispatch) {
-    let mut s = Schedule::new();
-    s.push(d);
-    s.run(&engine().ctx).unwrap();
-}
 
 const SIZES: [(usize, usize); 4] = [(1, 1), (13, 7), (37, 61), (96, 320)];
 

@@ -125,7 +125,8 @@ fn workgroup_size(shader: Shader) -> [u32; 3] {
     validate(shader.spec()).unwrap().entry_points[0].workgroup_size
 }
 
-fn const_u32(shader: Shader, name: &str) -> u32 {
+/// The literal a shader's `const NAME` is initialised with.
+fn const_literal(shader: Shader, name: &str) -> naga::Literal {
     let module = validate(shader.spec()).unwrap();
     let (_, c) = module
         .constants
@@ -133,8 +134,22 @@ fn const_u32(shader: Shader, name: &str) -> u32 {
         .find(|(_, c)| c.name.as_deref() == Some(name))
         .unwrap_or_else(|| panic!("{}: no const {name}", shader.spec().file));
     match module.global_expressions[c.init] {
-        naga::Expression::Literal(naga::Literal::U32(v)) => v,
+        naga::Expression::Literal(literal) => literal,
         ref e => panic!("{}: const {name} is {e:?}", shader.spec().file),
+    }
+}
+
+fn const_u32(shader: Shader, name: &str) -> u32 {
+    match const_literal(shader, name) {
+        naga::Literal::U32(v) => v,
+        other => panic!("{}: const {name} is {other:?}, not u32", shader.spec().file),
+    }
+}
+
+fn const_f32(shader: Shader, name: &str) -> f32 {
+    match const_literal(shader, name) {
+        naga::Literal::F32(v) => v,
+        other => panic!("{}: const {name} is {other:?}, not f32", shader.spec().file),
     }
 }
 
@@ -196,17 +211,4 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
     assert!(const_u32(refine, "CELLS_PER_INVOCATION") * TILE * TILE >= const_u32(refine, "MAX_CELLS"));
     assert_eq!(const_f32(refine, "ZETA2"), deepavo::cpu::REFINE_ZETA2);
     assert_eq!(const_f32(refine, "EPS2"), deepavo::cpu::REFINE_EPS2);
-}
-
-fn const_f32(shader: Shader, name: &str) -> f32 {
-    let module = validate(shader.spec()).unwrap();
-    let (_, c) = module
-        .constants
-        .iter()
-        .find(|(_, c)| c.name.as_deref() == Some(name))
-        .unwrap_or_else(|| panic!("{}: no const {name}", shader.spec().file));
-    match module.global_expressions[c.init] {
-        naga::Expression::Literal(naga::Literal::F32(v)) => v,
-        ref e => panic!("{}: const {name} is {e:?}", shader.spec().file),
-    }
 }

@@ -144,7 +144,8 @@ pub struct PatchInit<'a> {
 /// The start value is the initial flow read at the patch centre. `iterations` steps are
 /// taken (fewer when a step is below 1e-2 px); the result is the vector with the lowest
 /// mean-normalised SSD of all those evaluated, so a patch whose error grows keeps its start
-/// value. Returns 2 x ny x nx patch vectors.
+/// value, and so does one whose best vector lies farther than the patch size from the start
+/// (it has locked onto other texture). Returns 2 x ny x nx patch vectors.
 pub fn dis_patch_search(
     i0: &Tensor,
     grad0: &Tensor,
@@ -163,8 +164,8 @@ pub fn dis_patch_search(
             return Err(Error::shape(format!("{op}: initial flow is {}, needs 2 channels", f.shape)));
         }
     }
-    if grid.size > MAX_PATCH_SIZE {
-        return Err(Error::shape(format!("{op}: patch size {} above {MAX_PATCH_SIZE}", grid.size)));
+    if !PATCH_SIZES.contains(&grid.size) {
+        return Err(Error::shape(format!("{op}: patch size {} is not one of {PATCH_SIZES:?}", grid.size)));
     }
     let n = grid.nx * grid.ny;
     let mut out = Tensor::zeros(Shape3::new(2, grid.ny, grid.nx));
@@ -178,7 +179,7 @@ pub fn dis_patch_search(
             8 => search_row::<8>(&row, urow, vrow),
             10 => search_row::<10>(&row, urow, vrow),
             12 => search_row::<12>(&row, urow, vrow),
-            _ => unreachable!("patch sizes are validated"),
+            _ => unreachable!("checked against PATCH_SIZES above"),
         }
     });
     Ok(out)
@@ -223,8 +224,8 @@ fn search_row_any<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &
     }
 }
 
-/// Patch sizes the patch search is built for.
-pub const PATCH_SIZES: [usize; 5] = [4, 6, 8, 10, 12];
+/// Patch sizes the patch search is built for (the largest is `MAX_PATCH_SIZE`).
+pub const PATCH_SIZES: [usize; 5] = [4, 6, 8, 10, MAX_PATCH_SIZE];
 
 /// The initial vector of the patch whose centre is (cx, cy).
 #[inline(always)]

@@ -156,7 +156,7 @@ impl ClassicalConfig {
 
 pub fn frame_pyramid_cpu(config: &ClassicalConfig, grey: &Tensor) -> Result<FramePyramid> {
     let levels = config.level_sizes(grey.shape.h, grey.shape.w)?.len();
-    crate::flow::pyramid::frame_pyramid_cpu(grey, levels, config.finest_level)
+    crate::flow::pyramid::frame_pyramid_cpu(grey, levels, |l| l >= config.finest_level)
 }
 
 /// The classical flow's two named settings (`deepavo flow --preset`, the bindings).

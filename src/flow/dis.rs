@@ -142,6 +142,12 @@ impl DisConfig {
         pyramid_sizes(height, width, self.min_size.max(self.patch_size), self.max_levels, self.finest_level, "dis")
     }
 
+    /// Whether the solver reads the gradient of pyramid level `l`: the solved levels, and
+    /// level 0 when the flow is refined at full resolution.
+    pub fn reads_gradient(&self, l: usize) -> bool {
+        l >= self.finest_level || (l == 0 && self.full_refine_iterations > 0)
+    }
+
     /// Whether level `level` starts with the discrete search.
     pub fn searches_level(&self, level: usize) -> bool {
         self.search_radius > 0 && level >= self.search_min_level
@@ -215,6 +221,15 @@ impl DisConfig {
     }
 }
 
+/// The gradient of level `l`: the frame part (`FlowConfig::frame_pyramid_cpu`) computes every
+/// one the solver reads (`DisConfig::reads_gradient`).
+fn gradient(p: &FramePyramid, l: usize) -> Result<&Tensor> {
+    p.gradients
+        .get(l)
+        .and_then(Option::as_ref)
+        .ok_or_else(|| Error::shape(format!("dis flow: the frame pyramid has no gradient of level {l}")))
+}
+
 /// The CPU flow (reference and CPU backend): frame 0 to frame 1, 2 x H x W.
 pub fn dis_flow_cpu(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) -> Result<Tensor> {
     cpu::on_worker(|| dis_flow_on_worker(config, f0, f1))
@@ -230,12 +245,6 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
             config.finest_level
         )));
     }
-    let gradient = |p: &FramePyramid, l: usize| -> Result<Tensor> {
-        match p.gradients.get(l) {
-            Some(Some(g)) => Ok(g.clone()),
-            _ => cpu::image_gradient(&p.levels[l]),
-        }
-    };
     let weights = config.refine_weights();
     let mut flow: Option<Tensor> = None;
     for l in (config.finest_level..n).rev() {
@@ -258,10 +267,10 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
             PatchInit { flow: flow.as_ref(), factor: 2.0 }
         };
         let grid = PatchGrid::new(h, w, config.patch_size, config.patch_stride)?;
-        let patches = cpu::dis_patch_search(i0, &g0, i1, init, grid, config.iterations)?;
+        let patches = cpu::dis_patch_search(i0, g0, i1, init, grid, config.iterations)?;
         let mut dense = cpu::dis_densify(i0, i1, &patches, grid)?;
         for _ in 0..config.refine_iterations {
-            dense = cpu::dis_refine(i0, &g0, i1, &g1, &dense, weights, config.refine_sweeps)?;
+            dense = cpu::dis_refine(i0, g0, i1, g1, &dense, weights, config.refine_sweeps)?;
         }
         flow = Some(dense);
     }
@@ -274,7 +283,7 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
     if config.full_refine_iterations > 0 {
         let (g0, g1) = (gradient(f0, 0)?, gradient(f1, 0)?);
         for _ in 0..config.full_refine_iterations {
-            flow = cpu::dis_refine(&f0.levels[0], &g0, &f1.levels[0], &g1, &flow, weights, config.refine_sweeps)?;
+            flow = cpu::dis_refine(&f0.levels[0], g0, &f1.levels[0], g1, &flow, weights, config.refine_sweeps)?;
         }
     }
     Ok(flow)

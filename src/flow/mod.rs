@@ -15,11 +15,11 @@ pub mod pyramid;
 
 use crate::cpu::Tensor;
 use crate::error::{Error, Result};
-use crate::gpu::{Engine, GpuContext, View};
+use crate::gpu::{Engine, GpuContext, GpuTensor, Schedule, View};
 use crate::layers::Shape3;
 use classical::{ClassicalConfig, ClassicalFlowGpu, ClassicalPreset};
 use dis::{DisConfig, DisFlowGpu};
-use pyramid::FramePyramid;
+use pyramid::{FramePyramid, GpuPyramids};
 
 /// A weight-free flow and its parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -93,10 +93,11 @@ impl FlowConfig {
         }
     }
 
-    pub fn finest_level(&self) -> usize {
+    /// Whether the solver reads the gradient of pyramid level `l`.
+    pub fn reads_gradient(&self, l: usize) -> bool {
         match self {
-            FlowConfig::Dis(c) => c.finest_level,
-            FlowConfig::Tvl1(c) => c.finest_level,
+            FlowConfig::Dis(c) => c.reads_gradient(l),
+            FlowConfig::Tvl1(c) => l >= c.finest_level,
         }
     }
 
@@ -120,7 +121,7 @@ impl FlowConfig {
     /// The per-frame part on the CPU.
     pub fn frame_pyramid_cpu(&self, grey: &Tensor) -> Result<FramePyramid> {
         let levels = self.level_sizes(grey.shape.h, grey.shape.w)?.len();
-        pyramid::frame_pyramid_cpu(grey, levels, self.finest_level())
+        pyramid::frame_pyramid_cpu(grey, levels, |l| self.reads_gradient(l))
     }
 
     /// The flow from frame 0 to frame 1 on the CPU.
@@ -160,13 +161,8 @@ pub fn flow_pair(
     match engine {
         Some(engine) => {
             let mut stage = config.gpu_stage(engine, width, height, channels)?;
-            let ctx = &engine.ctx;
-            let mut encoder = ctx.device.create_command_encoder(&Default::default());
-            stage.encode_frame(ctx, &mut encoder, first)?;
-            stage.encode_frame(ctx, &mut encoder, second)?;
-            ctx.queue.submit([encoder.finish()]);
-            ctx.wait()?;
-            let data = stage.flow().download(ctx)?;
+            stage.compute_pair(&engine.ctx, first, second)?;
+            let data = stage.flow().download(&engine.ctx)?;
             Ok(Tensor::from_vec(Shape3::new(2, height, width), data))
         }
         None => {
@@ -196,6 +192,74 @@ pub trait FlowStage {
     fn flow(&self) -> View<'_>;
     /// Forgets the previous frame (the next frame starts a new sequence).
     fn reset(&mut self);
+
+    /// The flow between two frames in one submit (one-off use: `flow_pair`, tests).
+    fn compute_pair(&mut self, ctx: &GpuContext, first: &[u8], second: &[u8]) -> Result<()> {
+        self.reset();
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        self.encode_frame(ctx, &mut encoder, first)?;
+        self.encode_frame(ctx, &mut encoder, second)?;
+        ctx.queue.submit([encoder.finish()]);
+        ctx.wait()
+    }
+}
+
+/// A weight-free flow on the GPU: the per-frame part (`GpuPyramids`), one pair schedule
+/// recorded per slot parity (the previous frame in slot 1 - s, the current one in slot s)
+/// and the output flow. Each method records its own schedules (`DisFlowGpu::new`,
+/// `ClassicalFlowGpu::new`); streaming is the same for both.
+pub struct GpuFlowStage<C> {
+    config: C,
+    pyramids: GpuPyramids,
+    pair_schedules: [Schedule; 2],
+    output: GpuTensor,
+}
+
+impl<C> GpuFlowStage<C> {
+    pub(crate) fn from_parts(
+        config: C,
+        pyramids: GpuPyramids,
+        pair_schedules: [Schedule; 2],
+        output: GpuTensor,
+    ) -> Self {
+        GpuFlowStage { config, pyramids, pair_schedules, output }
+    }
+
+    pub fn config(&self) -> &C {
+        &self.config
+    }
+
+    /// The schedules of one frame (frame part, pair part), for profiling and counting.
+    pub fn schedules(&self) -> (&Schedule, &Schedule) {
+        (self.pyramids.frame_schedule(), &self.pair_schedules[0])
+    }
+
+    /// The grey pyramid level `l` of the most recent frame (tests).
+    pub fn latest_level(&self, l: usize) -> Option<&GpuTensor> {
+        self.pyramids.latest().map(|slot| &slot.levels[l])
+    }
+}
+
+impl<C: Send> FlowStage for GpuFlowStage<C> {
+    fn size(&self) -> (usize, usize) {
+        self.pyramids.size()
+    }
+
+    fn encode_frame(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, pixels: &[u8]) -> Result<bool> {
+        let (slot, has_pair) = self.pyramids.encode_frame(ctx, encoder, pixels)?;
+        if has_pair {
+            self.pair_schedules[slot].encode(encoder);
+        }
+        Ok(has_pair)
+    }
+
+    fn flow(&self) -> View<'_> {
+        self.output.view()
+    }
+
+    fn reset(&mut self) {
+        self.pyramids.reset();
+    }
 }
 
 impl FlowStage for crate::model::pwc::PwcGpu {

@@ -8,7 +8,7 @@ use crate::gpu::{Engine, GpuContext, GpuPixels, GpuTensor, Schedule};
 use crate::layers::Shape3;
 
 /// The per-frame part: grey pyramid (0..255) and the gradient of every level the solver
-/// visits (None below `finest_level`).
+/// reads (None elsewhere).
 #[derive(Debug, Clone)]
 pub struct FramePyramid {
     pub levels: Vec<Tensor>,
@@ -48,8 +48,12 @@ pub fn pyramid_sizes(
     Ok(sizes)
 }
 
-/// `levels` pyramid levels of `grey` and the gradients of levels `finest_level` and up.
-pub fn frame_pyramid_cpu(grey: &Tensor, levels: usize, finest_level: usize) -> Result<FramePyramid> {
+/// `levels` pyramid levels of `grey` and the gradients of the levels `has_gradient` names.
+pub fn frame_pyramid_cpu(
+    grey: &Tensor,
+    levels: usize,
+    has_gradient: impl Fn(usize) -> bool + Sync,
+) -> Result<FramePyramid> {
     cpu::on_worker(|| {
         let mut pyramid = vec![grey.clone()];
         for _ in 1..levels {
@@ -59,7 +63,7 @@ pub fn frame_pyramid_cpu(grey: &Tensor, levels: usize, finest_level: usize) -> R
         let gradients = pyramid
             .iter()
             .enumerate()
-            .map(|(l, level)| (l >= finest_level).then(|| cpu::image_gradient(level)).transpose())
+            .map(|(l, level)| has_gradient(l).then(|| cpu::image_gradient(level)).transpose())
             .collect::<Result<Vec<_>>>()?;
         Ok(FramePyramid { levels: pyramid, gradients })
     })
@@ -74,10 +78,9 @@ pub struct GpuFrameSlot {
 }
 
 /// The per-frame part of a weight-free flow on the GPU: two frame slots used in turn, each
-/// with its frame schedule (grey, pyramid, gradients) recorded once. A flow stage records
-/// one pair schedule per parity against `slots` (the previous frame in slot 1 - s, the
-/// current one in slot s), so a frame is a frame schedule plus a pair schedule and nothing
-/// is created per frame.
+/// with its frame schedule (grey, pyramid, gradients) recorded once. A `GpuFlowStage`
+/// records one pair schedule per parity against `slots`, so a frame is a frame schedule
+/// plus a pair schedule and nothing is created per frame.
 pub struct GpuPyramids {
     width: usize,
     height: usize,
@@ -142,6 +145,11 @@ impl GpuPyramids {
             }
         }
         Ok(GpuPyramids { width, height, channels, slots, frame_schedules, frames: 0 })
+    }
+
+    /// (width, height) of the frames.
+    pub fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
     }
 
     /// The frame schedule (one slot's; both are alike), for profiling and counting.

@@ -7,7 +7,7 @@ use super::ops::{tiles, u, Ops};
 use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::View;
-use crate::cpu::{PatchGrid, RefineWeights, MAX_PATCH_SIZE, PATCH_SIZES};
+use crate::cpu::{PatchGrid, RefineWeights, PATCH_SIZES};
 use crate::error::{Error, Result};
 
 /// Most Jacobi sweeps one `dis_refine` dispatch runs (its tile grows by that much).
@@ -103,7 +103,7 @@ impl Ops<'_> {
         iterations: usize,
         output: View,
     ) -> Result<Dispatch> {
-        if !PATCH_SIZES.contains(&grid.size) || grid.size > MAX_PATCH_SIZE {
+        if !PATCH_SIZES.contains(&grid.size) {
             return Err(Error::shape(format!("{label}: patch size {} is not one of {PATCH_SIZES:?}", grid.size)));
         }
         let plane = grid.height * grid.width;

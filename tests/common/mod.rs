@@ -5,7 +5,7 @@
 use std::sync::OnceLock;
 
 use deepavo::cpu::{ConvTransposeWeights, ConvWeights, LinearWeights, Tensor};
-use deepavo::gpu::Engine;
+use deepavo::gpu::{Dispatch, Engine, GpuTensor, Schedule};
 use deepavo::layers::Shape3;
 
 /// The engine shared by all tests of one binary. A missing adapter is a test failure,
@@ -16,6 +16,26 @@ pub fn engine() -> &'static Engine {
         Ok(e) => e,
         Err(e) => panic!("GPU tests need an adapter (CI installs lavapipe): {e}"),
     })
+}
+
+/// A CPU tensor uploaded to the shared engine.
+pub fn upload(t: &Tensor) -> GpuTensor {
+    GpuTensor::from_slice(&engine().ctx, &t.data, &[t.shape.c, t.shape.h, t.shape.w], "t").unwrap()
+}
+
+/// Runs one dispatch on the shared engine and waits for it.
+pub fn run(d: Dispatch) {
+    let mut s = Schedule::new();
+    s.push(d);
+    s.run(&engine().ctx).unwrap();
+}
+
+/// Frame `k` of a grey 80x48 pattern that moves 2 px to the right per frame, written as
+/// `f{k}.png` in `dir`.
+pub fn sliding_frame(dir: &std::path::Path, k: u32) -> std::path::PathBuf {
+    let path = dir.join(format!("f{k}.png"));
+    image::GrayImage::from_fn(80, 48, |x, y| image::Luma([(((x + 2 * k) * 9) ^ (y * 7)) as u8])).save(&path).unwrap();
+    path
 }
 
 /// splitmix64: deterministic, version-independent random numbers for test inputs.

@@ -5,21 +5,14 @@
 use super::ClassicalConfig;
 use crate::error::Result;
 use crate::flow::pyramid::GpuPyramids;
-use crate::flow::FlowStage;
-use crate::gpu::{Engine, GpuContext, GpuTensor, Schedule, View};
+use crate::flow::GpuFlowStage;
+use crate::gpu::{Engine, GpuTensor, Schedule};
 use crate::layers::Shape3;
 
-pub struct ClassicalFlowGpu {
-    config: ClassicalConfig,
-    width: usize,
-    height: usize,
-    pyramids: GpuPyramids,
-    /// pair_schedules[s]: the previous frame in slot 1 - s, the current one in slot s.
-    pair_schedules: [Schedule; 2],
-    output: GpuTensor,
-}
+/// TV-L1 on the GPU (`GpuFlowStage` with this method's schedules).
+pub type ClassicalFlowGpu = GpuFlowStage<ClassicalConfig>;
 
-impl ClassicalFlowGpu {
+impl GpuFlowStage<ClassicalConfig> {
     /// A flow stage for `width` x `height` frames with `channels` (1 grey or 3 RGB) bytes per pixel.
     pub fn new(
         engine: &Engine,
@@ -170,52 +163,6 @@ impl ClassicalFlowGpu {
                 sched.push(d);
             }
         }
-        Ok(ClassicalFlowGpu { config: config.clone(), width, height, pyramids, pair_schedules, output })
-    }
-
-    pub fn config(&self) -> &ClassicalConfig {
-        &self.config
-    }
-
-    /// The schedules of one frame (frame part, pair part), for profiling.
-    pub fn schedules(&self) -> (&Schedule, &Schedule) {
-        (self.pyramids.frame_schedule(), &self.pair_schedules[0])
-    }
-
-    /// The grey pyramid level `l` of the most recent frame (tests).
-    pub fn latest_level(&self, l: usize) -> Option<&GpuTensor> {
-        self.pyramids.latest().map(|slot| &slot.levels[l])
-    }
-
-    /// Flow between two frames in one submit (tests and one-off use).
-    pub fn compute_pair(&mut self, ctx: &GpuContext, first: &[u8], second: &[u8]) -> Result<()> {
-        self.reset();
-        let mut encoder = ctx.device.create_command_encoder(&Default::default());
-        self.encode_frame(ctx, &mut encoder, first)?;
-        self.encode_frame(ctx, &mut encoder, second)?;
-        ctx.queue.submit([encoder.finish()]);
-        ctx.wait()
-    }
-}
-
-impl FlowStage for ClassicalFlowGpu {
-    fn size(&self) -> (usize, usize) {
-        (self.width, self.height)
-    }
-
-    fn encode_frame(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, pixels: &[u8]) -> Result<bool> {
-        let (slot, has_pair) = self.pyramids.encode_frame(ctx, encoder, pixels)?;
-        if has_pair {
-            self.pair_schedules[slot].encode(encoder);
-        }
-        Ok(has_pair)
-    }
-
-    fn flow(&self) -> View<'_> {
-        self.output.view()
-    }
-
-    fn reset(&mut self) {
-        self.pyramids.reset();
+        Ok(GpuFlowStage::from_parts(config.clone(), pyramids, pair_schedules, output))
     }
 }

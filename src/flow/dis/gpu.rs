@@ -1,13 +1,12 @@
-//! The dense inverse search on the GPU: per-frame pyramids in two slots used in turn and two
-//! pre-recorded pair schedules (one per slot parity), as `ClassicalFlowGpu` does, so a frame
-//! is one frame schedule plus one pair schedule in the caller's encoder.
+//! The dense inverse search on the GPU: the pair schedules of a `GpuFlowStage` (one per slot
+//! parity), so a frame is one frame schedule plus one pair schedule in the caller's encoder.
 
 use super::DisConfig;
 use crate::cpu::PatchGrid;
 use crate::error::Result;
 use crate::flow::pyramid::GpuPyramids;
-use crate::flow::FlowStage;
-use crate::gpu::{Engine, GpuContext, GpuPatchInit, GpuTensor, Schedule, View};
+use crate::flow::GpuFlowStage;
+use crate::gpu::{Engine, GpuPatchInit, GpuTensor, Schedule};
 use crate::layers::Shape3;
 
 /// One level's solver buffers: two dense flows used in turn and the patch vectors.
@@ -17,31 +16,25 @@ struct LevelBuffers {
     grid: PatchGrid,
 }
 
-pub struct DisFlowGpu {
-    config: DisConfig,
-    width: usize,
-    height: usize,
-    pyramids: GpuPyramids,
-    /// pair_schedules[s]: the previous frame in slot 1 - s, the current one in slot s.
-    pair_schedules: [Schedule; 2],
-    output: GpuTensor,
-}
+/// Dense inverse search on the GPU (`GpuFlowStage` with this method's schedules).
+pub type DisFlowGpu = GpuFlowStage<DisConfig>;
 
-impl DisFlowGpu {
+impl GpuFlowStage<DisConfig> {
     /// A flow stage for `width` x `height` frames with `channels` (1 grey or 3 RGB) bytes per pixel.
     pub fn new(engine: &Engine, config: &DisConfig, width: usize, height: usize, channels: usize) -> Result<Self> {
         let ctx = &engine.ctx;
         let ops = engine.ops();
         let sizes = config.level_sizes(height, width)?;
         let n = sizes.len();
-        let full_refine = config.finest_level > 0 && config.full_refine_iterations > 0;
-        // Levels whose gradient the solver reads.
-        let has_gradient = |l: usize| l >= config.finest_level || (l == 0 && full_refine);
-        let pyramids = GpuPyramids::new(engine, "dis", &sizes, (width, height, channels), has_gradient)?;
+        let pyramids =
+            GpuPyramids::new(engine, "dis", &sizes, (width, height, channels), |l| config.reads_gradient(l))?;
         let slots = &pyramids.slots;
 
         let output = GpuTensor::zeros(ctx, &[2, height, width], "dis.flow")?;
-        let full_scratch = GpuTensor::zeros(ctx, &[2, height, width], "dis.full_refine")?;
+        // The second buffer of the full-resolution refinement, only when there is one.
+        let full_refine = config.finest_level > 0 && config.full_refine_iterations > 0;
+        let full_scratch = if full_refine { [2, height, width] } else { [2, 1, 1] };
+        let full_scratch = GpuTensor::zeros(ctx, &full_scratch, "dis.full_refine")?;
         let mut buffers = Vec::new();
         for (l, &(h, w)) in sizes.iter().enumerate() {
             let grid = PatchGrid::new(h, w, config.patch_size, config.patch_stride)?;
@@ -185,42 +178,6 @@ impl DisFlowGpu {
                 }
             }
         }
-        Ok(DisFlowGpu { config: config.clone(), width, height, pyramids, pair_schedules, output })
-    }
-
-    pub fn config(&self) -> &DisConfig {
-        &self.config
-    }
-
-    /// The schedules of one frame (frame part, pair part), for profiling and counting.
-    pub fn schedules(&self) -> (&Schedule, &Schedule) {
-        (self.pyramids.frame_schedule(), &self.pair_schedules[0])
-    }
-
-    /// The grey pyramid level `l` of the most recent frame (tests).
-    pub fn latest_level(&self, l: usize) -> Option<&GpuTensor> {
-        self.pyramids.latest().map(|slot| &slot.levels[l])
-    }
-}
-
-impl FlowStage for DisFlowGpu {
-    fn size(&self) -> (usize, usize) {
-        (self.width, self.height)
-    }
-
-    fn encode_frame(&mut self, ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, pixels: &[u8]) -> Result<bool> {
-        let (slot, has_pair) = self.pyramids.encode_frame(ctx, encoder, pixels)?;
-        if has_pair {
-            self.pair_schedules[slot].encode(encoder);
-        }
-        Ok(has_pair)
-    }
-
-    fn flow(&self) -> View<'_> {
-        self.output.view()
-    }
-
-    fn reset(&mut self) {
-        self.pyramids.reset();
+        Ok(GpuFlowStage::from_parts(config.clone(), pyramids, pair_schedules, output))
     }
 }
