@@ -2,7 +2,8 @@
 flow,pipeline` (the default flow and the whole frame: grey, pyramid, flow, pose network)
 against OpenCV's DIS MEDIUM on a synthetic driving pair plus ONNX Runtime's pose network
 (the shipped model as an ONNX graph, built and checked by `pose_vs_ort.py`'s code), on the
-same two cores, medians.
+same two cores, medians. deepavo's entries run on `deepavo bench`'s two generated frames,
+OpenCV on a pair rendered by `deepavo synth` (seed 4242) of the same size.
 
 Benchmark-only dependencies (never dependencies of the project):
     pip install opencv-python-headless onnx onnxruntime
