@@ -25,7 +25,8 @@ if [ ! -x "$BIN" ]; then
 fi
 mkdir -p "$OUT"
 "$BIN" gpu | tee "$OUT/adapter.txt"
-"$BIN" bench --backend gpu --size "$SIZE" --frames "$FRAMES" --slow-frames "$SLOW" --json >"$OUT/bench.json"
+"$BIN" bench --backend gpu --size "$SIZE" --frames "$FRAMES" --slow-frames "$SLOW" \
+    --only pose,flow,pipeline,tvl1,tvl1-accurate,pwc --json >"$OUT/bench.json"
 "$BIN" bench --backend gpu --weights weights/deepavo-synth.safetensors --only pose --frames "$FRAMES" --json \
     >"$OUT/bench_shipped_pose.json"
 python3 - "$OUT" <<'PY'

@@ -1,4 +1,4 @@
-//! The pose network per frame at 370x1226: GPU path (one encoder, one submit, 8 bytes
+//! The pose network per frame at 1226x370: GPU path (one encoder, one submit, 8 bytes
 //! read back; the flow already on the GPU as it is after the flow stage) vs the CPU
 //! reference. Run: `cargo bench --bench pose`.
 
@@ -18,7 +18,7 @@ fn pose(c: &mut Criterion) {
             *flow.at_mut(1, y, x) = (y as f32 - 180.0) * 0.03;
         }
     }
-    let mut group = c.benchmark_group("pose_370x1226");
+    let mut group = c.benchmark_group("pose_1226x370");
     group.sample_size(20);
     for attention in [Attention::Cbam, Attention::None] {
         let config = PoseConfig { input_height: h, input_width: w, attention };

@@ -1,4 +1,4 @@
-//! PWC-Net per frame at 370x1226 (1280x384 internally) on the GPU path, streaming: one
+//! PWC-Net per frame at 1226x370 (1280x384 internally) on the GPU path, streaming: one
 //! encoder and one submit per frame holding the new frame's pyramid and the five decoders
 //! against the previous frame's pyramid, the refiner and the resize (the flow stays on the
 //! GPU; a second case adds the 3.6 MB flow readback). Then a per-stage breakdown from

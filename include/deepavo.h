@@ -99,6 +99,10 @@ typedef struct {
 extern "C" {
 #endif // __cplusplus
 
+// The library's version, "MAJOR.MINOR.PATCH" (the same as the engine's and the Python
+// package's). The string is static: never free it.
+const char *deepavo_version(void);
+
 // The message of the last failed deepavo call on this thread ("" after a success). The
 // string is the library's and stays valid until the next deepavo call on this thread.
 const char *deepavo_last_error(void);

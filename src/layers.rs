@@ -165,12 +165,12 @@ pub const MAX_FRAME_SIDE: usize = 8192;
 /// Largest pixel count a `--size` may ask for (2^25: an 8K frame, 7680 x 4320, fits).
 pub const MAX_FRAME_PIXELS: usize = 1 << 25;
 
-/// Parses a `--size` "AxB" into (A, B); `form` (e.g. "HxW") names the order in the error.
+/// Parses a `--size` "WxH" (width first, as every size the engine prints) into (W, H).
 /// Each side is 1..=`MAX_FRAME_SIDE` and their product at most `MAX_FRAME_PIXELS`.
-pub fn parse_size(s: &str, form: &str) -> Result<(usize, usize)> {
+pub fn parse_size(s: &str) -> Result<(usize, usize)> {
     let bad = || {
         Error::Invalid(format!(
-            "size '{s}': expected {form}, positive integers of at most {MAX_FRAME_SIDE} and {MAX_FRAME_PIXELS} pixels in all"
+            "size '{s}': expected WIDTHxHEIGHT (e.g. 614x186), positive integers of at most {MAX_FRAME_SIDE} and {MAX_FRAME_PIXELS} pixels in all"
         ))
     };
     let (a, b) = s.split_once('x').ok_or_else(bad)?;

@@ -16,6 +16,7 @@ use crate::io::image::{resize_rgb8_pixels, Rgb8};
 use crate::io::kitti::Pose;
 use crate::layers::MAX_FRAME_SIDE;
 use crate::model::pose::{forward_cpu, FlowSource, PoseGpu, PoseOutput, PoseWeights};
+use crate::model::pwc::{PwcGeometry, PwcWeights};
 use crate::odometry::{Integrator, Step};
 
 /// Which implementation runs the networks.
@@ -45,12 +46,12 @@ pub use crate::error::parse_choice;
 /// `auto` takes the GPU adapter when there is a hardware one. When the only adapter is a
 /// software rasteriser (device type Cpu, e.g. llvmpipe) it takes the CPU backend instead,
 /// which is faster on the same cores (`deepavo bench --backend cpu|gpu --size 614x186`: the
-/// full pipeline about 3.5x faster on the CPU backend than on llvmpipe), unless the work
-/// runs on the GPU only (`cpu_can_run` false: PWC-Net). `gpu` always takes the adapter.
+/// full pipeline about 3.5x faster on the CPU backend than on llvmpipe; PWC-Net too).
+/// `gpu` always takes the adapter.
 /// The CLI prints why `auto` took the CPU backend to stderr (`choose_engine` returns it
 /// instead, for the library front ends, which print nothing).
-pub fn engine_for(backend: Backend, cpu_can_run: bool) -> Result<Option<Engine>> {
-    let (engine, why) = choose_engine(backend, cpu_can_run)?;
+pub fn engine_for(backend: Backend) -> Result<Option<Engine>> {
+    let (engine, why) = choose_engine(backend)?;
     match why {
         Some(why @ CpuInstead::SoftwareAdapter(_)) => eprintln!("note: {why} (--backend gpu forces the adapter)"),
         Some(why) => eprintln!("note: {why}"),
@@ -83,12 +84,12 @@ impl std::fmt::Display for CpuInstead {
 
 /// `engine_for` without printing: the engine (None: the CPU backend) and, when `auto` took
 /// the CPU backend, why.
-pub fn choose_engine(backend: Backend, cpu_can_run: bool) -> Result<(Option<Engine>, Option<CpuInstead>)> {
+pub fn choose_engine(backend: Backend) -> Result<(Option<Engine>, Option<CpuInstead>)> {
     match backend {
         Backend::Cpu => Ok((None, None)),
         Backend::Gpu => Ok((Some(Engine::new()?), None)),
         Backend::Auto => match Engine::new() {
-            Ok(e) if cpu_can_run && e.ctx.info.device_type == "Cpu" => {
+            Ok(e) if e.ctx.info.device_type == "Cpu" => {
                 Ok((None, Some(CpuInstead::SoftwareAdapter(e.ctx.info.name.clone()))))
             }
             Ok(e) => Ok((Some(e), None)),
@@ -256,7 +257,46 @@ impl Odometer for CpuOdometer {
         Ok(out)
     }
     fn describe(&self) -> String {
-        format!("CPU reference ({} flow)", self.config.method())
+        format!("CPU backend ({} flow)", self.config.method())
+    }
+    fn reset(&mut self) {
+        self.previous = None;
+    }
+}
+
+/// PWC-Net + the pose network on the CPU backend. Each pair runs both frames' pyramids
+/// (`model::pwc::forward_cpu` takes the two frames), so it is slow: seconds per frame.
+pub struct CpuPwcOdometer {
+    pwc: PwcWeights,
+    weights: PoseWeights,
+    previous: Option<Vec<u8>>,
+}
+
+impl CpuPwcOdometer {
+    pub fn new(pwc: PwcWeights, weights: &PoseWeights) -> Result<Self> {
+        PwcGeometry::new(weights.config.input_height, weights.config.input_width)?;
+        Ok(CpuPwcOdometer { pwc, weights: weights.clone(), previous: None })
+    }
+}
+
+impl Odometer for CpuPwcOdometer {
+    fn push_frame(&mut self, rgb: &[u8]) -> Result<Option<PoseOutput>> {
+        let (h, w) = (self.weights.config.input_height, self.weights.config.input_width);
+        if rgb.len() != w * h * 3 {
+            return Err(Error::shape(format!("frame of {} bytes for a {w}x{h} RGB model input", rgb.len())));
+        }
+        let out = match &self.previous {
+            None => None,
+            Some(prev) => {
+                let flow = crate::model::pwc::forward_cpu(&self.pwc, prev, rgb, h, w)?.flow;
+                Some(crate::cpu::on_worker(|| forward_cpu(&self.weights, &flow))?)
+            }
+        };
+        self.previous = Some(rgb.to_vec());
+        Ok(out)
+    }
+    fn describe(&self) -> String {
+        "CPU backend (pwc flow)".to_string()
     }
     fn reset(&mut self) {
         self.previous = None;
@@ -270,7 +310,7 @@ pub fn weight_free_odometer(
     config: &FlowConfig,
     weights: &PoseWeights,
 ) -> Result<(Box<dyn Odometer>, Option<CpuInstead>)> {
-    let (engine, why) = choose_engine(backend, true)?;
+    let (engine, why) = choose_engine(backend)?;
     let odometer: Box<dyn Odometer> = match engine {
         Some(engine) => Box::new(GpuOdometer::weight_free(Arc::new(engine), config, weights)?),
         None => Box::new(CpuOdometer::new(config, weights)?),

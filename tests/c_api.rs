@@ -36,18 +36,47 @@ fn library_dir() -> &'static Path {
     })
 }
 
-/// Compiles one C file against the header and the shared library.
+/// Installs the library with `capi/install.sh` into `target/<profile>/capi-install` and
+/// returns that prefix: the tests build against the installed layout (SONAME links,
+/// pkg-config file), as a user does.
+fn installed_prefix() -> &'static Path {
+    static PREFIX: OnceLock<PathBuf> = OnceLock::new();
+    PREFIX.get_or_init(|| {
+        let lib = library_dir();
+        let prefix = lib.join("capi-install");
+        let out = Command::new(root().join("capi/install.sh"))
+            .arg(&prefix)
+            .env("DEEPAVO_LIB_DIR", lib)
+            .output()
+            .expect("run capi/install.sh");
+        assert!(out.status.success(), "capi/install.sh failed:\n{}", String::from_utf8_lossy(&out.stderr));
+        prefix
+    })
+}
+
+/// `pkg-config ARGS deepavo` against the installed prefix, split into arguments.
+fn pkg_config(args: &[&str]) -> Vec<String> {
+    let prefix = installed_prefix();
+    let out = Command::new("pkg-config")
+        .args(args)
+        .arg("deepavo")
+        .env("PKG_CONFIG_PATH", prefix.join("lib/pkgconfig"))
+        .output()
+        .expect("run pkg-config (Debian package pkg-config)");
+    assert!(out.status.success(), "pkg-config {args:?} deepavo failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap().split_whitespace().map(str::to_string).collect()
+}
+
+/// Compiles one C file against the installed header and shared library, found by
+/// pkg-config.
 fn compile_c(source: &Path, exe: &Path) {
-    let lib = library_dir();
+    let libdir = installed_prefix().join("lib");
     let out = Command::new("cc")
         .args(["-std=c99", "-O1", "-Wall", "-Wextra", "-Werror"])
-        .arg("-I")
-        .arg(root().join("include"))
+        .args(pkg_config(&["--cflags"]))
         .arg(source)
-        .arg("-L")
-        .arg(lib)
-        .arg("-ldeepavo")
-        .arg(format!("-Wl,-rpath,{}", lib.display()))
+        .args(pkg_config(&["--libs"]))
+        .arg(format!("-Wl,-rpath,{}", libdir.display()))
         .arg("-o")
         .arg(exe)
         .output()
@@ -143,4 +172,47 @@ fn the_readme_c_example_compiles_and_runs() {
     assert!(stdout.contains("pose"), "unexpected output:\n{stdout}");
     // A library prints nothing of its own: why `auto` took the CPU backend is in describe.
     assert!(out.stderr.is_empty(), "the library wrote to stderr:\n{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn the_installed_library_has_an_soname_a_version_and_links_statically() {
+    let prefix = installed_prefix();
+    let version = env!("CARGO_PKG_VERSION");
+    let major = env!("CARGO_PKG_VERSION_MAJOR");
+    let lib = prefix.join("lib");
+    let real = lib.join(format!("libdeepavo.so.{version}"));
+    assert!(real.is_file(), "{} not installed", real.display());
+    assert_eq!(
+        std::fs::read_link(lib.join(format!("libdeepavo.so.{major}"))).unwrap(),
+        Path::new(&format!("libdeepavo.so.{version}"))
+    );
+    assert_eq!(std::fs::read_link(lib.join("libdeepavo.so")).unwrap(), Path::new(&format!("libdeepavo.so.{major}")));
+    let dynamic = Command::new("readelf").arg("-d").arg(&real).output().expect("run readelf (binutils)");
+    let dynamic = String::from_utf8_lossy(&dynamic.stdout);
+    assert!(dynamic.contains(&format!("Library soname: [libdeepavo.so.{major}]")), "{dynamic}");
+    assert_eq!(pkg_config(&["--modversion"]), [version]);
+
+    // deepavo_version(), from a program linked statically (Libs.private from pkg-config).
+    let dir = tempfile::tempdir().unwrap();
+    let source = dir.path().join("version.c");
+    std::fs::write(
+        &source,
+        "#include <stdio.h>\n#include \"deepavo.h\"\nint main(void) { printf(\"%s\\n\", deepavo_version()); return 0; }\n",
+    )
+    .unwrap();
+    let exe = dir.path().join("version");
+    let mut cc = Command::new("cc");
+    cc.args(["-std=c99", "-Wall", "-Werror"])
+        .args(pkg_config(&["--cflags"]))
+        .arg(&source)
+        .arg(lib.join("libdeepavo.a"));
+    let libs: Vec<String> =
+        pkg_config(&["--static", "--libs"]).into_iter().filter(|a| !a.starts_with("-L") && a != "-ldeepavo").collect();
+    let out = cc.args(libs).arg("-o").arg(&exe).output().expect("run the system cc");
+    assert!(out.status.success(), "static link failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let run = Command::new(&exe).output().unwrap();
+    assert!(run.status.success());
+    assert_eq!(String::from_utf8(run.stdout).unwrap().trim(), version);
+    let needed = Command::new("readelf").arg("-d").arg(&exe).output().unwrap();
+    assert!(!String::from_utf8_lossy(&needed.stdout).contains("libdeepavo"), "the static program needs libdeepavo.so");
 }

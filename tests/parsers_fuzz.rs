@@ -126,7 +126,7 @@ proptest! {
         (1usize..=9000, 1usize..=9000).prop_map(|(a, b)| format!("{a}x{b}")),
         "[+-]?[0-9]{1,5}x[+-]?[0-9]{1,5}",
     ]) {
-        if let Ok((a, b)) = within_input_budget(text.len(), || parse_size(&text, "WxH"))? {
+        if let Ok((a, b)) = within_input_budget(text.len(), || parse_size(&text))? {
             prop_assert!((1..=MAX_FRAME_SIDE).contains(&a) && (1..=MAX_FRAME_SIDE).contains(&b));
             prop_assert!(a * b <= MAX_FRAME_PIXELS);
             let (left, right) = text.split_once('x').unwrap();

@@ -1,5 +1,5 @@
 //! The pose network: GPU path vs CPU reference for every attention variant at the full
-//! 370x1226 input and a smaller one, and one test per loader error.
+//! 1226x370 input and a smaller one, and one test per loader error.
 
 mod common;
 
@@ -186,7 +186,7 @@ fn input_size_that_does_not_match_the_first_fc_layer_is_reported() {
     let (t, mut m) = valid_parts();
     m.insert("input_height".into(), "370".into());
     m.insert("input_width".into(), "1226".into());
-    assert_mentions(&load_err(&t, &m), &["370x1226", "37280 features", "head.fc0.weight"]);
+    assert_mentions(&load_err(&t, &m), &["1226x370", "37280 features", "head.fc0.weight"]);
 }
 
 #[test]

@@ -59,7 +59,7 @@ def main():
         times.append((time.perf_counter() - t) * 1e3)
     dis_ms = statistics.median(times)
 
-    report = pose_vs_ort.bench(["--backend", "cpu", "--weights", args.weights, "--only", "flow,pipeline",
+    report = pose_vs_ort.bench(["--backend", "cpu", "--weights", args.weights, "--only", "flow,pipeline,tvl1",
                                 "--frames", str(args.runs), "--slow-frames", "1"])
     entries = {t["name"]: t["wall_ms_p50"] for t in report["timings"]}
     flow_ms = next(t["wall_ms_p50"] for t in report["timings"] if t["default"])

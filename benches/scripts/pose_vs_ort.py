@@ -6,7 +6,7 @@
    (1e-4 relative on each output).
 2. Times ONNX Runtime (2 intra-op threads) and `deepavo bench --only pose` on the CPU backend
    and on the GPU adapter, one after the other, medians: at 614x186 with the shipped
-   model and at 370x1226 with a random CBAM + batch-norm model (head 256-64).
+   model and at 1226x370 with a random CBAM + batch-norm model (head 256-64).
 3. A per-layer table: a one-Conv ONNX model against `deepavo bench --conv` (both backends)
    for the pose convs and the five costliest PWC-Net convs (1280x384 internal size).
 
@@ -315,11 +315,11 @@ def conv_row(label, ic, h, w, oc, k, s, p, d, runs, skip_gpu):
     return row
 
 
-# The pose convs at 370x1226, and the five costliest PWC-Net convs at its 1280x384
+# The pose convs at 1226x370, and the five costliest PWC-Net convs at its 1280x384
 # internal size (level 2 = 96x320; weights_format/pwcnet.md gives the channel counts).
 LAYERS = [
-    ("pose conv1 9x9/2 (370x1226)", 2, 47, 154, 64, 9, 2, 4, 1),
-    ("pose conv2 3x3/2 (370x1226)", 64, 7, 20, 20, 3, 2, 1, 1),
+    ("pose conv1 9x9/2 (1226x370)", 2, 47, 154, 64, 9, 2, 4, 1),
+    ("pose conv2 3x3/2 (1226x370)", 64, 7, 20, 20, 3, 2, 1, 1),
     ("pwc refiner conv1 565->128", 565, 96, 320, 128, 3, 1, 1, 1),
     ("pwc dec2 conv3 373->96", 373, 96, 320, 96, 3, 1, 1, 1),
     ("pwc dec2 conv2 245->128", 245, 96, 320, 128, 3, 1, 1, 1),
@@ -335,7 +335,7 @@ def main():
     ap.add_argument("--skip-layers", action="store_true", help="leave out the per-layer table")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        rnd = os.path.join(tmp, "random_cbam_bn_370x1226.safetensors")
+        rnd = os.path.join(tmp, "random_cbam_bn_1226x370.safetensors")
         random_pose_file(rnd, 370, 1226)
         rows = [
             check_and_time(SHIPPED, "shipped (cbam)", args.runs, args.skip_gpu, tmp),

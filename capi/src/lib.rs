@@ -143,6 +143,13 @@ unsafe fn odometer_ref<'a>(odometer: *const DeepavoOdometer) -> Result<&'a Deepa
     odometer.as_ref().ok_or_else(|| null("odometer"))
 }
 
+/// The library's version, "MAJOR.MINOR.PATCH" (the same as the engine's and the Python
+/// package's). The string is static: never free it.
+#[no_mangle]
+pub extern "C" fn deepavo_version() -> *const c_char {
+    concat!(env!("CARGO_PKG_VERSION"), "\0").as_ptr().cast()
+}
+
 /// The message of the last failed deepavo call on this thread ("" after a success). The
 /// string is the library's and stays valid until the next deepavo call on this thread.
 #[no_mangle]

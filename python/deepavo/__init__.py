@@ -16,7 +16,10 @@ import numpy as np
 
 from . import _native
 
-__all__ = ["Odometer", "flow", "evaluate"]
+__all__ = ["Odometer", "flow", "evaluate", "__version__"]
+
+#: The package's version, the engine's (one workspace version, also `deepavo_version()` in C).
+__version__: str = _native.__version__
 
 
 def _frame(name: str, frame) -> Tuple[bytes, int, int, int]:

@@ -107,7 +107,7 @@ fn shared_engine(backend: Backend) -> engine::Result<Option<Arc<Engine>>> {
     if let Some((_, e)) = engines.iter().find(|(b, _)| *b == backend) {
         return Ok(e.clone());
     }
-    let e = choose_engine(backend, true)?.0.map(Arc::new);
+    let e = choose_engine(backend)?.0.map(Arc::new);
     engines.push((backend, e.clone()));
     Ok(e)
 }
@@ -180,6 +180,7 @@ fn evaluate_json(py: Python<'_>, gt: Vec<Vec<f64>>, est: Vec<Vec<f64>>, align: &
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<NativeOdometer>()?;
     m.add_function(wrap_pyfunction!(flow, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate_json, m)?)?;

@@ -258,3 +258,11 @@ def test_the_readme_python_example_runs(deepavo, tmp_path):
     assert "pose" in out.stdout, out.stdout
     # A library prints nothing of its own: why "auto" took the CPU backend is in describe().
     assert out.stderr == "", out.stderr
+
+
+def test_version_is_the_workspace_version(deepavo):
+    cargo = (REPO / "Cargo.toml").read_text()
+    section = cargo.split("[workspace.package]", 1)[1]
+    version = section.split('version = "', 1)[1].split('"', 1)[0]
+    assert deepavo.__version__ == version
+    assert "__version__" in deepavo.__all__

@@ -20,7 +20,7 @@ use deepavo::model::pose::{
     forward_cpu, Attention, FlowSource, PoseConfig, PoseGeometry, PoseGpu, PoseWeights, CONV1, CONV2,
 };
 use deepavo::model::pwc::{self, PwcGpu, PwcWeights};
-use deepavo::pipeline::{CpuOdometer, GpuOdometer, Odometer};
+use deepavo::pipeline::{engine_for, flow_config_for, load_weights, Backend, CpuOdometer, GpuOdometer, Odometer};
 use deepavo::{Error, Result};
 use serde::Serialize;
 
@@ -31,18 +31,18 @@ const TARGET_MS: f64 = 12.0;
 /// Upper bound of --frames and --slow-frames.
 const MAX_FRAMES: usize = 100_000;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+/// The backend a run took.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
-pub enum BenchBackend {
-    /// The GPU adapter (no adapter is an error).
+enum BenchBackend {
     Gpu,
-    /// The CPU backend (the reference ops on rayon + a GEMM).
     Cpu,
 }
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// Frame size WxH [default: 1226x370, or the input size of --weights].
+    /// Frame size WxH, with random weights shaped like the shipped model's [default: the
+    /// input size of the pose file, 614x186 for the shipped model].
     #[arg(long)]
     pub size: Option<String>,
     /// Timed frames per measurement (after warm-up frames), at most 100000.
@@ -51,15 +51,16 @@ pub struct BenchArgs {
     /// Timed frames of the slow entries (PWC-Net, the accurate TV-L1 flow), at most 100000.
     #[arg(long, default_value_t = 3)]
     pub slow_frames: usize,
-    /// Which implementation to time.
-    #[arg(long, value_enum, default_value_t = BenchBackend::Gpu)]
-    pub backend: BenchBackend,
-    /// Time this pose-network file (its input size) instead of random weights shaped like
-    /// the shipped model's (CBAM, head 256-64).
+    /// Which implementation to time (auto: as `run` chooses; the CPU backend when the only
+    /// adapter is a software one).
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
+    /// Time this pose-network file at its input size [default: the shipped model].
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Entries to run, comma-separated: pose, pwc, flow, pipeline.
-    #[arg(long, default_value = "pose,pwc,flow,pipeline")]
+    /// Entries to run, comma-separated: pose, flow, pipeline (the default), tvl1,
+    /// tvl1-accurate, pwc (the last two slow: --slow-frames).
+    #[arg(long, default_value = DEFAULT_ENTRIES)]
     pub only: String,
     /// Time single convolutions instead: IC,H,W,OC,K,STRIDE,PAD,DILATION (repeatable; random
     /// weights, LeakyReLU 0.1).
@@ -303,203 +304,302 @@ fn pose_layers_cpu(weights: &PoseWeights, frames: usize) -> Result<Vec<Layer>> {
     Ok(layers)
 }
 
+/// Every entry `--only` takes, in the order they run: (name, what it times). The first
+/// three are the default.
+const ENTRIES: [(&str, &str); 6] = [
+    ("pose", "the pose network on one flow field"),
+    ("flow", "the default flow (dense inverse search): one frame's grey image and pyramid + the pair's flow"),
+    ("pipeline", "a whole frame as `run` does it: grey, pyramid, flow, pose network"),
+    ("tvl1", "the TV-L1 flow, odometry preset"),
+    ("tvl1-accurate", "the TV-L1 flow, accurate preset (slow: --slow-frames)"),
+    ("pwc", "PWC-Net with random weights of the official shapes (slow: --slow-frames)"),
+];
+const DEFAULT_ENTRIES: &str = "pose,flow,pipeline";
+
+/// Prints each entry as it finishes (the table, unless --json) and shows a progress bar on
+/// a terminal while an entry runs.
+struct Reporter {
+    json: bool,
+    timings: Vec<Timing>,
+}
+
+impl Reporter {
+    fn time(&self, name: &str, n: usize, mut f: impl FnMut(usize) -> Result<()>) -> Result<Vec<f64>> {
+        let bar = indicatif::ProgressBar::new((n + n.min(3)) as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("  {msg:<40} {bar:30} {pos}/{len} frames  ETA {eta}")
+                .expect("valid template"),
+        );
+        bar.set_message(name.to_string());
+        let ms = time_frames(n, |i| {
+            let r = f(i);
+            bar.inc(1);
+            r
+        });
+        bar.finish_and_clear();
+        ms
+    }
+
+    fn push(&mut self, t: Timing) -> Result<()> {
+        if !self.json {
+            super::write_stdout(&row(&t))?;
+        }
+        self.timings.push(t);
+        Ok(())
+    }
+}
+
 pub fn run(args: BenchArgs) -> Result<()> {
     for (name, n) in [("--frames", args.frames), ("--slow-frames", args.slow_frames)] {
         if n == 0 || n > MAX_FRAMES {
             return Err(Error::Invalid(format!("{name} {n}: expected 1 to {MAX_FRAMES}")));
         }
     }
-    let weights = match &args.weights {
-        Some(path) => Some(PoseWeights::load(path)?),
-        None => None,
-    };
-    let (width, height) = match (&args.size, &weights) {
-        (Some(s), Some(w)) => {
-            let (wd, h) = parse_size(s, "WxH")?;
-            if (wd, h) != (w.config.input_width, w.config.input_height) {
-                return Err(Error::Invalid(format!(
-                    "--size {s}: the pose file {} takes {}x{} (WxH); leave --size out to use it",
-                    args.weights.as_ref().expect("weights given").display(),
-                    w.config.input_width,
-                    w.config.input_height
-                )));
-            }
-            (wd, h)
-        }
-        (Some(s), None) => parse_size(s, "WxH")?,
-        (None, Some(w)) => (w.config.input_width, w.config.input_height),
-        (None, None) => (1226, 370),
-    };
     let entries: Vec<&str> = args.only.split(',').map(str::trim).collect();
     for e in &entries {
-        if !["pose", "pwc", "flow", "pipeline"].contains(e) {
-            return Err(Error::Invalid(format!("--only: unknown entry '{e}' (pose, pwc, flow, pipeline)")));
+        if !ENTRIES.iter().any(|(name, _)| name == e) {
+            let names: Vec<&str> = ENTRIES.iter().map(|(n, _)| *n).collect();
+            return Err(Error::Invalid(format!("--only: unknown entry '{e}' ({})", names.join(", "))));
         }
     }
     let want = |e: &str| entries.contains(&e);
-    let engine = match args.backend {
-        BenchBackend::Gpu => Some(std::sync::Arc::new(Engine::new()?)),
-        BenchBackend::Cpu => None,
-    };
-    let mut timings = Vec::new();
-    if !args.conv.is_empty() {
-        timings = bench_convs(&args, engine.as_deref())?;
-    } else {
-        let weights = match weights {
-            Some(w) => w,
-            None => {
-                let config = PoseConfig { input_height: height, input_width: width, attention: Attention::Cbam };
-                PoseWeights::random(config, &[256, 64], 1)?
+    // No --size: the pose file's size (the shipped model's by default). --size alone: random
+    // weights shaped like the shipped model's at that size.
+    let weights = match (&args.size, &args.weights) {
+        (Some(s), None) => {
+            let (width, height) = parse_size(s)?;
+            let config = PoseConfig { input_height: height, input_width: width, attention: Attention::Cbam };
+            PoseWeights::random(config, &[256, 64], 1)?
+        }
+        (size, path) => {
+            let w = load_weights(path.as_deref())?;
+            if let Some(s) = size {
+                let (wd, h) = parse_size(s)?;
+                if (wd, h) != (w.config.input_width, w.config.input_height) {
+                    return Err(Error::Invalid(format!(
+                        "--size {s}: the pose file {} takes {}x{} (WxH); leave --size out to use it",
+                        path.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "(shipped)".into()),
+                        w.config.input_width,
+                        w.config.input_height
+                    )));
+                }
             }
-        };
+            w
+        }
+    };
+    let (width, height) = (weights.config.input_width, weights.config.input_height);
+    // The pipeline runs the flow the model was trained on; random weights take the default.
+    let model_flow =
+        if weights.metadata.contains_key("flow") { flow_config_for(&weights)? } else { FlowConfig::default() };
+    let engine = if args.conv.is_empty() {
+        engine_for(args.backend)?
+    } else {
+        // --conv times one backend's convolution: auto means the adapter if there is one.
+        match args.backend {
+            Backend::Cpu => None,
+            Backend::Gpu => Some(Engine::new()?),
+            Backend::Auto => Engine::new().ok(),
+        }
+    }
+    .map(std::sync::Arc::new);
+    let backend = if engine.is_some() { BenchBackend::Gpu } else { BenchBackend::Cpu };
+    let (adapter, device_type) = match &engine {
+        Some(e) => (e.ctx.info.name.clone(), e.ctx.info.device_type.clone()),
+        None => (format!("CPU backend, {} rayon threads", rayon::current_num_threads()), "Cpu".to_string()),
+    };
+    let mut rep = Reporter { json: args.json, timings: Vec::new() };
+    if !args.json {
+        let on = engine.as_deref().map(|e| e.ctx.describe()).unwrap_or_else(|| adapter.clone());
+        outln!(
+            "deepavo bench: {width}x{height} frames, {} timed frames each (slow entries {}), on {on}",
+            args.frames,
+            args.slow_frames
+        )?;
+        outln!(
+            "{:<44} {:>10} {:>10} {:>10} {:>10} {:>7}   target",
+            "entry",
+            "wall p50",
+            "p95",
+            "p99",
+            "GPU ms",
+            "disp."
+        )?;
+    }
+    if !args.conv.is_empty() {
+        for t in bench_convs(&args, engine.as_deref())? {
+            rep.push(t)?;
+        }
+    } else {
         let pose_name = format!("pose network ({})", weights.config.attention.name());
         let [f0, f1] = frames(width, height);
         let frame = |i: usize| if i % 2 == 0 { &f0 } else { &f1 };
         let flow_host: Vec<f32> = (0..2 * width * height).map(|i| ((i % 97) as f32 - 48.0) * 0.1).collect();
-        // (name, configuration, timed frames, the default flow).
+        // (entry, name, configuration, timed frames, the default flow).
         let flow_configs = [
-            ("dis flow (default)", FlowConfig::default(), args.frames, true),
-            ("tvl1 flow (odometry)", FlowConfig::Tvl1(ClassicalConfig::odometry()), args.frames, false),
-            ("tvl1 flow (accurate)", FlowConfig::Tvl1(ClassicalConfig::default()), args.slow_frames, false),
+            ("flow", "dis flow (default)", FlowConfig::default(), args.frames, true),
+            ("tvl1", "tvl1 flow (odometry)", FlowConfig::Tvl1(ClassicalConfig::odometry()), args.frames, false),
+            (
+                "tvl1-accurate",
+                "tvl1 flow (accurate)",
+                FlowConfig::Tvl1(ClassicalConfig::default()),
+                args.slow_frames,
+                false,
+            ),
         ];
+        let pipeline_name = if model_flow == FlowConfig::default() {
+            "full pipeline (default flow + pose)".to_string()
+        } else {
+            format!("full pipeline (the model's {} flow + pose)", model_flow.method())
+        };
+        let pipeline_name = pipeline_name.as_str();
         match &engine {
             Some(engine) => {
                 let ctx = &engine.ctx;
                 if want("pose") {
                     let pose = PoseGpu::new(engine, &weights, FlowSource::Host)?;
                     pose.run_host(ctx, &flow_host)?;
-                    let ms = time_frames(args.frames, |_| pose.run(ctx).map(|_| ()))?;
-                    timings.push(Timing::new(&pose_name, ms).with_gpu(engine, &[pose.schedule()], 2)?);
+                    let ms = rep.time(&pose_name, args.frames, |_| pose.run(ctx).map(|_| ()))?;
+                    rep.push(Timing::new(&pose_name, ms).with_gpu(engine, &[pose.schedule()], 2)?)?;
+                }
+                for (entry, name, cfg, n, default) in &flow_configs {
+                    if !want(entry) {
+                        continue;
+                    }
+                    let mut stage = GpuFlow::new(engine, cfg, width, height)?;
+                    let ms = rep.time(name, *n, |i| {
+                        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+                        stage.as_stage().encode_frame(ctx, &mut encoder, frame(i))?;
+                        ctx.queue.submit([encoder.finish()]);
+                        ctx.wait()
+                    })?;
+                    let (fs, pair) = stage.schedules();
+                    let mut t = Timing::new(name, ms).with_gpu(engine, &[fs, pair], 3)?;
+                    t.default = *default;
+                    rep.push(t)?;
+                }
+                if want("pipeline") {
+                    let flow = GpuFlow::new(engine, &model_flow, width, height)?;
+                    let flow_dispatches = flow.schedules().0.len() + flow.schedules().1.len();
+                    let mut odo = GpuOdometer::new(engine.clone(), flow.into_stage(), model_flow.method(), &weights)?;
+                    let ms = rep.time(pipeline_name, args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
+                    let mut t = Timing::new(pipeline_name, ms);
+                    t.dispatches = Some(flow_dispatches + odo.pose().schedule().len());
+                    rep.push(t)?;
                 }
                 if want("pwc") {
+                    let name = "pwc-net (random weights, official shapes)";
                     let pw = PwcWeights::random(1, 1.4);
                     let mut net = PwcGpu::new(engine, &pw, height, width)?;
-                    let ms = time_frames(args.slow_frames, |i| {
+                    let ms = rep.time(name, args.slow_frames, |i| {
                         net.run_frame(ctx, frame(i))?;
                         ctx.wait()
                     })?;
-                    timings.push(Timing::new("pwc-net (random weights, official shapes)", ms).with_gpu(
-                        engine,
-                        &[net.frame_schedule()],
-                        2,
-                    )?);
-                }
-                if want("flow") {
-                    for (name, cfg, n, default) in &flow_configs {
-                        let mut stage = GpuFlow::new(engine, cfg, width, height)?;
-                        let ms = time_frames(*n, |i| {
-                            let mut encoder = ctx.device.create_command_encoder(&Default::default());
-                            stage.as_stage().encode_frame(ctx, &mut encoder, frame(i))?;
-                            ctx.queue.submit([encoder.finish()]);
-                            ctx.wait()
-                        })?;
-                        let (fs, pair) = stage.schedules();
-                        let mut t = Timing::new(name, ms).with_gpu(engine, &[fs, pair], 3)?;
-                        t.default = *default;
-                        timings.push(t);
-                    }
-                }
-                if want("pipeline") {
-                    let flow = GpuFlow::new(engine, &FlowConfig::default(), width, height)?;
-                    let flow_dispatches = flow.schedules().0.len() + flow.schedules().1.len();
-                    let mut odo = GpuOdometer::new(engine.clone(), flow.into_stage(), "dis", &weights)?;
-                    let ms = time_frames(args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
-                    let mut t = Timing::new("full pipeline (default flow + pose)", ms);
-                    t.dispatches = Some(flow_dispatches + odo.pose().schedule().len());
-                    timings.push(t);
+                    rep.push(Timing::new(name, ms).with_gpu(engine, &[net.frame_schedule()], 2)?)?;
                 }
             }
             None => {
                 if want("pose") {
                     let flow = Tensor::from_vec(Shape3::new(2, height, width), flow_host.clone());
-                    let ms = time_frames(args.frames, |_| forward_cpu(&weights, &flow).map(|_| ()))?;
+                    let ms = rep.time(&pose_name, args.frames, |_| forward_cpu(&weights, &flow).map(|_| ()))?;
                     let mut t = Timing::new(&pose_name, ms);
                     t.layers = pose_layers_cpu(&weights, args.frames)?;
                     t.flops = Some(t.layers.iter().map(|l| l.flops).sum());
-                    timings.push(t);
+                    rep.push(t)?;
                 }
-                if want("pwc") {
-                    let pw = PwcWeights::random(1, 1.4);
-                    let ms = time_frames(args.slow_frames, |i| {
-                        pwc::forward_cpu(&pw, frame(i), frame(i + 1), height, width).map(|_| ())
-                    })?;
-                    timings.push(Timing::new("pwc-net (random weights, official shapes; both pyramids per pair)", ms));
-                }
-                if want("flow") {
-                    for (name, cfg, n, default) in &flow_configs {
-                        // The frame's pyramid and the pair's flow on one worker, as the
-                        // pipeline runs them.
-                        let mut previous = cfg.frame_pyramid_cpu(&grey_from_pixels(&f1, width, height, 3)?)?;
-                        let ms = time_frames(*n, |i| {
-                            let next = cpu::on_worker(|| -> Result<_> {
-                                let next = cfg.frame_pyramid_cpu(&grey_from_pixels(frame(i), width, height, 3)?)?;
-                                cfg.flow_cpu(&previous, &next)?;
-                                Ok(next)
-                            })?;
-                            previous = next;
-                            Ok(())
-                        })?;
-                        let mut t = Timing::new(name, ms);
-                        t.default = *default;
-                        timings.push(t);
+                for (entry, name, cfg, n, default) in &flow_configs {
+                    if !want(entry) {
+                        continue;
                     }
+                    // The frame's pyramid and the pair's flow on one worker, as the
+                    // pipeline runs them.
+                    let mut previous = cfg.frame_pyramid_cpu(&grey_from_pixels(&f1, width, height, 3)?)?;
+                    let ms = rep.time(name, *n, |i| {
+                        let next = cpu::on_worker(|| -> Result<_> {
+                            let next = cfg.frame_pyramid_cpu(&grey_from_pixels(frame(i), width, height, 3)?)?;
+                            cfg.flow_cpu(&previous, &next)?;
+                            Ok(next)
+                        })?;
+                        previous = next;
+                        Ok(())
+                    })?;
+                    let mut t = Timing::new(name, ms);
+                    t.default = *default;
+                    rep.push(t)?;
                 }
                 if want("pipeline") {
-                    let mut odo = CpuOdometer::new(&FlowConfig::default(), &weights)?;
-                    let ms = time_frames(args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
-                    timings.push(Timing::new("full pipeline (default flow + pose)", ms));
+                    let mut odo = CpuOdometer::new(&model_flow, &weights)?;
+                    let ms = rep.time(pipeline_name, args.frames, |i| odo.push_frame(frame(i)).map(|_| ()))?;
+                    rep.push(Timing::new(pipeline_name, ms))?;
+                }
+                if want("pwc") {
+                    let name = "pwc-net (random weights, official shapes; both pyramids per pair)";
+                    let pw = PwcWeights::random(1, 1.4);
+                    let ms = rep.time(name, args.slow_frames, |i| {
+                        pwc::forward_cpu(&pw, frame(i), frame(i + 1), height, width).map(|_| ())
+                    })?;
+                    rep.push(Timing::new(name, ms))?;
                 }
             }
         }
     }
-    let (adapter, device_type) = match &engine {
-        Some(e) => (e.ctx.info.name.clone(), e.ctx.info.device_type.clone()),
-        None => (format!("CPU backend, {} rayon threads", rayon::current_num_threads()), "Cpu".to_string()),
-    };
     let report = Report {
         adapter,
-        backend: args.backend,
+        backend,
         device_type,
         width,
         height,
         frames: args.frames,
         target_ms: TARGET_MS,
         gpu_memory_bytes: engine.as_ref().map(|e| e.ctx.allocated_bytes()),
-        timings,
+        timings: rep.timings,
     };
     if args.json {
         let text = serde_json::to_string_pretty(&report).map_err(|e| Error::Invalid(e.to_string()))?;
         return super::write_stdout(&format!("{text}\n"));
     }
-    super::write_stdout(&table(&report, engine.as_deref()))
+    super::write_stdout(&details(&report, args.conv.is_empty(), &entries))
 }
 
-fn table(report: &Report, engine: Option<&Engine>) -> String {
+/// One line of the table.
+fn row(t: &Timing) -> String {
+    let gpu = t.gpu_ms.map(|g| format!("{g:.3}")).unwrap_or_else(|| "-".into());
+    let disp = t.dispatches.map(|d| d.to_string()).unwrap_or_else(|| "-".into());
+    let verdict = if t.wall_ms_p50 <= TARGET_MS { "<= 12 ms" } else { "> 12 ms" };
+    format!(
+        "{:<44} {:>10.3} {:>10.3} {:>10.3} {:>10} {:>7}   {verdict}\n",
+        t.name, t.wall_ms_p50, t.wall_ms_p95, t.wall_ms_p99, gpu, disp
+    )
+}
+
+/// What follows the table: what the columns and entries mean, then each entry's costliest
+/// layers and its GPU time by shader.
+fn details(report: &Report, entries_run: bool, entries: &[&str]) -> String {
     use std::fmt::Write;
     let mut o = String::new();
-    let on = engine.map(|e| e.ctx.describe()).unwrap_or_else(|| report.adapter.clone());
-    let _ = writeln!(
-        o,
-        "deepavo bench: {}x{} frames, {} timed frames each, {:?} backend on {on}",
-        report.width, report.height, report.frames, report.backend
-    );
     if let Some(b) = report.gpu_memory_bytes {
         let _ = writeln!(o, "GPU memory allocated by the engine: {:.1} MiB", b as f64 / (1 << 20) as f64);
     }
     let _ = writeln!(
         o,
-        "{:<44} {:>10} {:>10} {:>10} {:>10} {:>7}   target",
-        "entry", "wall p50", "p95", "p99", "GPU ms", "disp."
+        "\nwall p50/p95/p99: milliseconds per frame, after 3 warm-up frames. GPU ms: the sum of the frame's \
+         dispatch times (timestamp queries). disp.: dispatches per frame.\n\
+         target: {TARGET_MS} ms per frame, the DeepAVO paper's pose-network time on a Titan XP GPU."
     );
-    for t in &report.timings {
-        let gpu = t.gpu_ms.map(|g| format!("{g:.3}")).unwrap_or_else(|| "-".into());
-        let disp = t.dispatches.map(|d| d.to_string()).unwrap_or_else(|| "-".into());
-        let verdict = if t.wall_ms_p50 <= TARGET_MS { "<= 12 ms" } else { "> 12 ms" };
-        let _ = writeln!(
-            o,
-            "{:<44} {:>10.3} {:>10.3} {:>10.3} {:>10} {:>7}   {verdict}",
-            t.name, t.wall_ms_p50, t.wall_ms_p95, t.wall_ms_p99, gpu, disp
-        );
+    if entries_run {
+        for (name, what) in ENTRIES.iter().filter(|(n, _)| entries.contains(n)) {
+            let _ = writeln!(o, "  {name:<14} {what}");
+        }
+        if entries.iter().any(|e| ["flow", "pipeline", "tvl1", "tvl1-accurate"].contains(e)) {
+            let _ = writeln!(
+                o,
+                "  The flow and pipeline entries build each frame's pyramid once and keep it for the next pair, as \
+                 `run` does; `deepavo flow IMG1 IMG2` builds both frames' pyramids, so it takes longer."
+            );
+        }
+        let named: Vec<&str> = ENTRIES.iter().map(|(n, _)| *n).filter(|n| !entries.contains(n)).collect();
+        if !named.is_empty() {
+            let _ = writeln!(o, "  Not run (name them with --only): {}.", named.join(", "));
+        }
     }
     for t in &report.timings {
         if !t.layers.is_empty() {

@@ -6,19 +6,20 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use deepavo::eval::plot::write_flow_image;
 use deepavo::flow::flow_pair;
 use deepavo::io::flo::FlowField;
-use deepavo::io::flow_color::flow_to_rgb;
-use deepavo::io::image::{load_rgb8, resize_rgb8, save_png_rgb8};
-use deepavo::pipeline::{engine_for, flow_config_for, load_weights, Backend};
+use deepavo::io::image::{load_rgb8, resize_rgb8};
+use deepavo::pipeline::{choose_engine, flow_config_for, load_weights, Backend};
 use deepavo::synth::{generate_with_progress, SynthConfig};
 use deepavo::{Error, Result};
 
 use super::run::{run_sequence, FlowChoice, RunArgs};
 
-/// Seed of the demo sequence; the shipped model's training seeds are 1000-1008
-/// (training/README.md) and its evaluation seeds 9000-9001.
-pub const DEMO_SEED: u64 = 4242;
+/// Seed of the demo sequence: 300 frames of it are a 276 m drive with a right and a left
+/// turn. The shipped model's training seeds are 1000-1008 (training/README.md), its
+/// evaluation seeds 9000-9001 and the flow's tuning seed 9100.
+pub const DEMO_SEED: u64 = 4106;
 
 #[derive(clap::Args)]
 pub struct DemoArgs {
@@ -26,7 +27,7 @@ pub struct DemoArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Frames of the synthetic sequence (10 Hz).
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 300)]
     pub frames: usize,
     /// Pose weights [default: the shipped model, built into the binary].
     #[arg(long)]
@@ -78,19 +79,21 @@ pub fn run(args: DemoArgs) -> Result<()> {
     };
     let result = run_sequence(&run_args)?;
 
-    let k = (args.frames / 2).min(args.frames.saturating_sub(2));
+    // A fifth of the way in: on a straight stretch of the default drive, where the flow
+    // shows the expansion of forward motion.
+    let k = (args.frames / 5).min(args.frames.saturating_sub(2));
     outln!("3/4 flow colour image of frames {k} -> {}", k + 1)?;
     let frame = |i: usize| -> Result<Vec<u8>> {
         Ok(resize_rgb8(&load_rgb8(&seq_dir.join("image_2").join(format!("{i:06}.png")))?, w, h).data)
     };
     let (a, b) = (frame(k)?, frame(k + 1)?);
     let flow_config = flow_config_for(&weights)?;
-    let engine = engine_for(args.backend, true)?;
+    // The run above already said which backend `auto` took.
+    let (engine, _) = choose_engine(args.backend)?;
     let flow = flow_pair(engine.as_ref(), &flow_config, &a, &b, (w, h), 3)?;
     let field = FlowField::from_tensor(flow);
-    let (rgb, scale) = flow_to_rgb(&field, None);
     let flow_png = out.join(format!("flow_{k:06}.png"));
-    save_png_rgb8(&flow_png, w, h, &rgb)?;
+    let scale = write_flow_image(&flow_png, &field)?;
 
     outln!("4/4 summary")?;
     let mut lat = result.latencies_ms.clone();

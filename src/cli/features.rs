@@ -20,15 +20,15 @@ pub struct FeaturesArgs {
     /// = delta_p m, delta_phi rad) and XX.json per sequence.
     #[arg(long)]
     pub out: PathBuf,
-    /// Model input size HxW (frames are resized to it).
-    #[arg(long, default_value = "186x614")]
+    /// Model input size WxH (frames are resized to it), as everywhere else.
+    #[arg(long, default_value = "614x186")]
     pub size: String,
     /// Flow configuration (the `to_spec` line); stored in the export and, by the trainer,
     /// in the model, so inference uses the same flow [default: the default flow,
     /// `dis` with its default parameters].
     #[arg(long)]
     pub flow: Option<String>,
-    /// Flow backend: the CPU reference is faster than lavapipe on machines without a GPU.
+    /// Flow backend: the CPU backend is faster than llvmpipe on machines without a GPU.
     #[arg(long, value_enum, default_value_t = Backend::Cpu)]
     pub backend: Backend,
     /// Use every N-th frame (frame subsampling, the paper's HighSpeed+ augmentation); the
@@ -38,13 +38,16 @@ pub struct FeaturesArgs {
 }
 
 pub fn run(args: FeaturesArgs) -> Result<()> {
-    let (height, width) = deepavo::layers::parse_size(&args.size, "HxW")?;
+    let (width, height) = deepavo::layers::parse_size(&args.size)?;
+    if height > width {
+        eprintln!("note: --size {}: {width} px wide and {height} px high, a portrait input (sizes are WxH)", args.size);
+    }
     let flow = match &args.flow {
         Some(spec) => FlowConfig::from_spec(spec)?,
         None => FlowConfig::default(),
     };
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
-    let engine = engine_for(args.backend, true)?;
+    let engine = engine_for(args.backend)?;
     for dir in &args.seq_dirs {
         let seq = open_sequence(dir)?;
         let start = Instant::now();

@@ -3,11 +3,11 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use deepavo::eval::plot::write_flow_image;
 use deepavo::flow::classical::ClassicalPreset;
 use deepavo::flow::{flow_pair, FlowConfig};
 use deepavo::io::flo::{read_flo, write_flo, FlowField};
-use deepavo::io::flow_color::flow_to_rgb;
-use deepavo::io::image::{load_rgb8, save_png_rgb8};
+use deepavo::io::image::load_rgb8;
 use deepavo::model::pwc::{PwcGpu, PwcWeights};
 use deepavo::pipeline::{engine_for, Backend};
 use deepavo::{Error, Result};
@@ -151,7 +151,7 @@ pub fn run(args: FlowArgs) -> Result<()> {
         check_output_path(out)?;
     }
     super::keep_stdout_for_data(std::iter::once(args.out.as_path()).chain(args.png.as_deref()));
-    let engine = engine_for(args.backend, args.method != Some(Method::Pwc))?;
+    let engine = engine_for(args.backend)?;
     let method = args.method.unwrap_or(if args.preset.is_some() { Method::Tvl1 } else { Method::Dis });
     let config = match method {
         Method::Pwc => None,
@@ -176,17 +176,18 @@ pub fn run(args: FlowArgs) -> Result<()> {
     let start = Instant::now();
     let flow = match (&config, &engine) {
         (Some(config), engine) => flow_pair(engine.as_ref(), config, &a.data, &b.data, (a.width, a.height), 3)?,
-        (None, None) => {
-            return Err(Error::Invalid("--method pwc runs on the GPU backend only".into()));
-        }
-        (None, Some(engine)) => {
+        (None, engine) => {
             let path = args
                 .weights
                 .as_ref()
                 .ok_or_else(|| Error::Invalid("--method pwc needs --weights PWC.safetensors".into()))?;
             let weights = PwcWeights::load(path)?;
-            let mut net = PwcGpu::new(engine, &weights, a.height, a.width)?;
-            net.flow_pair(&engine.ctx, &a.data, &b.data)?
+            match engine {
+                Some(engine) => {
+                    PwcGpu::new(engine, &weights, a.height, a.width)?.flow_pair(&engine.ctx, &a.data, &b.data)?
+                }
+                None => deepavo::model::pwc::forward_cpu(&weights, &a.data, &b.data, a.height, a.width)?.flow,
+            }
         }
     };
     let elapsed = start.elapsed();
@@ -201,9 +202,8 @@ pub fn run(args: FlowArgs) -> Result<()> {
         engine.as_ref().map_or("the CPU backend".to_string(), |e| e.ctx.info.name.clone())
     )?;
     if let Some(png) = &args.png {
-        let (rgb, scale) = flow_to_rgb(&field, None);
-        save_png_rgb8(png, a.width, a.height, &rgb)?;
-        outln!("colour image written to {} (full saturation at {scale:.2} px)", png.display())?;
+        let scale = write_flow_image(png, &field)?;
+        outln!("colour image written to {} (with its key: full saturation at {scale:.2} px)", png.display())?;
     }
     if let Some(gt) = &gt {
         let (epe, bad, count) = endpoint_error(&field, gt)?;

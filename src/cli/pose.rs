@@ -54,7 +54,7 @@ pub fn run(args: PoseArgs) -> Result<()> {
         eprintln!("note: resizing the {}x{} flow to the model's {w}x{h}", flow.shape.w, flow.shape.h);
         flow = resize_bilinear(&flow, h, w, scale)?;
     }
-    let out: PoseOutput = match engine_for(args.backend, true)? {
+    let out: PoseOutput = match engine_for(args.backend)? {
         Some(engine) => PoseGpu::new(&engine, &weights, FlowSource::Host)?.run_host(&engine.ctx, &flow.data)?,
         None => forward_cpu(&weights, &flow)?,
     };

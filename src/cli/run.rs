@@ -11,7 +11,7 @@ use deepavo::io::image::load_rgb8;
 use deepavo::io::kitti::{read_poses, Pose, PoseWriter};
 use deepavo::io::sequence::open_sequence;
 use deepavo::model::pwc::{PwcGpu, PwcWeights};
-use deepavo::pipeline::{flow_config_for, load_weights, CpuOdometer, GpuOdometer, Odometer, Tracker};
+use deepavo::pipeline::{flow_config_for, load_weights, CpuOdometer, CpuPwcOdometer, GpuOdometer, Odometer, Tracker};
 use deepavo::{Error, Result};
 
 use super::pose::{engine_for, Backend};
@@ -22,7 +22,7 @@ pub enum FlowChoice {
     /// inverse search for the shipped model (default).
     #[value(alias = "classical")]
     Model,
-    /// PWC-Net (needs --flow-weights; GPU backend only).
+    /// PWC-Net (needs --flow-weights; on the CPU backend it takes seconds per frame).
     Pwc,
 }
 
@@ -89,21 +89,22 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let weights = load_weights(args.weights.as_deref())?;
     let flow_config = flow_config_for(&weights)?;
     let (h, w) = (weights.config.input_height, weights.config.input_width);
-    let engine = engine_for(args.backend, args.flow == FlowChoice::Model)?;
+    let engine = engine_for(args.backend)?;
+    let pwc_weights = || -> Result<PwcWeights> {
+        let path = args
+            .flow_weights
+            .as_ref()
+            .ok_or_else(|| Error::Invalid("--flow pwc needs --flow-weights PWC.safetensors".into()))?;
+        PwcWeights::load(path)
+    };
     let odometer: Box<dyn Odometer> = match (engine.map(Arc::new), args.flow) {
         (Some(e), FlowChoice::Model) => Box::new(GpuOdometer::weight_free(e, &flow_config, &weights)?),
         (Some(e), FlowChoice::Pwc) => {
-            let path = args
-                .flow_weights
-                .as_ref()
-                .ok_or_else(|| Error::Invalid("--flow pwc needs --flow-weights PWC.safetensors".into()))?;
-            let net = PwcGpu::new(&e, &PwcWeights::load(path)?, h, w)?;
+            let net = PwcGpu::new(&e, &pwc_weights()?, h, w)?;
             Box::new(GpuOdometer::new(e, Box::new(net), "pwc", &weights)?)
         }
         (None, FlowChoice::Model) => Box::new(CpuOdometer::new(&flow_config, &weights)?),
-        (None, FlowChoice::Pwc) => {
-            return Err(Error::Invalid("--flow pwc runs on the GPU backend only (no adapter was found)".into()));
-        }
+        (None, FlowChoice::Pwc) => Box::new(CpuPwcOdometer::new(pwc_weights()?, &weights)?),
     };
     let frames: Vec<&PathBuf> = seq.frames.iter().take(args.max_frames.unwrap_or(usize::MAX)).collect();
     if frames.len() < 2 {

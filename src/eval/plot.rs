@@ -15,6 +15,8 @@ use plotters::style::{register_font, FontStyle};
 use super::metric::SegmentSummary;
 use super::SequenceReport;
 use crate::error::{Error, Result};
+use crate::io::flo::FlowField;
+use crate::io::flow_color::{colour_wheel, flow_colour, flow_to_rgb};
 use crate::io::kitti::Pose;
 use crate::io::write_atomically;
 
@@ -55,12 +57,19 @@ fn ensure_font() -> Result<()> {
 fn render(path: PathBuf, size: (u32, u32), draw: impl FnOnce(&Area) -> DrawResult) -> Result<PathBuf> {
     let (w, h) = size;
     let mut buffer = vec![0u8; w as usize * h as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut buffer, size).into_drawing_area();
-        draw(&root)
-            .and_then(|()| root.present().map_err(Into::into))
-            .map_err(|e| Error::file(&path, format!("drawing the plot failed: {e}")))?;
-    }
+    draw_on(&path, &mut buffer, size, draw)?;
+    encode_png(path, size, buffer)
+}
+
+/// Draws on an RGB buffer that already holds an image.
+fn draw_on(path: &Path, buffer: &mut [u8], size: (u32, u32), draw: impl FnOnce(&Area) -> DrawResult) -> Result<()> {
+    let root = BitMapBackend::with_buffer(buffer, size).into_drawing_area();
+    draw(&root)
+        .and_then(|()| root.present().map_err(Into::into))
+        .map_err(|e| Error::file(path, format!("drawing the plot failed: {e}")))
+}
+
+fn encode_png(path: PathBuf, (w, h): (u32, u32), buffer: Vec<u8>) -> Result<PathBuf> {
     let image =
         image::RgbImage::from_raw(w, h, buffer).ok_or_else(|| Error::file(&path, "plot buffer has the wrong size"))?;
     let mut png = Vec::new();
@@ -69,6 +78,57 @@ fn render(path: PathBuf, size: (u32, u32), draw: impl FnOnce(&Area) -> DrawResul
         .map_err(|e| Error::file(&path, format!("PNG encoding failed: {e}")))?;
     write_atomically(&path, &png)?;
     Ok(path)
+}
+
+/// Width of the colour key beside a flow image, and the wheel's radius.
+const KEY_WIDTH: u32 = 190;
+const KEY_RADIUS: i32 = 56;
+
+/// Writes the flow as a Middlebury colour image with its key on the right: the colour wheel
+/// (a displacement's colour is the wheel's at that offset from the centre, +u right, +v
+/// down), the scale (the wheel's rim is full saturation) and the axes. Returns the scale in
+/// px.
+pub fn write_flow_image(path: &Path, field: &FlowField) -> Result<f32> {
+    ensure_font()?;
+    let (rgb, scale) = flow_to_rgb(field, None);
+    let (w, h) = (field.width() as u32, field.height() as u32);
+    let key_height = 2 * KEY_RADIUS as u32 + 96;
+    let size = (w + KEY_WIDTH, h.max(key_height));
+    let mut buffer = vec![255u8; size.0 as usize * size.1 as usize * 3];
+    let row = |y: u32| (y as usize * size.0 as usize) * 3;
+    for y in 0..h {
+        let src = &rgb[y as usize * w as usize * 3..][..w as usize * 3];
+        buffer[row(y)..][..w as usize * 3].copy_from_slice(src);
+    }
+    let (cx, cy) = (w as i32 + KEY_WIDTH as i32 / 2, 12 + KEY_RADIUS);
+    let wheel = colour_wheel();
+    for dy in -KEY_RADIUS..=KEY_RADIUS {
+        for dx in -KEY_RADIUS..=KEY_RADIUS {
+            if dx * dx + dy * dy <= KEY_RADIUS * KEY_RADIUS {
+                let f = scale / KEY_RADIUS as f32;
+                let c = flow_colour(dx as f32 * f, dy as f32 * f, scale, &wheel);
+                let at = row((cy + dy) as u32) + (cx + dx) as usize * 3;
+                buffer[at..at + 3].copy_from_slice(&c);
+            }
+        }
+    }
+    draw_on(path, &mut buffer, size, |root| {
+        let grey = RGBColor(90, 90, 90);
+        root.draw(&PathElement::new(vec![(cx - KEY_RADIUS, cy), (cx + KEY_RADIUS, cy)], grey))?;
+        root.draw(&PathElement::new(vec![(cx, cy - KEY_RADIUS), (cx, cy + KEY_RADIUS)], grey))?;
+        root.draw(&Circle::new((cx, cy), KEY_RADIUS, grey))?;
+        let text = |s: String, y: i32| Text::new(s, (w as i32 + 10, y), (FONT, 14).into_font().color(&BLACK));
+        root.draw(&Text::new("+u", (cx + KEY_RADIUS - 16, cy + 3), (FONT, 12).into_font().color(&BLACK)))?;
+        root.draw(&Text::new("+v", (cx + 4, cy + KEY_RADIUS - 16), (FONT, 12).into_font().color(&BLACK)))?;
+        let y0 = cy + KEY_RADIUS + 10;
+        root.draw(&text("colour = direction".into(), y0))?;
+        root.draw(&text(format!("rim = {scale:.1} px (full colour)"), y0 + 20))?;
+        root.draw(&text("white = no motion".into(), y0 + 40))?;
+        root.draw(&text("black = unknown".into(), y0 + 60))?;
+        Ok(())
+    })?;
+    encode_png(path.to_path_buf(), size, buffer)?;
+    Ok(scale)
 }
 
 /// A file-name-safe version of a sequence name.
@@ -223,11 +283,27 @@ fn draw_path(root: &Area, name: &str, gt: &[Pose], estimates: &[(&str, &[Pose])]
         let colour = COLOURS[k % COLOURS.len()];
         chart.draw_series(pieces(points, colour.stroke_width(2)))?.label(*label).legend(legend_line(colour));
     }
-    if let Some(&start) = gt_xz.first() {
+    if let Some(&start) = gt_xz.first().or_else(|| est_xz.iter().find_map(|p| p.first())) {
         chart
             .draw_series(std::iter::once(Circle::new(start, 8, GT_COLOUR.filled())))?
             .label("start")
             .legend(|(x, y)| Circle::new((x + 12, y), 6, GT_COLOUR.filled()));
+    }
+    // Each path's end as a hollow square in its colour.
+    let ends: Vec<(RGBColor, (f64, f64))> = gt_xz
+        .last()
+        .map(|&p| (GT_COLOUR, p))
+        .into_iter()
+        .chain(est_xz.iter().enumerate().filter_map(|(k, p)| p.last().map(|&e| (COLOURS[k % COLOURS.len()], e))))
+        .collect();
+    if !ends.is_empty() {
+        let square = |(x, y): (i32, i32), colour: RGBColor| {
+            Rectangle::new([(x - 7, y - 7), (x + 7, y + 7)], colour.stroke_width(3))
+        };
+        chart
+            .draw_series(ends.iter().map(|&(colour, at)| EmptyElement::at(at) + square((0, 0), colour)))?
+            .label("end")
+            .legend(move |(x, y)| square((x + 12, y), GT_COLOUR));
     }
     chart
         .configure_series_labels()

@@ -33,7 +33,7 @@ def dataset(tmp_path_factory):
     deepavo("synth", "--out", str(root / "kitti"), "--sequences", "2", "--frames", "12", "--seed", "77",
             "--width", "384", "--height", "128")
     seqs = [str(root / "kitti" / "sequences" / s) for s in ("00", "01")]
-    deepavo("features", *seqs, "--out", str(root / "features"), "--size", f"{H}x{W}")
+    deepavo("features", *seqs, "--out", str(root / "features"), "--size", f"{W}x{H}")
     return root / "features"
 
 

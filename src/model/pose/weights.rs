@@ -297,7 +297,7 @@ impl PoseWeights {
                         Some(&bound) if bound != found => {
                             if s == "N0" && name == "head.fc0.weight" && k == 1 {
                                 return Err(file.error(format!(
-                                    "input size {input_height}x{input_width} (metadata) gives {} features, but \
+                                    "input size {input_width}x{input_height} (metadata, WxH) gives {} features, but \
                                      tensor 'head.fc0.weight' has shape {} and takes {found}",
                                     geometry.feature_len,
                                     fmt_shape(&t.shape)
