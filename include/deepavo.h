@@ -171,7 +171,7 @@ DeepavoStatus deepavo_odometer_frames(const DeepavoOdometer *odometer, size_t *o
 // `odometer` comes from deepavo_odometer_create.
 DeepavoStatus deepavo_odometer_reset(DeepavoOdometer *odometer);
 
-// Which backend and adapter run the odometer, e.g. "CPU reference (dis flow)", and
+// Which backend and adapter run the odometer, e.g. "CPU backend (dis flow)", and
 // why DEEPAVO_BACKEND_AUTO took the CPU backend when it did (the library prints nothing).
 // The string is the odometer's: valid until deepavo_odometer_destroy, never freed by the
 // caller.

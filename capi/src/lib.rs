@@ -332,7 +332,7 @@ pub unsafe extern "C" fn deepavo_odometer_reset(odometer: *mut DeepavoOdometer) 
     })
 }
 
-/// Which backend and adapter run the odometer, e.g. "CPU reference (dis flow)", and
+/// Which backend and adapter run the odometer, e.g. "CPU backend (dis flow)", and
 /// why DEEPAVO_BACKEND_AUTO took the CPU backend when it did (the library prints nothing).
 /// The string is the odometer's: valid until deepavo_odometer_destroy, never freed by the
 /// caller.

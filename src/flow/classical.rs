@@ -25,7 +25,7 @@
 //! surroundings, a little more with every iteration. The search re-finds it at each coarse
 //! level; its reach doubles per level (radius 4 on levels 2-4 of a 614x186 image covers
 //! 4 (4 + 8 + 16) = 112 px). On synthetic driving pairs it cuts the mean end-point error
-//! of the odometry setting from 8.7 to 6.0 px (README, `benches/scripts/synth_flow_eval.py`),
+//! of the odometry setting from 8.7 to 6.0 px (`docs/benchmarks.md`, `benches/scripts/synth_flow_eval.py`),
 //! and few TV iterations per warp keep what it found.
 //!
 //! `finest_level` > 0 stops the solver that many levels above full resolution and

@@ -70,7 +70,7 @@ pub struct DisConfig {
 }
 
 impl Default for DisConfig {
-    /// The default flow of the engine (see the README's flow tables for how it was chosen).
+    /// The default flow of the engine (`docs/flow.md` says how it was chosen).
     fn default() -> Self {
         DisConfig {
             patch_size: 8,

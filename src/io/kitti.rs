@@ -138,8 +138,12 @@ impl PoseWriter {
         path.with_file_name(name)
     }
 
-    /// Starts `path.partial` (replacing an earlier one), or opens `path` itself when it is
-    /// a stream; a file at `path` is not touched before `finish`.
+    /// Starts `path.partial`, or opens `path` itself when it is a stream; a file at `path`
+    /// is not touched before `finish`. A leftover `.partial` of an earlier run (a regular
+    /// file with no other link) is replaced; anything else there (a symbolic link, a file
+    /// with other hard links, a device) is refused, so the lines never go through it into
+    /// another file. The new file is created exclusively, as `write_atomically` creates its
+    /// temporary: a link planted after the check makes the creation fail.
     pub fn create(path: &Path) -> Result<Self> {
         let lines = match crate::io::destination(path)? {
             crate::io::Destination::Stream => {
@@ -148,7 +152,25 @@ impl PoseWriter {
             }
             crate::io::Destination::File(_) => Self::partial_path(path),
         };
-        let file = std::fs::File::create(&lines).map_err(|e| Error::io(&lines, e))?;
+        if let Ok(m) = std::fs::symlink_metadata(&lines) {
+            let refuse = |why: &str| {
+                Err(Error::file(
+                    &lines,
+                    format!("exists and {why}; it is not a leftover of deepavo run, so it is not written through (remove it)"),
+                ))
+            };
+            if m.file_type().is_symlink() {
+                return refuse("is a symbolic link");
+            }
+            if !m.is_file() {
+                return refuse("is not a regular file");
+            }
+            if crate::io::hard_links(&m) > 1 {
+                return refuse("has other hard links");
+            }
+            std::fs::remove_file(&lines).map_err(|e| Error::io(&lines, e))?;
+        }
+        let file = crate::io::create_exclusive(&lines).map_err(|e| Error::io(&lines, e))?;
         Ok(PoseWriter { file, lines, path: path.to_path_buf() })
     }
 
@@ -172,7 +194,9 @@ impl PoseWriter {
         }
         self.file.sync_all().map_err(|e| Error::io(&self.lines, e))?;
         let bytes = std::fs::read(&self.lines).map_err(|e| Error::io(&self.lines, e))?;
-        super::write_atomically(&self.path, &bytes)?;
+        super::write_atomically(&self.path, &bytes).map_err(|e| {
+            Error::file(&self.path, format!("{e}; every pose is kept in {}", self.lines.display()))
+        })?;
         std::fs::remove_file(&self.lines).map_err(|e| Error::io(&self.lines, e))?;
         Ok(self.path)
     }

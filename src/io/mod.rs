@@ -89,6 +89,33 @@ pub fn is_stdout(path: &Path) -> bool {
     }
 }
 
+/// Creates a new file for writing: fails if anything exists at `path` (a file, a link, even
+/// a dangling one), and never follows a symbolic link.
+pub fn create_exclusive(path: &Path) -> std::io::Result<std::fs::File> {
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create_new(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NOFOLLOW);
+    }
+    options.open(path)
+}
+
+/// How many names the file of `m` has (1 on systems without hard links).
+pub fn hard_links(m: &std::fs::Metadata) -> u64 {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        m.nlink()
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = m;
+        1
+    }
+}
+
 /// Writes `bytes` to the file at `path` so that a failure never leaves it truncated or
 /// half-written, and never replaces what is not a regular file (`destination`):
 /// - a regular file (or a new one) is written through a uniquely named temporary file in
@@ -120,7 +147,7 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
         COUNTER.fetch_add(1, Ordering::Relaxed)
     ));
     let result = (|| -> std::io::Result<()> {
-        let mut f = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp)?;
+        let mut f = create_exclusive(&tmp)?;
         f.write_all(bytes)?;
         if let Ok(old) = std::fs::metadata(&target) {
             f.set_permissions(old.permissions())?;
