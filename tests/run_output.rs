@@ -178,3 +178,34 @@ fn an_interrupted_run_stops_between_frames_and_says_where_its_poses_are() {
     assert!(stderr.contains(&format!("after {} of 3000 frames", text.lines().count())), "{stderr}");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier trajectory\n");
 }
+
+#[test]
+fn a_planted_partial_file_is_never_written_through() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = sequence(dir.path(), 4, None);
+    let out = dir.path().join("victim.txt");
+    let partial = dir.path().join("victim.txt.partial");
+    let other = dir.path().join("other.txt");
+    // A symbolic link, and a hard link, to another file: refused, that file untouched.
+    for (kind, plant) in [("is a symbolic link", 0), ("has other hard links", 1)] {
+        std::fs::write(&other, "someone else's data\n").unwrap();
+        let _ = std::fs::remove_file(&partial);
+        if plant == 0 {
+            std::os::unix::fs::symlink(&other, &partial).unwrap();
+        } else {
+            std::fs::hard_link(&other, &partial).unwrap();
+        }
+        let o = run(&seq, &out, &[]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && stderr.contains(kind) && stderr.contains("victim.txt.partial"), "{stderr}");
+        assert_eq!(std::fs::read_to_string(&other).unwrap(), "someone else's data\n");
+        assert!(!out.exists());
+    }
+    // A leftover partial file of an earlier run is replaced.
+    std::fs::remove_file(&partial).unwrap();
+    std::fs::write(&partial, "a leftover line\n").unwrap();
+    let o = run(&seq, &out, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 4);
+    assert!(!partial.exists());
+}

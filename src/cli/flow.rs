@@ -150,6 +150,12 @@ pub fn run(args: FlowArgs) -> Result<()> {
     for out in std::iter::once(&args.out).chain(args.png.as_ref()) {
         check_output_path(out)?;
     }
+    let mut outputs = vec![("--out", args.out.as_path())];
+    outputs.extend(args.png.as_deref().map(|p| ("--png", p)));
+    let mut inputs = vec![("IMG1", args.img1.as_path()), ("IMG2", args.img2.as_path())];
+    inputs.extend(args.gt.as_deref().map(|p| ("--gt", p)));
+    inputs.extend(args.weights.as_deref().map(|p| ("--weights", p)));
+    deepavo::io::refuse_collisions(&outputs, &inputs)?;
     super::keep_stdout_for_data(std::iter::once(args.out.as_path()).chain(args.png.as_deref()));
     let engine = engine_for(args.backend)?;
     let method = args.method.unwrap_or(if args.preset.is_some() { Method::Tvl1 } else { Method::Dis });

@@ -135,6 +135,14 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     if let Some(plot) = &args.plot {
         deepavo::io::destination(plot)?;
     }
+    let partial = PoseWriter::partial_path(&out_path);
+    let mut outputs: Vec<(&str, &std::path::Path)> = vec![("--out", &out_path), ("--out's .partial file", &partial)];
+    outputs.extend(args.plot.as_deref().map(|p| ("--plot", p)));
+    let mut inputs: Vec<(&str, &std::path::Path)> = frames.iter().map(|f| ("a frame", f.as_path())).collect();
+    inputs.extend(gt_path.as_deref().map(|p| ("the ground truth", p)));
+    inputs.extend(args.weights.as_deref().map(|p| ("--weights", p)));
+    inputs.extend(args.flow_weights.as_deref().map(|p| ("--flow-weights", p)));
+    deepavo::io::refuse_collisions(&outputs, &inputs)?;
     let mut writer = PoseWriter::create(&out_path)?;
     super::keep_stdout_for_data([out_path.as_path()]);
     let mut tracker = Tracker::new(odometer, &weights);

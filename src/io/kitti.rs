@@ -194,9 +194,8 @@ impl PoseWriter {
         }
         self.file.sync_all().map_err(|e| Error::io(&self.lines, e))?;
         let bytes = std::fs::read(&self.lines).map_err(|e| Error::io(&self.lines, e))?;
-        super::write_atomically(&self.path, &bytes).map_err(|e| {
-            Error::file(&self.path, format!("{e}; every pose is kept in {}", self.lines.display()))
-        })?;
+        super::write_atomically(&self.path, &bytes)
+            .map_err(|e| Error::file(&self.path, format!("{e}; every pose is kept in {}", self.lines.display())))?;
         std::fs::remove_file(&self.lines).map_err(|e| Error::io(&self.lines, e))?;
         Ok(self.path)
     }

@@ -89,6 +89,71 @@ pub fn is_stdout(path: &Path) -> bool {
     }
 }
 
+/// What identifies a file for `refuse_collisions`: its device and inode when it exists,
+/// else the absolute path it would be created at.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum FileId {
+    Inode(u64, u64),
+    Path(PathBuf),
+}
+
+fn file_id(path: &Path) -> Option<FileId> {
+    #[cfg(unix)]
+    if let Ok(m) = std::fs::metadata(path) {
+        use std::os::unix::fs::MetadataExt;
+        return Some(FileId::Inode(m.dev(), m.ino()));
+    }
+    #[cfg(not(unix))]
+    if let Ok(p) = std::fs::canonicalize(path) {
+        return Some(FileId::Path(p));
+    }
+    // Not there yet: where it would be created, through its folder's links.
+    let name = path.file_name()?;
+    let folder = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    Some(FileId::Path(std::fs::canonicalize(folder).ok()?.join(name)))
+}
+
+/// Refuses, before any work, an output that is the same file as another output or as an
+/// input (the same device and inode, or the same path once links are resolved): the later
+/// write would replace the earlier one, or the input it is about to read. Each entry is
+/// (what it is, e.g. "--out", its path). Streams (devices, pipes, /dev/stdout) are not
+/// files and are not compared.
+pub fn refuse_collisions(outputs: &[(&str, &Path)], inputs: &[(&str, &Path)]) -> Result<()> {
+    let mut seen: Vec<(&str, &Path, FileId)> = Vec::new();
+    for &(what, path) in outputs {
+        if let Destination::Stream = destination(path)? {
+            continue;
+        }
+        let Some(id) = file_id(path) else { continue };
+        if let Some((other, other_path, _)) = seen.iter().find(|(_, _, s)| *s == id) {
+            return Err(Error::file(
+                path,
+                format!(
+                    "{what} is the same file as {other} ({}): one would replace the other; give each its own path",
+                    other_path.display()
+                ),
+            ));
+        }
+        seen.push((what, path, id));
+    }
+    for &(what, path) in inputs {
+        let Some(id) = file_id(path) else { continue };
+        if let Some((output, output_path, _)) = seen.iter().find(|(_, _, s)| *s == id) {
+            return Err(Error::file(
+                output_path,
+                format!(
+                    "{output} is {what} ({}), an input of this command: writing it would destroy it; pick another path",
+                    path.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Creates a new file for writing: fails if anything exists at `path` (a file, a link, even
 /// a dangling one), and never follows a symbolic link.
 pub fn create_exclusive(path: &Path) -> std::io::Result<std::fs::File> {
