@@ -88,3 +88,61 @@ fn outputs_that_are_the_same_file_as_another_output_or_an_input_are_refused() {
     assert_eq!(std::fs::read(&a).unwrap(), a_before);
     assert!(!f.exists());
 }
+
+#[test]
+fn frame_folders_with_gaps_junk_or_non_files_are_refused_before_the_work() {
+    use deepavo::io::sequence::open_sequence;
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dataset(&dir.path().join("kitti"), 6);
+    let images = seq.join("image_2");
+    let out = dir.path().join("out.txt");
+    let err = |seq: &Path| open_sequence(seq).unwrap_err().to_string();
+    // A deleted frame: a gap in the numbering.
+    let f3 = images.join("000003.png");
+    let kept = dir.path().join("kept.png");
+    std::fs::rename(&f3, &kept).unwrap();
+    let e = err(&seq);
+    assert!(e.contains("frame 3 is missing between 000002.png and 000004.png"), "{e}");
+    fails_with(&run(&seq, &[os("--out"), out.as_os_str()]), &["frame 3 is missing"]);
+    assert!(!out.exists());
+    // The same name as a folder, a fifo, a dangling link, a link to a device.
+    let cases: [(&str, Box<dyn Fn(&Path)>); 4] = [
+        ("is a folder", Box::new(|p: &Path| std::fs::create_dir(p).unwrap())),
+        (
+            "not a regular file",
+            Box::new(|p: &Path| {
+                assert!(Command::new("mkfifo").arg(p).status().unwrap().success());
+            }),
+        ),
+        (
+            "cannot be read as a frame",
+            Box::new(|p: &Path| std::os::unix::fs::symlink("/no/such/frame.png", p).unwrap()),
+        ),
+        ("not a regular file", Box::new(|p: &Path| std::os::unix::fs::symlink("/dev/zero", p).unwrap())),
+    ];
+    for (needle, make) in &cases {
+        make(&f3);
+        let e = err(&seq);
+        assert!(e.contains("000003.png") && e.contains(needle), "{needle}: {e}");
+        if f3.is_dir() {
+            std::fs::remove_dir(&f3).unwrap();
+        } else {
+            std::fs::remove_file(&f3).unwrap();
+        }
+    }
+    std::fs::rename(&kept, &f3).unwrap();
+    assert_eq!(open_sequence(&seq).unwrap().frames.len(), 6);
+    // Junk beside the frames: refused up front, naming it.
+    std::fs::write(images.join("._000001.png"), b"\0\x05\x16\x07").unwrap();
+    let e = err(&seq);
+    assert!(e.contains("._000001.png") && e.contains("hidden file"), "{e}");
+    std::fs::remove_file(images.join("._000001.png")).unwrap();
+    std::fs::copy(&f3, images.join("frame_7.png")).unwrap();
+    let e = err(&seq);
+    assert!(e.contains("frame_7.png") && e.contains("named differently"), "{e}");
+    std::fs::remove_file(images.join("frame_7.png")).unwrap();
+    // A frame that is no image: named before any pose is written.
+    std::fs::write(&f3, b"not an image at all").unwrap();
+    fails_with(&run(&seq, &[os("--out"), out.as_os_str()]), &["000003.png"]);
+    assert!(!out.exists() && !dir.path().join("out.txt.partial").exists());
+}

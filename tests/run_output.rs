@@ -5,22 +5,22 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// A KITTI-layout sequence of `n` textured 96x64 frames moving right (frame `bad` is not
-/// an image when given).
+/// A KITTI-layout sequence of `n` textured 96x64 frames moving right (frame `bad`, when
+/// given, is a PNG cut short: its header reads, its pixels do not).
 fn sequence(root: &Path, n: usize, bad: Option<usize>) -> PathBuf {
     let dir = root.join("seq");
     std::fs::create_dir_all(dir.join("image_2")).unwrap();
     for k in 0..n {
         let path = dir.join("image_2").join(format!("{k:06}.png"));
-        if Some(k) == bad {
-            std::fs::write(&path, b"not a png").unwrap();
-            continue;
-        }
         let img = image::RgbImage::from_fn(96, 64, |x, y| {
             let v = (128.0 + 60.0 * ((x as f32 + 2.0 * k as f32) * 0.3).sin() * (y as f32 * 0.2).cos()) as u8;
             image::Rgb([v, v / 2, 255 - v])
         });
         img.save(&path).unwrap();
+        if Some(k) == bad {
+            let bytes = std::fs::read(&path).unwrap();
+            std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        }
     }
     dir
 }
@@ -93,17 +93,17 @@ fn frames_are_ordered_by_number_and_duplicates_or_empty_folders_are_handled() {
     std::fs::create_dir_all(seq.join("image_0")).unwrap();
     let img = image::RgbImage::from_pixel(8, 8, image::Rgb([1, 2, 3]));
     // An empty image_2/ falls back to image_0/.
-    for k in [10, 2, 1] {
+    for k in [10, 9, 8] {
         img.save(seq.join("image_0").join(format!("{k}.png"))).unwrap();
     }
     let s = open_sequence(&seq).unwrap();
     assert!(s.image_dir.ends_with("image_0"));
     let names: Vec<_> = s.frames.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["1.png", "2.png", "10.png"]);
-    // 1.png and 1.jpg are one frame twice.
-    img.save(seq.join("image_0").join("1.jpg")).unwrap();
+    assert_eq!(names, ["8.png", "9.png", "10.png"]);
+    // 8.png and 8.jpg are one frame twice.
+    img.save(seq.join("image_0").join("8.jpg")).unwrap();
     let err = open_sequence(&seq).unwrap_err().to_string();
-    assert!(err.contains("1.jpg") && err.contains("1.png") && err.contains("two files"), "{err}");
+    assert!(err.contains("8.jpg") && err.contains("8.png") && err.contains("two files"), "{err}");
 }
 
 #[test]

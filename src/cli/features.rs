@@ -6,7 +6,7 @@ use std::time::Instant;
 use deepavo::dataset::export_sequence;
 use deepavo::flow::FlowConfig;
 use deepavo::io::npy::{write_npy_f32, write_npy_f64};
-use deepavo::io::sequence::open_sequence;
+use deepavo::io::sequence::{check_frame_headers, open_sequence};
 use deepavo::{Error, Result};
 
 use super::pose::{engine_for, Backend};
@@ -50,6 +50,7 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
     let engine = engine_for(args.backend)?;
     for dir in &args.seq_dirs {
         let seq = open_sequence(dir)?;
+        check_frame_headers(&seq.frames)?;
         let start = Instant::now();
         let f = export_sequence(&seq, height, width, &flow, engine.as_ref(), args.stride, |done, total| {
             eprint!("\r{}: {done}/{total} frames", seq.name);

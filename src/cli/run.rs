@@ -9,7 +9,7 @@ use deepavo::eval::evaluate_sequence;
 use deepavo::eval::plot::write_path_plot;
 use deepavo::io::image::load_rgb8;
 use deepavo::io::kitti::{read_poses, Pose, PoseWriter};
-use deepavo::io::sequence::open_sequence;
+use deepavo::io::sequence::{check_frame_headers, open_sequence};
 use deepavo::model::pwc::{PwcGpu, PwcWeights};
 use deepavo::pipeline::{flow_config_for, load_weights, CpuOdometer, CpuPwcOdometer, GpuOdometer, Odometer, Tracker};
 use deepavo::{Error, Result};
@@ -115,6 +115,9 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
             if args.max_frames.is_some() { " with --max-frames" } else { "" }
         )));
     }
+    // Every frame's header before the work: a bad frame is named now, not after the others.
+    let used: Vec<PathBuf> = frames.iter().map(|p| p.to_path_buf()).collect();
+    check_frame_headers(&used)?;
     let out_path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{}.txt", seq.name)));
     if let Some(parent) = out_path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;

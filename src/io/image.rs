@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::layers::MAX_FRAME_SIDE;
+use crate::layers::{MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
 
 /// An 8-bit RGB frame, interleaved.
 #[derive(Debug, Clone, PartialEq)]
@@ -25,22 +25,57 @@ pub fn load_rgb8(path: &Path) -> Result<Rgb8> {
     Ok(Rgb8 { width: w as usize, height: h as usize, data: rgb.into_raw() })
 }
 
-/// Decodes the image at `path` (format from its bytes), refusing a header above
-/// `MAX_FRAME_SIDE` per side before any pixel is allocated.
-pub fn decode_image(path: &Path) -> Result<image::DynamicImage> {
-    use image::ImageDecoder;
-    let cannot = |e: image::ImageError| Error::file(path, format!("cannot decode image: {e}"));
-    let decoder = image::ImageReader::open(path)
+/// Refuses a frame size above the documented bounds: `MAX_FRAME_SIDE` per side and
+/// `MAX_FRAME_PIXELS` in all (an 8K frame fits).
+pub fn check_frame_size(path: &Path, w: u32, h: u32) -> Result<()> {
+    let (wu, hu) = (w as usize, h as usize);
+    if w == 0 || h == 0 {
+        return Err(Error::file(path, format!("is {w}x{h}: an empty image")));
+    }
+    if wu > MAX_FRAME_SIDE || hu > MAX_FRAME_SIDE || wu * hu > MAX_FRAME_PIXELS {
+        return Err(Error::file(
+            path,
+            format!(
+                "is {w}x{h}; frames are at most {MAX_FRAME_SIDE} pixels per side and {MAX_FRAME_PIXELS} pixels in all"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn decoder(path: &Path) -> Result<Box<dyn image::ImageDecoder>> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(Error::file(path, "is not a regular file; an image file is needed"));
+    }
+    let reader = image::ImageReader::open(path)
         .map_err(|e| Error::io(path, e))?
         .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .into_decoder()
-        .map_err(cannot)?;
-    let (w, h) = decoder.dimensions();
-    if w as usize > MAX_FRAME_SIDE || h as usize > MAX_FRAME_SIDE {
-        return Err(Error::file(path, format!("is {w}x{h}; frames are at most {MAX_FRAME_SIDE} pixels per side")));
+        .map_err(|e| Error::io(path, e))?;
+    if reader.format().is_none() {
+        return Err(Error::file(path, "is not an image (neither PNG nor JPEG by its first bytes)"));
     }
-    image::DynamicImage::from_decoder(decoder).map_err(cannot)
+    let decoder = reader.into_decoder().map_err(|e| Error::file(path, format!("cannot decode image: {e}")))?;
+    Ok(Box::new(decoder))
+}
+
+/// The (width, height) in an image file's header, checked against the frame bounds; no
+/// pixel is read.
+pub fn header_size(path: &Path) -> Result<(u32, u32)> {
+    use image::ImageDecoder;
+    let (w, h) = decoder(path)?.dimensions();
+    check_frame_size(path, w, h)?;
+    Ok((w, h))
+}
+
+/// Decodes the image at `path` (format from its bytes), refusing a header above the frame
+/// bounds (`check_frame_size`) before any pixel is allocated.
+pub fn decode_image(path: &Path) -> Result<image::DynamicImage> {
+    use image::ImageDecoder;
+    let decoder = decoder(path)?;
+    let (w, h) = decoder.dimensions();
+    check_frame_size(path, w, h)?;
+    image::DynamicImage::from_decoder(decoder).map_err(|e| Error::file(path, format!("cannot decode image: {e}")))
 }
 
 /// Bilinear resize of an 8-bit RGB frame (align_corners=False), used when a sequence's

@@ -57,41 +57,99 @@ pub fn open_sequence(dir: &Path) -> Result<Sequence> {
     Ok(Sequence { dir: dir.to_path_buf(), image_dir, frames, name, ground_truth })
 }
 
-/// The frames of one folder in frame order: names compared by their number where they are
-/// numbers (`2.png` before `10.png`), else as text. Two files for one frame (`1.png` and
-/// `1.jpg`) are an error naming both.
+/// The frames of one folder in frame order. Every entry named like an image (`.png`,
+/// `.jpg`, `.jpeg`) must be a frame: a readable regular file (a folder, a device, a fifo or
+/// a dangling link of that name is an error naming it), named by its frame number after
+/// one prefix shared by all (`000042.png`, `frame_42.png`), the numbers consecutive (a gap
+/// would pair the wrong frames and score them against the wrong poses). Hidden files
+/// (`._000001.png` from macOS) are refused. Two files for one frame (`1.png` and `1.jpg`)
+/// are an error naming both.
 fn list_frames(image_dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut frames: Vec<PathBuf> = std::fs::read_dir(image_dir)
-        .map_err(|e| Error::io(image_dir, e))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && is_frame(p))
-        .collect();
-    let key = |p: &PathBuf| {
-        let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
-        (stem.parse::<u64>().ok(), stem)
-    };
-    frames.sort_by(|a, b| {
-        let (ka, kb) = (key(a), key(b));
-        match (ka.0, kb.0) {
-            (Some(x), Some(y)) => x.cmp(&y).then_with(|| ka.1.cmp(&kb.1)),
-            (Some(_), None) => std::cmp::Ordering::Less,
-            (None, Some(_)) => std::cmp::Ordering::Greater,
-            (None, None) => ka.1.cmp(&kb.1),
+    let entry_error = |name: &str, what: String| Error::file(image_dir.join(name), what);
+    let mut frames: Vec<(u64, String, PathBuf)> = Vec::new();
+    for entry in std::fs::read_dir(image_dir).map_err(|e| Error::io(image_dir, e))? {
+        let path = entry.map_err(|e| Error::io(image_dir, e))?.path();
+        if !is_frame(&path) {
+            continue;
         }
-        .then_with(|| a.cmp(b))
-    });
+        let name = path.file_name().unwrap_or_default().to_string_lossy().into_owned();
+        match std::fs::metadata(&path) {
+            Err(e) => return Err(entry_error(&name, format!("cannot be read as a frame: {e}"))),
+            Ok(m) if m.is_dir() => return Err(entry_error(&name, "is a folder, not a frame".into())),
+            Ok(m) if !m.is_file() => {
+                return Err(entry_error(&name, "is not a regular file (a device or a fifo), not a frame".into()))
+            }
+            Ok(_) => {}
+        }
+        if name.starts_with('.') {
+            return Err(entry_error(
+                &name,
+                "is a hidden file (such as macOS's ._ files), not a frame: remove it".into(),
+            ));
+        }
+        let stem = path.file_stem().unwrap_or_default().to_string_lossy().into_owned();
+        let digits = stem.len() - stem.bytes().rev().take_while(u8::is_ascii_digit).count();
+        let number = stem[digits..].parse::<u64>().map_err(|_| {
+            entry_error(
+                &name,
+                "has no frame number at the end of its name (frames are named 000000.png, 000001.png, ...)".into(),
+            )
+        })?;
+        frames.push((number, stem[..digits].to_string(), path));
+    }
+    frames.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.2.cmp(&b.2)));
+    let file = |p: &PathBuf| p.file_name().unwrap_or_default().to_string_lossy().into_owned();
     for pair in frames.windows(2) {
-        let (ka, kb) = (key(&pair[0]), key(&pair[1]));
-        if ka == kb || (ka.0.is_some() && ka.0 == kb.0) {
+        let ((na, pa, a), (nb, pb, b)) = (&pair[0], &pair[1]);
+        if pa != pb {
             return Err(Error::file(
                 image_dir,
                 format!(
-                    "two files for one frame: {} and {} (keep one)",
-                    pair[0].file_name().unwrap_or_default().to_string_lossy(),
-                    pair[1].file_name().unwrap_or_default().to_string_lossy()
+                    "{} and {} are named differently: one sequence's frames share one name pattern",
+                    file(a),
+                    file(b)
+                ),
+            ));
+        }
+        if na == nb {
+            return Err(Error::file(
+                image_dir,
+                format!("two files for one frame: {} and {} (keep one)", file(a), file(b)),
+            ));
+        }
+        if nb - na > 1 {
+            let missing =
+                if nb - na == 2 { format!("frame {} is", na + 1) } else { format!("frames {}-{} are", na + 1, nb - 1) };
+            return Err(Error::file(
+                image_dir,
+                format!(
+                    "{missing} missing between {} and {}: frames must be consecutive, or the steps would pair the wrong frames",
+                    file(a),
+                    file(b)
                 ),
             ));
         }
     }
-    Ok(frames)
+    Ok(frames.into_iter().map(|(_, _, p)| p).collect())
+}
+
+/// Reads every frame's header (not its pixels): each must be an image the decoder knows,
+/// within the frame bounds (`image::check_frame_size`), and all of one size, so a bad
+/// frame is an error naming it before any work rather than after the frames before it.
+pub fn check_frame_headers(frames: &[PathBuf]) -> Result<(u32, u32)> {
+    let mut size = None;
+    for path in frames {
+        let dims = crate::io::image::header_size(path)?;
+        match size {
+            None => size = Some(dims),
+            Some(first) if first != dims => {
+                return Err(Error::file(
+                    path,
+                    format!("is {}x{}, the first frame is {}x{}", dims.0, dims.1, first.0, first.1),
+                ))
+            }
+            Some(_) => {}
+        }
+    }
+    size.ok_or_else(|| Error::Invalid("no frames".into()))
 }
