@@ -14,7 +14,7 @@ use crate::flow::{grey_from_pixels, FlowConfig, FlowSetting, FlowStage};
 use crate::gpu::Engine;
 use crate::io::image::{resize_rgb8_pixels, Rgb8};
 use crate::io::kitti::Pose;
-use crate::layers::MAX_FRAME_SIDE;
+use crate::layers::{MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
 use crate::model::pose::{forward_cpu, FlowSource, PoseGpu, PoseOutput, PoseWeights};
 use crate::model::pwc::{PwcGeometry, PwcWeights};
 use crate::odometry::{Integrator, Step};
@@ -348,12 +348,18 @@ pub struct Frame<'a> {
 
 impl Frame<'_> {
     /// The bytes a frame of this layout spans (`stride * (height - 1) + width * channels`),
-    /// or an error naming what does not fit: a side of 0 or above `MAX_FRAME_SIDE`, a stride
-    /// shorter than a row.
+    /// or an error naming what does not fit: a side of 0 or above `MAX_FRAME_SIDE`, more than
+    /// `MAX_FRAME_PIXELS` pixels, a stride shorter than a row, a span above `isize::MAX`
+    /// bytes (no buffer can be that long, so a C caller's pointer cannot be taken for one).
     pub fn required_len(width: usize, height: usize, stride: usize, format: PixelFormat) -> Result<usize> {
         if width == 0 || height == 0 || width > MAX_FRAME_SIDE || height > MAX_FRAME_SIDE {
             return Err(Error::shape(format!(
                 "frame of {width}x{height} pixels: expected 1..={MAX_FRAME_SIDE} pixels per side"
+            )));
+        }
+        if width * height > MAX_FRAME_PIXELS {
+            return Err(Error::shape(format!(
+                "frame of {width}x{height} pixels: expected at most {MAX_FRAME_PIXELS} pixels in all"
             )));
         }
         let row = width * format.channels();
@@ -365,7 +371,12 @@ impl Frame<'_> {
         stride
             .checked_mul(height - 1)
             .and_then(|n| n.checked_add(row))
-            .ok_or_else(|| Error::shape(format!("row stride {stride} bytes x {height} rows overflows")))
+            .filter(|&n| n <= isize::MAX as usize)
+            .ok_or_else(|| {
+                Error::shape(format!(
+                    "row stride {stride} bytes x {height} rows spans more than isize::MAX bytes, longer than any buffer"
+                ))
+            })
     }
 
     /// Checks the layout against the buffer, naming what is wrong.

@@ -146,3 +146,26 @@ fn frame_folders_with_gaps_junk_or_non_files_are_refused_before_the_work() {
     fails_with(&run(&seq, &[os("--out"), out.as_os_str()]), &["000003.png"]);
     assert!(!out.exists() && !dir.path().join("out.txt.partial").exists());
 }
+
+#[test]
+fn frame_layouts_are_bounded_in_pixels_and_in_bytes() {
+    use deepavo::pipeline::{Frame, PixelFormat};
+    // A stride of 2^63 with two rows would be a slice longer than isize::MAX (the C ABI's
+    // deepavo_odometer_push builds its slice from this length).
+    let e = Frame::required_len(2, 2, 1 << 63, PixelFormat::Grey8).unwrap_err().to_string();
+    assert!(e.contains("isize::MAX"), "{e}");
+    let e = Frame::required_len(8192, 8192, 8192, PixelFormat::Grey8).unwrap_err().to_string();
+    assert!(e.contains("33554432 pixels in all"), "{e}");
+    assert_eq!(Frame::required_len(7680, 4320, 7680 * 3, PixelFormat::Rgb8).unwrap(), 7680 * 4320 * 3);
+
+    // A tiny PNG whose header says 8192x8192 (a 2^26-pixel frame) is refused from its
+    // header, before 200 MB of pixels are allocated.
+    let dir = tempfile::tempdir().unwrap();
+    let big = dir.path().join("big.png");
+    image::GrayImage::new(8192, 8192).save(&big).unwrap();
+    assert!(std::fs::metadata(&big).unwrap().len() < 1 << 20);
+    let start = std::time::Instant::now();
+    let e = deepavo::io::image::load_rgb8(&big).unwrap_err().to_string();
+    assert!(e.contains("8192x8192") && e.contains("pixels in all"), "{e}");
+    assert!(start.elapsed().as_secs_f64() < 2.0, "the bound was applied after decoding");
+}

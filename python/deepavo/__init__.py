@@ -39,6 +39,13 @@ def _frame(name: str, frame) -> Tuple[bytes, int, int, int]:
     height, width = frame.shape[:2]
     if height == 0 or width == 0:
         raise ValueError(f"{name}: shape is {frame.shape}, expected at least one pixel")
+    # The engine's frame bounds, checked before the one copy below (tobytes): a huge array
+    # costs nothing to refuse.
+    side, pixels = _native.MAX_FRAME_SIDE, _native.MAX_FRAME_PIXELS
+    if height > side or width > side or height * width > pixels:
+        raise ValueError(
+            f"{name}: shape is {frame.shape}, expected at most {side} pixels per side and {pixels} pixels in all"
+        )
     return frame.tobytes(), width, height, channels
 
 

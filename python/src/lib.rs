@@ -181,6 +181,8 @@ fn evaluate_json(py: Python<'_>, gt: Vec<Vec<f64>>, est: Vec<Vec<f64>>, align: &
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("MAX_FRAME_SIDE", engine::layers::MAX_FRAME_SIDE)?;
+    m.add("MAX_FRAME_PIXELS", engine::layers::MAX_FRAME_PIXELS)?;
     m.add_class::<NativeOdometer>()?;
     m.add_function(wrap_pyfunction!(flow, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate_json, m)?)?;

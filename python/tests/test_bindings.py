@@ -266,3 +266,13 @@ def test_version_is_the_workspace_version(deepavo):
     version = section.split('version = "', 1)[1].split('"', 1)[0]
     assert deepavo.__version__ == version
     assert "__version__" in deepavo.__all__
+
+
+def test_huge_frames_are_refused_before_any_copy(deepavo):
+    huge = np.zeros((100000, 100000), np.uint8)  # calloc'd lazily: 10 GB only if touched
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match="at most 8192 pixels per side"):
+        deepavo.Odometer(backend="cpu").push(huge)
+    with pytest.raises(ValueError, match="33554432 pixels in all"):
+        deepavo.flow(np.zeros((8192, 8192), np.uint8), np.zeros((8192, 8192), np.uint8), backend="cpu")
+    assert time.perf_counter() - start < 5.0, "the bound was checked after copying the array"
