@@ -144,6 +144,9 @@ pub fn flow_config_for(weights: &PoseWeights) -> Result<FlowConfig> {
 /// The pose model at `path`, or the shipped model built into the library when `path` is None.
 pub fn load_weights(path: Option<&Path>) -> Result<PoseWeights> {
     match path {
+        Some(path) if path.as_os_str().is_empty() => Err(Error::Invalid(
+            "an empty weights path: name a pose model file, or leave it out for the shipped one".into(),
+        )),
         Some(path) if !path.exists() => {
             Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "weights file not found")))
         }

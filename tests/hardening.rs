@@ -169,3 +169,71 @@ fn frame_layouts_are_bounded_in_pixels_and_in_bytes() {
     assert!(e.contains("8192x8192") && e.contains("pixels in all"), "{e}");
     assert!(start.elapsed().as_secs_f64() < 2.0, "the bound was applied after decoding");
 }
+
+/// Runs `deepavo ARGS`, killing it after `seconds` (a hang is a failure, not a stuck test).
+fn deepavo_within(args: &[&std::ffi::OsStr], seconds: u64) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed().as_secs() >= seconds {
+            child.kill().unwrap();
+            panic!("deepavo {args:?} still running after {seconds} s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn inputs_that_are_not_files_or_too_big_are_refused_without_reading_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let poses = dir.path().join("poses.txt");
+    std::fs::write(&poses, "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 1\n").unwrap();
+    // Endless devices as pose files.
+    for (flag, other) in [("--est", "--gt"), ("--gt", "--est")] {
+        let out = deepavo_within(&[os("eval"), os(flag), os("/dev/zero"), os(other), poses.as_os_str()], 10);
+        fails_with(&out, &["/dev/zero", "not a regular file", "KITTI pose file"]);
+    }
+    // A pose file above the bound (sparse: its size is checked, not its bytes).
+    let huge = dir.path().join("huge.txt");
+    std::fs::File::create(&huge).unwrap().set_len(300 << 20).unwrap();
+    fails_with(
+        &deepavo_within(&[os("eval"), os("--est"), huge.as_os_str(), os("--gt"), poses.as_os_str()], 10),
+        &["at most"],
+    );
+    // Weights from a fifo with no writer: refused instead of waiting for ever.
+    let fifo = dir.path().join("weights.fifo");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    fails_with(
+        &deepavo_within(&[os("weights"), os("info"), fifo.as_os_str()], 10),
+        &["weights.fifo", "not a regular file"],
+    );
+    let seq = dataset(&dir.path().join("kitti"), 3);
+    fails_with(
+        &deepavo_within(
+            &[os("run"), seq.as_os_str(), os("--weights"), fifo.as_os_str(), os("--backend"), os("cpu")],
+            10,
+        ),
+        &["weights.fifo", "not a regular file"],
+    );
+    fails_with(&deepavo_within(&[os("weights"), os("info"), dir.path().as_os_str()], 10), &["is a folder"]);
+    // An empty path (the C ABI and Python can pass one; clap refuses it on the command line).
+    let e = deepavo::pipeline::load_weights(Some(Path::new(""))).unwrap_err().to_string();
+    assert!(e.contains("an empty weights path"), "{e}");
+    // A .flo whose header promises 8192x8192: refused from its 12 header bytes.
+    let flo = dir.path().join("big.flo");
+    let mut header = 202021.25f32.to_le_bytes().to_vec();
+    header.extend_from_slice(&8192i32.to_le_bytes());
+    header.extend_from_slice(&8192i32.to_le_bytes());
+    std::fs::write(&flo, &header).unwrap();
+    fails_with(
+        &deepavo_within(&[os("pose"), os("--flow"), flo.as_os_str()], 10),
+        &["big.flo", "invalid .flo size 8192x8192"],
+    );
+    fails_with(&deepavo_within(&[os("pose"), os("--flow"), os("/dev/zero")], 10), &["not a regular file"]);
+}

@@ -38,8 +38,39 @@ impl FlowField {
 
 /// Reads a `.flo` file.
 pub fn read_flo(path: &Path) -> Result<FlowField> {
+    use std::io::Read;
+    let meta = crate::io::require_regular_file(path, "a .flo flow file")?;
+    // The header first: a foreign or oversized file is refused without reading its body.
+    let mut header = [0u8; 12];
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    if meta.len() < 12 || f.read_exact(&mut header).is_err() {
+        return Err(Error::file(path, format!("not a .flo file: {} bytes, the header alone is 12", meta.len())));
+    }
+    let (w, h) = decode_header(&header).map_err(|m| Error::file(path, m))?;
+    let expected = 12 + 8 * (w * h) as u64;
+    if meta.len() != expected {
+        return Err(Error::file(path, format!("{w}x{h} .flo needs {expected} bytes, file has {}", meta.len())));
+    }
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     decode_flo(&bytes).map_err(|m| Error::file(path, m))
+}
+
+/// The size in a `.flo` header (tag and dimensions), within the frame bounds.
+fn decode_header(bytes: &[u8; 12]) -> std::result::Result<(usize, usize), String> {
+    let f32_at = |i: usize| f32::from_le_bytes(bytes[i..i + 4].try_into().unwrap());
+    let i32_at = |i: usize| i32::from_le_bytes(bytes[i..i + 4].try_into().unwrap());
+    if f32_at(0) != TAG {
+        return Err(format!("not a .flo file: tag {:?} (expected \"PIEH\")", &bytes[0..4]));
+    }
+    let (w, h) = (i32_at(4), i32_at(8));
+    let side = crate::layers::MAX_FRAME_SIDE as i32;
+    if w <= 0 || h <= 0 || w > side || h > side || (w as usize) * (h as usize) > crate::layers::MAX_FRAME_PIXELS {
+        return Err(format!(
+            "invalid .flo size {w}x{h}: expected 1 to {side} per side and at most {} pixels",
+            crate::layers::MAX_FRAME_PIXELS
+        ));
+    }
+    Ok((w as usize, h as usize))
 }
 
 /// Decodes `.flo` bytes (the inverse of `encode_flo`); the error says what is wrong. The
@@ -49,15 +80,7 @@ pub fn decode_flo(bytes: &[u8]) -> std::result::Result<FlowField, String> {
         return Err(format!("not a .flo file: {} bytes, the header alone is 12", bytes.len()));
     }
     let f32_at = |i: usize| f32::from_le_bytes(bytes[i..i + 4].try_into().unwrap());
-    let i32_at = |i: usize| i32::from_le_bytes(bytes[i..i + 4].try_into().unwrap());
-    if f32_at(0) != TAG {
-        return Err(format!("not a .flo file: tag {:?} (expected \"PIEH\")", &bytes[0..4]));
-    }
-    let (w, h) = (i32_at(4), i32_at(8));
-    if w <= 0 || h <= 0 || w > 100_000 || h > 100_000 {
-        return Err(format!("invalid .flo size {w}x{h}"));
-    }
-    let (w, h) = (w as usize, h as usize);
+    let (w, h) = decode_header(bytes[..12].try_into().expect("12 bytes"))?;
     let expected = 12 + w * h * 8;
     if bytes.len() != expected {
         return Err(format!("{w}x{h} .flo needs {expected} bytes, file has {}", bytes.len()));

@@ -94,13 +94,22 @@ pub fn check_rotation(v: &[f64; 12]) -> std::result::Result<(), String> {
 
 /// Reads a KITTI pose file.
 pub fn read_poses(path: &Path) -> Result<Vec<Pose>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::io::read_input(path, "a KITTI pose file", MAX_POSE_FILE_BYTES)?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        Error::file(
+            path,
+            format!("is not text (invalid UTF-8 at byte {}); expected KITTI pose lines", e.utf8_error().valid_up_to()),
+        )
+    })?;
     let poses = parse_poses(&text, path)?;
     if poses.is_empty() {
         return Err(Error::file(path, "no poses in file"));
     }
     Ok(poses)
 }
+
+/// The largest pose file read (a KITTI line is about 200 bytes: over a million poses).
+pub const MAX_POSE_FILE_BYTES: u64 = 256 << 20;
 
 /// Formats one pose line with full (round-trip) precision.
 pub fn format_pose(p: &Pose) -> String {

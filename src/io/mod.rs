@@ -154,6 +154,36 @@ pub fn refuse_collisions(outputs: &[(&str, &Path)], inputs: &[(&str, &Path)]) ->
     Ok(())
 }
 
+/// Checks, before `path` is opened, that it is a regular file (through links): a folder, a
+/// fifo (whose open would wait for a writer for ever) or a device (`/dev/zero` never ends)
+/// is refused with an error naming `path` and `what` was expected there.
+pub fn require_regular_file(path: &Path, what: &str) -> Result<std::fs::Metadata> {
+    if path.as_os_str().is_empty() {
+        return Err(Error::Invalid(format!("an empty path where {what} was expected")));
+    }
+    let m = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if m.is_dir() {
+        return Err(Error::file(path, format!("is a folder; expected {what}")));
+    }
+    if !m.is_file() {
+        return Err(Error::file(
+            path,
+            format!("is not a regular file (a device, a fifo or a socket); expected {what}"),
+        ));
+    }
+    Ok(m)
+}
+
+/// Reads a whole input file of at most `max_bytes` (`require_regular_file` first, so the
+/// bound is the file's size, checked before anything is read).
+pub fn read_input(path: &Path, what: &str, max_bytes: u64) -> Result<Vec<u8>> {
+    let m = require_regular_file(path, what)?;
+    if m.len() > max_bytes {
+        return Err(Error::file(path, format!("is {} bytes; {what} is at most {max_bytes}", m.len())));
+    }
+    std::fs::read(path).map_err(|e| Error::io(path, e))
+}
+
 /// Creates a new file for writing: fails if anything exists at `path` (a file, a link, even
 /// a dangling one), and never follows a symbolic link.
 pub fn create_exclusive(path: &Path) -> std::io::Result<std::fs::File> {

@@ -59,6 +59,8 @@ impl TensorFile {
     pub fn read(path: &Path) -> Result<Self> {
         use std::io::Read;
         let werr = |m: String| Error::Weights { path: path.to_path_buf(), message: m };
+        // Before the open: a fifo would block it, a device would never end.
+        crate::io::require_regular_file(path, "a safetensors weights file")?;
         let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         let len = f.metadata().map_err(|e| Error::io(path, e))?.len();
         let mut n8 = [0u8; 8];
