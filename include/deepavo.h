@@ -5,14 +5,16 @@
  * - Every call returns a `DeepavoStatus`; on anything but `DEEPAVO_STATUS_OK`,
  *   `deepavo_last_error()` says what went wrong, naming the argument or file.
  * - No Rust panic crosses the boundary: each entry catches it and returns
- *   `DEEPAVO_STATUS_PANIC`.
+ *   `DEEPAVO_STATUS_PANIC`, silently (the library prints nothing, also then).
  * - Null pointers, out-of-range enums and impossible frame layouts are errors, not crashes.
  *   A pointer that is not null must point at what the call documents (the library cannot
  *   check the length of a C buffer).
  *
  * Threads
  * An odometer may be created on one thread and used on another, but calls on one odometer
- * must not overlap: serialise them (one thread per odometer is the simple rule). Different
+ * must not overlap: serialise them (one thread per odometer is the simple rule). A call
+ * that overlaps another on the same odometer does nothing and returns
+ * `DEEPAVO_STATUS_BUSY`. Different
  * odometers may run on different threads at the same time. The last-error message is per
  * thread.
  *
@@ -82,6 +84,9 @@ typedef enum {
   DEEPAVO_STATUS_NO_STEP = 6,
   // An internal error (a caught panic); the message says where. Please report it.
   DEEPAVO_STATUS_PANIC = 7,
+  // Another call on the same odometer is running on another thread. Calls on one
+  // odometer must not overlap; this call did nothing.
+  DEEPAVO_STATUS_BUSY = 8,
 } DeepavoStatus;
 
 // An opaque streaming odometer (create, push frames, read poses, destroy).

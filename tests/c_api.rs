@@ -216,3 +216,72 @@ fn the_installed_library_has_an_soname_a_version_and_links_statically() {
     let needed = Command::new("readelf").arg("-d").arg(&exe).output().unwrap();
     assert!(!String::from_utf8_lossy(&needed.stdout).contains("libdeepavo"), "the static program needs libdeepavo.so");
 }
+
+/// Two threads pushing into one odometer at once: every overlapping call is refused with
+/// DEEPAVO_STATUS_BUSY (it used to corrupt the heap), the others succeed, and the frame
+/// count is the number of pushes that succeeded.
+#[test]
+fn overlapping_calls_on_one_odometer_are_refused_as_busy() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = dir.path().join("busy.c");
+    std::fs::write(
+        &source,
+        r#"
+#include <pthread.h>
+#include <stdio.h>
+#include "deepavo.h"
+
+static DeepavoOdometer *odo;
+static unsigned char grey[96][320];
+static int counts[2][9];
+
+static void *pusher(void *arg) {
+    int id = *(int *)arg;
+    for (int i = 0; i < 40; i++) {
+        DeepavoStatus s = deepavo_odometer_push(odo, &grey[0][0], 320, 96, 320, DEEPAVO_PIXELS_GREY8, NULL);
+        counts[id][s < 9 ? s : 8]++;
+    }
+    return NULL;
+}
+
+int main(void) {
+    if (deepavo_odometer_create(NULL, DEEPAVO_BACKEND_CPU, DEEPAVO_FLOW_MODEL, &odo) != DEEPAVO_STATUS_OK) return 1;
+    for (int y = 0; y < 96; y++)
+        for (int x = 0; x < 320; x++) grey[y][x] = (unsigned char)((x * 7) ^ (y * 13));
+    pthread_t t[2];
+    int ids[2] = {0, 1};
+    for (int i = 0; i < 2; i++) pthread_create(&t[i], NULL, pusher, &ids[i]);
+    for (int i = 0; i < 2; i++) pthread_join(t[i], NULL);
+    size_t frames = 0;
+    deepavo_odometer_frames(odo, &frames);
+    int ok = counts[0][DEEPAVO_STATUS_OK] + counts[1][DEEPAVO_STATUS_OK];
+    int busy = counts[0][DEEPAVO_STATUS_BUSY] + counts[1][DEEPAVO_STATUS_BUSY];
+    printf("ok %d busy %d frames %zu\n", ok, busy, frames);
+    return deepavo_odometer_destroy(odo) == DEEPAVO_STATUS_OK ? 0 : 1;
+}
+"#,
+    )
+    .unwrap();
+    let exe = dir.path().join("busy");
+    let libdir = installed_prefix().join("lib");
+    let out = Command::new("cc")
+        .args(["-std=c99", "-O1", "-Wall", "-Werror", "-pthread"])
+        .args(pkg_config(&["--cflags"]))
+        .arg(&source)
+        .args(pkg_config(&["--libs"]))
+        .arg(format!("-Wl,-rpath,{}", libdir.display()))
+        .arg("-o")
+        .arg(&exe)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let run = Command::new(&exe).output().unwrap();
+    let text = String::from_utf8_lossy(&run.stdout).to_string();
+    assert!(run.status.success(), "{text}\n{}", String::from_utf8_lossy(&run.stderr));
+    let n: Vec<usize> = text.split_whitespace().filter_map(|w| w.parse().ok()).collect();
+    let (ok, busy, frames) = (n[0], n[1], n[2]);
+    assert_eq!(ok + busy, 80, "every call is OK or BUSY: {text}");
+    assert_eq!(frames, ok, "{text}");
+    assert!(busy > 0, "two threads pushing 40 frames each never overlapped? {text}");
+    assert!(run.stderr.is_empty(), "the library wrote to stderr: {}", String::from_utf8_lossy(&run.stderr));
+}

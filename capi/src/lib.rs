@@ -35,6 +35,9 @@ pub enum DeepavoStatus {
     NoStep = 6,
     /// An internal error (a caught panic); the message says where. Please report it.
     Panic = 7,
+    /// Another call on the same odometer is running on another thread. Calls on one
+    /// odometer must not overlap; this call did nothing.
+    Busy = 8,
 }
 
 /// A hardware GPU if there is one, else the CPU backend (also when the only adapter is a
@@ -72,8 +75,26 @@ pub struct DeepavoStep {
 
 /// An opaque streaming odometer (create, push frames, read poses, destroy).
 pub struct DeepavoOdometer {
-    tracker: Tracker,
+    /// Locked by every call (try_lock: an overlapping call gets DEEPAVO_STATUS_BUSY instead
+    /// of racing on the tracker's buffers).
+    tracker: std::sync::Mutex<Tracker>,
     description: CString,
+}
+
+impl DeepavoOdometer {
+    fn tracker(&self) -> Result<std::sync::MutexGuard<'_, Tracker>, Failure> {
+        match self.tracker.try_lock() {
+            Ok(guard) => Ok(guard),
+            // A panic inside an earlier call was caught and reported; the tracker's state
+            // is whole between frames, so it stays usable.
+            Err(std::sync::TryLockError::Poisoned(p)) => Ok(p.into_inner()),
+            Err(std::sync::TryLockError::WouldBlock) => Err(Failure(
+                DeepavoStatus::Busy,
+                "another call on this odometer is running; calls on one odometer must not overlap (serialise them)"
+                    .into(),
+            )),
+        }
+    }
 }
 
 thread_local! {
@@ -110,10 +131,35 @@ fn invalid(message: String) -> Failure {
     Failure(DeepavoStatus::InvalidArgument, message)
 }
 
+thread_local! {
+    /// Whether this thread is inside a deepavo call, whose panics are caught and reported
+    /// through the status: the panic hook stays silent for them.
+    static IN_CALL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Installs (once) a panic hook that prints nothing for panics inside a deepavo call (the
+/// library prints nothing; the message goes to deepavo_last_error) and defers to the
+/// previous hook for every other panic of the process.
+fn install_quiet_panic_hook() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !IN_CALL.with(|c| c.get()) {
+                previous(info);
+            }
+        }));
+    });
+}
+
 /// Runs one entry point: clears the last error, catches panics, records failures.
 fn entry(name: &str, body: impl FnOnce() -> Result<(), Failure>) -> DeepavoStatus {
     set_last_error("");
-    match catch_unwind(AssertUnwindSafe(body)) {
+    install_quiet_panic_hook();
+    let outer = IN_CALL.with(|c| c.replace(true));
+    let result = catch_unwind(AssertUnwindSafe(body));
+    IN_CALL.with(|c| c.set(outer));
+    match result {
         Ok(Ok(())) => DeepavoStatus::Ok,
         Ok(Err(Failure(status, message))) => {
             set_last_error(&format!("{name}: {message}"));
@@ -133,8 +179,9 @@ fn entry(name: &str, body: impl FnOnce() -> Result<(), Failure>) -> DeepavoStatu
 
 /// # Safety
 /// `odometer` is null or a pointer `deepavo_odometer_create` returned and not yet destroyed.
-unsafe fn odometer_mut<'a>(odometer: *mut DeepavoOdometer) -> Result<&'a mut DeepavoOdometer, Failure> {
-    odometer.as_mut().ok_or_else(|| null("odometer"))
+unsafe fn odometer_mut<'a>(odometer: *mut DeepavoOdometer) -> Result<&'a DeepavoOdometer, Failure> {
+    // Shared, never `&mut`: overlapping calls from two threads meet at the tracker's lock.
+    odometer.cast_const().as_ref().ok_or_else(|| null("odometer"))
 }
 
 /// # Safety
@@ -200,7 +247,7 @@ pub unsafe extern "C" fn deepavo_odometer_create(
         let path = if weights_path.is_null() { None } else { Some(path_from_c(CStr::from_ptr(weights_path))) };
         let tracker = Tracker::weight_free(path.as_deref(), backend, preset)?;
         let description = CString::new(tracker.describe().replace('\0', " ")).unwrap_or_default();
-        *out = Box::into_raw(Box::new(DeepavoOdometer { tracker, description }));
+        *out = Box::into_raw(Box::new(DeepavoOdometer { tracker: std::sync::Mutex::new(tracker), description }));
         Ok(())
     })
 }
@@ -254,7 +301,7 @@ pub unsafe extern "C" fn deepavo_odometer_push(
         let len = Frame::required_len(width, height, row_stride, format)?;
         let frame =
             Frame { pixels: std::slice::from_raw_parts(pixels, len), width, height, stride: row_stride, format };
-        let step = odometer.tracker.push(&frame)?;
+        let step = odometer.tracker()?.push(&frame)?;
         if let Some(flag) = has_step.as_mut() {
             *flag = i32::from(step.is_some());
         }
@@ -274,14 +321,15 @@ pub unsafe extern "C" fn deepavo_odometer_last_step(
     entry("deepavo_odometer_last_step", || {
         let odometer = odometer_ref(odometer)?;
         let out = out.as_mut().ok_or_else(|| null("out"))?;
-        match odometer.tracker.last_step() {
+        let tracker = odometer.tracker()?;
+        match tracker.last_step() {
             Some(step) => {
                 *out = DeepavoStep { delta_p_m: step.delta_p, delta_phi_rad: step.delta_phi };
                 Ok(())
             }
             None => Err(Failure(
                 DeepavoStatus::NoStep,
-                format!("no step yet: {} frame(s) pushed since the start of the sequence", odometer.tracker.frames()),
+                format!("no step yet: {} frame(s) pushed since the start of the sequence", tracker.frames()),
             )),
         }
     })
@@ -301,7 +349,7 @@ pub unsafe extern "C" fn deepavo_odometer_pose(odometer: *const DeepavoOdometer,
         if pose_3x4.is_null() {
             return Err(null("pose_3x4"));
         }
-        let pose = odometer.tracker.pose();
+        let pose = odometer.tracker()?.pose();
         std::slice::from_raw_parts_mut(pose_3x4, 12).copy_from_slice(&pose.0);
         Ok(())
     })
@@ -315,7 +363,7 @@ pub unsafe extern "C" fn deepavo_odometer_pose(odometer: *const DeepavoOdometer,
 pub unsafe extern "C" fn deepavo_odometer_frames(odometer: *const DeepavoOdometer, out: *mut usize) -> DeepavoStatus {
     entry("deepavo_odometer_frames", || {
         let odometer = odometer_ref(odometer)?;
-        *out.as_mut().ok_or_else(|| null("out"))? = odometer.tracker.frames();
+        *out.as_mut().ok_or_else(|| null("out"))? = odometer.tracker()?.frames();
         Ok(())
     })
 }
@@ -327,7 +375,7 @@ pub unsafe extern "C" fn deepavo_odometer_frames(odometer: *const DeepavoOdomete
 #[no_mangle]
 pub unsafe extern "C" fn deepavo_odometer_reset(odometer: *mut DeepavoOdometer) -> DeepavoStatus {
     entry("deepavo_odometer_reset", || {
-        odometer_mut(odometer)?.tracker.reset();
+        odometer_mut(odometer)?.tracker()?.reset();
         Ok(())
     })
 }
@@ -359,6 +407,9 @@ pub unsafe extern "C" fn deepavo_odometer_describe(
 pub unsafe extern "C" fn deepavo_odometer_destroy(odometer: *mut DeepavoOdometer) -> DeepavoStatus {
     entry("deepavo_odometer_destroy", || {
         if !odometer.is_null() {
+            // Refused while another call holds it (freeing it under that call would be a
+            // use after free there).
+            drop((*odometer).tracker()?);
             drop(Box::from_raw(odometer));
         }
         Ok(())
