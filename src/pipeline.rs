@@ -52,6 +52,9 @@ pub use crate::error::parse_choice;
 /// instead, for the library front ends, which print nothing).
 pub fn engine_for(backend: Backend) -> Result<Option<Engine>> {
     let (engine, why) = choose_engine(backend)?;
+    if let Some(warning) = engine.as_ref().and_then(|e| e.ctx.untested_backend()) {
+        eprintln!("{warning}");
+    }
     match why {
         Some(why @ CpuInstead::SoftwareAdapter(_)) => eprintln!("note: {why} (--backend gpu forces the adapter)"),
         Some(why) => eprintln!("note: {why}"),

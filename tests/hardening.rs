@@ -237,3 +237,16 @@ fn inputs_that_are_not_files_or_too_big_are_refused_without_reading_them() {
     );
     fails_with(&deepavo_within(&[os("pose"), os("--flow"), os("/dev/zero")], 10), &["not a regular file"]);
 }
+
+#[test]
+fn only_the_tested_gpu_backends_run_without_a_warning() {
+    use deepavo::gpu::is_tested_backend;
+    assert!(is_tested_backend("Vulkan") && is_tested_backend("Gl"));
+    for other in ["Metal", "Dx12", "BrowserWebGpu", "Noop"] {
+        assert!(!is_tested_backend(other), "{other}");
+    }
+    // The adapter the tests run on (lavapipe, or llvmpipe GL) is a tested one: no warning.
+    let e = common::engine();
+    assert!(e.ctx.untested_backend().is_none(), "{}", e.ctx.describe());
+    assert!(!e.ctx.describe().contains("warning"), "{}", e.ctx.describe());
+}

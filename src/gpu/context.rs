@@ -183,10 +183,33 @@ impl GpuContext {
             .map_err(|e| Error::Gpu(format!("device poll failed: {e}")))
     }
 
-    /// One line describing the adapter, for logs and benchmark reports.
+    /// One line describing the adapter, for logs and benchmark reports; it says so when the
+    /// backend is one the engine's tests do not run on.
     pub fn describe(&self) -> String {
-        format!("{} ({}, {}, {})", self.info.name, self.info.backend, self.info.device_type, self.info.driver)
+        let line =
+            format!("{} ({}, {}, {})", self.info.name, self.info.backend, self.info.device_type, self.info.driver);
+        match self.untested_backend() {
+            Some(warning) => format!("{line} [{warning}]"),
+            None => line,
+        }
     }
+
+    /// A warning when wgpu took a backend the test suite never runs on.
+    pub fn untested_backend(&self) -> Option<String> {
+        (!is_tested_backend(&self.info.backend)).then(|| {
+            format!(
+                "warning: the {} backend is not covered by the engine's tests (they run on Vulkan and GL); \
+                 compare with --backend cpu before trusting its results",
+                self.info.backend
+            )
+        })
+    }
+}
+
+/// Whether the engine's GPU tests run on a wgpu backend of this name (`wgpu::Backend`'s
+/// Debug name): Vulkan (lavapipe) and GL (llvmpipe through EGL), both in `.ci/test`.
+pub fn is_tested_backend(backend: &str) -> bool {
+    matches!(backend, "Vulkan" | "Gl")
 }
 
 /// The engine is headless, but creating a Vulkan instance makes Mesa's window-system code

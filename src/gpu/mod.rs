@@ -11,7 +11,7 @@ mod schedule;
 mod tensor;
 
 pub use cbam::GpuCbam;
-pub use context::{AdapterSummary, ContextOptions, GpuContext, OptionalFeatures};
+pub use context::{is_tested_backend, AdapterSummary, ContextOptions, GpuContext, OptionalFeatures};
 pub use dis_ops::{GpuPatchInit, MAX_REFINE_SWEEPS};
 pub use flow_ops::{MAX_SEARCH_PATCH, MAX_SEARCH_RADIUS};
 pub use head::GpuHead;
