@@ -153,7 +153,18 @@ pub fn load_weights(path: Option<&Path>) -> Result<PoseWeights> {
         Some(path) if !path.exists() => {
             Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "weights file not found")))
         }
-        Some(path) => PoseWeights::load(path),
+        Some(path) => {
+            let weights = PoseWeights::load(path)?;
+            // The recorded flow is what `run` will use: a spec this build cannot run is an
+            // error naming the file now, not a bare INVALID_ARGUMENT later.
+            if let Some(spec) = weights.metadata.get("flow") {
+                FlowConfig::from_spec(spec).map_err(|e| Error::Weights {
+                    path: path.to_path_buf(),
+                    message: format!("__metadata__ 'flow' ('{spec}') is not a flow this build runs: {e}"),
+                })?;
+            }
+            Ok(weights)
+        }
         None => PoseWeights::shipped(),
     }
 }

@@ -106,7 +106,8 @@ fn frame_folders_with_gaps_junk_or_non_files_are_refused_before_the_work() {
     fails_with(&run(&seq, &[os("--out"), out.as_os_str()]), &["frame 3 is missing"]);
     assert!(!out.exists());
     // The same name as a folder, a fifo, a dangling link, a link to a device.
-    let cases: [(&str, Box<dyn Fn(&Path)>); 4] = [
+    type Make = Box<dyn Fn(&Path)>;
+    let cases: [(&str, Make); 4] = [
         ("is a folder", Box::new(|p: &Path| std::fs::create_dir(p).unwrap())),
         (
             "not a regular file",
@@ -249,4 +250,74 @@ fn only_the_tested_gpu_backends_run_without_a_warning() {
     let e = common::engine();
     assert!(e.ctx.untested_backend().is_none(), "{}", e.ctx.describe());
     assert!(!e.ctx.describe().contains("warning"), "{}", e.ctx.describe());
+}
+
+#[test]
+fn misleading_messages_say_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (common::sliding_frame(dir.path(), 0), common::sliding_frame(dir.path(), 1));
+    let flo = dir.path().join("f.flo");
+    // finest_level out of range is named itself, not through max_levels' range.
+    let out = deepavo(&[
+        os("flow"),
+        a.as_os_str(),
+        b.as_os_str(),
+        os("--out"),
+        flo.as_os_str(),
+        os("--method"),
+        os("tvl1"),
+        os("--finest-level"),
+        os("99"),
+    ]);
+    fails_with(&out, &["'finest_level' = 99"]);
+    // eval folders that are missing or files.
+    let poses = dir.path().join("p.txt");
+    std::fs::write(&poses, "1 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
+    let missing = dir.path().join("nope");
+    let eval_dirs = |gt: &Path| {
+        deepavo(&[
+            os("eval"),
+            os("--gt-dir"),
+            gt.as_os_str(),
+            os("--est-dir"),
+            dir.path().as_os_str(),
+            os("--sequences"),
+            os("00"),
+        ])
+    };
+    fails_with(&eval_dirs(&missing), &["--gt-dir: folder not found"]);
+    fails_with(&eval_dirs(&poses), &["--gt-dir: is a file, not a folder"]);
+    // A pose with a huge translation names the pose instead of a non-finite ATE.
+    let bad = dir.path().join("bad.txt");
+    std::fs::write(&bad, "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 1e308 0 1 0 0 0 0 1 1e308\n").unwrap();
+    let good = dir.path().join("good.txt");
+    std::fs::write(&good, "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 1\n").unwrap();
+    fails_with(
+        &deepavo(&[os("eval"), os("--gt"), good.as_os_str(), os("--est"), bad.as_os_str()]),
+        &["estimate pose 1 (line 2)"],
+    );
+    // features --out onto a device; demo --frames 1 before rendering; a huge jitter printed short.
+    let seq = dataset(&dir.path().join("kitti"), 3);
+    fails_with(&deepavo(&[os("features"), seq.as_os_str(), os("--out"), os("/dev/full")]), &["--out is not a folder"]);
+    let demo = dir.path().join("demo");
+    fails_with(
+        &deepavo(&[os("demo"), os("--frames"), os("1"), os("--out"), demo.as_os_str()]),
+        &["--frames 1: expected 2 to"],
+    );
+    assert!(!demo.exists(), "the demo rendered before failing");
+    let synth_out = dir.path().join("s");
+    let out = deepavo(&[os("synth"), os("--out"), synth_out.as_os_str(), os("--exposure-jitter"), os("1e308")]);
+    fails_with(&out, &["got 1e308"]);
+    assert!(String::from_utf8_lossy(&out.stderr).len() < 200, "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn a_weights_file_with_a_bad_flow_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = deepavo::model::pose::PoseWeights::shipped().unwrap();
+    w.metadata.insert("flow".into(), "dis patch_size=7777".into());
+    let path = dir.path().join("badflow.safetensors");
+    w.save(&path, deepavo::model::StoredDtype::F32).unwrap();
+    let e = deepavo::pipeline::load_weights(Some(&path)).unwrap_err().to_string();
+    assert!(e.contains("badflow.safetensors") && e.contains("__metadata__ 'flow'"), "{e}");
 }

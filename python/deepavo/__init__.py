@@ -91,6 +91,15 @@ class Odometer:
     def __repr__(self) -> str:
         return f"deepavo.Odometer({self.describe()}, {self.frames} frames)"
 
+    def __copy__(self):
+        raise TypeError("a deepavo.Odometer holds one streaming tracker and cannot be copied; create another Odometer")
+
+    def __deepcopy__(self, memo):
+        self.__copy__()
+
+    def __reduce_ex__(self, protocol):
+        raise TypeError("a deepavo.Odometer holds one streaming tracker and cannot be pickled; create another Odometer")
+
 
 def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto", preset: str = "dis") -> np.ndarray:
     """Dense optical flow from img1 to img2 (same shape, (H, W, 3) RGB or (H, W) grey uint8)

@@ -276,3 +276,13 @@ def test_huge_frames_are_refused_before_any_copy(deepavo):
     with pytest.raises(ValueError, match="33554432 pixels in all"):
         deepavo.flow(np.zeros((8192, 8192), np.uint8), np.zeros((8192, 8192), np.uint8), backend="cpu")
     assert time.perf_counter() - start < 5.0, "the bound was checked after copying the array"
+
+
+def test_an_odometer_cannot_be_copied_or_pickled(deepavo):
+    import copy
+    import pickle
+
+    odo = deepavo.Odometer(backend="cpu")
+    for attempt in (copy.copy, copy.deepcopy, pickle.dumps):
+        with pytest.raises(TypeError, match="cannot be"):
+            attempt(odo)

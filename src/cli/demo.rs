@@ -21,6 +21,9 @@ use super::run::{run_sequence, FlowChoice, RunArgs};
 /// evaluation seeds 9000-9001 and the flow's tuning seed 9100.
 pub const DEMO_SEED: u64 = 4106;
 
+/// The longest demo drive (10 minutes at 10 Hz).
+const MAX_DEMO_FRAMES: usize = 6000;
+
 #[derive(clap::Args)]
 pub struct DemoArgs {
     /// Folder for everything the demo writes [default: a new folder in the system temp dir].
@@ -38,6 +41,10 @@ pub struct DemoArgs {
 
 pub fn run(args: DemoArgs) -> Result<()> {
     let t0 = Instant::now();
+    // Before rendering anything: a trajectory needs two frames, the plot's metric 100 m.
+    if !(2..=MAX_DEMO_FRAMES).contains(&args.frames) {
+        return Err(Error::Invalid(format!("--frames {}: expected 2 to {MAX_DEMO_FRAMES}", args.frames)));
+    }
     let weights_path = args.weights.clone();
     let weights = load_weights(weights_path.as_deref())?;
     let (h, w) = (weights.config.input_height, weights.config.input_width);

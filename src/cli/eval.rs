@@ -56,6 +56,14 @@ pub fn run(args: EvalArgs) -> Result<()> {
             vec![SequenceFiles { name: label_of(gt), gt: gt.clone(), est: est.clone() }]
         }
         (None, None, Some(gt_dir), Some(est_dir)) => {
+            for (flag, dir) in [("--gt-dir", gt_dir), ("--est-dir", est_dir)] {
+                if !dir.exists() {
+                    return Err(Error::file(dir, format!("{flag}: folder not found")));
+                }
+                if !dir.is_dir() {
+                    return Err(Error::file(dir, format!("{flag}: is a file, not a folder of pose files")));
+                }
+            }
             let names = (!args.sequences.is_empty()).then_some(args.sequences.as_slice());
             find_sequences(gt_dir, est_dir, names)?
         }

@@ -46,6 +46,9 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
         Some(spec) => FlowConfig::from_spec(spec)?,
         None => FlowConfig::default(),
     };
+    if args.out.exists() && !args.out.is_dir() {
+        return Err(Error::file(&args.out, "--out is not a folder: the export writes several files into a folder"));
+    }
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     let engine = engine_for(args.backend)?;
     for dir in &args.seq_dirs {

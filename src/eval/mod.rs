@@ -63,6 +63,17 @@ pub struct Report {
 /// estimate (the benchmark does not align), ATE after `align`, and RPE with the
 /// estimated translations scaled by the alignment's scale.
 pub fn evaluate_sequence(name: &str, gt: &[Pose], est: &[Pose], align: Align) -> Result<SequenceReport> {
+    // A translation this large overflows the squared errors to infinity: name the pose
+    // instead of reporting a non-finite figure.
+    for (which, poses) in [("ground truth", gt), ("estimate", est)] {
+        if let Some(i) = poses.iter().position(|p| p.0.iter().any(|v| !v.is_finite() || v.abs() > 1e100)) {
+            return Err(Error::Invalid(format!(
+                "{name}: {which} pose {i} (line {}) has a value that is not finite or above 1e100 m: {:?}",
+                i + 1,
+                poses[i].0
+            )));
+        }
+    }
     let segment_errors = segment_errors(gt, est)?;
     let ate = ate(gt, est, align)?;
     let rpe = rpe(gt, est, ate.transform.scale)?;

@@ -124,8 +124,9 @@ impl ClassicalConfig {
             ("iterations", self.iterations, 1, Self::MAX_ITERATIONS),
             ("median_radius", self.median_radius, 0, 2),
             ("min_size", self.min_size, 2, 4096),
-            ("max_levels", self.max_levels, self.finest_level + 1, Self::MAX_LEVELS),
+            // finest_level first: max_levels' range depends on it.
             ("finest_level", self.finest_level, 0, Self::MAX_LEVELS - 1),
+            ("max_levels", self.max_levels, self.finest_level + 1, Self::MAX_LEVELS),
             ("search_radius", self.search_radius, 0, max_search_radius),
             ("search_patch", self.search_patch, 1, max_search_patch),
             ("search_min_level", self.search_min_level, 0, Self::MAX_LEVELS),

@@ -195,7 +195,8 @@ fn check_layout(header: &serde_json::Value, data_len: u64) -> std::result::Resul
     }
     if at.0 != data_len {
         return Err(format!(
-            "the tensors end at byte {} of the data ({}), the file holds {data_len} data bytes (padded?)",
+            "the tensors end at byte {} of the data ({}), the file holds {data_len} data bytes: \
+             bytes no tensor of the header covers (a tensor left out of the header, or padding)",
             at.0,
             at.1.map_or("no tensors".to_string(), |name| format!("tensor '{name}'"))
         ));

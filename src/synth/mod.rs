@@ -149,7 +149,7 @@ impl SynthConfig {
             }
         }
         if !(self.exposure_jitter.is_finite() && (0.0..=0.5).contains(&self.exposure_jitter)) {
-            return bad(format!("--exposure-jitter must be in [0, 0.5], got {}", self.exposure_jitter));
+            return bad(format!("--exposure-jitter must be in [0, 0.5], got {:?}", self.exposure_jitter));
         }
         if !(self.noise.is_finite() && (0.0..=64.0).contains(&self.noise)) {
             return bad(format!("--noise must be in [0, 64] grey levels, got {}", self.noise));
