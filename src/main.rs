@@ -6,7 +6,11 @@ mod cli;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "deepavo", version, about = "DeepAVO monocular visual odometry on the GPU (wgpu / WGSL)")]
+#[command(
+    name = "deepavo",
+    version,
+    about = "DeepAVO monocular visual odometry on the GPU (wgpu / WGSL) or the CPU backend"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -220,10 +220,17 @@ fn kitti_png() -> Vec<u8> {
 
 #[test]
 fn a_header_that_claims_a_huge_size_allocates_nothing_for_it() {
+    // Within the frame bounds: the size check against the byte count refuses it.
+    let mut flo = b"PIEH".to_vec();
+    flo.extend_from_slice(&4096i32.to_le_bytes());
+    flo.extend_from_slice(&4096i32.to_le_bytes());
+    flo.extend_from_slice(&[0u8; 64]);
+    let result = within_input_budget(flo.len(), || decode_flo(&flo)).unwrap();
+    assert!(result.unwrap_err().contains("needs 134217740 bytes"));
+    // Beyond them: refused from the header alone.
     let mut flo = b"PIEH".to_vec();
     flo.extend_from_slice(&100_000i32.to_le_bytes());
     flo.extend_from_slice(&100_000i32.to_le_bytes());
-    flo.extend_from_slice(&[0u8; 64]);
     let result = within_input_budget(flo.len(), || decode_flo(&flo)).unwrap();
-    assert!(result.unwrap_err().contains("needs 80000000012 bytes"));
+    assert!(result.unwrap_err().contains("invalid .flo size 100000x100000"));
 }

@@ -363,7 +363,10 @@ fn a_file_is_checked_against_its_header_before_it_is_read_whole() {
     let padded = dir.path().join("padded/bad.safetensors");
     std::fs::create_dir_all(padded.parent().unwrap()).unwrap();
     std::fs::write(&padded, &bytes).unwrap();
-    assert_mentions(&PoseWeights::load(&padded).unwrap_err().to_string(), &["the tensors end at byte", "(padded?)"]);
+    assert_mentions(
+        &PoseWeights::load(&padded).unwrap_err().to_string(),
+        &["the tensors end at byte", "bytes no tensor of the header covers"],
+    );
     let cut = dir.path().join("cut/bad.safetensors");
     std::fs::create_dir_all(cut.parent().unwrap()).unwrap();
     std::fs::write(&cut, &bytes[..full - 100]).unwrap();

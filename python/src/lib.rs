@@ -134,13 +134,31 @@ fn flow<'py>(
             .validate()
             .map_err(|e| PyValueError::new_err(format!("{name}: {e}")))?;
     }
-    let field = py
-        .detach(|| -> engine::Result<Vec<f32>> {
+    // The flow runs on its own thread while this one waits without the GIL and checks for
+    // signals every 50 ms, so Ctrl-C interrupts a long flow (the accurate preset takes
+    // seconds); an interrupted flow finishes in the background and its result is dropped.
+    let (a, b) = (a.to_vec(), b.to_vec());
+    let (done, result) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let field = (|| -> engine::Result<Vec<f32>> {
             let engine = shared_engine(backend)?;
-            Ok(flow_pair(engine.as_deref(), &config, a, b, (width, height), channels)?.data)
-        })
-        .map_err(to_py)?;
-    Ok(PyBytes::new(py, bytemuck::cast_slice(&field)))
+            Ok(flow_pair(engine.as_deref(), &config, &a, &b, (width, height), channels)?.data)
+        })();
+        let _ = done.send(field);
+    });
+    let mut result = result;
+    loop {
+        // The receiver moves into the GIL-free closure and back (it is Send, not Sync).
+        let (received, back) = py.detach(move || (result.recv_timeout(std::time::Duration::from_millis(50)), result));
+        result = back;
+        match received {
+            Ok(field) => return Ok(PyBytes::new(py, bytemuck::cast_slice(&field.map_err(to_py)?))),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => py.check_signals()?,
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                return Err(PyRuntimeError::new_err("the flow thread ended without a result (a panic in the engine)"))
+            }
+        }
+    }
 }
 
 fn poses(name: &str, rows: Vec<Vec<f64>>) -> PyResult<Vec<Pose>> {

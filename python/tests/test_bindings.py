@@ -286,3 +286,16 @@ def test_an_odometer_cannot_be_copied_or_pickled(deepavo):
     for attempt in (copy.copy, copy.deepcopy, pickle.dumps):
         with pytest.raises(TypeError, match="cannot be"):
             attempt(odo)
+
+
+def test_a_long_flow_can_be_interrupted(deepavo):
+    import _thread
+
+    big = np.random.default_rng(1).integers(0, 256, (2048, 2048), dtype=np.uint8)
+    timer = threading.Timer(0.3, _thread.interrupt_main)
+    timer.start()
+    start = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        deepavo.flow(big, big, backend="cpu", preset="accurate")
+    timer.cancel()
+    assert time.perf_counter() - start < 3.0, "the interrupt waited for the whole flow"
