@@ -11,6 +11,7 @@ use deepavo::flow::dis::DisConfig;
 use deepavo::flow::FlowConfig;
 use deepavo::io::flo::{decode_flo, encode_flo, FlowField};
 use deepavo::io::kitti::parse_poses;
+use deepavo::io::tum::parse_tum;
 use deepavo::layers::{parse_size, MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
 use deepavo::model::pose::PoseWeights;
 use proptest::prelude::*;
@@ -115,6 +116,24 @@ proptest! {
         if let Ok(poses) = within_input_budget(text.len(), || parse_poses(&text, Path::new("fuzz.txt")))? {
             let lines = text.trim_start_matches('\u{feff}').lines().filter(|l| !l.trim().is_empty()).count();
             prop_assert_eq!(poses.len(), lines);
+        }
+    }
+
+    #[test]
+    fn tum_never_panics_and_accepts_only_whole_lines_in_time_order(text in prop_oneof![
+        ".{0,200}",
+        "([0-9eE+.# -]{0,40}\n){0,5}",
+        mutated(b"# t x y z qx qy qz qw\n0.0 1 2 3 0 0 0 1\n0.1 1 2 3.5 0 0.7071068 0 0.7071068\n".to_vec())
+            .prop_map(|b| String::from_utf8_lossy(&b).into_owned()),
+    ]) {
+        if let Ok(poses) = within_input_budget(text.len(), || parse_tum(&text, Path::new("fuzz.tum")))? {
+            let lines = text
+                .trim_start_matches('\u{feff}')
+                .lines()
+                .filter(|l| !l.trim().is_empty() && !l.trim().starts_with('#'))
+                .count();
+            prop_assert_eq!(poses.len(), lines);
+            prop_assert!(poses.windows(2).all(|w| w[0].0 < w[1].0));
         }
     }
 

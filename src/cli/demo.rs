@@ -78,6 +78,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         flow: FlowChoice::Model,
         flow_weights: None,
         out: Some(out.join("estimate_00.txt")),
+        format: None,
         plot: Some(out.join("trajectory_00.png")),
         gt: None,
         max_frames: None,

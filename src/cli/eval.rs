@@ -13,10 +13,11 @@ use deepavo::{Error, Result};
 
 #[derive(clap::Args)]
 pub struct EvalArgs {
-    /// Ground-truth pose file (KITTI format: 12 numbers per line, one line per frame).
+    /// Ground-truth pose file: KITTI (12 numbers a line, one line per frame) or TUM
+    /// (`timestamp tx ty tz qx qy qz qw`; two TUM files are matched by time, within 0.01 s).
     #[arg(long, value_name = "FILE", requires = "est", required_unless_present = "gt_dir")]
     gt: Option<PathBuf>,
-    /// Estimated pose file, one pose per ground-truth frame.
+    /// Estimated pose file (KITTI or TUM), one pose per ground-truth frame.
     #[arg(long, value_name = "FILE", requires = "gt", conflicts_with_all = ["gt_dir", "est_dir"])]
     est: Option<PathBuf>,
     /// Folder of ground-truth files NN.txt (the devkit's `poses/`).

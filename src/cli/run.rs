@@ -10,6 +10,7 @@ use deepavo::eval::plot::write_path_plot;
 use deepavo::io::image::load_rgb8;
 use deepavo::io::kitti::{read_poses, Pose, PoseWriter};
 use deepavo::io::sequence::{check_frame_headers, open_sequence};
+use deepavo::io::tum::{read_times, TrajectoryFormat};
 use deepavo::model::pwc::{PwcGpu, PwcWeights};
 use deepavo::pipeline::{flow_config_for, load_weights, CpuOdometer, CpuPwcOdometer, GpuOdometer, Odometer, Tracker};
 use deepavo::{Error, Result};
@@ -46,6 +47,11 @@ pub struct RunArgs {
     /// /dev/stdout gets the lines as they come.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Trajectory format of --out: kitti (12 numbers a line) or tum (`timestamp tx ty tz qx
+    /// qy qz qw`, the frame times from the sequence's times.txt, else 10 Hz) [default: tum
+    /// for a .tum file, else kitti].
+    #[arg(long, value_enum)]
+    pub format: Option<TrajectoryFormat>,
     /// Write the x-z trajectory plot (PNG), with the ground truth when known.
     #[arg(long)]
     pub plot: Option<PathBuf>,
@@ -78,6 +84,22 @@ pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     }
     let rank = (p / 100.0 * (sorted.len() - 1) as f64).round() as usize;
     sorted[rank.min(sorted.len() - 1)]
+}
+
+/// The frame rate assumed when a sequence has no times.txt (KITTI's).
+const DEFAULT_FRAME_RATE_HZ: f64 = 10.0;
+
+/// Each frame's time in seconds: the sequence's `times.txt` (KITTI's layout), else frame
+/// numbers at 10 Hz (said on stderr when the output carries times).
+fn frame_times(seq_dir: &std::path::Path, frames: usize, format: TrajectoryFormat) -> Result<Vec<f64>> {
+    let path = seq_dir.join("times.txt");
+    if path.exists() {
+        return read_times(&path, frames);
+    }
+    if format == TrajectoryFormat::Tum {
+        eprintln!("note: no {}; the TUM times are frame numbers at {DEFAULT_FRAME_RATE_HZ} Hz", path.display());
+    }
+    Ok((0..frames).map(|i| i as f64 / DEFAULT_FRAME_RATE_HZ).collect())
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
@@ -146,7 +168,9 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     inputs.extend(args.weights.as_deref().map(|p| ("--weights", p)));
     inputs.extend(args.flow_weights.as_deref().map(|p| ("--flow-weights", p)));
     deepavo::io::refuse_collisions(&outputs, &inputs)?;
-    let mut writer = PoseWriter::create(&out_path)?;
+    let format = args.format.unwrap_or_else(|| TrajectoryFormat::for_output(&out_path));
+    let times = frame_times(&seq.dir, frames.len(), format)?;
+    let mut writer = PoseWriter::create(&out_path, format)?;
     super::keep_stdout_for_data([out_path.as_path()]);
     let mut tracker = Tracker::new(odometer, &weights);
     let mut poses: Vec<Pose> = Vec::with_capacity(frames.len());
@@ -196,7 +220,7 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
                 latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);
             }
             let pose = tracker.pose();
-            writer.push(&pose)?;
+            writer.push(times[poses.len()], &pose)?;
             poses.push(pose);
             bar.inc(1);
         }

@@ -29,7 +29,7 @@ pub use metric::{segment_errors, summarize, trajectory_distances, LengthBin, Seg
 pub use plot::{write_error_plots, write_plots, ERROR_PLOT_SIZE, PATH_PLOT_SIZE};
 
 use crate::error::{Error, Result};
-use crate::io::kitti::{read_poses, Pose};
+use crate::io::kitti::Pose;
 
 /// All figures for one sequence (one ground-truth file against one estimate).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -158,9 +158,32 @@ pub fn report_json(name: &str, gt: &[Pose], est: &[Pose], align: Align) -> Resul
 
 /// Reads a ground-truth file and an estimate file, and checks they have the same number of
 /// poses (the metric pairs them by frame index), naming both files and counts if not.
+/// Reads a ground truth and an estimate, KITTI or TUM each (`io::tum::read_trajectory`),
+/// as pose lists of one length: two KITTI files pose by pose (the same count is required);
+/// two TUM files by timestamp (each ground-truth time takes the estimate within
+/// `MAX_TIME_DIFFERENCE` s, evo's default; unmatched times are dropped); a KITTI and a TUM
+/// file by order (a KITTI file has no times), with the same count required.
 pub fn load_pair(gt_path: &Path, est_path: &Path) -> Result<(Vec<Pose>, Vec<Pose>)> {
-    let gt = read_poses(gt_path)?;
-    let est = read_poses(est_path)?;
+    use crate::io::tum::{associate, read_trajectory, Trajectory};
+    let (gt, est) = match (read_trajectory(gt_path)?, read_trajectory(est_path)?) {
+        (Trajectory::Tum(gt), Trajectory::Tum(est)) => {
+            let pairs = associate(&gt, &est, MAX_TIME_DIFFERENCE);
+            if pairs.len() < 2 {
+                return Err(Error::file(
+                    est_path,
+                    format!(
+                        "{} of its {} times are within {MAX_TIME_DIFFERENCE} s of the ground truth's ({} poses): \
+                         a trajectory needs at least 2",
+                        pairs.len(),
+                        est.len(),
+                        gt.len()
+                    ),
+                ));
+            }
+            return Ok(pairs.into_iter().unzip());
+        }
+        (gt, est) => (untimed(gt), untimed(est)),
+    };
     if gt.len() != est.len() {
         return Err(Error::file(
             est_path,
@@ -173,6 +196,16 @@ pub fn load_pair(gt_path: &Path, est_path: &Path) -> Result<(Vec<Pose>, Vec<Pose
         ));
     }
     Ok((gt, est))
+}
+
+/// The largest time difference (s) at which two TUM poses are the same frame's.
+pub const MAX_TIME_DIFFERENCE: f64 = 0.01;
+
+fn untimed(t: crate::io::tum::Trajectory) -> Vec<Pose> {
+    match t {
+        crate::io::tum::Trajectory::Kitti(p) => p,
+        crate::io::tum::Trajectory::Tum(p) => p.into_iter().map(|(_, pose)| pose).collect(),
+    }
 }
 
 /// One sequence of a folder evaluation: its name and the two files.

@@ -134,6 +134,7 @@ pub fn write_poses(path: &Path, poses: &[Pose]) -> Result<()> {
 /// is nothing there to lose.
 pub struct PoseWriter {
     file: std::fs::File,
+    format: crate::io::tum::TrajectoryFormat,
     /// Where the lines go until `finish`: the `.partial` file, or `path` for a stream.
     lines: std::path::PathBuf,
     path: std::path::PathBuf,
@@ -153,11 +154,11 @@ impl PoseWriter {
     /// with other hard links, a device) is refused, so the lines never go through it into
     /// another file. The new file is created exclusively, as `write_atomically` creates its
     /// temporary: a link planted after the check makes the creation fail.
-    pub fn create(path: &Path) -> Result<Self> {
+    pub fn create(path: &Path, format: crate::io::tum::TrajectoryFormat) -> Result<Self> {
         let lines = match crate::io::destination(path)? {
             crate::io::Destination::Stream => {
                 let file = crate::io::open_stream(path)?;
-                return Ok(PoseWriter { file, lines: path.to_path_buf(), path: path.to_path_buf() });
+                return Ok(PoseWriter { file, format, lines: path.to_path_buf(), path: path.to_path_buf() });
             }
             crate::io::Destination::File(_) => Self::partial_path(path),
         };
@@ -180,13 +181,16 @@ impl PoseWriter {
             std::fs::remove_file(&lines).map_err(|e| Error::io(&lines, e))?;
         }
         let file = crate::io::create_exclusive(&lines).map_err(|e| Error::io(&lines, e))?;
-        Ok(PoseWriter { file, lines, path: path.to_path_buf() })
+        Ok(PoseWriter { file, format, lines, path: path.to_path_buf() })
     }
 
-    /// Appends one pose line in a single write and flushes it, so an interrupted run keeps
-    /// whole lines.
-    pub fn push(&mut self, p: &Pose) -> Result<()> {
-        let line = format!("{}\n", format_pose(p));
+    /// Appends one pose line (a TUM line carries `time`, seconds) in a single write and
+    /// flushes it, so an interrupted run keeps whole lines.
+    pub fn push(&mut self, time: f64, p: &Pose) -> Result<()> {
+        let line = match self.format {
+            crate::io::tum::TrajectoryFormat::Kitti => format!("{}\n", format_pose(p)),
+            crate::io::tum::TrajectoryFormat::Tum => format!("{}\n", crate::io::tum::format_tum(time, p)),
+        };
         self.file.write_all(line.as_bytes()).and_then(|()| self.file.flush()).map_err(|e| Error::io(&self.lines, e))
     }
 

@@ -8,6 +8,7 @@ pub mod kitti;
 pub mod kitti_flow;
 pub mod npy;
 pub mod sequence;
+pub mod tum;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
