@@ -47,9 +47,10 @@ pub struct RunArgs {
     /// /dev/stdout gets the lines as they come.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Trajectory format of --out: kitti (12 numbers a line) or tum (`timestamp tx ty tz qx
-    /// qy qz qw`, the frame times from the sequence's times.txt, else 10 Hz) [default: tum
-    /// for a .tum file, else kitti].
+    /// Trajectory format of --out: kitti (12 numbers a line), tum (`timestamp tx ty tz qx
+    /// qy qz qw`) or mcap (ROS 2 PoseStamped per frame and a Path, for Foxglove); the times
+    /// come from the sequence's times.txt, else 10 Hz [default: by the extension, .tum or
+    /// .mcap, else kitti].
     #[arg(long, value_enum)]
     pub format: Option<TrajectoryFormat>,
     /// Write the x-z trajectory plot (PNG), with the ground truth when known.
@@ -96,8 +97,8 @@ fn frame_times(seq_dir: &std::path::Path, frames: usize, format: TrajectoryForma
     if path.exists() {
         return read_times(&path, frames);
     }
-    if format == TrajectoryFormat::Tum {
-        eprintln!("note: no {}; the TUM times are frame numbers at {DEFAULT_FRAME_RATE_HZ} Hz", path.display());
+    if format != TrajectoryFormat::Kitti {
+        eprintln!("note: no {}; the times are frame numbers at {DEFAULT_FRAME_RATE_HZ} Hz", path.display());
     }
     Ok((0..frames).map(|i| i as f64 / DEFAULT_FRAME_RATE_HZ).collect())
 }

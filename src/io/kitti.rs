@@ -156,6 +156,13 @@ impl PoseWriter {
     /// temporary: a link planted after the check makes the creation fail.
     pub fn create(path: &Path, format: crate::io::tum::TrajectoryFormat) -> Result<Self> {
         let lines = match crate::io::destination(path)? {
+            crate::io::Destination::Stream if format == crate::io::tum::TrajectoryFormat::Mcap => {
+                return Err(Error::file(
+                    path,
+                    "is a stream, and an MCAP file is written whole at the end of the run: give a file, \
+                     or --format tum or kitti for a stream",
+                ));
+            }
             crate::io::Destination::Stream => {
                 let file = crate::io::open_stream(path)?;
                 return Ok(PoseWriter { file, format, lines: path.to_path_buf(), path: path.to_path_buf() });
@@ -187,9 +194,13 @@ impl PoseWriter {
     /// Appends one pose line (a TUM line carries `time`, seconds) in a single write and
     /// flushes it, so an interrupted run keeps whole lines.
     pub fn push(&mut self, time: f64, p: &Pose) -> Result<()> {
+        // MCAP is written whole by `finish`; until then its poses are TUM lines in
+        // OUT.partial, readable if the run stops.
         let line = match self.format {
             crate::io::tum::TrajectoryFormat::Kitti => format!("{}\n", format_pose(p)),
-            crate::io::tum::TrajectoryFormat::Tum => format!("{}\n", crate::io::tum::format_tum(time, p)),
+            crate::io::tum::TrajectoryFormat::Tum | crate::io::tum::TrajectoryFormat::Mcap => {
+                format!("{}\n", crate::io::tum::format_tum(time, p))
+            }
         };
         self.file.write_all(line.as_bytes()).and_then(|()| self.file.flush()).map_err(|e| Error::io(&self.lines, e))
     }
@@ -206,7 +217,11 @@ impl PoseWriter {
             return Ok(self.path);
         }
         self.file.sync_all().map_err(|e| Error::io(&self.lines, e))?;
-        let bytes = std::fs::read(&self.lines).map_err(|e| Error::io(&self.lines, e))?;
+        let mut bytes = std::fs::read(&self.lines).map_err(|e| Error::io(&self.lines, e))?;
+        if self.format == crate::io::tum::TrajectoryFormat::Mcap {
+            let poses = crate::io::tum::parse_tum(&String::from_utf8_lossy(&bytes), &self.lines)?;
+            bytes = crate::io::mcap_out::encode_mcap(&poses)?;
+        }
         super::write_atomically(&self.path, &bytes)
             .map_err(|e| Error::file(&self.path, format!("{e}; every pose is kept in {}", self.lines.display())))?;
         std::fs::remove_file(&self.lines).map_err(|e| Error::io(&self.lines, e))?;

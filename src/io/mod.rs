@@ -6,6 +6,7 @@ pub mod flow_color;
 pub mod image;
 pub mod kitti;
 pub mod kitti_flow;
+pub mod mcap_out;
 pub mod npy;
 pub mod sequence;
 pub mod tum;

@@ -116,19 +116,23 @@ pub enum TrajectoryFormat {
     Kitti,
     /// `timestamp tx ty tz qx qy qz qw` (TUM RGB-D, evo).
     Tum,
+    /// MCAP with ROS 2 PoseStamped and Path messages (Foxglove), `io::mcap_out`.
+    Mcap,
 }
 
 impl TrajectoryFormat {
-    /// The format of an output path: `.tum` is TUM, anything else KITTI.
+    /// The format of an output path: `.tum` is TUM, `.mcap` MCAP, anything else KITTI.
     pub fn for_output(path: &Path) -> Self {
-        match path.extension().and_then(|e| e.to_str()) {
-            Some(e) if e.eq_ignore_ascii_case("tum") => TrajectoryFormat::Tum,
+        match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+            Some("tum") => TrajectoryFormat::Tum,
+            Some("mcap") => TrajectoryFormat::Mcap,
             _ => TrajectoryFormat::Kitti,
         }
     }
 
     /// The format of pose text, from its first line that is not blank or a comment: 8
     /// numbers are TUM, anything else is read as KITTI (whose parser names what is wrong).
+    /// (MCAP is binary and written only.)
     pub fn sniff(text: &str) -> Self {
         let first = text.lines().map(str::trim).find(|l| !l.is_empty() && !l.starts_with('#'));
         match first.map(|l| l.split_whitespace().count()) {
@@ -174,9 +178,10 @@ pub fn read_trajectory(path: &Path) -> Result<Trajectory> {
             format!("is not text (invalid UTF-8 at byte {}); expected pose lines", e.utf8_error().valid_up_to()),
         )
     })?;
-    let trajectory = match TrajectoryFormat::sniff(&text) {
-        TrajectoryFormat::Tum => Trajectory::Tum(parse_tum(&text, path)?),
-        TrajectoryFormat::Kitti => Trajectory::Kitti(crate::io::kitti::parse_poses(&text, path)?),
+    let trajectory = if TrajectoryFormat::sniff(&text) == TrajectoryFormat::Tum {
+        Trajectory::Tum(parse_tum(&text, path)?)
+    } else {
+        Trajectory::Kitti(crate::io::kitti::parse_poses(&text, path)?)
     };
     let empty = match &trajectory {
         Trajectory::Kitti(p) => p.is_empty(),

@@ -1,0 +1,62 @@
+"""`deepavo run`'s MCAP output read back by an independent reader: the Python `mcap` package
+with its ROS 2 (CDR) decoder. Every frame's PoseStamped and the final Path must carry the
+poses and times of the TUM output of the same run."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def cli():
+    subprocess.run(["cargo", "build", "--release", "--quiet", "--bin", "deepavo"], cwd=REPO, check=True)
+    path = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "release" / "deepavo"
+    assert path.is_file(), path
+    return str(path)
+
+
+def test_mcap_output_reads_back_with_the_mcap_package(cli, tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
+    subprocess.run([cli, "synth", "--out", str(tmp_path / "k"), "--frames", "6", "--width", "96", "--height", "64",
+                    "--seed", "3"], check=True, capture_output=True, env=env)
+    seq = tmp_path / "k" / "sequences" / "00"
+    weights = REPO / "tests" / "data" / "pose_golden_cbam.safetensors"
+    for out in ("t.mcap", "t.tum"):
+        subprocess.run([cli, "run", str(seq), "--weights", str(weights), "--backend", "cpu", "--quiet", "--out",
+                        str(tmp_path / out)], check=True, capture_output=True, env=env)
+    tum = [list(map(float, line.split())) for line in (tmp_path / "t.tum").read_text().splitlines()]
+    assert len(tum) == 6
+
+    poses, paths = [], []
+    with open(tmp_path / "t.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, ros in reader.iter_decoded_messages():
+            if channel.topic == "/deepavo/pose":
+                assert schema.name == "geometry_msgs/msg/PoseStamped"
+                poses.append((message.log_time, ros))
+            else:
+                assert (channel.topic, schema.name) == ("/deepavo/path", "nav_msgs/msg/Path")
+                paths.append(ros)
+    assert len(poses) == 6 and len(paths) == 1
+    for (log_time, ros), row in zip(poses, tum):
+        stamp = ros.header.stamp.sec + ros.header.stamp.nanosec * 1e-9
+        assert abs(stamp - row[0]) < 1e-6 and abs(log_time * 1e-9 - row[0]) < 1e-6
+        assert ros.header.frame_id == "camera0"
+        p, q = ros.pose.position, ros.pose.orientation
+        got = [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+        assert max(abs(a - b) for a, b in zip(got, row[1:])) < 1e-9, (got, row)
+    assert [s.pose.position.z for s in paths[0].poses] == [r.pose.position.z for _, r in poses]
+
+    # MCAP is written whole at the end: a stream is refused before the work.
+    bad = subprocess.run([cli, "run", str(seq), "--weights", str(weights), "--backend", "cpu", "--quiet", "--out",
+                          "/dev/stdout", "--format", "mcap"], capture_output=True, text=True, env=env)
+    assert bad.returncode != 0 and "MCAP file is written whole" in bad.stderr
