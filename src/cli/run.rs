@@ -8,9 +8,12 @@ use deepavo::eval::align::Align;
 use deepavo::eval::evaluate_sequence;
 use deepavo::eval::plot::write_path_plot;
 use deepavo::io::image::load_rgb8;
+use deepavo::io::image::Rgb8;
 use deepavo::io::kitti::{read_poses, Pose, PoseWriter};
+use deepavo::io::sequence::Sequence;
 use deepavo::io::sequence::{check_frame_headers, open_sequence};
 use deepavo::io::tum::{read_times, TrajectoryFormat};
+use deepavo::io::video::VideoFrames;
 use deepavo::model::pwc::{PwcGpu, PwcWeights};
 use deepavo::pipeline::{flow_config_for, load_weights, CpuOdometer, CpuPwcOdometer, GpuOdometer, Odometer, Tracker};
 use deepavo::{Error, Result};
@@ -29,7 +32,8 @@ pub enum FlowChoice {
 
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// A KITTI-layout sequence folder (`sequences/XX` with image_2/ or image_0/).
+    /// A KITTI-layout sequence folder (`sequences/XX` with image_2/ or image_0/), or a video
+    /// file (any container and codec the system ffmpeg reads; its frame times are kept).
     pub seq_dir: PathBuf,
     /// Pose-network weights [default: the shipped model weights/deepavo-synth.safetensors,
     /// built into the binary].
@@ -90,17 +94,104 @@ pub fn percentile(sorted: &[f64], p: f64) -> f64 {
 /// The frame rate assumed when a sequence has no times.txt (KITTI's).
 const DEFAULT_FRAME_RATE_HZ: f64 = 10.0;
 
-/// Each frame's time in seconds: the sequence's `times.txt` (KITTI's layout), else frame
-/// numbers at 10 Hz (said on stderr when the output carries times).
-fn frame_times(seq_dir: &std::path::Path, frames: usize, format: TrajectoryFormat) -> Result<Vec<f64>> {
-    let path = seq_dir.join("times.txt");
-    if path.exists() {
-        return read_times(&path, frames);
+/// What `run` reads: a KITTI-layout sequence folder, or a video file (any container and
+/// codec ffmpeg reads).
+enum Input {
+    Sequence { seq: Sequence, frames: Vec<PathBuf> },
+    Video { path: PathBuf, video: Box<VideoFrames>, frames: usize },
+}
+
+impl Input {
+    fn open(path: &std::path::Path, max_frames: Option<usize>) -> Result<Self> {
+        let limit = max_frames.unwrap_or(usize::MAX);
+        if path.is_file() {
+            let video = VideoFrames::open(path)?;
+            let frames = video.info().frames.min(limit);
+            return Ok(Input::Video { path: path.to_path_buf(), video: Box::new(video), frames });
+        }
+        let seq = open_sequence(path)?;
+        let frames: Vec<PathBuf> = seq.frames.iter().take(limit).cloned().collect();
+        // Every frame's header before the work: a bad frame is named now, not after the others.
+        if frames.len() >= 2 {
+            check_frame_headers(&frames)?;
+        }
+        Ok(Input::Sequence { seq, frames })
     }
-    if format != TrajectoryFormat::Kitti {
-        eprintln!("note: no {}; the times are frame numbers at {DEFAULT_FRAME_RATE_HZ} Hz", path.display());
+
+    /// Frames to run (a video's packet count, which its decoding may fall short of).
+    fn frames(&self) -> usize {
+        match self {
+            Input::Sequence { frames, .. } => frames.len(),
+            Input::Video { frames, .. } => *frames,
+        }
     }
-    Ok((0..frames).map(|i| i as f64 / DEFAULT_FRAME_RATE_HZ).collect())
+
+    /// The name of the default output, `NAME.txt`.
+    fn name(&self) -> String {
+        match self {
+            Input::Sequence { seq, .. } => seq.name.clone(),
+            Input::Video { path, .. } => {
+                path.file_stem().map_or_else(|| "video".to_string(), |s| s.to_string_lossy().into_owned())
+            }
+        }
+    }
+
+    fn describe(&self) -> String {
+        match self {
+            Input::Sequence { seq, .. } => seq.image_dir.display().to_string(),
+            Input::Video { path, video, .. } => {
+                let info = video.info();
+                format!("{} ({}x{} video)", path.display(), info.width, info.height)
+            }
+        }
+    }
+
+    fn ground_truth(&self) -> Option<PathBuf> {
+        match self {
+            Input::Sequence { seq, .. } => seq.ground_truth.clone(),
+            Input::Video { .. } => None,
+        }
+    }
+
+    /// The files read, for the collision check against the outputs.
+    fn paths(&self) -> Vec<(&'static str, &std::path::Path)> {
+        match self {
+            Input::Sequence { frames, .. } => frames.iter().map(|f| ("a frame", f.as_path())).collect(),
+            Input::Video { path, .. } => vec![("the video", path.as_path())],
+        }
+    }
+
+    /// Each frame's time in seconds for a sequence: its `times.txt` (KITTI's layout), else
+    /// frame numbers at 10 Hz (said on stderr when the output carries times). None for a
+    /// video, whose frames carry their own.
+    fn times(&self, format: TrajectoryFormat) -> Result<Option<Vec<f64>>> {
+        let Input::Sequence { seq, frames } = self else { return Ok(None) };
+        let path = seq.dir.join("times.txt");
+        if path.exists() {
+            return read_times(&path, frames.len()).map(Some);
+        }
+        if format != TrajectoryFormat::Kitti {
+            eprintln!("note: no {}; the times are frame numbers at {DEFAULT_FRAME_RATE_HZ} Hz", path.display());
+        }
+        Ok(Some((0..frames.len()).map(|i| i as f64 / DEFAULT_FRAME_RATE_HZ).collect()))
+    }
+
+    /// Frame `i`, its time and the path to name in errors; None when a video ends early.
+    fn next_frame(&mut self, i: usize, times: Option<&[f64]>) -> Result<Option<(Rgb8, f64, PathBuf)>> {
+        match self {
+            Input::Sequence { frames, .. } => {
+                let time = times.map_or(i as f64 / DEFAULT_FRAME_RATE_HZ, |t| t[i]);
+                Ok(Some((load_rgb8(&frames[i])?, time, frames[i].clone())))
+            }
+            Input::Video { path, video, .. } => match video.next_frame() {
+                None => Ok(None),
+                Some(frame) => {
+                    let (img, time) = frame?;
+                    Ok(Some((img, time, path.clone())))
+                }
+            },
+        }
+    }
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
@@ -108,7 +199,7 @@ pub fn run(args: RunArgs) -> Result<()> {
 }
 
 pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
-    let seq = open_sequence(&args.seq_dir)?;
+    let mut input = Input::open(&args.seq_dir, args.max_frames)?;
     let weights = load_weights(args.weights.as_deref())?;
     let flow_config = flow_config_for(&weights)?;
     let (h, w) = (weights.config.input_height, weights.config.input_width);
@@ -129,31 +220,27 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         (None, FlowChoice::Model) => Box::new(CpuOdometer::new(&flow_config, &weights)?),
         (None, FlowChoice::Pwc) => Box::new(CpuPwcOdometer::new(pwc_weights()?, &weights)?),
     };
-    let frames: Vec<&PathBuf> = seq.frames.iter().take(args.max_frames.unwrap_or(usize::MAX)).collect();
-    if frames.len() < 2 {
+    let count = input.frames();
+    if count < 2 {
         return Err(Error::Invalid(format!(
-            "{}: {} frame(s){}; a trajectory needs at least 2",
-            seq.image_dir.display(),
-            frames.len(),
+            "{}: {count} frame(s){}; a trajectory needs at least 2",
+            input.describe(),
             if args.max_frames.is_some() { " with --max-frames" } else { "" }
         )));
     }
-    // Every frame's header before the work: a bad frame is named now, not after the others.
-    let used: Vec<PathBuf> = frames.iter().map(|p| p.to_path_buf()).collect();
-    check_frame_headers(&used)?;
-    let out_path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{}.txt", seq.name)));
+    let out_path = args.out.clone().unwrap_or_else(|| PathBuf::from(format!("{}.txt", input.name())));
     if let Some(parent) = out_path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
     }
     // The ground truth is read before the work, so a bad file costs nothing.
-    let gt_path = args.gt.clone().or(seq.ground_truth.clone());
+    let gt_path = args.gt.clone().or(input.ground_truth());
     let gt = match &gt_path {
         Some(p) => {
             let mut gt = read_poses(p)?;
-            if gt.len() < frames.len() {
-                return Err(Error::file(p, format!("{} poses for {} frames", gt.len(), frames.len())));
+            if gt.len() < count {
+                return Err(Error::file(p, format!("{} poses for {count} frames", gt.len())));
             }
-            gt.truncate(frames.len());
+            gt.truncate(count);
             Some(gt)
         }
         None => None,
@@ -164,22 +251,22 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let partial = PoseWriter::partial_path(&out_path);
     let mut outputs: Vec<(&str, &std::path::Path)> = vec![("--out", &out_path), ("--out's .partial file", &partial)];
     outputs.extend(args.plot.as_deref().map(|p| ("--plot", p)));
-    let mut inputs: Vec<(&str, &std::path::Path)> = frames.iter().map(|f| ("a frame", f.as_path())).collect();
+    let mut inputs = input.paths();
     inputs.extend(gt_path.as_deref().map(|p| ("the ground truth", p)));
     inputs.extend(args.weights.as_deref().map(|p| ("--weights", p)));
     inputs.extend(args.flow_weights.as_deref().map(|p| ("--flow-weights", p)));
     deepavo::io::refuse_collisions(&outputs, &inputs)?;
     let format = args.format.unwrap_or_else(|| TrajectoryFormat::for_output(&out_path));
-    let times = frame_times(&seq.dir, frames.len(), format)?;
+    let times = input.times(format)?;
     let mut writer = PoseWriter::create(&out_path, format)?;
     super::keep_stdout_for_data([out_path.as_path()]);
     let mut tracker = Tracker::new(odometer, &weights);
-    let mut poses: Vec<Pose> = Vec::with_capacity(frames.len());
-    let mut latencies_ms = Vec::with_capacity(frames.len());
+    let mut poses: Vec<Pose> = Vec::with_capacity(count);
+    let mut latencies_ms = Vec::with_capacity(count);
     let bar = if args.quiet {
         indicatif::ProgressBar::hidden()
     } else {
-        let bar = indicatif::ProgressBar::new(frames.len() as u64);
+        let bar = indicatif::ProgressBar::new(count as u64);
         bar.set_style(
             indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  ETA {eta}  {msg}")
                 .expect("valid template"),
@@ -188,8 +275,8 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     };
     eprintln!(
         "deepavo run: {} frames of {} on {}, model {}x{} ({})",
-        frames.len(),
-        seq.image_dir.display(),
+        count,
+        input.describe(),
         tracker.describe(),
         w,
         h,
@@ -201,16 +288,16 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
     let mut first_size = None;
     let mut frame_loop = || -> Result<()> {
-        for path in &frames {
+        for i in 0..count {
             if interrupted.load(std::sync::atomic::Ordering::Relaxed) {
                 return Err(Error::Invalid("interrupted".into()));
             }
-            let img = load_rgb8(path)?;
+            let Some((img, time, source)) = input.next_frame(i, times.as_deref())? else { break };
             match first_size {
                 None => first_size = Some((img.width, img.height)),
                 Some(size) if size != (img.width, img.height) => {
                     return Err(Error::file(
-                        path.as_path(),
+                        source,
                         format!("is {}x{}, the first frame is {}x{}", img.width, img.height, size.0, size.1),
                     ));
                 }
@@ -221,7 +308,7 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
                 latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);
             }
             let pose = tracker.pose();
-            writer.push(times[poses.len()], &pose)?;
+            writer.push(time, &pose)?;
             poses.push(pose);
             bar.inc(1);
         }
@@ -233,14 +320,14 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
             eprintln!(
                 "note: the run stopped after {} of {} frames; their poses went to {}",
                 poses.len(),
-                frames.len(),
+                count,
                 out_path.display()
             );
         } else {
             eprintln!(
                 "note: the run stopped after {} of {} frames; their poses are in {} ({} was not touched)",
                 poses.len(),
-                frames.len(),
+                count,
                 writer.lines_path().display(),
                 out_path.display()
             );
@@ -273,7 +360,15 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
         r_rel_deg_per_100m: None,
     };
     if let Some(gt) = &gt {
-        let report = evaluate_sequence(&seq.name, gt, &poses, Align::None)?;
+        if poses.len() < gt.len() {
+            return Err(Error::Invalid(format!(
+                "{}: {} frames decoded of the {} the ground truth was read for",
+                input.describe(),
+                poses.len(),
+                gt.len()
+            )));
+        }
+        let report = evaluate_sequence(&input.name(), gt, &poses, Align::None)?;
         let gt_shown = gt_path.as_ref().expect("gt path").display();
         if report.kitti.segments == 0 {
             let length: f64 = gt
@@ -301,7 +396,7 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     }
     if let Some(plot) = &args.plot {
         let gt_slice: &[Pose] = gt.as_deref().unwrap_or(&[]);
-        write_path_plot(plot, &seq.name, gt_slice, &[("deepavo", &poses)])?;
+        write_path_plot(plot, &input.name(), gt_slice, &[("deepavo", &poses)])?;
         outln!("trajectory plot: {}", plot.display())?;
     }
     Ok(summary)

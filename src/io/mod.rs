@@ -10,6 +10,7 @@ pub mod mcap_out;
 pub mod npy;
 pub mod sequence;
 pub mod tum;
+pub mod video;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

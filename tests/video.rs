@@ -1,0 +1,136 @@
+//! `deepavo run` on video files decoded by the system ffmpeg: H.264 and MJPEG encodings of
+//! a rendered drive give the trajectory of its PNG frames; a truncated video stops at its
+//! last whole frame with the usual OUT.partial; what is not a video, or a machine without
+//! ffmpeg, is a clear error.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn deepavo(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deepavo")).args(args).output().unwrap()
+}
+
+fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
+    s.as_ref()
+}
+
+fn ok(out: &Output) -> String {
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout.clone()).unwrap()
+}
+
+fn run(input: &Path, out: &Path, extra: &[&std::ffi::OsStr]) -> Output {
+    let mut args =
+        vec![os("run"), input.as_os_str(), os("--backend"), os("cpu"), os("--quiet"), os("--out"), out.as_os_str()];
+    args.extend_from_slice(extra);
+    deepavo(&args)
+}
+
+/// Encodes the PNG frames of `seq` at 10 Hz with ffmpeg's `codec` into `out`.
+fn encode(seq: &Path, codec: &[&str], out: &Path) {
+    let status = Command::new("ffmpeg")
+        .args(["-v", "error", "-y", "-framerate", "10", "-i"])
+        .arg(seq.join("image_2/%06d.png"))
+        .args(codec)
+        .arg(out)
+        .status()
+        .expect("ffmpeg (Debian package ffmpeg; .ci/run installs it)");
+    assert!(status.success(), "ffmpeg {codec:?} failed");
+}
+
+/// The t_rel (%) of `est` against `gt` by `deepavo eval --json`.
+fn t_rel(gt: &Path, est: &Path) -> f64 {
+    let report: serde_json::Value = serde_json::from_str(&ok(&deepavo(&[
+        os("eval"),
+        os("--gt"),
+        gt.as_os_str(),
+        os("--est"),
+        est.as_os_str(),
+        os("--json"),
+    ])))
+    .unwrap();
+    report["t_rel_percent"].as_f64().unwrap_or_else(|| panic!("{report}"))
+}
+
+fn drive(dir: &Path) -> PathBuf {
+    // Seed 4106 (the demo's drive): 130 frames are about 140 m, enough for the metric's
+    // 100 m segments.
+    let root = dir.join("kitti");
+    ok(&deepavo(&[os("synth"), os("--out"), root.as_os_str(), os("--frames"), os("130"), os("--seed"), os("4106")]));
+    root.join("sequences/00")
+}
+
+#[test]
+fn h264_and_mjpeg_videos_give_the_trajectory_of_their_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = drive(dir.path());
+    let png = dir.path().join("png.txt");
+    ok(&run(&seq, &png, &[]));
+    for (name, codec) in [
+        ("h264.mp4", &["-c:v", "libx264", "-pix_fmt", "yuv420p", "-crf", "18"][..]),
+        ("mjpeg.avi", &["-c:v", "mjpeg", "-q:v", "2"][..]),
+    ] {
+        let video = dir.path().join(name);
+        encode(&seq, codec, &video);
+        let est = dir.path().join(format!("{name}.tum"));
+        let text = run(&video, &est, &[]);
+        assert!(String::from_utf8_lossy(&text.stderr).contains("video"), "{}", String::from_utf8_lossy(&text.stderr));
+        ok(&text);
+        // The frame times are the stream's: 10 Hz from 0.
+        let lines = std::fs::read_to_string(&est).unwrap();
+        let times: Vec<f64> = lines.lines().map(|l| l.split_whitespace().next().unwrap().parse().unwrap()).collect();
+        assert_eq!(times.len(), 130, "{name}");
+        for (i, t) in times.iter().enumerate() {
+            assert!((t - i as f64 / 10.0).abs() < 1e-6, "{name}: frame {i} at {t} s");
+        }
+        // Against the PNG frames' trajectory: within 5 % t_rel.
+        let drift = t_rel(&png, &est);
+        assert!(drift < 5.0, "{name}: t_rel {drift} % against the PNG frames' trajectory");
+    }
+}
+
+#[test]
+fn a_truncated_or_foreign_video_is_a_clear_error_and_keeps_its_poses() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = drive(dir.path());
+    let video = dir.path().join("drive.avi");
+    encode(&seq, &["-c:v", "mjpeg", "-q:v", "2"], &video);
+    // Cut short: the frames before the cut are run and kept in OUT.partial.
+    let bytes = std::fs::read(&video).unwrap();
+    let cut = dir.path().join("cut.avi");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let out = dir.path().join("cut.txt");
+    let o = run(&cut, &out, &[]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    if o.status.success() {
+        // ffmpeg may end a cut AVI cleanly at its last whole frame: fewer poses, no error.
+        let n = std::fs::read_to_string(&out).unwrap().lines().count();
+        assert!((2..130).contains(&n), "{n} poses from a cut video:\n{stderr}");
+    } else {
+        assert!(stderr.contains("cut.avi") && stderr.contains("truncated"), "{stderr}");
+        let partial = std::fs::read_to_string(dir.path().join("cut.txt.partial")).unwrap();
+        assert!(partial.lines().count() >= 2, "{stderr}");
+        assert!(!out.exists());
+    }
+    // Not a video at all.
+    let text = dir.path().join("notes.txt");
+    std::fs::write(&text, "not a video\n").unwrap();
+    let o = run(&text, &dir.path().join("x.txt"), &[]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && stderr.contains("notes.txt") && stderr.contains("not a video"), "{stderr}");
+    // No ffmpeg on PATH: one line naming the package.
+    let o = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .args([
+            os("run"),
+            video.as_os_str(),
+            os("--backend"),
+            os("cpu"),
+            os("--out"),
+            dir.path().join("y.txt").as_os_str(),
+        ])
+        .env("PATH", dir.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && stderr.contains("apt-get install ffmpeg"), "{stderr}");
+}
