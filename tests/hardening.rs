@@ -6,14 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 mod common;
-
-fn deepavo(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deepavo")).args(args).output().unwrap()
-}
-
-fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
-    s.as_ref()
-}
+use common::{deepavo, os};
 
 fn fails_with(out: &Output, needles: &[&str]) {
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -198,7 +191,7 @@ fn inputs_that_are_not_files_or_too_big_are_refused_without_reading_them() {
     // Endless devices as pose files.
     for (flag, other) in [("--est", "--gt"), ("--gt", "--est")] {
         let out = deepavo_within(&[os("eval"), os(flag), os("/dev/zero"), os(other), poses.as_os_str()], 10);
-        fails_with(&out, &["/dev/zero", "not a regular file", "KITTI pose file"]);
+        fails_with(&out, &["/dev/zero", "not a regular file", "pose file"]);
     }
     // A pose file above the bound (sparse: its size is checked, not its bytes).
     let huge = dir.path().join("huge.txt");

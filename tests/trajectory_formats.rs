@@ -3,23 +3,12 @@
 //! by time), and the quaternion conversion both ways.
 
 use std::path::Path;
-use std::process::{Command, Output};
+
+mod common;
+use common::{deepavo, ok, os};
 
 use deepavo::io::kitti::Pose;
 use deepavo::io::tum::{associate, format_tum, parse_tum, pose_from, quaternion};
-
-fn deepavo(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deepavo")).args(args).output().unwrap()
-}
-
-fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
-    s.as_ref()
-}
-
-fn ok(out: &Output) -> String {
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8(out.stdout.clone()).unwrap()
-}
 
 /// A rotation of `angle` about the unit `axis` (Rodrigues), with a translation.
 fn pose(axis: [f64; 3], angle: f64, t: [f64; 3]) -> Pose {
@@ -164,17 +153,7 @@ fn run_writes_tum_with_the_sequence_times_and_eval_reads_it() {
         .map(|(p, t)| format!("{}\n", format_tum(*t, p)))
         .collect();
     std::fs::write(&gt_tum, format!("# timestamp tx ty tz qx qy qz qw\n{gt_lines}")).unwrap();
-    let eval = |gt: &Path, est: &Path| -> serde_json::Value {
-        serde_json::from_str(&ok(&deepavo(&[
-            os("eval"),
-            os("--gt"),
-            gt.as_os_str(),
-            os("--est"),
-            est.as_os_str(),
-            os("--json"),
-        ])))
-        .unwrap()
-    };
+    let eval = common::eval_json;
     let reference = eval(&gt, &kitti);
     for (g, e) in [(&gt, &tum), (&gt_tum, &tum), (&gt_tum, &kitti)] {
         let r = eval(g, e);

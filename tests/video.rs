@@ -6,18 +6,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn deepavo(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deepavo")).args(args).output().unwrap()
-}
-
-fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
-    s.as_ref()
-}
-
-fn ok(out: &Output) -> String {
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8(out.stdout.clone()).unwrap()
-}
+mod common;
+use common::{deepavo, ok, os};
 
 fn run(input: &Path, out: &Path, extra: &[&std::ffi::OsStr]) -> Output {
     let mut args =
@@ -40,15 +30,7 @@ fn encode(seq: &Path, codec: &[&str], out: &Path) {
 
 /// The t_rel (%) of `est` against `gt` by `deepavo eval --json`.
 fn t_rel(gt: &Path, est: &Path) -> f64 {
-    let report: serde_json::Value = serde_json::from_str(&ok(&deepavo(&[
-        os("eval"),
-        os("--gt"),
-        gt.as_os_str(),
-        os("--est"),
-        est.as_os_str(),
-        os("--json"),
-    ])))
-    .unwrap();
+    let report = common::eval_json(gt, est);
     report["t_rel_percent"].as_f64().unwrap_or_else(|| panic!("{report}"))
 }
 

@@ -152,3 +152,25 @@ pub fn assert_mentions(err: &str, parts: &[&str]) {
     }
     assert!(err.contains("bad.safetensors"), "error does not name the file: {err}");
 }
+
+/// `deepavo ARGS`: the binary under test, run to completion.
+pub fn deepavo(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_deepavo")).args(args).output().unwrap()
+}
+
+/// An argument for `deepavo`.
+pub fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
+    s.as_ref()
+}
+
+/// The stdout of a command that must succeed (its stderr in the panic otherwise).
+pub fn ok(out: &std::process::Output) -> String {
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout.clone()).unwrap()
+}
+
+/// `deepavo eval --gt GT --est EST --json`, parsed.
+pub fn eval_json(gt: &std::path::Path, est: &std::path::Path) -> serde_json::Value {
+    let out = deepavo(&[os("eval"), os("--gt"), gt.as_os_str(), os("--est"), est.as_os_str(), os("--json")]);
+    serde_json::from_str(&ok(&out)).unwrap()
+}
