@@ -149,6 +149,33 @@ DeepavoStatus deepavo_odometer_push(DeepavoOdometer *odometer,
                                     uint32_t format,
                                     int32_t *has_step);
 
+// deepavo_odometer_push of a frame taken at `time_s` seconds (finite, and increasing
+// within a sequence: a smaller or equal time is DEEPAVO_STATUS_INVALID_ARGUMENT and changes
+// nothing). The time is what deepavo_odometer_tum_line writes.
+//
+// # Safety
+// As deepavo_odometer_push.
+DeepavoStatus deepavo_odometer_push_timed(DeepavoOdometer *odometer,
+                                          const uint8_t *pixels,
+                                          uint32_t width,
+                                          uint32_t height,
+                                          size_t row_stride,
+                                          uint32_t format,
+                                          double time_s,
+                                          int32_t *has_step);
+
+// Writes the last frame's pose as a TUM line (`timestamp tx ty tz qx qy qz qw`, no newline,
+// NUL-terminated) into `buffer` of `length` bytes. The frames must have been pushed with
+// deepavo_odometer_push_timed; a buffer too short is DEEPAVO_STATUS_INVALID_ARGUMENT and
+// the message says how many bytes it needs (256 always suffice).
+//
+// # Safety
+// `odometer` comes from deepavo_odometer_create; `buffer` is NULL or points at `length`
+// writable bytes.
+DeepavoStatus deepavo_odometer_tum_line(const DeepavoOdometer *odometer,
+                                        char *buffer,
+                                        size_t length);
+
 // The step of the last frame pair; DEEPAVO_STATUS_NO_STEP before a sequence's second frame.
 //
 // # Safety

@@ -437,6 +437,8 @@ pub struct Tracker {
     integrator: Integrator,
     last_step: Option<Step>,
     frames: usize,
+    /// The last frame's time (seconds), when it was pushed with one (`push_timed`).
+    time: Option<f64>,
     /// Why `auto` took the CPU backend, when it did (part of `describe`).
     backend_note: Option<CpuInstead>,
 }
@@ -451,6 +453,7 @@ impl Tracker {
             integrator: Integrator::new(),
             last_step: None,
             frames: 0,
+            time: None,
             backend_note: None,
         }
     }
@@ -477,6 +480,49 @@ impl Tracker {
         }
         let rgb = frame.to_rgb8()?;
         self.push_packed(&rgb.data, rgb.width, rgb.height)
+    }
+
+    /// `push` of a frame taken at `time` seconds: times must be finite (below 1e15) and increase within
+    /// a sequence (a frame of another sequence needs `reset` first). The time is checked
+    /// before the frame is used, so a refused frame changes nothing.
+    pub fn push_timed(&mut self, frame: &Frame<'_>, time: f64) -> Result<Option<Step>> {
+        // Unix times are about 1.8e9 s; the bound keeps a TUM line under 256 bytes.
+        if !time.is_finite() || time.abs() >= 1e15 {
+            return Err(Error::Invalid(format!(
+                "frame {}: time {time:?} s is not finite or not below 1e15",
+                self.frames
+            )));
+        }
+        if let Some(previous) = self.time.filter(|_| self.frames > 0) {
+            if time <= previous {
+                return Err(Error::Invalid(format!(
+                    "frame {}: time {time} s does not follow the previous frame's {previous} s (reset to start a new sequence)",
+                    self.frames
+                )));
+            }
+        }
+        let step = self.push(frame)?;
+        self.time = Some(time);
+        Ok(step)
+    }
+
+    /// The last frame's time, when it was pushed with `push_timed`.
+    pub fn time(&self) -> Option<f64> {
+        self.time
+    }
+
+    /// The last frame's pose as a TUM line (`timestamp tx ty tz qx qy qz qw`), for frames
+    /// pushed with `push_timed`.
+    pub fn tum_line(&self) -> Result<String> {
+        if self.frames == 0 {
+            return Err(Error::Invalid("no frame pushed yet".into()));
+        }
+        let time = self.time.ok_or_else(|| {
+            Error::Invalid(
+                "the last frame was pushed without a time: push frames with their times for TUM lines".into(),
+            )
+        })?;
+        Ok(crate::io::tum::format_tum(time, &self.pose()))
     }
 
     /// `push` for a packed RGB8 frame.
@@ -514,6 +560,8 @@ impl Tracker {
         self.frame_size = Some(size);
         self.last_step = step;
         self.frames += 1;
+        // A frame pushed without a time has none (`push_timed` sets it after this).
+        self.time = None;
         Ok(step)
     }
 
@@ -551,5 +599,6 @@ impl Tracker {
         self.frame_size = None;
         self.last_step = None;
         self.frames = 0;
+        self.time = None;
     }
 }

@@ -285,3 +285,54 @@ int main(void) {
     assert!(busy > 0, "two threads pushing 40 frames each never overlapped? {text}");
     assert!(run.stderr.is_empty(), "the library wrote to stderr: {}", String::from_utf8_lossy(&run.stderr));
 }
+
+/// Timed frames: deepavo_odometer_tum_line writes the last pose with its time; a time that
+/// does not increase, or a buffer too short, is refused and changes nothing.
+#[test]
+fn timed_frames_give_tum_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = dir.path().join("tum.c");
+    std::fs::write(
+        &source,
+        r#"
+#include <stdio.h>
+#include <string.h>
+#include "deepavo.h"
+
+int main(void) {
+    DeepavoOdometer *odo = NULL;
+    if (deepavo_odometer_create(NULL, DEEPAVO_BACKEND_CPU, DEEPAVO_FLOW_MODEL, &odo) != DEEPAVO_STATUS_OK) return 1;
+    static unsigned char grey[96][320];
+    char line[256];
+    if (deepavo_odometer_tum_line(odo, line, sizeof line) != DEEPAVO_STATUS_INVALID_ARGUMENT) return 2;
+    for (int t = 0; t < 3; t++) {
+        for (int y = 0; y < 96; y++)
+            for (int x = 0; x < 320; x++) grey[y][x] = (unsigned char)(((x + 2 * t) * 7) ^ (y * 13));
+        if (deepavo_odometer_push_timed(odo, &grey[0][0], 320, 96, 320, DEEPAVO_PIXELS_GREY8, 5.0 + 0.1 * t, NULL)
+            != DEEPAVO_STATUS_OK) return 3;
+    }
+    if (deepavo_odometer_push_timed(odo, &grey[0][0], 320, 96, 320, DEEPAVO_PIXELS_GREY8, 5.0, NULL)
+        != DEEPAVO_STATUS_INVALID_ARGUMENT) return 4;
+    printf("%s\n", deepavo_last_error());
+    size_t frames = 0;
+    deepavo_odometer_frames(odo, &frames);
+    if (frames != 3) return 5;
+    char tiny[8];
+    if (deepavo_odometer_tum_line(odo, tiny, sizeof tiny) != DEEPAVO_STATUS_INVALID_ARGUMENT) return 6;
+    if (deepavo_odometer_tum_line(odo, line, sizeof line) != DEEPAVO_STATUS_OK) return 7;
+    printf("%s\n", line);
+    return deepavo_odometer_destroy(odo);
+}
+"#,
+    )
+    .unwrap();
+    let exe = dir.path().join("tum");
+    compile_c(&source, &exe);
+    let run = Command::new(&exe).output().unwrap();
+    let text = String::from_utf8_lossy(&run.stdout).to_string();
+    assert!(run.status.success(), "exit {:?}: {text}", run.status.code());
+    let lines: Vec<&str> = text.lines().collect();
+    assert!(lines[0].contains("does not follow"), "{text}");
+    let poses = deepavo::io::tum::parse_tum(lines[1], Path::new("c")).unwrap();
+    assert!((poses[0].0 - 5.2).abs() < 1e-9, "{text}");
+}

@@ -286,25 +286,97 @@ pub unsafe extern "C" fn deepavo_odometer_push(
     format: u32,
     has_step: *mut i32,
 ) -> DeepavoStatus {
-    entry("deepavo_odometer_push", || {
-        let odometer = odometer_mut(odometer)?;
-        if pixels.is_null() {
-            return Err(null("pixels"));
+    entry("deepavo_odometer_push", || push(odometer, pixels, width, height, row_stride, format, None, has_step))
+}
+
+/// deepavo_odometer_push of a frame taken at `time_s` seconds (finite, and increasing
+/// within a sequence: a smaller or equal time is DEEPAVO_STATUS_INVALID_ARGUMENT and changes
+/// nothing). The time is what deepavo_odometer_tum_line writes.
+///
+/// # Safety
+/// As deepavo_odometer_push.
+#[no_mangle]
+#[allow(clippy::too_many_arguments)]
+pub unsafe extern "C" fn deepavo_odometer_push_timed(
+    odometer: *mut DeepavoOdometer,
+    pixels: *const u8,
+    width: u32,
+    height: u32,
+    row_stride: usize,
+    format: u32,
+    time_s: f64,
+    has_step: *mut i32,
+) -> DeepavoStatus {
+    entry("deepavo_odometer_push_timed", || {
+        push(odometer, pixels, width, height, row_stride, format, Some(time_s), has_step)
+    })
+}
+
+/// The body of both push calls.
+///
+/// # Safety
+/// As deepavo_odometer_push.
+#[allow(clippy::too_many_arguments)]
+unsafe fn push(
+    odometer: *mut DeepavoOdometer,
+    pixels: *const u8,
+    width: u32,
+    height: u32,
+    row_stride: usize,
+    format: u32,
+    time: Option<f64>,
+    has_step: *mut i32,
+) -> Result<(), Failure> {
+    let odometer = odometer_mut(odometer)?;
+    if pixels.is_null() {
+        return Err(null("pixels"));
+    }
+    let format = match format {
+        DEEPAVO_PIXELS_RGB8 => PixelFormat::Rgb8,
+        DEEPAVO_PIXELS_GREY8 => PixelFormat::Grey8,
+        other => return Err(invalid(format!("format {other}: expected DEEPAVO_PIXELS_RGB8 or _GREY8 (0-1)"))),
+    };
+    let (width, height) = (width as usize, height as usize);
+    // The layout is checked before a slice is formed from it.
+    let len = Frame::required_len(width, height, row_stride, format)?;
+    let frame = Frame { pixels: std::slice::from_raw_parts(pixels, len), width, height, stride: row_stride, format };
+    let mut tracker = odometer.tracker()?;
+    let step = match time {
+        Some(t) => tracker.push_timed(&frame, t)?,
+        None => tracker.push(&frame)?,
+    };
+    if let Some(flag) = has_step.as_mut() {
+        *flag = i32::from(step.is_some());
+    }
+    Ok(())
+}
+
+/// Writes the last frame's pose as a TUM line (`timestamp tx ty tz qx qy qz qw`, no newline,
+/// NUL-terminated) into `buffer` of `length` bytes. The frames must have been pushed with
+/// deepavo_odometer_push_timed; a buffer too short is DEEPAVO_STATUS_INVALID_ARGUMENT and
+/// the message says how many bytes it needs (256 always suffice).
+///
+/// # Safety
+/// `odometer` comes from deepavo_odometer_create; `buffer` is NULL or points at `length`
+/// writable bytes.
+#[no_mangle]
+pub unsafe extern "C" fn deepavo_odometer_tum_line(
+    odometer: *const DeepavoOdometer,
+    buffer: *mut c_char,
+    length: usize,
+) -> DeepavoStatus {
+    entry("deepavo_odometer_tum_line", || {
+        let odometer = odometer_ref(odometer)?;
+        if buffer.is_null() {
+            return Err(null("buffer"));
         }
-        let format = match format {
-            DEEPAVO_PIXELS_RGB8 => PixelFormat::Rgb8,
-            DEEPAVO_PIXELS_GREY8 => PixelFormat::Grey8,
-            other => return Err(invalid(format!("format {other}: expected DEEPAVO_PIXELS_RGB8 or _GREY8 (0-1)"))),
-        };
-        let (width, height) = (width as usize, height as usize);
-        // The layout is checked before a slice is formed from it.
-        let len = Frame::required_len(width, height, row_stride, format)?;
-        let frame =
-            Frame { pixels: std::slice::from_raw_parts(pixels, len), width, height, stride: row_stride, format };
-        let step = odometer.tracker()?.push(&frame)?;
-        if let Some(flag) = has_step.as_mut() {
-            *flag = i32::from(step.is_some());
+        let line = odometer.tracker()?.tum_line()?;
+        if line.len() + 1 > length {
+            return Err(invalid(format!("buffer of {length} bytes; the line needs {}", line.len() + 1)));
         }
+        let out = std::slice::from_raw_parts_mut(buffer.cast::<u8>(), line.len() + 1);
+        out[..line.len()].copy_from_slice(line.as_bytes());
+        out[line.len()] = 0;
         Ok(())
     })
 }

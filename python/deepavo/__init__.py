@@ -62,12 +62,19 @@ class Odometer:
         path = None if weights is None else os.fspath(weights)
         self._native = _native.NativeOdometer(path, backend, flow)
 
-    def push(self, frame: np.ndarray) -> Optional[Tuple[float, float]]:
+    def push(self, frame: np.ndarray, time: Optional[float] = None) -> Optional[Tuple[float, float]]:
         """Pushes the next frame, (H, W, 3) RGB or (H, W) grey uint8, every frame of a
-        sequence the first one's size. Returns (dp, dphi): the distance (m) and yaw change
-        (rad) from the previous frame, or None for the first frame of a sequence."""
+        sequence the first one's size, optionally with the time it was taken (seconds,
+        increasing within a sequence; what ``tum_line`` writes). Returns (dp, dphi): the
+        distance (m) and yaw change (rad) from the previous frame, or None for the first
+        frame of a sequence."""
         data, width, height, channels = _frame("frame", frame)
-        return self._native.push(data, width, height, channels)
+        return self._native.push(data, width, height, channels, None if time is None else float(time))
+
+    def tum_line(self) -> str:
+        """The last frame's pose as a TUM line, ``timestamp tx ty tz qx qy qz qw`` (what evo
+        reads); the frames must have been pushed with their times."""
+        return self._native.tum_line()
 
     @property
     def pose(self) -> np.ndarray:

@@ -54,7 +54,9 @@ impl NativeOdometer {
         Ok(NativeOdometer { tracker: Mutex::new(tracker) })
     }
 
-    /// Pushes packed `height` x `width` x `channels` uint8 pixels; (dp, dphi) or None.
+    /// Pushes packed `height` x `width` x `channels` uint8 pixels taken at `time` seconds
+    /// (None: no time); (dp, dphi) or None.
+    #[pyo3(signature = (pixels, width, height, channels, time=None))]
     fn push(
         &self,
         py: Python<'_>,
@@ -62,12 +64,26 @@ impl NativeOdometer {
         width: usize,
         height: usize,
         channels: usize,
+        time: Option<f64>,
     ) -> PyResult<Option<(f64, f64)>> {
         let format = pixel_format(channels)?;
         let pixels = pixels.as_bytes();
         let frame = Frame { pixels, width, height, stride: width * channels, format };
-        let step = py.detach(|| self.lock().push(&frame)).map_err(to_py)?;
+        let step = py
+            .detach(|| {
+                let mut tracker = self.lock();
+                match time {
+                    Some(t) => tracker.push_timed(&frame, t),
+                    None => tracker.push(&frame),
+                }
+            })
+            .map_err(to_py)?;
         Ok(step.map(|s| (s.delta_p, s.delta_phi)))
+    }
+
+    /// The last frame's pose as a TUM line (frames pushed with their times).
+    fn tum_line(&self) -> PyResult<String> {
+        self.lock().tum_line().map_err(to_py)
     }
 
     /// The current pose, 12 numbers (3x4 row-major).

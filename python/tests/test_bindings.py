@@ -299,3 +299,26 @@ def test_a_long_flow_can_be_interrupted(deepavo):
         deepavo.flow(big, big, backend="cpu", preset="accurate")
     timer.cancel()
     assert time.perf_counter() - start < 3.0, "the interrupt waited for the whole flow"
+
+
+def test_timed_frames_give_tum_lines(deepavo):
+    odo = deepavo.Odometer(backend="cpu")
+    frames = drive(3)
+    with pytest.raises(ValueError, match="no frame pushed yet"):
+        odo.tum_line()
+    odo.push(frames[0])
+    with pytest.raises(ValueError, match="without a time"):
+        odo.tum_line()
+    odo.reset()
+    for t, frame in zip((100.0, 100.1, 100.2), frames):
+        odo.push(frame, time=t)
+    fields = odo.tum_line().split()
+    assert len(fields) == 8 and float(fields[0]) == pytest.approx(100.2)
+    pose = odo.pose
+    assert [float(v) for v in fields[1:4]] == pytest.approx([pose[0, 3], pose[1, 3], pose[2, 3]], abs=1e-12)
+    q = np.array([float(v) for v in fields[4:]])
+    assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
+    # A time that does not increase is refused and changes nothing.
+    with pytest.raises(ValueError, match="does not follow"):
+        odo.push(frames[0], time=100.2)
+    assert odo.frames == 3
