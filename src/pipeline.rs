@@ -493,7 +493,7 @@ impl Tracker {
                 self.frames
             )));
         }
-        if let Some(previous) = self.time.filter(|_| self.frames > 0) {
+        if let Some(previous) = self.time {
             if time <= previous {
                 return Err(Error::Invalid(format!(
                     "frame {}: time {time} s does not follow the previous frame's {previous} s (reset to start a new sequence)",
@@ -504,11 +504,6 @@ impl Tracker {
         let step = self.push(frame)?;
         self.time = Some(time);
         Ok(step)
-    }
-
-    /// The last frame's time, when it was pushed with `push_timed`.
-    pub fn time(&self) -> Option<f64> {
-        self.time
     }
 
     /// The last frame's pose as a TUM line (`timestamp tx ty tz qx qy qz qw`), for frames

@@ -1,6 +1,6 @@
 //! `deepavo run` on video files decoded by the system ffmpeg: H.264 and MJPEG encodings of
-//! a rendered drive give the trajectory of its PNG frames; a truncated video stops at its
-//! last whole frame with the usual OUT.partial; what is not a video, or a machine without
+//! a rendered drive give the trajectory of its PNG frames; a truncated AVI gives the whole
+//! frames it holds; a truncated MP4 (no index), what is not a video, or a machine without
 //! ffmpeg, is a clear error.
 
 use std::path::{Path, PathBuf};
@@ -72,28 +72,34 @@ fn h264_and_mjpeg_videos_give_the_trajectory_of_their_frames() {
 }
 
 #[test]
-fn a_truncated_or_foreign_video_is_a_clear_error_and_keeps_its_poses() {
+fn a_truncated_or_foreign_video_gives_its_whole_frames_or_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let seq = drive(dir.path());
     let video = dir.path().join("drive.avi");
     encode(&seq, &["-c:v", "mjpeg", "-q:v", "2"], &video);
-    // Cut short: the frames before the cut are run and kept in OUT.partial.
+    // An AVI cut short: ffprobe counts the packets that are there, so the run gives the
+    // whole frames before the cut, and no more.
     let bytes = std::fs::read(&video).unwrap();
     let cut = dir.path().join("cut.avi");
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
     let out = dir.path().join("cut.txt");
     let o = run(&cut, &out, &[]);
     let stderr = String::from_utf8_lossy(&o.stderr);
-    if o.status.success() {
-        // ffmpeg may end a cut AVI cleanly at its last whole frame: fewer poses, no error.
-        let n = std::fs::read_to_string(&out).unwrap().lines().count();
-        assert!((2..130).contains(&n), "{n} poses from a cut video:\n{stderr}");
-    } else {
-        assert!(stderr.contains("cut.avi") && stderr.contains("truncated"), "{stderr}");
-        let partial = std::fs::read_to_string(dir.path().join("cut.txt.partial")).unwrap();
-        assert!(partial.lines().count() >= 2, "{stderr}");
-        assert!(!out.exists());
-    }
+    assert!(o.status.success(), "{stderr}");
+    let n = std::fs::read_to_string(&out).unwrap().lines().count();
+    assert!((2..130).contains(&n), "{n} poses from a cut video:\n{stderr}");
+    assert!(!dir.path().join("cut.txt.partial").exists());
+    // An MP4 cut short loses its index (the moov atom at the end): named, nothing written.
+    let mp4 = dir.path().join("drive.mp4");
+    encode(&seq, &["-c:v", "libx264", "-pix_fmt", "yuv420p"], &mp4);
+    let bytes = std::fs::read(&mp4).unwrap();
+    let cut = dir.path().join("cut.mp4");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let out = dir.path().join("cut_mp4.txt");
+    let o = run(&cut, &out, &[]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && stderr.contains("cut.mp4") && stderr.contains("not a video"), "{stderr}");
+    assert!(!out.exists() && !dir.path().join("cut_mp4.txt.partial").exists());
     // Not a video at all.
     let text = dir.path().join("notes.txt");
     std::fs::write(&text, "not a video\n").unwrap();

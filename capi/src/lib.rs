@@ -177,15 +177,11 @@ fn entry(name: &str, body: impl FnOnce() -> Result<(), Failure>) -> DeepavoStatu
     }
 }
 
+/// The odometer behind a caller's pointer, shared, never `&mut`: overlapping calls from two
+/// threads meet at the tracker's lock.
+///
 /// # Safety
 /// `odometer` is null or a pointer `deepavo_odometer_create` returned and not yet destroyed.
-unsafe fn odometer_mut<'a>(odometer: *mut DeepavoOdometer) -> Result<&'a DeepavoOdometer, Failure> {
-    // Shared, never `&mut`: overlapping calls from two threads meet at the tracker's lock.
-    odometer.cast_const().as_ref().ok_or_else(|| null("odometer"))
-}
-
-/// # Safety
-/// As `odometer_mut`.
 unsafe fn odometer_ref<'a>(odometer: *const DeepavoOdometer) -> Result<&'a DeepavoOdometer, Failure> {
     odometer.as_ref().ok_or_else(|| null("odometer"))
 }
@@ -327,7 +323,7 @@ unsafe fn push(
     time: Option<f64>,
     has_step: *mut i32,
 ) -> Result<(), Failure> {
-    let odometer = odometer_mut(odometer)?;
+    let odometer = odometer_ref(odometer)?;
     if pixels.is_null() {
         return Err(null("pixels"));
     }
@@ -447,7 +443,7 @@ pub unsafe extern "C" fn deepavo_odometer_frames(odometer: *const DeepavoOdomete
 #[no_mangle]
 pub unsafe extern "C" fn deepavo_odometer_reset(odometer: *mut DeepavoOdometer) -> DeepavoStatus {
     entry("deepavo_odometer_reset", || {
-        odometer_mut(odometer)?.tracker()?.reset();
+        odometer_ref(odometer)?.tracker()?.reset();
         Ok(())
     })
 }

@@ -154,7 +154,7 @@ fn flow<'py>(
     // signals every 50 ms, so Ctrl-C interrupts a long flow (the accurate preset takes
     // seconds); an interrupted flow finishes in the background and its result is dropped.
     let (a, b) = (a.to_vec(), b.to_vec());
-    let (done, result) = std::sync::mpsc::channel();
+    let (done, mut result) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         let field = (|| -> engine::Result<Vec<f32>> {
             let engine = shared_engine(backend)?;
@@ -162,7 +162,6 @@ fn flow<'py>(
         })();
         let _ = done.send(field);
     });
-    let mut result = result;
     loop {
         // The receiver moves into the GIL-free closure and back (it is Send, not Sync).
         let (received, back) = py.detach(move || (result.recv_timeout(std::time::Duration::from_millis(50)), result));

@@ -66,7 +66,7 @@ pub struct FlowArgs {
     /// the printed spec line, e.g. `--set patch_stride=4 --set alpha=10`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Where the weight-free flow runs (PWC-Net runs on the GPU only).
+    /// Where the flow runs (PWC-Net on the CPU backend takes seconds per pair).
     #[arg(long, value_enum, default_value_t = Backend::Auto)]
     pub backend: Backend,
 }

@@ -97,11 +97,24 @@ const DEFAULT_FRAME_RATE_HZ: f64 = 10.0;
 /// What `run` reads: a KITTI-layout sequence folder, or a video file (any container and
 /// codec ffmpeg reads).
 enum Input {
-    Sequence { seq: Sequence, frames: Vec<PathBuf> },
-    Video { path: PathBuf, video: Box<VideoFrames>, frames: usize },
+    /// The frames and each one's time (seconds): from `times.txt` when `timed`, else frame
+    /// numbers at 10 Hz.
+    Sequence {
+        seq: Sequence,
+        frames: Vec<PathBuf>,
+        times: Vec<f64>,
+        timed: bool,
+    },
+    Video {
+        path: PathBuf,
+        video: Box<VideoFrames>,
+        frames: usize,
+    },
 }
 
 impl Input {
+    /// Opens `path`; a sequence's frame times come from its `times.txt` (KITTI's layout),
+    /// else frame numbers at 10 Hz. A video's frames carry their own.
     fn open(path: &std::path::Path, max_frames: Option<usize>) -> Result<Self> {
         let limit = max_frames.unwrap_or(usize::MAX);
         if path.is_file() {
@@ -115,7 +128,14 @@ impl Input {
         if frames.len() >= 2 {
             check_frame_headers(&frames)?;
         }
-        Ok(Input::Sequence { seq, frames })
+        let times_path = seq.dir.join("times.txt");
+        let timed = times_path.exists();
+        let times = if timed {
+            read_times(&times_path, frames.len())?
+        } else {
+            (0..frames.len()).map(|i| i as f64 / DEFAULT_FRAME_RATE_HZ).collect()
+        };
+        Ok(Input::Sequence { seq, frames, times, timed })
     }
 
     /// Frames to run (a video's packet count, which its decoding may fall short of).
@@ -161,35 +181,11 @@ impl Input {
         }
     }
 
-    /// Each frame's time in seconds for a sequence: its `times.txt` (KITTI's layout), else
-    /// frame numbers at 10 Hz (said on stderr when the output carries times). None for a
-    /// video, whose frames carry their own.
-    fn times(&self, format: TrajectoryFormat) -> Result<Option<Vec<f64>>> {
-        let Input::Sequence { seq, frames } = self else { return Ok(None) };
-        let path = seq.dir.join("times.txt");
-        if path.exists() {
-            return read_times(&path, frames.len()).map(Some);
-        }
-        if format != TrajectoryFormat::Kitti {
-            eprintln!("note: no {}; the times are frame numbers at {DEFAULT_FRAME_RATE_HZ} Hz", path.display());
-        }
-        Ok(Some((0..frames.len()).map(|i| i as f64 / DEFAULT_FRAME_RATE_HZ).collect()))
-    }
-
-    /// Frame `i`, its time and the path to name in errors; None when a video ends early.
-    fn next_frame(&mut self, i: usize, times: Option<&[f64]>) -> Result<Option<(Rgb8, f64, PathBuf)>> {
+    /// Frame `i` and its time; None when a video ends early.
+    fn next_frame(&mut self, i: usize) -> Result<Option<(Rgb8, f64)>> {
         match self {
-            Input::Sequence { frames, .. } => {
-                let time = times.map_or(i as f64 / DEFAULT_FRAME_RATE_HZ, |t| t[i]);
-                Ok(Some((load_rgb8(&frames[i])?, time, frames[i].clone())))
-            }
-            Input::Video { path, video, .. } => match video.next_frame() {
-                None => Ok(None),
-                Some(frame) => {
-                    let (img, time) = frame?;
-                    Ok(Some((img, time, path.clone())))
-                }
-            },
+            Input::Sequence { frames, times, .. } => Ok(Some((load_rgb8(&frames[i])?, times[i]))),
+            Input::Video { video, .. } => video.next_frame().transpose(),
         }
     }
 }
@@ -257,7 +253,14 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     inputs.extend(args.flow_weights.as_deref().map(|p| ("--flow-weights", p)));
     deepavo::io::refuse_collisions(&outputs, &inputs)?;
     let format = args.format.unwrap_or_else(|| TrajectoryFormat::for_output(&out_path));
-    let times = input.times(format)?;
+    if let Input::Sequence { seq, timed: false, .. } = &input {
+        if format != TrajectoryFormat::Kitti {
+            eprintln!(
+                "note: {} has no times.txt; the times are frame numbers at {DEFAULT_FRAME_RATE_HZ} Hz",
+                seq.dir.display()
+            );
+        }
+    }
     let mut writer = PoseWriter::create(&out_path, format)?;
     super::keep_stdout_for_data([out_path.as_path()]);
     let mut tracker = Tracker::new(odometer, &weights);
@@ -286,23 +289,12 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let interrupted = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let flag = interrupted.clone();
     let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
-    let mut first_size = None;
     let mut frame_loop = || -> Result<()> {
         for i in 0..count {
             if interrupted.load(std::sync::atomic::Ordering::Relaxed) {
                 return Err(Error::Invalid("interrupted".into()));
             }
-            let Some((img, time, source)) = input.next_frame(i, times.as_deref())? else { break };
-            match first_size {
-                None => first_size = Some((img.width, img.height)),
-                Some(size) if size != (img.width, img.height) => {
-                    return Err(Error::file(
-                        source,
-                        format!("is {}x{}, the first frame is {}x{}", img.width, img.height, size.0, size.1),
-                    ));
-                }
-                Some(_) => {}
-            }
+            let Some((img, time)) = input.next_frame(i)? else { break };
             let start = Instant::now();
             if tracker.push_rgb(&img)?.is_some() {
                 latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);

@@ -44,10 +44,7 @@ pub fn check_frame_size(path: &Path, w: u32, h: u32) -> Result<()> {
 }
 
 fn decoder(path: &Path) -> Result<Box<dyn image::ImageDecoder>> {
-    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if !meta.is_file() {
-        return Err(Error::file(path, "is not a regular file; an image file is needed"));
-    }
+    crate::io::require_regular_file(path, "an image file")?;
     let reader = image::ImageReader::open(path)
         .map_err(|e| Error::io(path, e))?
         .with_guessed_format()

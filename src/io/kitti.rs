@@ -94,13 +94,7 @@ pub fn check_rotation(v: &[f64; 12]) -> std::result::Result<(), String> {
 
 /// Reads a KITTI pose file.
 pub fn read_poses(path: &Path) -> Result<Vec<Pose>> {
-    let bytes = crate::io::read_input(path, "a KITTI pose file", MAX_POSE_FILE_BYTES)?;
-    let text = String::from_utf8(bytes).map_err(|e| {
-        Error::file(
-            path,
-            format!("is not text (invalid UTF-8 at byte {}); expected KITTI pose lines", e.utf8_error().valid_up_to()),
-        )
-    })?;
+    let text = crate::io::read_text_input(path, "a KITTI pose file", MAX_POSE_FILE_BYTES)?;
     let poses = parse_poses(&text, path)?;
     if poses.is_empty() {
         return Err(Error::file(path, "no poses in file"));

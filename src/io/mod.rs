@@ -187,6 +187,16 @@ pub fn read_input(path: &Path, what: &str, max_bytes: u64) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| Error::io(path, e))
 }
 
+/// `read_input` of a text file (UTF-8), naming the first invalid byte otherwise.
+pub fn read_text_input(path: &Path, what: &str, max_bytes: u64) -> Result<String> {
+    String::from_utf8(read_input(path, what, max_bytes)?).map_err(|e| {
+        Error::file(
+            path,
+            format!("is not text (invalid UTF-8 at byte {}); expected {what}", e.utf8_error().valid_up_to()),
+        )
+    })
+}
+
 /// Creates a new file for writing: fails if anything exists at `path` (a file, a link, even
 /// a dangling one), and never follows a symbolic link.
 pub fn create_exclusive(path: &Path) -> std::io::Result<std::fs::File> {

@@ -136,7 +136,7 @@ fn list_frames(image_dir: &Path) -> Result<Vec<PathBuf>> {
 /// Reads every frame's header (not its pixels): each must be an image the decoder knows,
 /// within the frame bounds (`image::check_frame_size`), and all of one size, so a bad
 /// frame is an error naming it before any work rather than after the frames before it.
-pub fn check_frame_headers(frames: &[PathBuf]) -> Result<(u32, u32)> {
+pub fn check_frame_headers(frames: &[PathBuf]) -> Result<()> {
     let mut size = None;
     for path in frames {
         let dims = crate::io::image::header_size(path)?;
@@ -151,5 +151,5 @@ pub fn check_frame_headers(frames: &[PathBuf]) -> Result<(u32, u32)> {
             Some(_) => {}
         }
     }
-    size.ok_or_else(|| Error::Invalid("no frames".into()))
+    Ok(())
 }

@@ -171,13 +171,7 @@ pub enum Trajectory {
 
 /// Reads a KITTI or TUM pose file (`TrajectoryFormat::sniff`), bounded as `read_poses`.
 pub fn read_trajectory(path: &Path) -> Result<Trajectory> {
-    let bytes = crate::io::read_input(path, "a KITTI or TUM pose file", crate::io::kitti::MAX_POSE_FILE_BYTES)?;
-    let text = String::from_utf8(bytes).map_err(|e| {
-        Error::file(
-            path,
-            format!("is not text (invalid UTF-8 at byte {}); expected pose lines", e.utf8_error().valid_up_to()),
-        )
-    })?;
+    let text = crate::io::read_text_input(path, "a KITTI or TUM pose file", crate::io::kitti::MAX_POSE_FILE_BYTES)?;
     let trajectory = if TrajectoryFormat::sniff(&text) == TrajectoryFormat::Tum {
         Trajectory::Tum(parse_tum(&text, path)?)
     } else {
@@ -196,8 +190,7 @@ pub fn read_trajectory(path: &Path) -> Result<Trajectory> {
 /// Times of a KITTI sequence's frames from its `times.txt` (one number of seconds a line),
 /// at least `frames` of them.
 pub fn read_times(path: &Path, frames: usize) -> Result<Vec<f64>> {
-    let bytes = crate::io::read_input(path, "a times.txt of frame times", crate::io::kitti::MAX_POSE_FILE_BYTES)?;
-    let text = String::from_utf8_lossy(&bytes);
+    let text = crate::io::read_text_input(path, "a times.txt of frame times", crate::io::kitti::MAX_POSE_FILE_BYTES)?;
     let mut times = Vec::new();
     for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
         let t: f64 = line
