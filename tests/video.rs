@@ -75,13 +75,18 @@ fn h264_and_mjpeg_videos_give_the_trajectory_of_their_frames() {
 fn a_truncated_or_foreign_video_gives_its_whole_frames_or_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let seq = drive(dir.path());
-    let video = dir.path().join("drive.avi");
-    encode(&seq, &["-c:v", "mjpeg", "-q:v", "2"], &video);
+    // The first two thirds of an encoding of the drive.
+    let cut_short = |codec: &[&str], name: &str| {
+        let video = dir.path().join(format!("whole_{name}"));
+        encode(&seq, codec, &video);
+        let bytes = std::fs::read(&video).unwrap();
+        let cut = dir.path().join(name);
+        std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        cut
+    };
     // An AVI cut short: ffprobe counts the packets that are there, so the run gives the
     // whole frames before the cut, and no more.
-    let bytes = std::fs::read(&video).unwrap();
-    let cut = dir.path().join("cut.avi");
-    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let cut = cut_short(&["-c:v", "mjpeg", "-q:v", "2"], "cut.avi");
     let out = dir.path().join("cut.txt");
     let o = run(&cut, &out, &[]);
     let stderr = String::from_utf8_lossy(&o.stderr);
@@ -90,11 +95,7 @@ fn a_truncated_or_foreign_video_gives_its_whole_frames_or_a_clear_error() {
     assert!((2..130).contains(&n), "{n} poses from a cut video:\n{stderr}");
     assert!(!dir.path().join("cut.txt.partial").exists());
     // An MP4 cut short loses its index (the moov atom at the end): named, nothing written.
-    let mp4 = dir.path().join("drive.mp4");
-    encode(&seq, &["-c:v", "libx264", "-pix_fmt", "yuv420p"], &mp4);
-    let bytes = std::fs::read(&mp4).unwrap();
-    let cut = dir.path().join("cut.mp4");
-    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let cut = cut_short(&["-c:v", "libx264", "-pix_fmt", "yuv420p"], "cut.mp4");
     let out = dir.path().join("cut_mp4.txt");
     let o = run(&cut, &out, &[]);
     let stderr = String::from_utf8_lossy(&o.stderr);
@@ -110,7 +111,7 @@ fn a_truncated_or_foreign_video_gives_its_whole_frames_or_a_clear_error() {
     let o = Command::new(env!("CARGO_BIN_EXE_deepavo"))
         .args([
             os("run"),
-            video.as_os_str(),
+            dir.path().join("whole_cut.avi").as_os_str(),
             os("--backend"),
             os("cpu"),
             os("--out"),
