@@ -14,19 +14,11 @@ struct Params {
 @group(0) @binding(3) var<storage, read> patches: array<f32>;      // 2 x ny x nx
 @group(0) @binding(4) var<storage, read_write> result: array<f32>; // 2 x H x W
 
+#import sampling
+
 fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
-    let w = i32(p.width);
-    let h = i32(p.height);
-    let x0 = u32(clamp(x, 0, w - 1));
-    let x1 = u32(clamp(x + 1, 0, w - 1));
-    let y0 = u32(clamp(y, 0, h - 1));
-    let y1 = u32(clamp(y + 1, 0, h - 1));
-    let o = p.i1_offset;
-    let a = i1[o + y0 * p.width + x0];
-    let b = i1[o + y0 * p.width + x1];
-    let c = i1[o + y1 * p.width + x0];
-    let d = i1[o + y1 * p.width + x1];
-    return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
+    let k = clamped_corners(x, y, p.width, p.height) + p.i1_offset;
+    return lerp2(i1[k.x], i1[k.y], i1[k.z], i1[k.w], ax, ay);
 }
 
 // The patches covering pixel `q` of an axis of `n` pixels and `count` patches: lo..=hi,

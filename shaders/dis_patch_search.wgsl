@@ -25,20 +25,11 @@ struct Params {
 
 var<private> diff: array<f32, MAX_PATCH_PIXELS>;
 
-fn lerp2(a: f32, b: f32, c: f32, d: f32, ax: f32, ay: f32) -> f32 {
-    return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
-}
+#import sampling
 
 fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
-    let w = i32(p.width);
-    let h = i32(p.height);
-    let x0 = u32(clamp(x, 0, w - 1));
-    let x1 = u32(clamp(x + 1, 0, w - 1));
-    let y0 = u32(clamp(y, 0, h - 1));
-    let y1 = u32(clamp(y + 1, 0, h - 1));
-    let o = p.i1_offset;
-    return lerp2(i1[o + y0 * p.width + x0], i1[o + y0 * p.width + x1],
-                 i1[o + y1 * p.width + x0], i1[o + y1 * p.width + x1], ax, ay);
+    let k = clamped_corners(x, y, p.width, p.height) + p.i1_offset;
+    return lerp2(i1[k.x], i1[k.y], i1[k.z], i1[k.w], ax, ay);
 }
 
 // The start flow at a real coordinate, clamped into it first (cpu::sample_at).
@@ -49,13 +40,8 @@ fn sample_init(channel: u32, sx_in: f32, sy_in: f32) -> f32 {
     let sy = clamp(sy_in, 0.0, f32(h - 1u));
     let fx = floor(sx);
     let fy = floor(sy);
-    let x0 = u32(clamp(i32(fx), 0, i32(w) - 1));
-    let x1 = u32(clamp(i32(fx) + 1, 0, i32(w) - 1));
-    let y0 = u32(clamp(i32(fy), 0, i32(h) - 1));
-    let y1 = u32(clamp(i32(fy) + 1, 0, i32(h) - 1));
-    let o = p.init_offset + channel * w * h;
-    return lerp2(init[o + y0 * w + x0], init[o + y0 * w + x1], init[o + y1 * w + x0], init[o + y1 * w + x1],
-                 sx - fx, sy - fy);
+    let k = clamped_corners(i32(fx), i32(fy), w, h) + (p.init_offset + channel * w * h);
+    return lerp2(init[k.x], init[k.y], init[k.z], init[k.w], sx - fx, sy - fy);
 }
 
 // (SSD, sum gx d, sum gy d) of the mean-normalised difference at (u, v).

@@ -34,28 +34,16 @@ var<workgroup> inc_v: array<f32, MAX_CELLS>;
 var<workgroup> edge_weight: array<f32, MAX_CELLS>;
 
 // Bilinear samples at (x, y) + fraction, indices clamped (cpu::dis_ops's one rule).
+#import sampling
+
 fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
-    let w = i32(p.width);
-    let h = i32(p.height);
-    let x0 = u32(clamp(x, 0, w - 1));
-    let x1 = u32(clamp(x + 1, 0, w - 1));
-    let y0 = u32(clamp(y, 0, h - 1));
-    let y1 = u32(clamp(y + 1, 0, h - 1));
-    let o = p.i1_offset;
-    return (1.0 - ay) * ((1.0 - ax) * i1[o + y0 * p.width + x0] + ax * i1[o + y0 * p.width + x1])
-        + ay * ((1.0 - ax) * i1[o + y1 * p.width + x0] + ax * i1[o + y1 * p.width + x1]);
+    let k = clamped_corners(x, y, p.width, p.height) + p.i1_offset;
+    return lerp2(i1[k.x], i1[k.y], i1[k.z], i1[k.w], ax, ay);
 }
 
 fn sample_g1(channel: u32, x: i32, y: i32, ax: f32, ay: f32) -> f32 {
-    let w = i32(p.width);
-    let h = i32(p.height);
-    let x0 = u32(clamp(x, 0, w - 1));
-    let x1 = u32(clamp(x + 1, 0, w - 1));
-    let y0 = u32(clamp(y, 0, h - 1));
-    let y1 = u32(clamp(y + 1, 0, h - 1));
-    let o = p.g1_offset + channel * p.width * p.height;
-    return (1.0 - ay) * ((1.0 - ax) * grad1[o + y0 * p.width + x0] + ax * grad1[o + y0 * p.width + x1])
-        + ay * ((1.0 - ax) * grad1[o + y1 * p.width + x0] + ax * grad1[o + y1 * p.width + x1]);
+    let k = clamped_corners(x, y, p.width, p.height) + (p.g1_offset + channel * p.width * p.height);
+    return lerp2(grad1[k.x], grad1[k.y], grad1[k.z], grad1[k.w], ax, ay);
 }
 
 fn robust(strength: f32, gx: f32, gy: f32, z: f32) -> f32 {

@@ -20,19 +20,12 @@ struct Params {
 @group(0) @binding(3) var<storage, read> flow: array<f32>;        // u, 2 x H x W
 @group(0) @binding(4) var<storage, read_write> result: array<f32>; // u + best d, 2 x H x W
 
+#import sampling
+
+// At a coordinate inside the image (the caller clamps it).
 fn sample_i1(sx: f32, sy: f32) -> f32 {
-    let x0 = u32(floor(sx));
-    let y0 = u32(floor(sy));
-    let x1 = min(x0 + 1u, p.width - 1u);
-    let y1 = min(y0 + 1u, p.height - 1u);
-    let ax = sx - floor(sx);
-    let ay = sy - floor(sy);
-    let o = p.i1_offset;
-    let a = i1[o + y0 * p.width + x0];
-    let b = i1[o + y0 * p.width + x1];
-    let c = i1[o + y1 * p.width + x0];
-    let d = i1[o + y1 * p.width + x1];
-    return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
+    let k = clamped_corners(i32(floor(sx)), i32(floor(sy)), p.width, p.height) + p.i1_offset;
+    return lerp2(i1[k.x], i1[k.y], i1[k.z], i1[k.w], sx - floor(sx), sy - floor(sy));
 }
 
 @compute @workgroup_size(8, 8, 1)

@@ -11,6 +11,8 @@ struct Params {
 @group(0) @binding(1) var<storage, read> flow: array<f32>;          // 2 x Hi x Wi
 @group(0) @binding(2) var<storage, read_write> result: array<f32>;  // 2 x Ho x Wo
 
+#import sampling
+
 @compute @workgroup_size(8, 8, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let x = gid.x;
@@ -23,17 +25,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let sy = clamp(f32(y) / p.factor, 0.0, f32(h - 1u));
     let fx = floor(sx);
     let fy = floor(sy);
-    let ax = sx - fx;
-    let ay = sy - fy;
-    let x0 = u32(clamp(i32(fx), 0, i32(w) - 1));
-    let x1 = u32(clamp(i32(fx) + 1, 0, i32(w) - 1));
-    let y0 = u32(clamp(i32(fy), 0, i32(h) - 1));
-    let y1 = u32(clamp(i32(fy) + 1, 0, i32(h) - 1));
-    let o = p.in_offset + ch * w * h;
-    let a = flow[o + y0 * w + x0];
-    let b = flow[o + y0 * w + x1];
-    let c = flow[o + y1 * w + x0];
-    let d = flow[o + y1 * w + x1];
-    let value = (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
+    let k = clamped_corners(i32(fx), i32(fy), w, h) + (p.in_offset + ch * w * h);
+    let value = lerp2(flow[k.x], flow[k.y], flow[k.z], flow[k.w], sx - fx, sy - fy);
     result[p.out_offset + ch * p.out_width * p.out_height + y * p.out_width + x] = value * p.factor;
 }

@@ -8,6 +8,13 @@
 // Output: partial sums per split (`out_direct` 0: output[s * out + o]), or, with one split,
 // act_out(bias[o] + sum) at `out_offset`. Each workgroup stages its input range in
 // workgroup memory first.
+// Define SUBGROUP (adapters with SUBGROUP and subgroups of at least SHARE invocations):
+// in the multiply-add loop lane l reads staged input chunk l % SHARE and the subgroup
+// shares the SHARE chunks by subgroupBroadcast, so each invocation loads one input vec4 per
+// SHARE weight vec4s instead of one per weight vec4; on llvmpipe every workgroup-memory
+// load is a loop over the lanes, so this halves the loads of the head's first layer.
+// Every invocation then stays to the end (a broadcast reads other lanes' values); outputs
+// past the layer's width compute on a clamped row and store nothing.
 
 struct Params {
     in_offset: u32, in_features: u32, out_features: u32, chunks_per_split: u32,
@@ -24,6 +31,8 @@ struct Params {
 
 const WG: u32 = 64u;
 const SPLIT: u32 = 512u;
+// Input chunks shared per subgroupBroadcast round (the lanes that load them).
+const SHARE: u32 = 8u;
 // As vec4s: on llvmpipe every workgroup-memory load is a loop over the lanes, so one
 // vec4 load costs about what one f32 load does.
 var<workgroup> xs: array<vec4<f32>, SPLIT / 4u>;
@@ -43,8 +52,14 @@ fn input_value(i: u32) -> f32 {
     return activate(x, p.in_activation);
 }
 
-@compute @workgroup_size(64, 1, 1)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+@compute @workgroup_size(WG, 1, 1)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+#ifdef SUBGROUP
+    @builtin(subgroup_invocation_id) lane: u32,
+#endif
+) {
     let split = wid.y;
     let chunks = (p.in_features + 3u) / 4u;
     let c0 = split * p.chunks_per_split;
@@ -56,12 +71,34 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         xs[k] = x;
     }
     workgroupBarrier();
+    var acc = vec4<f32>(0.0);
+#ifdef SUBGROUP
+    let o_raw = wid.x * WG + lid;
+    let o = min(o_raw, p.out_features - 1u);
+    let n = c1 - c0;
+    for (var k0 = 0u; k0 < n; k0 += SHARE) {
+        // Chunks past this split's range are zero for every lane.
+        let k = k0 + lane % SHARE;
+        let mine = select(vec4<f32>(0.0), xs[min(k, n - 1u)], k < n);
+        let row = (c0 + k0) * p.out_features + o;
+        let last = (c1 - 1u) * p.out_features + o;
+        acc = fma(weights[row], subgroupBroadcast(mine, 0u), acc);
+        acc = fma(weights[min(row + p.out_features, last)], subgroupBroadcast(mine, 1u), acc);
+        acc = fma(weights[min(row + 2u * p.out_features, last)], subgroupBroadcast(mine, 2u), acc);
+        acc = fma(weights[min(row + 3u * p.out_features, last)], subgroupBroadcast(mine, 3u), acc);
+        acc = fma(weights[min(row + 4u * p.out_features, last)], subgroupBroadcast(mine, 4u), acc);
+        acc = fma(weights[min(row + 5u * p.out_features, last)], subgroupBroadcast(mine, 5u), acc);
+        acc = fma(weights[min(row + 6u * p.out_features, last)], subgroupBroadcast(mine, 6u), acc);
+        acc = fma(weights[min(row + 7u * p.out_features, last)], subgroupBroadcast(mine, 7u), acc);
+    }
+    if o_raw >= p.out_features { return; }
+#else
     let o = wid.x * WG + lid;
     if o >= p.out_features { return; }
-    var acc = vec4<f32>(0.0);
     for (var c = c0; c < c1; c++) {
         acc = fma(weights[c * p.out_features + o], xs[c - c0], acc);
     }
+#endif
     let sum = acc.x + acc.y + acc.z + acc.w;
     if p.out_direct == 1u {
         output[p.out_offset + o] = activate(bias[o] + sum, p.out_activation);

@@ -17,22 +17,17 @@ struct Params {
 @group(0) @binding(4) var<storage, read> flow: array<f32>;    // u0, 2 x H x W
 @group(0) @binding(5) var<storage, read_write> state: array<f32>; // 4 x H x W
 
+#import sampling
+
+// Samples of i1 (`which` 0) or grad1 at a coordinate inside the image.
 fn bilinear(buf_offset: u32, sx: f32, sy: f32, which: u32) -> f32 {
-    let x0 = u32(floor(sx));
-    let y0 = u32(floor(sy));
-    let x1 = min(x0 + 1u, p.width - 1u);
-    let y1 = min(y0 + 1u, p.height - 1u);
+    let k = clamped_corners(i32(floor(sx)), i32(floor(sy)), p.width, p.height) + buf_offset;
     let ax = sx - floor(sx);
     let ay = sy - floor(sy);
-    var a: f32; var b: f32; var c: f32; var d: f32;
     if which == 0u {
-        a = i1[buf_offset + y0 * p.width + x0]; b = i1[buf_offset + y0 * p.width + x1];
-        c = i1[buf_offset + y1 * p.width + x0]; d = i1[buf_offset + y1 * p.width + x1];
-    } else {
-        a = grad1[buf_offset + y0 * p.width + x0]; b = grad1[buf_offset + y0 * p.width + x1];
-        c = grad1[buf_offset + y1 * p.width + x0]; d = grad1[buf_offset + y1 * p.width + x1];
+        return lerp2(i1[k.x], i1[k.y], i1[k.z], i1[k.w], ax, ay);
     }
-    return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
+    return lerp2(grad1[k.x], grad1[k.y], grad1[k.z], grad1[k.w], ax, ay);
 }
 
 @compute @workgroup_size(8, 8, 1)

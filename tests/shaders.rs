@@ -1,10 +1,17 @@
-//! Every shader parses and validates with naga (all validation flags), and the binding
-//! list in the Rust registry mirrors the shader's declarations.
+//! Every shader composes, parses and validates with naga (all validation flags), its
+//! interface can be read from it (the registry holds no binding list), and the Rust side's
+//! `Params` structs, limits and dispatch arithmetic agree with what naga reads.
 
+use deepavo::gpu::compose::{compose, SHARED_MODULES};
 use deepavo::gpu::registry::{
-    params_layouts, reflect_bindings, reflect_params, validate, Binding, ParamsLayout, ShaderSpec, SHADERS,
+    params_layouts, reflect_bindings, reflect_params, reflect_workgroup_size, validate, Binding, ParamsLayout,
+    ShaderSpec, SHADERS,
 };
 use deepavo::gpu::Shader;
+
+fn module(shader: Shader) -> naga::Module {
+    validate(shader.spec()).unwrap().1
+}
 
 #[test]
 fn every_shader_validates_with_naga() {
@@ -18,23 +25,101 @@ fn every_shader_validates_with_naga() {
 }
 
 #[test]
-fn registry_bindings_mirror_the_shaders() {
+fn every_shader_declares_bindings_the_engine_can_derive() {
+    // Params uniform at binding 0, then storage buffers numbered 1, 2, ...: what
+    // `Kernels` builds the layouts from. A variant keeps its stage's interface.
     for spec in SHADERS {
-        let module = validate(spec).unwrap();
-        let found = reflect_bindings(&module);
-        let expected: Vec<(u32, Binding)> = spec.bindings.iter().enumerate().map(|(i, b)| (i as u32, *b)).collect();
-        assert_eq!(found, expected, "{}: shader bindings differ from the registry", spec.file);
+        let (_, m) = validate(spec).unwrap();
+        let bindings = reflect_bindings(spec.name, &m).unwrap_or_else(|e| panic!("{e}"));
+        assert!(bindings[1..].iter().all(|b| *b != Binding::Uniform), "{}: {bindings:?}", spec.name);
+        reflect_workgroup_size(spec.name, &m).unwrap_or_else(|e| panic!("{e}"));
+    }
+    for (variant, base) in [
+        (Shader::Conv2dSubgroup, Shader::Conv2d),
+        (Shader::CbamChannelPoolSubgroup, Shader::CbamChannelPool),
+        (Shader::FullyConnectedSubgroup, Shader::FullyConnected),
+    ] {
+        let read = |s: Shader| reflect_bindings(s.spec().name, &module(s)).unwrap();
+        assert_eq!(read(variant), read(base), "{}", variant.spec().name);
+        assert_eq!(variant.spec().file, base.spec().file, "a variant is a define of its stage's source");
     }
 }
 
 #[test]
+fn bindings_the_engine_cannot_bind_are_refused() {
+    let parse = |src: &str| naga::front::wgsl::parse_str(src).unwrap();
+    let gap = parse(
+        "struct P { n: u32 }
+        @group(0) @binding(0) var<uniform> p: P;
+        @group(0) @binding(2) var<storage, read_write> out: array<f32>;
+        @compute @workgroup_size(8) fn main() { out[0] = f32(p.n); }",
+    );
+    let err = reflect_bindings("gap.wgsl", &gap).unwrap_err().to_string();
+    assert!(err.contains("gap.wgsl") && err.contains("@binding(2)"), "{err}");
+    let no_uniform = parse(
+        "@group(0) @binding(0) var<storage, read_write> out: array<f32>;
+        @compute @workgroup_size(8) fn main() { out[0] = 1.0; }",
+    );
+    assert!(reflect_bindings("u.wgsl", &no_uniform).unwrap_err().to_string().contains("uniform"));
+    let overridden = parse(
+        "override WG: u32 = 8u;
+        @compute @workgroup_size(WG) fn main() { }",
+    );
+    assert!(reflect_workgroup_size("o.wgsl", &overridden).unwrap_err().to_string().contains("constant"));
+}
+
+#[test]
 fn every_wgsl_file_is_registered() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
-    for entry in std::fs::read_dir(&dir).unwrap() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    for entry in std::fs::read_dir(&root).unwrap() {
         let name = entry.unwrap().file_name().into_string().unwrap();
         if name.ends_with(".wgsl") {
             assert!(SHADERS.iter().any(|s| s.file == name), "{name} is in shaders/ but not in the registry");
         }
+    }
+    // Every shared module is known to the composer and imported by some stage.
+    for entry in std::fs::read_dir(root.join("shared")).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        let module = name.strip_suffix(".wgsl").unwrap_or_else(|| panic!("shaders/shared/{name} is not WGSL"));
+        assert!(SHARED_MODULES.iter().any(|(n, _)| *n == module), "shaders/shared/{name} is not in SHARED_MODULES");
+        let import = format!("#import {module}");
+        assert!(SHADERS.iter().any(|s| s.source.contains(&import)), "no shader imports {module}");
+    }
+}
+
+#[test]
+fn the_composer_keeps_the_defined_blocks_and_pastes_imports_once() {
+    let source = "#import sampling\n#import sampling\na\n#ifdef X\nb\n#ifndef Y\nc\n#else\nd\n#endif\n#else\ne\n#endif\nf\n";
+    let kept = |defines: &[&str]| -> Vec<String> {
+        compose("t.wgsl", source, defines)
+            .unwrap()
+            .lines()
+            .filter(|l| l.len() == 1 && *l != "}")
+            .map(str::to_string)
+            .collect()
+    };
+    assert_eq!(kept(&[]), ["a", "e", "f"]);
+    assert_eq!(kept(&["X"]), ["a", "b", "c", "f"]);
+    assert_eq!(kept(&["X", "Y"]), ["a", "b", "d", "f"]);
+    let once = compose("t.wgsl", source, &[]).unwrap();
+    assert_eq!(once.matches("fn lerp2(").count(), 1, "an import is pasted once");
+    // Directive lines stay lines, so a line keeps its number when nothing above it is imported.
+    assert_eq!(compose("t.wgsl", "#ifdef X\nb\n#endif\nc\n", &[]).unwrap(), "\n\n\nc\n");
+}
+
+#[test]
+fn the_composer_names_the_file_and_line_of_a_bad_directive() {
+    for (source, expected) in [
+        ("a\n#import nowhere\n", "line 2: no shared module 'nowhere'"),
+        ("#ifdef X\na\n", "line 1: #ifdef without #endif"),
+        ("#endif\n", "line 1: #endif without #ifdef"),
+        ("#ifdef X\n#else\n#else\n#endif\n", "line 3: a second #else"),
+        ("#define X\n", "line 1: unknown directive #define"),
+        ("#ifdef\n#endif\n", "line 1: #ifdef needs a define"),
+        ("#ifdef X Y\n#endif\n", "line 1: unexpected 'Y'"),
+    ] {
+        let err = compose("bad.wgsl", source, &[]).unwrap_err().to_string();
+        assert!(err.contains("bad.wgsl") && err.contains(expected), "{source:?}: {err}");
     }
 }
 
@@ -42,9 +127,10 @@ fn every_wgsl_file_is_registered() {
 fn a_broken_shader_fails_with_nagas_message() {
     let broken = ShaderSpec {
         shader: SHADERS[0].shader,
+        name: "broken.wgsl",
         file: "broken.wgsl",
         source: "@compute @workgroup_size(1) fn main() { let x: f32 = 1u; }",
-        bindings: &[],
+        defines: &[],
         subgroup: false,
     };
     let err = validate(&broken).unwrap_err().to_string();
@@ -89,7 +175,7 @@ fn params_structs_match_the_wgsl_layouts() {
     let layouts = params_layouts();
     let mut failures = Vec::new();
     for spec in SHADERS {
-        let module = validate(spec).unwrap();
+        let (_, module) = validate(spec).unwrap();
         let wgsl = reflect_params(&module).unwrap_or_else(|| panic!("{}: no uniform struct at binding 0", spec.file));
         let Some((_, rust)) = layouts.iter().find(|(s, _)| *s == spec.shader) else {
             failures.push(format!("{}: no Rust Params layout registered", spec.file));
@@ -106,8 +192,7 @@ fn params_structs_match_the_wgsl_layouts() {
 #[test]
 fn the_params_check_catches_a_drifted_field() {
     // The check itself can fail: move one field, drop one, or grow the struct.
-    let module = validate(Shader::Conv2d.spec()).unwrap();
-    let wgsl = reflect_params(&module).unwrap();
+    let wgsl = reflect_params(&module(Shader::Conv2d)).unwrap();
     let (_, good) = params_layouts().into_iter().find(|(s, _)| *s == Shader::Conv2d).unwrap();
     assert!(compare_params("conv2d.wgsl", &good, &wgsl).is_ok());
     let mut moved = good.clone();
@@ -122,70 +207,67 @@ fn the_params_check_catches_a_drifted_field() {
 }
 
 fn workgroup_size(shader: Shader) -> [u32; 3] {
-    validate(shader.spec()).unwrap().entry_points[0].workgroup_size
+    reflect_workgroup_size(shader.spec().name, &module(shader)).unwrap()
 }
 
 /// The literal a shader's `const NAME` is initialised with.
 fn const_literal(shader: Shader, name: &str) -> naga::Literal {
-    let module = validate(shader.spec()).unwrap();
+    let module = module(shader);
     let (_, c) = module
         .constants
         .iter()
         .find(|(_, c)| c.name.as_deref() == Some(name))
-        .unwrap_or_else(|| panic!("{}: no const {name}", shader.spec().file));
+        .unwrap_or_else(|| panic!("{}: no const {name}", shader.spec().name));
     match module.global_expressions[c.init] {
         naga::Expression::Literal(literal) => literal,
-        ref e => panic!("{}: const {name} is {e:?}", shader.spec().file),
+        ref e => panic!("{}: const {name} is {e:?}", shader.spec().name),
     }
 }
 
 fn const_u32(shader: Shader, name: &str) -> u32 {
     match const_literal(shader, name) {
         naga::Literal::U32(v) => v,
-        other => panic!("{}: const {name} is {other:?}, not u32", shader.spec().file),
+        other => panic!("{}: const {name} is {other:?}, not u32", shader.spec().name),
     }
 }
 
 fn const_f32(shader: Shader, name: &str) -> f32 {
     match const_literal(shader, name) {
         naga::Literal::F32(v) => v,
-        other => panic!("{}: const {name} is {other:?}, not f32", shader.spec().file),
+        other => panic!("{}: const {name} is {other:?}, not f32", shader.spec().name),
     }
 }
 
 #[test]
 fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
-    use deepavo::gpu::head::{REDUCE_WORKGROUP, SPLIT_K_WORKGROUP};
+    // The ops cover their invocations with the workgroup size naga reads from each shader
+    // (`Kernels::cover`); what the Rust side still states are the blocks an invocation
+    // takes and the limits the shaders' arrays are sized for.
     use deepavo::gpu::GpuConv;
-    let [wx, wy] = GpuConv::WORKGROUP;
-    assert_eq!(workgroup_size(Shader::Conv2d), [wx as u32, wy as u32, 1]);
-    assert_eq!(const_u32(Shader::Conv2d, "PX") as usize, GpuConv::PIXEL_BLOCK);
-    assert_eq!(const_u32(Shader::Conv2d, "OCB") as usize, GpuConv::OUT_CHANNEL_BLOCK);
+    for conv in [Shader::Conv2d, Shader::Conv2dSubgroup] {
+        assert_eq!(const_u32(conv, "PX") as usize, GpuConv::PIXEL_BLOCK);
+        assert_eq!(const_u32(conv, "OCB") as usize, GpuConv::OUT_CHANNEL_BLOCK);
+        assert_eq!(const_u32(conv, "MAX_PROBLEMS") as usize, GpuConv::MAX_BATCH);
+    }
     assert_eq!(const_u32(Shader::Conv2d, "OCV") * 4, const_u32(Shader::Conv2d, "OCB"));
-    // The subgroup convolution shares conv2d.wgsl's weight packing and blocks; its 1-D
-    // workgroup covers SUBGROUP_WORKGROUP * PIXEL_BLOCK pixels of the row-major order.
-    let sg = Shader::Conv2dSubgroup;
-    assert_eq!(workgroup_size(sg), [GpuConv::SUBGROUP_WORKGROUP as u32, 1, 1]);
-    assert_eq!(const_u32(sg, "WG") as usize, GpuConv::SUBGROUP_WORKGROUP);
-    assert_eq!(const_u32(sg, "PX") as usize, GpuConv::PIXEL_BLOCK);
-    assert_eq!(const_u32(sg, "OCB") as usize, GpuConv::OUT_CHANNEL_BLOCK);
-    assert_eq!(const_u32(sg, "MAX_PROBLEMS") as usize, GpuConv::MAX_BATCH);
-    assert_eq!(workgroup_size(Shader::FullyConnected), [SPLIT_K_WORKGROUP as u32, 1, 1]);
-    assert_eq!(const_u32(Shader::FullyConnected, "WG") as usize, SPLIT_K_WORKGROUP);
-    assert_eq!(workgroup_size(Shader::FcReduce), [REDUCE_WORKGROUP as u32, 1, 1]);
-    assert_eq!(const_u32(Shader::FullyConnected, "SPLIT") as usize, deepavo::gpu::head::SPLIT_K_INPUTS);
-    // The subgroup variant: the same split and workgroup, SUBGROUP_SHARE lanes per round.
-    let fc = Shader::FullyConnectedSubgroup;
-    assert_eq!(workgroup_size(fc), [SPLIT_K_WORKGROUP as u32, 1, 1]);
-    assert_eq!(const_u32(fc, "WG") as usize, SPLIT_K_WORKGROUP);
-    assert_eq!(const_u32(fc, "SPLIT") as usize, deepavo::gpu::head::SPLIT_K_INPUTS);
-    assert_eq!(const_u32(fc, "SHARE") as usize, deepavo::gpu::head::SUBGROUP_SHARE);
+    // The subgroup variant is one-dimensional (subgroup builtins require it).
+    assert_eq!(workgroup_size(Shader::Conv2dSubgroup), [const_u32(Shader::Conv2dSubgroup, "WG"), 1, 1]);
+    for fc in [Shader::FullyConnected, Shader::FullyConnectedSubgroup] {
+        // One output per invocation along x, one split per workgroup along y.
+        assert_eq!(workgroup_size(fc), [const_u32(fc, "WG"), 1, 1]);
+        assert_eq!(const_u32(fc, "SPLIT") as usize, deepavo::gpu::head::SPLIT_K_INPUTS);
+        assert_eq!(const_u32(fc, "SHARE") as usize, deepavo::gpu::head::SUBGROUP_SHARE);
+    }
+    assert_eq!(workgroup_size(Shader::FcReduce)[1..], [1, 1]);
+    for pool in [Shader::CbamChannelPool, Shader::CbamChannelPoolSubgroup] {
+        // One workgroup per (channel, map), whatever its size.
+        assert_eq!(workgroup_size(pool), [const_u32(pool, "WG"), 1, 1]);
+    }
     // The CBAM shaders' limits and blocks.
     use deepavo::gpu::cbam;
     assert_eq!(const_u32(Shader::CbamGateSpatialPool, "MAX_CHANNELS") as usize, cbam::MAX_CHANNELS);
     assert_eq!(const_u32(Shader::CbamGateSpatialPool, "MAX_HIDDEN") as usize, cbam::MAX_HIDDEN);
-    assert_eq!(const_u32(Shader::CbamGateSpatialPool, "WG") as usize, cbam::GATE_WORKGROUP);
-    assert_eq!(workgroup_size(Shader::CbamGateSpatialPool), [cbam::GATE_WORKGROUP as u32, 1, 1]);
+    assert_eq!(workgroup_size(Shader::CbamGateSpatialPool), [const_u32(Shader::CbamGateSpatialPool, "WG"), 1, 1]);
     assert_eq!(const_u32(Shader::CbamGatePool, "TILE") as usize, cbam::POOL_TILE);
     assert_eq!(workgroup_size(Shader::CbamGatePool), [cbam::POOL_TILE as u32, cbam::POOL_TILE as u32, 1]);
     assert_eq!(const_u32(Shader::CbamGatePool, "MAX_REGION_SIDE") as usize, cbam::POOL_MAX_REGION_SIDE);
@@ -193,22 +275,18 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
         const_u32(Shader::CbamGatePool, "MAX_POOL_TAPS") as usize,
         cbam::POOL_MAX_KERNEL * cbam::POOL_MAX_KERNEL
     );
-    assert_eq!(const_u32(Shader::Conv2d, "MAX_PROBLEMS") as usize, GpuConv::MAX_BATCH);
-    // The dense-inverse-search shaders: 2-D tiles of the dispatch arithmetic, and the
-    // limits their private and workgroup arrays are sized for.
-    use deepavo::gpu::ops::TILE;
-    for shader in [Shader::DisPatchSearch, Shader::DisDensify, Shader::DisRefine, Shader::FlowUpsample] {
-        assert_eq!(workgroup_size(shader), [TILE, TILE, 1], "{}", shader.spec().file);
-    }
+    // The dense-inverse-search shaders: the limits their private and workgroup arrays are
+    // sized for; dis_refine's tile is its workgroup.
+    let refine = Shader::DisRefine;
+    let tile = const_u32(refine, "TILE");
+    assert_eq!(workgroup_size(refine), [tile, tile, 1]);
     let max_patch = deepavo::cpu::MAX_PATCH_SIZE as u32;
     assert_eq!(const_u32(Shader::DisPatchSearch, "MAX_PATCH_PIXELS"), max_patch * max_patch);
-    let refine = Shader::DisRefine;
     let sweeps = deepavo::gpu::MAX_REFINE_SWEEPS as u32;
-    assert_eq!(const_u32(refine, "TILE"), TILE);
     assert_eq!(const_u32(refine, "MAX_SWEEPS"), sweeps);
-    assert_eq!(const_u32(refine, "MAX_SIDE"), TILE + 2 * sweeps);
-    assert_eq!(const_u32(refine, "MAX_CELLS"), (TILE + 2 * sweeps) * (TILE + 2 * sweeps));
-    assert!(const_u32(refine, "CELLS_PER_INVOCATION") * TILE * TILE >= const_u32(refine, "MAX_CELLS"));
+    assert_eq!(const_u32(refine, "MAX_SIDE"), tile + 2 * sweeps);
+    assert_eq!(const_u32(refine, "MAX_CELLS"), (tile + 2 * sweeps) * (tile + 2 * sweeps));
+    assert!(const_u32(refine, "CELLS_PER_INVOCATION") * tile * tile >= const_u32(refine, "MAX_CELLS"));
     assert_eq!(const_f32(refine, "ZETA2"), deepavo::cpu::REFINE_ZETA2);
     assert_eq!(const_f32(refine, "EPS2"), deepavo::cpu::REFINE_EPS2);
 }

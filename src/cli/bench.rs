@@ -133,7 +133,7 @@ impl Timing {
             let ms = t / 1e6;
             let stage: Vec<&str> = d.label.split('.').take(depth).collect();
             *self.gpu_ms_by_stage.entry(stage.join(".")).or_insert(0.0) += ms;
-            *self.gpu_ms_by_shader.entry(d.shader.spec().file.to_string()).or_insert(0.0) += ms;
+            *self.gpu_ms_by_shader.entry(d.shader.spec().name.to_string()).or_insert(0.0) += ms;
             self.layers.push(layer(&d.label, ms, d.flops));
         }
         self.gpu_ms = Some(ns.iter().sum::<f64>() / 1e6);

@@ -22,8 +22,8 @@ pub fn run(_args: GpuArgs) -> deepavo::Result<()> {
     )?;
     outln!(
         "convolutions: {}, fully connected: {}",
-        GpuConv::shader_for(&ctx.features).spec().file,
-        deepavo::gpu::head::shader_for(&ctx.features).spec().file
+        GpuConv::shader_for(&ctx.features).spec().name,
+        deepavo::gpu::head::shader_for(&ctx.features).spec().name
     )?;
     let compiled = SHADERS.iter().filter(|s| !s.subgroup || ctx.features.subgroup).count();
     outln!("{compiled} shaders compiled")?;

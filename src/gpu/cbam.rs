@@ -17,12 +17,9 @@ use crate::layers::{PoolSpec, Shape3};
 
 /// Maps (branches) one dispatch takes.
 pub const MAX_MAPS: usize = 4;
-/// `cbam_channel_pool.wgsl`'s workgroup size.
-pub const CHANNEL_POOL_WORKGROUP: usize = 64;
-/// `cbam_gate_spatial_pool.wgsl`'s workgroup-memory limits and workgroup size.
+/// `cbam_gate_spatial_pool.wgsl`'s workgroup-memory limits.
 pub const MAX_CHANNELS: usize = 1024;
 pub const MAX_HIDDEN: usize = 128;
-pub const GATE_WORKGROUP: usize = 64;
 /// `cbam_gate_pool.wgsl`: pooled cells per workgroup side, and the most pixels per side
 /// under one tile ((TILE - 1) stride + kernel).
 pub const POOL_TILE: usize = 8;
@@ -193,6 +190,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&maps[0].0.tensor.buffer, &pooled.tensor.buffer],
+            // One workgroup per (channel, map).
             [c as u32, maps.len() as u32, 1],
         )
     }
@@ -246,7 +244,7 @@ impl Ops<'_> {
                 &gates.tensor.buffer,
                 &spatial_map.tensor.buffer,
             ],
-            [max_plane.div_ceil(GATE_WORKGROUP).max(1) as u32, maps.len() as u32, 1],
+            self.kernels.cover(Shader::CbamGateSpatialPool, [max_plane.max(1), maps.len(), 1]),
         )
     }
 
@@ -327,7 +325,7 @@ impl Ops<'_> {
             label,
             &params,
             &[input, gates_buffer, map_buffer, weights_buffer, &outputs[0].tensor.buffer],
-            [max_w.div_ceil(POOL_TILE) as u32, max_h.div_ceil(POOL_TILE) as u32, maps.len() as u32],
+            self.kernels.cover(Shader::CbamGatePool, [max_w, max_h, maps.len()]),
         )?;
         Ok((d, shapes))
     }

@@ -3,7 +3,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::ops::{tiles, u, Ops};
+use super::ops::{u, Ops};
 use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::View;
@@ -148,7 +148,7 @@ impl Ops<'_> {
                 &init_view.tensor.buffer,
                 &output.tensor.buffer,
             ],
-            [tiles(grid.nx), tiles(grid.ny), 1],
+            self.kernels.cover(Shader::DisPatchSearch, [grid.nx, grid.ny, 1]),
         )
     }
 
@@ -186,7 +186,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&i0.tensor.buffer, &i1.tensor.buffer, &patches.tensor.buffer, &output.tensor.buffer],
-            [tiles(grid.width), tiles(grid.height), 1],
+            self.kernels.cover(Shader::DisDensify, [grid.width, grid.height, 1]),
         )
     }
 
@@ -242,7 +242,7 @@ impl Ops<'_> {
                 &flow.tensor.buffer,
                 &output.tensor.buffer,
             ],
-            [tiles(width), tiles(height), 1],
+            self.kernels.cover(Shader::DisRefine, [width, height, 1]),
         )
     }
 
@@ -276,7 +276,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&input.tensor.buffer, &output.tensor.buffer],
-            [tiles(out_w), tiles(out_h), 2],
+            self.kernels.cover(Shader::FlowUpsample, [out_w, out_h, 2]),
         )
     }
 }

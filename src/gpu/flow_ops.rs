@@ -3,7 +3,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::ops::{tiles, u, Ops};
+use super::ops::{u, Ops};
 use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::View;
@@ -122,7 +122,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&input.tensor.buffer, &output.tensor.buffer],
-            [tiles(out.w), tiles(out.h), u(out.c)],
+            self.kernels.cover(Shader::PyramidDown, [out.w, out.h, out.c]),
         )?;
         Ok((d, out))
     }
@@ -138,7 +138,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&image.tensor.buffer, &output.tensor.buffer],
-            [tiles(w), tiles(h), 1],
+            self.kernels.cover(Shader::ImageGradient, [w, h, 1]),
         )
     }
 
@@ -176,7 +176,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&i0.tensor.buffer, &i1.tensor.buffer, &grad1.tensor.buffer, &flow.tensor.buffer, &state.tensor.buffer],
-            [tiles(w), tiles(h), 1],
+            self.kernels.cover(Shader::Tvl1Warp, [w, h, 1]),
         )
     }
 
@@ -205,7 +205,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&state.tensor.buffer, &dual.tensor.buffer, &flow.tensor.buffer],
-            [tiles(w), tiles(h), 1],
+            self.kernels.cover(Shader::Tvl1UpdateU, [w, h, 1]),
         )
     }
 
@@ -231,7 +231,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&flow.tensor.buffer, &dual.tensor.buffer],
-            [tiles(w), tiles(h), 1],
+            self.kernels.cover(Shader::Tvl1UpdateP, [w, h, 1]),
         )
     }
 
@@ -263,7 +263,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&input.tensor.buffer, &output.tensor.buffer],
-            [tiles(shape.w), tiles(shape.h), u(shape.c)],
+            self.kernels.cover(Shader::MedianFilter, [shape.w, shape.h, shape.c]),
         )
     }
 
@@ -306,7 +306,7 @@ impl Ops<'_> {
             label,
             &params,
             &[&i0.tensor.buffer, &i1.tensor.buffer, &flow.tensor.buffer, &output.tensor.buffer],
-            [tiles(width), tiles(height), 1],
+            self.kernels.cover(Shader::FlowSearch, [width, height, 1]),
         )
     }
 }

@@ -19,15 +19,11 @@ use crate::cpu::LinearWeights;
 use crate::error::{Error, Result};
 use crate::layers::Activation;
 
-/// `fully_connected.wgsl`'s workgroup size (outputs per workgroup).
-pub const SPLIT_K_WORKGROUP: usize = 64;
 /// Inputs per split-K workgroup (a multiple of 4: the weights are vec4 over inputs).
 pub const SPLIT_K_INPUTS: usize = 512;
-/// Input chunks `fully_connected_subgroup.wgsl` shares per round (the subgroup width it
+/// Input chunks the SUBGROUP variant of `fully_connected.wgsl` shares per round (the subgroup width it
 /// needs at least).
 pub const SUBGROUP_SHARE: usize = 8;
-/// `fc_reduce.wgsl`'s workgroup size.
-pub const REDUCE_WORKGROUP: usize = 64;
 
 /// The fully connected shader a device with `features` runs: the subgroup one shares the
 /// staged inputs across SUBGROUP_SHARE lanes, so it needs subgroups at least that wide.
@@ -169,13 +165,14 @@ impl Ops<'_> {
                 slope: 0.0,
                 _pad: [0; 2],
             };
+            let shader = shader_for(&self.ctx.features);
             dispatches.push(
                 self.record(
-                    shader_for(&self.ctx.features),
+                    shader,
                     &format!("{label}.fc{i}"),
                     &params,
                     &[&x.tensor.buffer, &l.weight.buffer, &in_bias.buffer, &l.bias.buffer, &y.tensor.buffer],
-                    [u(l.out_features.div_ceil(SPLIT_K_WORKGROUP)), u(l.splits), 1],
+                    self.kernels.cover(shader, [l.out_features, l.splits, 1]),
                 )?
                 .with_flops(2 * (l.in_features * l.out_features) as u64),
             );
@@ -193,7 +190,7 @@ impl Ops<'_> {
                     &format!("{label}.fc{i}.reduce"),
                     &reduce,
                     &[&l.partial.buffer, &l.bias.buffer, &output.tensor.buffer],
-                    [u(l.out_features.div_ceil(REDUCE_WORKGROUP)), 1, 1],
+                    self.kernels.cover(Shader::FcReduce, [l.out_features, 1, 1]),
                 )?);
             }
         }

@@ -1,6 +1,7 @@
 //! The GPU side: context, tensors, the shader registry, the op entries and schedules.
 
 pub mod cbam;
+pub mod compose;
 mod context;
 mod dis_ops;
 mod flow_ops;

@@ -14,13 +14,6 @@ use crate::cpu::{self, PixelOrder};
 use crate::error::{Error, Result};
 use crate::layers::{Conv2dSpec, ConvTranspose2dSpec, PoolSpec, Shape3};
 
-/// The side of the 2-D workgroups of the pointwise and stencil shaders (`tiles`).
-pub const TILE: u32 = 8;
-
-pub(super) fn tiles(n: usize) -> u32 {
-    (n as u32).div_ceil(TILE)
-}
-
 pub(super) fn u(n: usize) -> u32 {
     n as u32
 }
@@ -74,11 +67,6 @@ impl GpuConv {
     /// invocation.
     pub const OUT_CHANNEL_BLOCK: usize = 8;
     pub const PIXEL_BLOCK: usize = 4;
-    /// `conv2d.wgsl`'s workgroup size (x: pixel blocks of a row, y: rows).
-    pub const WORKGROUP: [usize; 2] = [8, 8];
-    /// `conv2d_subgroup.wgsl`'s one-dimensional workgroup (PIXEL_BLOCK pixels each, of
-    /// the row-major pixel order).
-    pub const SUBGROUP_WORKGROUP: usize = 64;
 
     /// The conv shaders' MAX_PROBLEMS: convolutions one dispatch can run.
     pub const MAX_BATCH: usize = 4;
@@ -350,7 +338,15 @@ impl<'a> Ops<'a> {
                 "{label}: {workgroups:?} workgroups exceed the adapter's {max} per dimension"
             )));
         }
-        debug_assert_eq!(buffers.len() + 1, shader.spec().bindings.len());
+        let bindings = self.kernels.get(shader).bindings.len();
+        if buffers.len() + 1 != bindings {
+            return Err(Error::Invalid(format!(
+                "{label}: {} buffers for {} with {} storage bindings",
+                buffers.len(),
+                shader.spec().name,
+                bindings - 1
+            )));
+        }
         let uniform = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some(label),
             contents: bytemuck::bytes_of(params),
@@ -439,22 +435,15 @@ impl<'a> Ops<'a> {
             ("ACTIVATION", activation as f64),
             ("SLOPE", slope as f64),
         ];
-        // The subgroup shader's workgroups take PIXEL_BLOCK pixels per invocation in
-        // row-major order, conv2d.wgsl's take 2-D tiles.
+        // An invocation of the subgroup variant takes PIXEL_BLOCK pixels of the row-major
+        // order, one of the other takes PIXEL_BLOCK pixels of a row.
         let shader = GpuConv::shader_for(&self.ctx.features);
-        let (shader, wg) = if shader == Shader::Conv2dSubgroup {
+        let wg = if shader == Shader::Conv2dSubgroup {
             let pixels = shapes.iter().map(|s| s.h * s.w).max().unwrap_or(0);
-            let per_group = GpuConv::PIXEL_BLOCK * GpuConv::SUBGROUP_WORKGROUP;
-            (Shader::Conv2dSubgroup, [u(pixels.div_ceil(per_group)), 1, u(groups * problems.len())])
+            self.kernels.cover(shader, [pixels.div_ceil(GpuConv::PIXEL_BLOCK), 1, groups * problems.len()])
         } else {
-            let [wx, wy] = GpuConv::WORKGROUP;
             let (max_w, max_h) = shapes.iter().fold((0, 0), |(a, b), s| (a.max(s.w), b.max(s.h)));
-            let wg = [
-                u(max_w.div_ceil(GpuConv::PIXEL_BLOCK).div_ceil(wx)),
-                u(max_h.div_ceil(wy)),
-                u(groups * problems.len()),
-            ];
-            (Shader::Conv2d, wg)
+            self.kernels.cover(shader, [max_w.div_ceil(GpuConv::PIXEL_BLOCK), max_h, groups * problems.len()])
         };
         let (input, output) = (problems[0].0, problems[0].2);
         let d = self
@@ -504,7 +493,7 @@ impl<'a> Ops<'a> {
             pad: u(spec.pad),
             _pad: 0,
         };
-        let wg = [tiles(out.w), tiles(out.h), u(out.c.div_ceil(4))];
+        let wg = self.kernels.cover(Shader::ConvTranspose2d, [out.w, out.h, out.c.div_ceil(4)]);
         let d = self
             .record(
                 Shader::ConvTranspose2d,
@@ -557,7 +546,7 @@ impl<'a> Ops<'a> {
             label,
             &params,
             &[&flow.tensor.buffer, &output.tensor.buffer],
-            [tiles(max_w), tiles(max_h), 8],
+            self.kernels.cover(Shader::QuadrantPool, [max_w, max_h, 8]),
         )
     }
 
@@ -595,7 +584,7 @@ impl<'a> Ops<'a> {
                 label,
                 &params,
                 &[&f1.tensor.buffer, &f2.tensor.buffer, &output.tensor.buffer],
-                [tiles(shape.w), tiles(shape.h), u(span)],
+                self.kernels.cover(Shader::CostVolume, [shape.w, shape.h, span]),
             )?
             .with_flops(2 * (out.len() * shape.c) as u64);
         Ok((d, out))
@@ -628,7 +617,7 @@ impl<'a> Ops<'a> {
             label,
             &params,
             &[&input.tensor.buffer, &flow.tensor.buffer, &output.tensor.buffer],
-            [tiles(shape.w), tiles(shape.h), 1],
+            self.kernels.cover(Shader::BackwardWarp, [shape.w, shape.h, 1]),
         )
     }
 
@@ -668,7 +657,7 @@ impl<'a> Ops<'a> {
             label,
             &params,
             &[&input.tensor.buffer, &output.tensor.buffer],
-            [tiles(out_w), tiles(out_h), u(out.c)],
+            self.kernels.cover(Shader::ResizeBilinear, [out_w, out_h, out.c]),
         )?;
         Ok((d, out))
     }
@@ -694,7 +683,7 @@ impl<'a> Ops<'a> {
             label,
             &params,
             &[&pixels.buffer, &output.tensor.buffer],
-            [tiles(pixels.width), tiles(pixels.height), 1],
+            self.kernels.cover(Shader::ImagePrepare, [pixels.width, pixels.height, 1]),
         )?;
         Ok((d, out))
     }

@@ -1,8 +1,10 @@
-//! The shader registry: every WGSL file in `shaders/`, its entry point and the binding list
-//! that mirrors the shader's `@group(0) @binding(i)` declarations. Pipelines are created
-//! once per context with explicit layouts built from these lists; a test checks each list
-//! against what naga reads from the shader.
+//! The shader registry: every stage's WGSL entry file in `shaders/` and the defines of
+//! its variant, composed with the shared modules (`compose`). Nothing about a shader's
+//! interface is written twice: its bindings, workgroup size and `Params` layout are read
+//! from the composed module by naga when the context compiles it, and a test checks the
+//! Rust `Params` structs against those layouts.
 
+use super::compose::compose;
 use super::GpuContext;
 use crate::error::{Error, Result};
 
@@ -46,59 +48,76 @@ pub enum Shader {
 
 pub struct ShaderSpec {
     pub shader: Shader,
+    /// What labels, errors and benchmarks call it: the file, and the defines if any.
+    pub name: &'static str,
+    /// The entry file in `shaders/`.
     pub file: &'static str,
     pub source: &'static str,
-    pub bindings: &'static [Binding],
+    /// The `#ifdef` defines of this variant.
+    pub defines: &'static [&'static str],
     /// Uses subgroup operations: compiled only on a device with SUBGROUP, and every use has
     /// a fallback shader.
     pub subgroup: bool,
 }
 
-use Binding::{ReadOnly as R, ReadWrite as W, Uniform as U};
+impl ShaderSpec {
+    /// The WGSL that naga and wgpu compile: the entry file with its imports and defines.
+    pub fn composed(&self) -> Result<String> {
+        compose(self.name, self.source, self.defines)
+    }
+}
 
 macro_rules! spec {
-    ($shader:ident, $file:literal, [$($b:expr),*]) => {
-        spec!($shader, $file, [$($b),*], false)
-    };
-    ($shader:ident, $file:literal, [$($b:expr),*], $subgroup:expr) => {
+    ($shader:ident, $file:literal) => {
         ShaderSpec {
             shader: Shader::$shader,
+            name: $file,
             file: $file,
             source: include_str!(concat!("../../shaders/", $file)),
-            bindings: &[$($b),*],
-            subgroup: $subgroup,
+            defines: &[],
+            subgroup: false,
+        }
+    };
+    ($shader:ident, $file:literal, subgroup) => {
+        ShaderSpec {
+            shader: Shader::$shader,
+            name: concat!($file, " [SUBGROUP]"),
+            file: $file,
+            source: include_str!(concat!("../../shaders/", $file)),
+            defines: &["SUBGROUP"],
+            subgroup: true,
         }
     };
 }
 
 /// Every shader of the engine, in `Shader` order.
 pub const SHADERS: &[ShaderSpec] = &[
-    spec!(Conv2d, "conv2d.wgsl", [U, W, R, R, W]),
-    spec!(Conv2dSubgroup, "conv2d_subgroup.wgsl", [U, W, R, R, W], true),
-    spec!(ConvTranspose2d, "conv_transpose2d.wgsl", [U, R, R, R, W]),
-    spec!(QuadrantPool, "quadrant_pool.wgsl", [U, R, W]),
-    spec!(CbamChannelPool, "cbam_channel_pool.wgsl", [U, R, W]),
-    spec!(CbamChannelPoolSubgroup, "cbam_channel_pool_subgroup.wgsl", [U, R, W], true),
-    spec!(CbamGateSpatialPool, "cbam_gate_spatial_pool.wgsl", [U, R, R, R, W, W]),
-    spec!(CbamGatePool, "cbam_gate_pool.wgsl", [U, R, R, R, R, W]),
-    spec!(FullyConnected, "fully_connected.wgsl", [U, R, R, R, R, W]),
-    spec!(FullyConnectedSubgroup, "fully_connected_subgroup.wgsl", [U, R, R, R, R, W], true),
-    spec!(FcReduce, "fc_reduce.wgsl", [U, R, R, W]),
-    spec!(CostVolume, "cost_volume.wgsl", [U, W, R, W]),
-    spec!(BackwardWarp, "backward_warp.wgsl", [U, R, R, W]),
-    spec!(ResizeBilinear, "resize_bilinear.wgsl", [U, R, W]),
-    spec!(ImagePrepare, "image_prepare.wgsl", [U, R, W]),
-    spec!(PyramidDown, "pyramid_down.wgsl", [U, R, W]),
-    spec!(ImageGradient, "image_gradient.wgsl", [U, R, W]),
-    spec!(Tvl1Warp, "tvl1_warp.wgsl", [U, R, R, R, R, W]),
-    spec!(Tvl1UpdateU, "tvl1_update_u.wgsl", [U, R, R, W]),
-    spec!(Tvl1UpdateP, "tvl1_update_p.wgsl", [U, R, W]),
-    spec!(MedianFilter, "median_filter.wgsl", [U, R, W]),
-    spec!(FlowSearch, "flow_search.wgsl", [U, R, R, R, W]),
-    spec!(DisPatchSearch, "dis_patch_search.wgsl", [U, R, R, R, R, W]),
-    spec!(DisDensify, "dis_densify.wgsl", [U, R, R, R, W]),
-    spec!(DisRefine, "dis_refine.wgsl", [U, R, R, R, R, R, W]),
-    spec!(FlowUpsample, "flow_upsample.wgsl", [U, R, W]),
+    spec!(Conv2d, "conv2d.wgsl"),
+    spec!(Conv2dSubgroup, "conv2d.wgsl", subgroup),
+    spec!(ConvTranspose2d, "conv_transpose2d.wgsl"),
+    spec!(QuadrantPool, "quadrant_pool.wgsl"),
+    spec!(CbamChannelPool, "cbam_channel_pool.wgsl"),
+    spec!(CbamChannelPoolSubgroup, "cbam_channel_pool.wgsl", subgroup),
+    spec!(CbamGateSpatialPool, "cbam_gate_spatial_pool.wgsl"),
+    spec!(CbamGatePool, "cbam_gate_pool.wgsl"),
+    spec!(FullyConnected, "fully_connected.wgsl"),
+    spec!(FullyConnectedSubgroup, "fully_connected.wgsl", subgroup),
+    spec!(FcReduce, "fc_reduce.wgsl"),
+    spec!(CostVolume, "cost_volume.wgsl"),
+    spec!(BackwardWarp, "backward_warp.wgsl"),
+    spec!(ResizeBilinear, "resize_bilinear.wgsl"),
+    spec!(ImagePrepare, "image_prepare.wgsl"),
+    spec!(PyramidDown, "pyramid_down.wgsl"),
+    spec!(ImageGradient, "image_gradient.wgsl"),
+    spec!(Tvl1Warp, "tvl1_warp.wgsl"),
+    spec!(Tvl1UpdateU, "tvl1_update_u.wgsl"),
+    spec!(Tvl1UpdateP, "tvl1_update_p.wgsl"),
+    spec!(MedianFilter, "median_filter.wgsl"),
+    spec!(FlowSearch, "flow_search.wgsl"),
+    spec!(DisPatchSearch, "dis_patch_search.wgsl"),
+    spec!(DisDensify, "dis_densify.wgsl"),
+    spec!(DisRefine, "dis_refine.wgsl"),
+    spec!(FlowUpsample, "flow_upsample.wgsl"),
 ];
 
 impl Shader {
@@ -107,37 +126,68 @@ impl Shader {
     }
 }
 
-/// Parses and validates one shader with naga (all validation flags and capabilities the
-/// engine may use), returning naga's message on failure.
-pub fn validate(spec: &ShaderSpec) -> Result<naga::Module> {
-    let module = naga::front::wgsl::parse_str(spec.source)
-        .map_err(|e| Error::Shader { shader: spec.file.to_string(), message: e.emit_to_string(spec.source) })?;
+/// Composes one shader and parses and validates it with naga (all validation flags and
+/// capabilities the engine may use), returning the composed source and its module, or
+/// naga's message on failure.
+pub fn validate(spec: &ShaderSpec) -> Result<(String, naga::Module)> {
+    let source = spec.composed()?;
+    let shader_error = |message| Error::Shader { shader: spec.name.to_string(), message };
+    let module = naga::front::wgsl::parse_str(&source).map_err(|e| shader_error(e.emit_to_string(&source)))?;
     naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
         .validate(&module)
-        .map_err(|e| Error::Shader { shader: spec.file.to_string(), message: e.emit_to_string(spec.source) })?;
-    Ok(module)
+        .map_err(|e| shader_error(e.emit_to_string(&source)))?;
+    Ok((source, module))
 }
 
-/// The binding list naga reads from a shader, for comparison with the registry.
-pub fn reflect_bindings(module: &naga::Module) -> Vec<(u32, Binding)> {
-    let mut out: Vec<(u32, Binding)> = module
-        .global_variables
-        .iter()
-        .filter_map(|(_, var)| {
-            let rb = var.binding.as_ref()?;
-            let kind = match var.space {
-                naga::AddressSpace::Uniform => Binding::Uniform,
-                naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE) => {
-                    Binding::ReadWrite
-                }
-                naga::AddressSpace::Storage { .. } => Binding::ReadOnly,
-                _ => return None,
-            };
-            Some((rb.group * 1000 + rb.binding, kind))
-        })
-        .collect();
-    out.sort_by_key(|b| b.0);
-    out
+/// The bindings of group 0 in binding order, read from the module; an error unless they
+/// are numbered 0, 1, 2... with nothing in another group (the layout the ops bind).
+pub fn reflect_bindings(name: &str, module: &naga::Module) -> Result<Vec<Binding>> {
+    let mut found: Vec<(u32, u32, Binding)> = Vec::new();
+    for (_, var) in module.global_variables.iter() {
+        let Some(rb) = var.binding.as_ref() else { continue };
+        let kind = match var.space {
+            naga::AddressSpace::Uniform => Binding::Uniform,
+            naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE) => {
+                Binding::ReadWrite
+            }
+            naga::AddressSpace::Storage { .. } => Binding::ReadOnly,
+            other => {
+                return Err(Error::Shader {
+                    shader: name.to_string(),
+                    message: format!("binding {} is in {other:?}; the engine binds buffers only", rb.binding),
+                })
+            }
+        };
+        found.push((rb.group, rb.binding, kind));
+    }
+    found.sort_by_key(|b| (b.0, b.1));
+    for (i, &(group, binding, _)) in found.iter().enumerate() {
+        if group != 0 || binding != i as u32 {
+            return Err(Error::Shader {
+                shader: name.to_string(),
+                message: format!("bindings must be @group(0) @binding(0, 1, 2...); found @group({group}) @binding({binding}) as number {i}"),
+            });
+        }
+    }
+    if found.first().map(|b| b.2) != Some(Binding::Uniform) {
+        return Err(Error::Shader { shader: name.to_string(), message: "binding 0 must be the Params uniform".to_string() });
+    }
+    Ok(found.into_iter().map(|b| b.2).collect())
+}
+
+/// The entry point `main`'s workgroup size, read from the module.
+pub fn reflect_workgroup_size(name: &str, module: &naga::Module) -> Result<[u32; 3]> {
+    let entry = module.entry_points.iter().find(|e| e.name == "main").ok_or_else(|| Error::Shader {
+        shader: name.to_string(),
+        message: "no entry point `main`".to_string(),
+    })?;
+    if entry.workgroup_size_overrides.is_some() {
+        return Err(Error::Shader {
+            shader: name.to_string(),
+            message: "the workgroup size must be constant (the dispatch arithmetic reads it)".to_string(),
+        });
+    }
+    Ok(entry.workgroup_size)
 }
 
 /// A compiled shader: its pipeline (override constants at their WGSL defaults), its
@@ -146,6 +196,10 @@ pub fn reflect_bindings(module: &naga::Module) -> Vec<(u32, Binding)> {
 pub struct Kernel {
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,
+    /// The bindings naga read from the shader, Params uniform first.
+    pub bindings: Vec<Binding>,
+    /// The workgroup size naga read from the shader.
+    pub workgroup_size: [u32; 3],
     pipeline_layout: wgpu::PipelineLayout,
     module: wgpu::ShaderModule,
 }
@@ -179,6 +233,13 @@ impl Kernels {
             .1
     }
 
+    /// The workgroups that cover `invocations` (one invocation per item along each axis)
+    /// with the shader's workgroup size, as naga read it from the shader.
+    pub fn cover(&self, shader: Shader, invocations: [usize; 3]) -> [u32; 3] {
+        let size = self.get(shader).workgroup_size;
+        std::array::from_fn(|i| (invocations[i] as u32).div_ceil(size[i]))
+    }
+
     /// The pipeline of `shader` with its `override` constants set to `constants`
     /// (compiled once per distinct set; it shares the shader's bind-group layout).
     pub fn specialised(
@@ -193,7 +254,7 @@ impl Kernels {
             return Ok(p.clone());
         }
         let kernel = self.get(shader);
-        let file = shader.spec().file;
+        let file = shader.spec().name;
         let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
         let pipeline = ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(file),
@@ -212,8 +273,10 @@ impl Kernels {
 }
 
 fn compile(ctx: &GpuContext, spec: &ShaderSpec) -> Result<Kernel> {
-    let entries: Vec<wgpu::BindGroupLayoutEntry> = spec
-        .bindings
+    let (source, module) = validate(spec)?;
+    let bindings = reflect_bindings(spec.name, &module)?;
+    let workgroup_size = reflect_workgroup_size(spec.name, &module)?;
+    let entries: Vec<wgpu::BindGroupLayoutEntry> = bindings
         .iter()
         .enumerate()
         .map(|(i, b)| wgpu::BindGroupLayoutEntry {
@@ -231,21 +294,19 @@ fn compile(ctx: &GpuContext, spec: &ShaderSpec) -> Result<Kernel> {
             count: None,
         })
         .collect();
-    let layout = ctx
-        .device
-        .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(spec.file), entries: &entries });
+    let label = Some(spec.name);
+    let layout = ctx.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label, entries: &entries });
     let pipeline_layout = ctx.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some(spec.file),
+        label,
         bind_group_layouts: &[Some(&layout)],
         immediate_size: 0,
     });
     let scope = ctx.device.push_error_scope(wgpu::ErrorFilter::Validation);
-    let module = ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(spec.file),
-        source: wgpu::ShaderSource::Wgsl(spec.source.into()),
-    });
+    let module = ctx
+        .device
+        .create_shader_module(wgpu::ShaderModuleDescriptor { label, source: wgpu::ShaderSource::Wgsl(source.into()) });
     let pipeline = ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some(spec.file),
+        label,
         layout: Some(&pipeline_layout),
         module: &module,
         entry_point: Some("main"),
@@ -253,9 +314,9 @@ fn compile(ctx: &GpuContext, spec: &ShaderSpec) -> Result<Kernel> {
         cache: None,
     });
     if let Some(err) = pollster::block_on(scope.pop()) {
-        return Err(Error::Shader { shader: spec.file.to_string(), message: err.to_string() });
+        return Err(Error::Shader { shader: spec.name.to_string(), message: err.to_string() });
     }
-    Ok(Kernel { pipeline, layout, pipeline_layout, module })
+    Ok(Kernel { pipeline, layout, bindings, workgroup_size, pipeline_layout, module })
 }
 
 /// Offsets and sizes of a Rust `Params` struct's fields (name, offset, size) and its size:

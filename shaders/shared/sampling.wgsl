@@ -1,0 +1,24 @@
+// Bilinear sampling and clamped indexing of row-major planes, shared by the flow shaders.
+// The rules are those of the CPU twins (`cpu::flow_ops`, `cpu::dis_ops`): the same
+// interpolation in the same order, so a shader matches its twin to rounding.
+
+// `i` clamped into 0..n-1.
+fn clamp_index(i: i32, n: u32) -> u32 {
+    return u32(clamp(i, 0, i32(n) - 1));
+}
+
+// Row-major indices in a width x height plane of the corners (x, y), (x + 1, y),
+// (x, y + 1) and (x + 1, y + 1), each coordinate clamped into the plane.
+fn clamped_corners(x: i32, y: i32, width: u32, height: u32) -> vec4<u32> {
+    let x0 = clamp_index(x, width);
+    let x1 = clamp_index(x + 1, width);
+    let r0 = clamp_index(y, height) * width;
+    let r1 = clamp_index(y + 1, height) * width;
+    return vec4<u32>(r0 + x0, r0 + x1, r1 + x0, r1 + x1);
+}
+
+// Bilinear interpolation of the corners a (0, 0), b (1, 0), c (0, 1), d (1, 1) at the
+// fraction (ax, ay).
+fn lerp2(a: f32, b: f32, c: f32, d: f32, ax: f32, ay: f32) -> f32 {
+    return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
+}
