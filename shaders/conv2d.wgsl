@@ -86,6 +86,16 @@ fn share_hi(w: f32) -> vec4<f32> {
     return vec4<f32>(subgroupBroadcast(w, 4u), subgroupBroadcast(w, 5u), subgroupBroadcast(w, 6u), subgroupBroadcast(w, 7u));
 }
 
+#else
+fn activate(v: vec4<f32>) -> vec4<f32> {
+    if ACTIVATION == 1u { return max(v, vec4<f32>(0.0)); }
+    if ACTIVATION == 2u { return select(v * SLOPE, v, v >= vec4<f32>(0.0)); }
+    return v;
+}
+
+#endif
+
+#ifdef SUBGROUP
 // One-dimensional: subgroup builtins require it.
 @compute @workgroup_size(WG, 1, 1)
 fn main(
@@ -93,6 +103,10 @@ fn main(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(subgroup_invocation_id) lane: u32,
 ) {
+#else
+@compute @workgroup_size(8, 8, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+#endif
     // Uniform over the workgroup, so leaving here keeps whole subgroups together.
     let problem = wid.z / p.groups;
     let group = wid.z % p.groups;
@@ -105,6 +119,7 @@ fn main(
     let out_offset = geo_in.w;
     let out_height = geo_out.x;
     let out_width = geo_out.y;
+#ifdef SUBGROUP
     let out_plane = out_height * out_width;
     // Output pixels are numbered row-major over the whole map and each invocation takes PX
     // consecutive ones (they may span two rows), so small maps waste no invocations.
@@ -176,27 +191,7 @@ fn main(
             output[out_offset + oc * out_plane + q] = activate(acc[j][c / 4u][c % 4u] + b);
         }
     }
-}
 #else
-fn activate(v: vec4<f32>) -> vec4<f32> {
-    if ACTIVATION == 1u { return max(v, vec4<f32>(0.0)); }
-    if ACTIVATION == 2u { return select(v * SLOPE, v, v >= vec4<f32>(0.0)); }
-    return v;
-}
-
-@compute @workgroup_size(8, 8, 1)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
-    let problem = wid.z / p.groups;
-    let group = wid.z % p.groups;
-    if problem >= p.count { return; }
-    let geo_in = p.problems[2u * problem];
-    let geo_out = p.problems[2u * problem + 1u];
-    let in_offset = geo_in.x;
-    let in_height = geo_in.y;
-    let in_width = geo_in.z;
-    let out_offset = geo_in.w;
-    let out_height = geo_out.x;
-    let out_width = geo_out.y;
     let ox0 = gid.x * PX;
     let oy = gid.y;
     let oc0 = group * OCB;
@@ -247,5 +242,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wi
             }
         }
     }
-}
 #endif
+}

@@ -14,7 +14,7 @@ struct Params {
 @group(0) @binding(3) var<storage, read> patches: array<f32>;      // 2 x ny x nx
 @group(0) @binding(4) var<storage, read_write> result: array<f32>; // 2 x H x W
 
-#import sampling
+#import plane
 
 fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
     let k = clamped_corners(x, y, p.width, p.height) + p.i1_offset;

@@ -25,7 +25,7 @@ struct Params {
 
 var<private> diff: array<f32, MAX_PATCH_PIXELS>;
 
-#import sampling
+#import plane
 
 fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
     let k = clamped_corners(x, y, p.width, p.height) + p.i1_offset;

@@ -34,7 +34,7 @@ var<workgroup> inc_v: array<f32, MAX_CELLS>;
 var<workgroup> edge_weight: array<f32, MAX_CELLS>;
 
 // Bilinear samples at (x, y) + fraction, indices clamped (cpu::dis_ops's one rule).
-#import sampling
+#import plane
 
 fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
     let k = clamped_corners(x, y, p.width, p.height) + p.i1_offset;

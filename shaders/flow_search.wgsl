@@ -20,7 +20,7 @@ struct Params {
 @group(0) @binding(3) var<storage, read> flow: array<f32>;        // u, 2 x H x W
 @group(0) @binding(4) var<storage, read_write> result: array<f32>; // u + best d, 2 x H x W
 
-#import sampling
+#import plane
 
 // At a coordinate inside the image (the caller clamps it).
 fn sample_i1(sx: f32, sy: f32) -> f32 {
@@ -30,11 +30,8 @@ fn sample_i1(sx: f32, sy: f32) -> f32 {
 
 @compute @workgroup_size(8, 8, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let x = gid.x;
-    let y = gid.y;
-    if x >= p.width || y >= p.height { return; }
-    let plane = p.height * p.width;
-    let pix = y * p.width + x;
+    let q = plane_pixel(gid, p.width, p.height);
+    if !q.inside { return; }
     let r = i32(p.radius);
     let pr = i32(p.patch_radius);
     let side = u32(2 * pr + 1);
@@ -50,20 +47,20 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var k = 0u; k < count; k++) {
         let qy = i32(k / side) - pr;
         let qx = i32(k % side) - pr;
-        let yy = u32(clamp(i32(y) + qy, 0, last_y));
-        let xx = u32(clamp(i32(x) + qx, 0, last_x));
+        let yy = u32(clamp(i32(q.y) + qy, 0, last_y));
+        let xx = u32(clamp(i32(q.x) + qx, 0, last_x));
         p0[k] = i0[p.i0_offset + yy * p.width + xx];
         sum0 += p0[k];
     }
     let mean0 = sum0 / area;
 
-    let u = flow[p.flow_offset + pix];
-    let v = flow[p.flow_offset + plane + pix];
+    let u = flow[p.flow_offset + q.index];
+    let v = flow[p.flow_offset + q.plane + q.index];
     var grid: array<f32, MAX_GRID_SIDE * MAX_GRID_SIDE>;
     for (var gy = 0u; gy < grid_side; gy++) {
-        let sy = clamp(f32(i32(y) + i32(gy) - reach) + v, 0.0, f32(last_y));
+        let sy = clamp(f32(i32(q.y) + i32(gy) - reach) + v, 0.0, f32(last_y));
         for (var gx = 0u; gx < grid_side; gx++) {
-            let sx = clamp(f32(i32(x) + i32(gx) - reach) + u, 0.0, f32(last_x));
+            let sx = clamp(f32(i32(q.x) + i32(gx) - reach) + u, 0.0, f32(last_x));
             grid[gy * grid_side + gx] = sample_i1(sx, sy);
         }
     }
@@ -95,6 +92,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
         }
     }
-    result[p.out_offset + pix] = u + f32(best_dx);
-    result[p.out_offset + plane + pix] = v + f32(best_dy);
+    result[p.out_offset + q.index] = u + f32(best_dx);
+    result[p.out_offset + q.plane + q.index] = v + f32(best_dy);
 }

@@ -11,7 +11,7 @@ struct Params {
 @group(0) @binding(1) var<storage, read> flow: array<f32>;          // 2 x Hi x Wi
 @group(0) @binding(2) var<storage, read_write> result: array<f32>;  // 2 x Ho x Wo
 
-#import sampling
+#import plane
 
 @compute @workgroup_size(8, 8, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

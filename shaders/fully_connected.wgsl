@@ -54,8 +54,7 @@ fn input_value(i: u32) -> f32 {
 
 @compute @workgroup_size(WG, 1, 1)
 fn main(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(local_invocation_index) lid: u32,
+    @builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32,
 #ifdef SUBGROUP
     @builtin(subgroup_invocation_id) lane: u32,
 #endif

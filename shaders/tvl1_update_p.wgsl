@@ -10,23 +10,22 @@ struct Params {
 @group(0) @binding(1) var<storage, read> flow: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dual: array<f32>;
 
+#import plane
+
 @compute @workgroup_size(8, 8, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let x = gid.x;
-    let y = gid.y;
-    if x >= p.width || y >= p.height { return; }
-    let plane = p.height * p.width;
-    let i = y * p.width + x;
+    let q = plane_pixel(gid, p.width, p.height);
+    if !q.inside { return; }
     let k = p.tau_over_theta;
     for (var c = 0u; c < 2u; c++) {
-        let f = c * plane;
-        let here = flow[f + i];
-        let dx = select(0.0, flow[f + i + 1u] - here, x + 1u < p.width);
-        let dy = select(0.0, flow[f + i + p.width] - here, y + 1u < p.height);
+        let f = c * q.plane;
+        let here = flow[f + q.index];
+        let dx = select(0.0, flow[f + q.index + 1u] - here, q.x + 1u < p.width);
+        let dy = select(0.0, flow[f + q.index + p.width] - here, q.y + 1u < p.height);
         let norm = sqrt(dx * dx + dy * dy);
-        let d = 2u * c * plane;
+        let d = 2u * c * q.plane;
         let denom = 1.0 + k * norm;
-        dual[d + i] = (dual[d + i] + k * dx) / denom;
-        dual[d + plane + i] = (dual[d + plane + i] + k * dy) / denom;
+        dual[d + q.index] = (dual[d + q.index] + k * dx) / denom;
+        dual[d + q.plane + q.index] = (dual[d + q.plane + q.index] + k * dy) / denom;
     }
 }

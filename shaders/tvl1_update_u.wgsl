@@ -26,31 +26,26 @@ fn divergence(cx: u32, cy: u32, base: u32) -> f32 {
     return d;
 }
 
+#import plane
+
 @compute @workgroup_size(8, 8, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let x = gid.x;
-    let y = gid.y;
-    if x >= p.width || y >= p.height { return; }
-    let plane = p.height * p.width;
-    let i = y * p.width + x;
-    let gx = state[i];
-    let gy = state[plane + i];
-    let g2 = state[2u * plane + i];
-    let rho_c = state[3u * plane + i];
-    var u = flow[i];
-    var v = flow[plane + i];
-    let rho = rho_c + gx * u + gy * v;
+    let q = plane_pixel(gid, p.width, p.height);
+    if !q.inside { return; }
+    let g = vec2<f32>(state[q.index], state[q.plane + q.index]);
+    let g2 = state[2u * q.plane + q.index];
+    let rho_c = state[3u * q.plane + q.index];
+    var uv = vec2<f32>(flow[q.index], flow[q.plane + q.index]);
+    // Thresholding: a step of lambda theta along g, or onto rho = 0.
+    let rho = rho_c + g.x * uv.x + g.y * uv.y;
     let lt = p.lambda_theta;
     if rho < -lt * g2 {
-        u += lt * gx;
-        v += lt * gy;
+        uv += lt * g;
     } else if rho > lt * g2 {
-        u -= lt * gx;
-        v -= lt * gy;
+        uv -= lt * g;
     } else if g2 > 1e-10 {
-        u -= rho * gx / g2;
-        v -= rho * gy / g2;
+        uv -= rho * g / g2;
     }
-    flow[i] = u + p.theta * divergence(x, y, 0u);
-    flow[plane + i] = v + p.theta * divergence(x, y, 2u * plane);
+    flow[q.index] = uv.x + p.theta * divergence(q.x, q.y, 0u);
+    flow[q.plane + q.index] = uv.y + p.theta * divergence(q.x, q.y, 2u * q.plane);
 }

@@ -17,7 +17,7 @@ struct Params {
 @group(0) @binding(4) var<storage, read> flow: array<f32>;    // u0, 2 x H x W
 @group(0) @binding(5) var<storage, read_write> state: array<f32>; // 4 x H x W
 
-#import sampling
+#import plane
 
 // Samples of i1 (`which` 0) or grad1 at a coordinate inside the image.
 fn bilinear(buf_offset: u32, sx: f32, sy: f32, which: u32) -> f32 {
@@ -32,26 +32,23 @@ fn bilinear(buf_offset: u32, sx: f32, sy: f32, which: u32) -> f32 {
 
 @compute @workgroup_size(8, 8, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let x = gid.x;
-    let y = gid.y;
-    if x >= p.width || y >= p.height { return; }
-    let plane = p.height * p.width;
-    let pix = y * p.width + x;
-    let u = flow[p.flow_offset + pix];
-    let v = flow[p.flow_offset + plane + pix];
-    let sx = f32(x) + u;
-    let sy = f32(y) + v;
+    let q = plane_pixel(gid, p.width, p.height);
+    if !q.inside { return; }
+    let u = flow[p.flow_offset + q.index];
+    let v = flow[p.flow_offset + q.plane + q.index];
+    let sx = f32(q.x) + u;
+    let sy = f32(q.y) + v;
     var gx = 0.0;
     var gy = 0.0;
     var rho_c = 0.0;
     if sx >= 0.0 && sy >= 0.0 && sx <= f32(p.width - 1u) && sy <= f32(p.height - 1u) {
         let w1 = bilinear(p.i1_offset, sx, sy, 0u);
         gx = bilinear(p.grad_offset, sx, sy, 1u);
-        gy = bilinear(p.grad_offset + plane, sx, sy, 1u);
-        rho_c = w1 - gx * u - gy * v - i0[p.i0_offset + pix];
+        gy = bilinear(p.grad_offset + q.plane, sx, sy, 1u);
+        rho_c = w1 - gx * u - gy * v - i0[p.i0_offset + q.index];
     }
-    state[p.out_offset + pix] = gx;
-    state[p.out_offset + plane + pix] = gy;
-    state[p.out_offset + 2u * plane + pix] = gx * gx + gy * gy;
-    state[p.out_offset + 3u * plane + pix] = rho_c;
+    state[p.out_offset + q.index] = gx;
+    state[p.out_offset + q.plane + q.index] = gy;
+    state[p.out_offset + 2u * q.plane + q.index] = gx * gx + gy * gy;
+    state[p.out_offset + 3u * q.plane + q.index] = rho_c;
 }

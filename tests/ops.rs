@@ -64,7 +64,7 @@ fn check_channel_range_on(ctx: &GpuContext, what: &str, out: &GpuTensor, c_off: 
     assert_eq!(outside, 0, "{what}: {outside} values outside the output channel range were overwritten");
 }
 
-/// With the default engine the convolutions run `conv2d_subgroup.wgsl` where the adapter
+/// With the default engine the convolutions run `conv2d.wgsl [SUBGROUP]` where the adapter
 /// offers SUBGROUP with subgroups of at least 8 lanes (lavapipe's are 8); the second test
 /// runs `conv2d.wgsl`, the path of adapters without them.
 #[test]
@@ -347,7 +347,7 @@ fn cbam_entries_reject_what_their_shaders_cannot_hold() {
     assert!(err.contains("kernel at most 4"), "{err}");
 }
 
-/// With the default engine the layers run `fully_connected_subgroup.wgsl` where the adapter
+/// With the default engine the layers run `fully_connected.wgsl [SUBGROUP]` where the adapter
 /// has subgroups of at least 8 lanes (lavapipe does); the second test runs
 /// `fully_connected.wgsl`.
 #[test]

@@ -89,7 +89,7 @@ fn every_wgsl_file_is_registered() {
 
 #[test]
 fn the_composer_keeps_the_defined_blocks_and_pastes_imports_once() {
-    let source = "#import sampling\n#import sampling\na\n#ifdef X\nb\n#ifndef Y\nc\n#else\nd\n#endif\n#else\ne\n#endif\nf\n";
+    let source = "#import plane\n#import plane\na\n#ifdef X\nb\n#ifndef Y\nc\n#else\nd\n#endif\n#else\ne\n#endif\nf\n";
     let kept = |defines: &[&str]| -> Vec<String> {
         compose("t.wgsl", source, defines)
             .unwrap()

@@ -11,9 +11,7 @@
 use crate::error::{Error, Result};
 
 /// The shared modules, by the name an `#import` gives.
-pub const SHARED_MODULES: &[(&str, &str)] = &[
-    ("sampling", include_str!("../../shaders/shared/sampling.wgsl")),
-];
+pub const SHARED_MODULES: &[(&str, &str)] = &[("plane", include_str!("../../shaders/shared/plane.wgsl"))];
 
 /// `source` (the entry file `file`) with its imports pasted and the `#ifdef` blocks of
 /// `defines` kept.
@@ -68,7 +66,12 @@ fn paste(
         match word {
             "ifdef" | "ifndef" => {
                 let defined = defines.contains(&name("a define")?);
-                blocks.push(Block { taken: defined == (word == "ifdef"), outer: keeping, in_else: false, line: number });
+                blocks.push(Block {
+                    taken: defined == (word == "ifdef"),
+                    outer: keeping,
+                    in_else: false,
+                    line: number,
+                });
             }
             "else" | "endif" if argument.is_some() => {
                 return Err(error(file, number, format!("#{word} takes nothing")));

@@ -1,6 +1,6 @@
 //! Fully connected layers on the GPU (the pose head), split-K: a wide layer is one pass
 //! over its weights spread across many workgroups (`fully_connected.wgsl`, or
-//! `fully_connected_subgroup.wgsl` where subgroups have SUBGROUP_SHARE lanes or more; vec4
+//! `fully_connected.wgsl [SUBGROUP]` where subgroups have SUBGROUP_SHARE lanes or more; vec4
 //! weights packed [in/4][out] at load), each writing partial sums for its input range; the next
 //! layer adds those partial sums, the bias and the ReLU as it stages its input, and a layer
 //! of at most SPLIT_K_INPUTS inputs writes its outputs directly. The shipped head

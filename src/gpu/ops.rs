@@ -49,7 +49,7 @@ fn pack_oc4(out_c: usize, in_c: usize, taps: usize, get: impl Fn(usize, usize, u
     pack_oc_blocks(4, out_c, in_c, taps, get)
 }
 
-/// Convolution weights on the GPU, packed for `conv2d.wgsl` and `conv2d_subgroup.wgsl`
+/// Convolution weights on the GPU, packed for `conv2d.wgsl` and `conv2d.wgsl [SUBGROUP]`
 /// (the same layout).
 #[derive(Debug)]
 pub struct GpuConv {

@@ -147,9 +147,7 @@ pub fn reflect_bindings(name: &str, module: &naga::Module) -> Result<Vec<Binding
         let Some(rb) = var.binding.as_ref() else { continue };
         let kind = match var.space {
             naga::AddressSpace::Uniform => Binding::Uniform,
-            naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE) => {
-                Binding::ReadWrite
-            }
+            naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE) => Binding::ReadWrite,
             naga::AddressSpace::Storage { .. } => Binding::ReadOnly,
             other => {
                 return Err(Error::Shader {
@@ -170,17 +168,21 @@ pub fn reflect_bindings(name: &str, module: &naga::Module) -> Result<Vec<Binding
         }
     }
     if found.first().map(|b| b.2) != Some(Binding::Uniform) {
-        return Err(Error::Shader { shader: name.to_string(), message: "binding 0 must be the Params uniform".to_string() });
+        return Err(Error::Shader {
+            shader: name.to_string(),
+            message: "binding 0 must be the Params uniform".to_string(),
+        });
     }
     Ok(found.into_iter().map(|b| b.2).collect())
 }
 
 /// The entry point `main`'s workgroup size, read from the module.
 pub fn reflect_workgroup_size(name: &str, module: &naga::Module) -> Result<[u32; 3]> {
-    let entry = module.entry_points.iter().find(|e| e.name == "main").ok_or_else(|| Error::Shader {
-        shader: name.to_string(),
-        message: "no entry point `main`".to_string(),
-    })?;
+    let entry = module
+        .entry_points
+        .iter()
+        .find(|e| e.name == "main")
+        .ok_or_else(|| Error::Shader { shader: name.to_string(), message: "no entry point `main`".to_string() })?;
     if entry.workgroup_size_overrides.is_some() {
         return Err(Error::Shader {
             shader: name.to_string(),

@@ -1,6 +1,21 @@
-// Bilinear sampling and clamped indexing of row-major planes, shared by the flow shaders.
-// The rules are those of the CPU twins (`cpu::flow_ops`, `cpu::dis_ops`): the same
-// interpolation in the same order, so a shader matches its twin to rounding.
+// Row-major planes: the pixel an invocation of a 2-D grid owns, clamped indexing and
+// bilinear sampling, shared by the flow shaders. The rules are those of the CPU twins
+// (`cpu::flow_ops`, `cpu::dis_ops`): the same interpolation in the same order, so a shader
+// matches its twin to rounding.
+
+// Pixel (x, y) of a width x height plane, its row-major index and the plane's size;
+// `inside` is false for the invocations of a workgroup past the plane's edges.
+struct Pixel {
+    x: u32,
+    y: u32,
+    index: u32,
+    plane: u32,
+    inside: bool,
+}
+
+fn plane_pixel(gid: vec3<u32>, width: u32, height: u32) -> Pixel {
+    return Pixel(gid.x, gid.y, gid.y * width + gid.x, width * height, gid.x < width && gid.y < height);
+}
 
 // `i` clamped into 0..n-1.
 fn clamp_index(i: i32, n: u32) -> u32 {
