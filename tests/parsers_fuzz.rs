@@ -213,6 +213,113 @@ proptest! {
     }
 }
 
+/// A little-endian CDR message: the encapsulation header, then fields aligned to their size.
+struct CdrWriter(Vec<u8>);
+
+impl CdrWriter {
+    fn new() -> Self {
+        CdrWriter(vec![0, 1, 0, 0])
+    }
+    fn align(&mut self, n: usize) {
+        while (self.0.len() - 4) % n != 0 {
+            self.0.push(0);
+        }
+    }
+    fn u32(&mut self, v: u32) -> &mut Self {
+        self.align(4);
+        self.0.extend(v.to_le_bytes());
+        self
+    }
+    fn f64(&mut self, v: f64) -> &mut Self {
+        self.align(8);
+        self.0.extend(v.to_le_bytes());
+        self
+    }
+    fn string(&mut self, s: &str) -> &mut Self {
+        self.u32(s.len() as u32 + 1);
+        self.0.extend(s.as_bytes());
+        self.0.push(0);
+        self
+    }
+    fn bytes(&mut self, b: &[u8]) -> &mut Self {
+        self.u32(b.len() as u32);
+        self.0.extend(b);
+        self
+    }
+    fn header(&mut self) -> &mut Self {
+        self.u32(1_700_000_000).u32(5).string("camera")
+    }
+}
+
+fn cdr_image(encoding: &str, channels: usize) -> Vec<u8> {
+    let (w, h) = (5, 3);
+    let mut m = CdrWriter::new();
+    m.header().u32(h).u32(w).string(encoding);
+    m.0.push(0);
+    m.u32(w * channels as u32).bytes(&vec![7; (w * h) as usize * channels]);
+    m.0
+}
+
+fn cdr_compressed(format: &str) -> Vec<u8> {
+    let mut m = CdrWriter::new();
+    m.header().string(format).bytes(&frame_png());
+    m.0
+}
+
+fn cdr_camera_info() -> Vec<u8> {
+    let mut m = CdrWriter::new();
+    m.header().u32(64).u32(96).string("plumb_bob").u32(5);
+    for d in [0.01, -0.002, 0.0, 0.0, 0.0] {
+        m.f64(d);
+    }
+    for k in [80.0, 0.0, 48.0, 0.0, 80.0, 32.0, 0.0, 0.0, 1.0] {
+        m.f64(k);
+    }
+    m.0
+}
+
+#[test]
+fn the_bag_messages_parse_when_valid() {
+    use deepavo::io::bag::{parse_camera_info, parse_compressed_image, parse_image};
+    for (encoding, channels) in [("mono8", 1), ("mono16", 2), ("rgb8", 3), ("bgr8", 3), ("rgba8", 4), ("bgra8", 4)] {
+        let (frame, time) = parse_image(&cdr_image(encoding, channels)).unwrap();
+        assert_eq!((frame.width, frame.height, frame.data.len()), (5, 3, 45), "{encoding}");
+        assert!((time - 1_700_000_000.000000005).abs() < 1e-6);
+    }
+    let err = parse_image(&cdr_image("yuv422", 2)).unwrap_err();
+    assert!(err.contains("yuv422") && err.contains("mono8"), "{err}");
+    let (frame, _) = parse_compressed_image(&cdr_compressed("png")).unwrap();
+    assert_eq!((frame.width, frame.height), (9, 5));
+    assert!(parse_compressed_image(&cdr_compressed("compressedDepth")).unwrap_err().contains("JPEG and PNG"));
+    let camera = parse_camera_info("/cam/camera_info", &cdr_camera_info()).unwrap();
+    assert_eq!((camera.width, camera.height, camera.k[0], camera.k[5], camera.d.len()), (96, 64, 80.0, 32.0, 5));
+    let cut = cdr_camera_info()[..60].to_vec();
+    assert!(parse_camera_info("/c", &cut).unwrap_err().contains("ends inside"));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 1500, failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn bag_images_never_panic_and_decode_to_their_size(bytes in prop_oneof![
+        mutated(cdr_image("rgb8", 3)), mutated(cdr_image("mono16", 2)), mutated(cdr_image("bgra8", 4)),
+        mutated(cdr_compressed("png")),
+    ]) {
+        use deepavo::io::bag::{parse_compressed_image, parse_image};
+        for parse in [parse_image, parse_compressed_image] {
+            if let Ok((frame, time)) = within_input_budget(bytes.len(), || parse(&bytes))? {
+                prop_assert_eq!(frame.data.len(), 3 * frame.width * frame.height);
+                prop_assert!(time.is_finite());
+            }
+        }
+    }
+
+    #[test]
+    fn camera_infos_never_panic(bytes in mutated(cdr_camera_info())) {
+        let _ = within_input_budget(bytes.len(), || deepavo::io::bag::parse_camera_info("/c", &bytes))?;
+    }
+}
+
 /// `bytes` in a file `name` of a fresh folder (removed when the guard drops).
 fn in_a_file(name: &str, bytes: &[u8]) -> (tempfile::TempDir, std::path::PathBuf) {
     let dir = tempfile::tempdir().unwrap();

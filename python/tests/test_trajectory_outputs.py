@@ -13,14 +13,6 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(scope="module")
-def cli():
-    subprocess.run(["cargo", "build", "--release", "--quiet", "--bin", "deepavo"], cwd=REPO, check=True)
-    path = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "release" / "deepavo"
-    assert path.is_file(), path
-    return str(path)
-
-
 def test_mcap_output_reads_back_with_the_mcap_package(cli, tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory

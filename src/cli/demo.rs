@@ -74,6 +74,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let seq_dir = kitti.join("sequences").join("00");
     let run_args = RunArgs {
         seq_dir: seq_dir.clone(),
+        topic: None,
         weights: weights_path,
         flow: FlowChoice::Model,
         flow_weights: None,

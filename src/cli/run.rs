@@ -7,6 +7,7 @@ use std::time::Instant;
 use deepavo::eval::align::Align;
 use deepavo::eval::evaluate_sequence;
 use deepavo::eval::plot::write_path_plot;
+use deepavo::io::bag::{is_bag, BagFrames};
 use deepavo::io::image::load_rgb8;
 use deepavo::io::image::Rgb8;
 use deepavo::io::kitti::{read_poses, Pose, PoseWriter};
@@ -32,9 +33,14 @@ pub enum FlowChoice {
 
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// A KITTI-layout sequence folder (`sequences/XX` with image_2/ or image_0/), or a video
-    /// file (any container and codec the system ffmpeg reads; its frame times are kept).
+    /// A KITTI-layout sequence folder (`sequences/XX` with image_2/ or image_0/), a video
+    /// file (any container and codec the system ffmpeg reads; its frame times are kept), or
+    /// a ROS 2 bag in MCAP (the .mcap file, or the bag folder with its metadata.yaml; the
+    /// frames of an Image or CompressedImage topic, their header stamps the times).
     pub seq_dir: PathBuf,
+    /// The image topic of a bag [default: its one image topic].
+    #[arg(long)]
+    pub topic: Option<String>,
     /// Pose-network weights [default: the shipped model weights/deepavo-synth.safetensors,
     /// built into the binary].
     #[arg(long)]
@@ -110,13 +116,26 @@ enum Input {
         video: Box<VideoFrames>,
         frames: usize,
     },
+    Bag {
+        path: PathBuf,
+        bag: Box<BagFrames>,
+        frames: usize,
+    },
 }
 
 impl Input {
     /// Opens `path`; a sequence's frame times come from its `times.txt` (KITTI's layout),
     /// else frame numbers at 10 Hz. A video's frames carry their own.
-    fn open(path: &std::path::Path, max_frames: Option<usize>) -> Result<Self> {
+    fn open(path: &std::path::Path, max_frames: Option<usize>, topic: Option<&str>) -> Result<Self> {
         let limit = max_frames.unwrap_or(usize::MAX);
+        if is_bag(path) {
+            let bag = BagFrames::open(path, topic)?;
+            let frames = bag.info().frames.min(limit);
+            return Ok(Input::Bag { path: path.to_path_buf(), bag: Box::new(bag), frames });
+        }
+        if let Some(t) = topic {
+            return Err(Error::Invalid(format!("--topic {t} is for a ROS 2 bag; {} is not one", path.display())));
+        }
         if path.is_file() {
             let video = VideoFrames::open(path)?;
             let frames = video.info().frames.min(limit);
@@ -142,7 +161,7 @@ impl Input {
     fn frames(&self) -> usize {
         match self {
             Input::Sequence { frames, .. } => frames.len(),
-            Input::Video { frames, .. } => *frames,
+            Input::Video { frames, .. } | Input::Bag { frames, .. } => *frames,
         }
     }
 
@@ -150,8 +169,8 @@ impl Input {
     fn name(&self) -> String {
         match self {
             Input::Sequence { seq, .. } => seq.name.clone(),
-            Input::Video { path, .. } => {
-                path.file_stem().map_or_else(|| "video".to_string(), |s| s.to_string_lossy().into_owned())
+            Input::Video { path, .. } | Input::Bag { path, .. } => {
+                path.file_stem().map_or_else(|| "recording".to_string(), |s| s.to_string_lossy().into_owned())
             }
         }
     }
@@ -163,13 +182,14 @@ impl Input {
                 let info = video.info();
                 format!("{} ({}x{} video)", path.display(), info.width, info.height)
             }
+            Input::Bag { path, bag, .. } => format!("{} (topic {})", path.display(), bag.info().topic),
         }
     }
 
     fn ground_truth(&self) -> Option<PathBuf> {
         match self {
             Input::Sequence { seq, .. } => seq.ground_truth.clone(),
-            Input::Video { .. } => None,
+            Input::Video { .. } | Input::Bag { .. } => None,
         }
     }
 
@@ -178,6 +198,7 @@ impl Input {
         match self {
             Input::Sequence { frames, .. } => frames.iter().map(|f| ("a frame", f.as_path())).collect(),
             Input::Video { path, .. } => vec![("the video", path.as_path())],
+            Input::Bag { bag, .. } => bag.info().files.iter().map(|f| ("the bag", f.as_path())).collect(),
         }
     }
 
@@ -186,6 +207,7 @@ impl Input {
         match self {
             Input::Sequence { frames, times, .. } => Ok(Some((load_rgb8(&frames[i])?, times[i]))),
             Input::Video { video, .. } => video.next_frame().transpose(),
+            Input::Bag { bag, .. } => bag.next_frame().transpose(),
         }
     }
 }
@@ -195,7 +217,16 @@ pub fn run(args: RunArgs) -> Result<()> {
 }
 
 pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
-    let mut input = Input::open(&args.seq_dir, args.max_frames)?;
+    let mut input = Input::open(&args.seq_dir, args.max_frames, args.topic.as_deref())?;
+    if let Input::Bag { bag, .. } = &input {
+        match &bag.info().camera {
+            Some(camera) => eprintln!(
+                "note: the bag's camera: {}; the frames go to the network as they are (the model was trained for its own camera)",
+                camera.describe()
+            ),
+            None => eprintln!("note: the bag has no CameraInfo; the frames go to the network as they are"),
+        }
+    }
     let weights = load_weights(args.weights.as_deref())?;
     let flow_config = flow_config_for(&weights)?;
     let (h, w) = (weights.config.input_height, weights.config.input_width);

@@ -1,6 +1,7 @@
 //! File formats: Middlebury `.flo` flow, KITTI flow PNGs, KITTI pose files, frames
 //! (PNG/JPEG), and the flow colour image.
 
+pub mod bag;
 pub mod flo;
 pub mod flow_color;
 pub mod image;
