@@ -16,7 +16,7 @@ import numpy as np
 
 from . import _native
 
-__all__ = ["Odometer", "flow", "evaluate", "__version__"]
+__all__ = ["Odometer", "frames", "trajectory", "flow", "evaluate", "__version__"]
 
 #: The package's version, the engine's (one workspace version, also `deepavo_version()` in C).
 __version__: str = _native.__version__
@@ -106,6 +106,32 @@ class Odometer:
 
     def __reduce_ex__(self, protocol):
         raise TypeError("a deepavo.Odometer holds one streaming tracker and cannot be pickled; create another Odometer")
+
+
+def frames(path: str | os.PathLike, topic: Optional[str] = None):
+    """The frames of a recording with their times, as ``deepavo run`` reads them: a ROS 2 bag
+    in MCAP (the ``.mcap`` file or the rosbag2 folder; ``topic`` picks the image topic, the
+    header stamps are the times) or a video (through the system ``ffmpeg``; the stream's
+    times). Yields ``(time, frame)``, ``frame`` a uint8 (H, W, 3) RGB array. A bag is checked
+    whole when the iterator is made, so a bad bag raises before the first frame."""
+    native = _native.NativeFrames(os.fspath(path), topic)
+    while True:
+        item = native.next()
+        if item is None:
+            return
+        time, pixels, width, height = item
+        yield time, np.frombuffer(pixels, dtype=np.uint8).reshape(height, width, 3)
+
+
+def trajectory(path: str | os.PathLike, topic: Optional[str] = None, weights: Optional[str | os.PathLike] = None,
+               backend: str = "auto", flow: str = "model"):
+    """``deepavo run`` on a recording, in-process: yields ``(time, pose)`` per frame, ``pose``
+    the (3, 4) pose of that frame relative to the first, as `Odometer.pose` gives it
+    (`frames` says what is read)."""
+    odometer = Odometer(weights, backend=backend, flow=flow)
+    for time, frame in frames(path, topic):
+        odometer.push(frame, time=time)
+        yield time, odometer.pose
 
 
 def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto", preset: str = "dis") -> np.ndarray:

@@ -115,6 +115,61 @@ impl NativeOdometer {
     }
 }
 
+/// The frames of a recording: a ROS 2 bag (`io::bag`) or a video (`io::video`), read by
+/// the same code as `deepavo run`.
+enum Source {
+    Bag(Box<engine::io::bag::BagFrames>),
+    Video(Box<engine::io::video::VideoFrames>),
+}
+
+/// A recording's frames with their times (see deepavo.frames). Unsendable: the bag
+/// reader's decompressors stay on the thread that made them.
+#[pyclass(module = "deepavo._native", unsendable)]
+struct NativeFrames {
+    source: Source,
+}
+
+#[pymethods]
+impl NativeFrames {
+    #[new]
+    #[pyo3(signature = (path, topic=None))]
+    fn new(py: Python<'_>, path: PathBuf, topic: Option<String>) -> PyResult<Self> {
+        let source = py
+            .detach(|| -> engine::Result<Source> {
+                if engine::io::bag::is_bag(&path) {
+                    return Ok(Source::Bag(Box::new(engine::io::bag::BagFrames::open(&path, topic.as_deref())?)));
+                }
+                if let Some(t) = &topic {
+                    return Err(Error::Invalid(format!("topic {t} is for a ROS 2 bag; {} is not one", path.display())));
+                }
+                Ok(Source::Video(Box::new(engine::io::video::VideoFrames::open(&path)?)))
+            })
+            .map_err(to_py)?;
+        Ok(NativeFrames { source })
+    }
+
+    /// The next frame: (time, packed RGB bytes, width, height), or None after the last.
+    fn next<'py>(&mut self, py: Python<'py>) -> PyResult<Option<(f64, Bound<'py, PyBytes>, usize, usize)>> {
+        let next = match &mut self.source {
+            Source::Bag(b) => b.next_frame(),
+            Source::Video(v) => v.next_frame(),
+        };
+        match next.transpose().map_err(to_py)? {
+            Some((frame, time)) => Ok(Some((time, PyBytes::new(py, &frame.data), frame.width, frame.height))),
+            None => Ok(None),
+        }
+    }
+
+    /// Frames the recording holds (a video's packet count, which its decoding may fall
+    /// short of).
+    fn count(&self) -> usize {
+        match &self.source {
+            Source::Bag(b) => b.info().frames,
+            Source::Video(v) => v.info().frames,
+        }
+    }
+}
+
 /// The engine `flow` runs on for `backend` (None: the CPU backend), created on first use and
 /// kept, so repeated calls do not compile the shaders again.
 fn shared_engine(backend: Backend) -> engine::Result<Option<Arc<Engine>>> {
@@ -217,6 +272,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MAX_FRAME_SIDE", engine::layers::MAX_FRAME_SIDE)?;
     m.add("MAX_FRAME_PIXELS", engine::layers::MAX_FRAME_PIXELS)?;
     m.add_class::<NativeOdometer>()?;
+    m.add_class::<NativeFrames>()?;
     m.add_function(wrap_pyfunction!(flow, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate_json, m)?)?;
     Ok(())

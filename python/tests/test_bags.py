@@ -233,3 +233,21 @@ def test_bad_bags_are_clear_errors_and_write_nothing(cli, cli_env, sequence, tmp
     assert result.returncode != 0 and "sqlite3" in result.stderr and "ros2 bag convert" in result.stderr
     assert out.read_text() == "kept\n"
     assert not Path(str(out) + ".partial").exists()
+
+
+def test_the_python_package_reads_a_bag_through_the_same_code(deepavo, cli, cli_env, sequence, tmp_path):
+    """`deepavo.frames` and `deepavo.trajectory` read the bag as `deepavo run` does."""
+    frames, _ = sequence
+    bag = write_rosbags(tmp_path / "py", frames, "bgr8", extra_topic=True)
+    got = list(deepavo.frames(bag, topic="/cam/image_raw"))
+    assert [t for t, _ in got] == pytest.approx([stamp(i)[0] + stamp(i)[1] * 1e-9 for i in range(FRAMES)], abs=1e-6)
+    for (_, frame), want in zip(got, frames):
+        np.testing.assert_array_equal(frame, want)
+    run_tum = run(cli, cli_env, bag, tmp_path / "cli.tum", "--topic", "/cam/image_raw")
+    poses = list(deepavo.trajectory(bag, topic="/cam/image_raw", weights=WEIGHTS, backend="cpu"))
+    assert len(poses) == FRAMES
+    np.testing.assert_allclose([p[:, 3] for _, p in poses], run_tum[:, 1:4], rtol=0, atol=1e-9)
+    with pytest.raises(OSError, match="pick one with --topic"):
+        next(deepavo.frames(bag))
+    with pytest.raises(ValueError, match="is for a ROS 2 bag"):
+        next(deepavo.frames(WEIGHTS, topic="/x"))

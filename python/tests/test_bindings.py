@@ -26,41 +26,6 @@ def _target_dir() -> Path:
     return Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
 
 
-@pytest.fixture(scope="session")
-def deepavo(tmp_path_factory):
-    """Builds the wheel, installs it into a temporary site folder and imports it."""
-    maturin = [sys.executable, "-m", "maturin"]
-    if subprocess.run(maturin + ["--version"], capture_output=True).returncode != 0:
-        if shutil.which("maturin") is None:
-            pytest.fail("maturin is not installed: python3 -m pip install maturin (.ci/run does)")
-        maturin = ["maturin"]
-    wheels = tmp_path_factory.mktemp("wheels")
-    subprocess.run(
-        maturin + ["build", "--release", "--quiet", "-m", str(REPO / "python/Cargo.toml"), "-o", str(wheels)],
-        check=True,
-    )
-    (wheel,) = wheels.glob("deepavo-*.whl")
-    site = tmp_path_factory.mktemp("site")
-    subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(site), str(wheel)],
-        check=True,
-    )
-    sys.path.insert(0, str(site))
-    import deepavo as module
-
-    assert Path(module.__file__).resolve().is_relative_to(site.resolve()), module.__file__
-    return module
-
-
-@pytest.fixture(scope="session")
-def cli():
-    """The `deepavo` CLI of this checkout (built if needed)."""
-    subprocess.run(["cargo", "build", "--release", "--quiet", "--bin", "deepavo"], cwd=REPO, check=True)
-    path = _target_dir() / "release" / "deepavo"
-    assert path.is_file(), path
-    return str(path)
-
-
 def write_png(path: Path, rgb: np.ndarray) -> None:
     """An 8-bit RGB PNG (filter 0 on every row)."""
     h, w, _ = rgb.shape
