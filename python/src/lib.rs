@@ -122,6 +122,9 @@ enum Source {
     Video(Box<engine::io::video::VideoFrames>),
 }
 
+/// One frame of a recording: (time, packed RGB bytes, width, height).
+type TimedFrame<'py> = (f64, Bound<'py, PyBytes>, usize, usize);
+
 /// A recording's frames with their times (see deepavo.frames). Unsendable: the bag
 /// reader's decompressors stay on the thread that made them.
 #[pyclass(module = "deepavo._native", unsendable)]
@@ -149,7 +152,7 @@ impl NativeFrames {
     }
 
     /// The next frame: (time, packed RGB bytes, width, height), or None after the last.
-    fn next<'py>(&mut self, py: Python<'py>) -> PyResult<Option<(f64, Bound<'py, PyBytes>, usize, usize)>> {
+    fn next<'py>(&mut self, py: Python<'py>) -> PyResult<Option<TimedFrame<'py>>> {
         let next = match &mut self.source {
             Source::Bag(b) => b.next_frame(),
             Source::Video(v) => v.next_frame(),
