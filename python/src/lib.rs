@@ -162,15 +162,6 @@ impl NativeFrames {
             None => Ok(None),
         }
     }
-
-    /// Frames the recording holds (a video's packet count, which its decoding may fall
-    /// short of).
-    fn count(&self) -> usize {
-        match &self.source {
-            Source::Bag(b) => b.info().frames,
-            Source::Video(v) => v.info().frames,
-        }
-    }
 }
 
 /// The engine `flow` runs on for `backend` (None: the CPU backend), created on first use and

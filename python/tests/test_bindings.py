@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import struct
 import subprocess
 import sys
@@ -20,10 +19,6 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def _target_dir() -> Path:
-    return Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:

@@ -18,7 +18,7 @@ pub const SHARED_MODULES: &[(&str, &str)] = &[("plane", include_str!("../../shad
 pub fn compose(file: &str, source: &str, defines: &[&str]) -> Result<String> {
     let mut out = String::with_capacity(source.len() * 2);
     let mut imported = Vec::new();
-    paste(file, source, defines, &mut imported, &mut out, 0)?;
+    paste(file, source, defines, &mut imported, &mut out)?;
     Ok(out)
 }
 
@@ -35,17 +35,7 @@ struct Block {
     line: usize,
 }
 
-fn paste(
-    file: &str,
-    source: &str,
-    defines: &[&str],
-    imported: &mut Vec<&'static str>,
-    out: &mut String,
-    depth: usize,
-) -> Result<()> {
-    if depth > SHARED_MODULES.len() {
-        return Err(error(file, 0, "imports form a cycle".to_string()));
-    }
+fn paste(file: &str, source: &str, defines: &[&str], imported: &mut Vec<&'static str>, out: &mut String) -> Result<()> {
     let mut blocks: Vec<Block> = Vec::new();
     for (index, line) in source.lines().enumerate() {
         let number = index + 1;
@@ -96,8 +86,9 @@ fn paste(
                         let known: Vec<&str> = SHARED_MODULES.iter().map(|(n, _)| *n).collect();
                         return Err(error(file, number, format!("no shared module '{module}' (known: {known:?})")));
                     };
+                    // Recorded before it is pasted, so a module importing its importer stops here.
                     imported.push(shared);
-                    paste(&format!("shared/{shared}.wgsl"), text, defines, imported, out, depth + 1)?;
+                    paste(&format!("shared/{shared}.wgsl"), text, defines, imported, out)?;
                 }
                 out.push('\n');
                 continue;

@@ -60,13 +60,10 @@ impl CameraInfo {
     }
 }
 
-/// What the first pass found: the image topics (with their message types and frame
-/// counts) and the chosen one's camera.
+/// What the first pass found: the chosen image topic, its frame count and its camera.
 #[derive(Debug, Clone)]
 pub struct BagInfo {
     pub files: Vec<PathBuf>,
-    /// (topic, message type, messages), image topics only, by name.
-    pub image_topics: Vec<(String, String, usize)>,
     pub topic: String,
     pub frames: usize,
     pub camera: Option<CameraInfo>,
@@ -325,7 +322,7 @@ impl BagFrames {
             None => None,
         };
         let frames = counts.get(id).copied().unwrap_or(0);
-        let info = BagInfo { files: files.clone(), image_topics, topic: chosen, frames, camera };
+        let info = BagInfo { files: files.clone(), topic: chosen, frames, camera };
         Ok(BagFrames { info, stream: MessageStream::new(files), index: 0 })
     }
 
@@ -438,6 +435,8 @@ struct ImageMessage<'a> {
     width: usize,
     height: usize,
     encoding: String,
+    /// Bytes per pixel of the encoding.
+    channels: usize,
     big_endian: bool,
     step: usize,
     pixels: &'a [u8],
@@ -462,7 +461,7 @@ fn read_image(data: &[u8]) -> Parse<ImageMessage<'_>> {
     if pixels.len() < need {
         return Err(format!("{} bytes of data for {w}x{h} {encoding} with step {step} (needs {need})", pixels.len()));
     }
-    Ok(ImageMessage { time, width: w, height: h, encoding, big_endian, step, pixels })
+    Ok(ImageMessage { time, width: w, height: h, encoding, channels, big_endian, step, pixels })
 }
 
 fn bytes_per_pixel(encoding: &str) -> Parse<usize> {
@@ -478,8 +477,7 @@ fn bytes_per_pixel(encoding: &str) -> Parse<usize> {
 /// A `sensor_msgs/msg/Image` (CDR) as 8-bit RGB and its stamp.
 pub fn parse_image(data: &[u8]) -> Parse<(Rgb8, f64)> {
     let m = read_image(data)?;
-    let (w, h) = (m.width, m.height);
-    let channels = bytes_per_pixel(&m.encoding)?;
+    let (w, h, channels) = (m.width, m.height, m.channels);
     let rows = (0..h).map(|y| &m.pixels[y * m.step..][..w * channels]);
     let rgb = if m.encoding == "mono16" {
         // Through the image crate, as 16-bit PNG frames are (`io::image`).
