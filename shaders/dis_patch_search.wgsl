@@ -7,7 +7,8 @@
 // SSD, or the start value when that lies farther than the patch size from it.
 
 override PATCH: u32 = 8u;                 // patch side, one of cpu::PATCH_SIZES
-const MAX_PATCH_PIXELS: u32 = 144u;       // cpu::MAX_PATCH_SIZE squared
+const MAX_PATCH_SIDE: u32 = 12u;          // cpu::MAX_PATCH_SIZE
+const MAX_PATCH_PIXELS: u32 = 144u;       // its square
 
 struct Params {
     height: u32, width: u32, nx: u32, ny: u32,
@@ -24,6 +25,18 @@ struct Params {
 @group(0) @binding(5) var<storage, read_write> result: array<f32>;  // 2 x ny x nx
 
 var<private> diff: array<f32, MAX_PATCH_PIXELS>;
+
+// Per-column partial sums of a patch (zero-initialised); a patch sum is the sum of its
+// column sums in column order (`cpu::dis_ops::total`).
+alias Columns = array<f32, MAX_PATCH_SIDE>;
+
+fn total(columns: Columns) -> f32 {
+    var s = 0.0;
+    for (var c = 0u; c < PATCH; c++) {
+        s += columns[c];
+    }
+    return s;
+}
 
 #import plane
 
@@ -53,30 +66,30 @@ fn evaluate(ox: u32, oy: u32, u: f32, v: f32, mgx: f32, mgy: f32) -> vec3<f32> {
     let x = i32(ox) + i32(fu);
     let y = i32(oy) + i32(fv);
     let inv_n = 1.0 / f32(PATCH * PATCH);
-    var sd = 0.0;
+    var sd: Columns;
     for (var r = 0u; r < PATCH; r++) {
         for (var c = 0u; c < PATCH; c++) {
             let t = i0[p.i0_offset + (oy + r) * p.width + ox + c];
             let e = sample_i1(x + i32(c), y + i32(r), ax, ay) - t;
             diff[r * PATCH + c] = e;
-            sd += e;
+            sd[c] += e;
         }
     }
-    let md = sd * inv_n;
+    let md = total(sd) * inv_n;
     let plane = p.height * p.width;
-    var ssd = 0.0;
-    var bx = 0.0;
-    var by = 0.0;
+    var ssd: Columns;
+    var bx: Columns;
+    var by: Columns;
     for (var r = 0u; r < PATCH; r++) {
         for (var c = 0u; c < PATCH; c++) {
             let at = p.g0_offset + (oy + r) * p.width + ox + c;
             let e = diff[r * PATCH + c] - md;
-            ssd += e * e;
-            bx += (grad0[at] - mgx) * e;
-            by += (grad0[plane + at] - mgy) * e;
+            ssd[c] += e * e;
+            bx[c] += (grad0[at] - mgx) * e;
+            by[c] += (grad0[plane + at] - mgy) * e;
         }
     }
-    return vec3<f32>(ssd, bx, by);
+    return vec3<f32>(total(ssd), total(bx), total(by));
 }
 
 @compute @workgroup_size(8, 8, 1)
@@ -98,30 +111,33 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 
     let plane = p.height * p.width;
     let inv_n = 1.0 / f32(PATCH * PATCH);
-    var sgx = 0.0;
-    var sgy = 0.0;
+    var sgx: Columns;
+    var sgy: Columns;
     for (var r = 0u; r < PATCH; r++) {
         for (var c = 0u; c < PATCH; c++) {
             let at = p.g0_offset + (oy + r) * p.width + ox + c;
-            sgx += grad0[at];
-            sgy += grad0[plane + at];
+            sgx[c] += grad0[at];
+            sgy[c] += grad0[plane + at];
         }
     }
-    let mgx = sgx * inv_n;
-    let mgy = sgy * inv_n;
-    var hxx = 0.0;
-    var hxy = 0.0;
-    var hyy = 0.0;
+    let mgx = total(sgx) * inv_n;
+    let mgy = total(sgy) * inv_n;
+    var cxx: Columns;
+    var cxy: Columns;
+    var cyy: Columns;
     for (var r = 0u; r < PATCH; r++) {
         for (var c = 0u; c < PATCH; c++) {
             let at = p.g0_offset + (oy + r) * p.width + ox + c;
             let gx = grad0[at] - mgx;
             let gy = grad0[plane + at] - mgy;
-            hxx += gx * gx;
-            hxy += gx * gy;
-            hyy += gy * gy;
+            cxx[c] += gx * gx;
+            cxy[c] += gx * gy;
+            cyy[c] += gy * gy;
         }
     }
+    var hxx = total(cxx);
+    let hxy = total(cxy);
+    var hyy = total(cyy);
     let damping = 1e-3 * (hxx + hyy) + 1.0;
     hxx += damping;
     hyy += damping;

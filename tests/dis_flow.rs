@@ -364,11 +364,17 @@ fn the_cli_prints_the_flow_it_ran_and_bench_marks_the_default() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("with overrides (dis patch_size=8 patch_stride=4"));
     let out = flow(&["--method", "tvl1"]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("tvl1 flow: preset odometry (classical "));
+    // --repeat times the warm flow and says so; the flow written is the same.
+    let once = std::fs::read(dir.path().join("f.flo")).unwrap();
+    let out = flow(&["--method", "tvl1", "--repeat", "3"]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("on the CPU backend, median of 3 repeats)"));
+    assert_eq!(std::fs::read(dir.path().join("f.flo")).unwrap(), once);
     for (extra, needle) in [
         (vec!["--method", "dis", "--preset", "accurate"], "--preset is a TV-L1 setting"),
         (vec!["--warps", "2"], "--warps is a TV-L1 parameter"),
         (vec!["--set", "patch_size"], "--set 'patch_size': expected KEY=VALUE"),
         (vec!["--set", "stride=2"], "unknown key 'stride'"),
+        (vec!["--repeat", "1001"], "--repeat"),
     ] {
         let out = flow(&extra);
         let err = String::from_utf8_lossy(&out.stderr);

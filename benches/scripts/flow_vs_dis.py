@@ -4,16 +4,20 @@ machine in one run. Accuracy on Middlebury RubberWhale (frame10 -> frame11, unkn
 excluded) and the per-frame time (the flow time `deepavo flow` reports, without file I/O)
 on the RubberWhale pair and on synthetic driving pairs at 614x186 and 1226x370 (KITTI's
 size, rendered by `deepavo synth`; the accurate TV-L1 preset is left out at the driving
-sizes unless `--accurate-at-driving-sizes`). deepavo's time is what `deepavo flow` reports:
-both frames' pyramids and the pair's flow, in a fresh process.
+sizes unless `--accurate-at-driving-sizes`). deepavo's time is what `deepavo flow --repeat
+RUNS` reports: the median of RUNS repeats after a first, untimed one (both frames' pyramids
+and the pair's flow each time), as OpenCV's is the median of RUNS calls after a first. The
+methods take turns in `--rounds` rounds and each row is the median of its rounds' medians,
+so a change in the machine's speed during the run hits every row alike.
 
 OpenCV is a benchmark-only dependency (never a dependency of the project):
     pip install opencv-python-headless
-    python3 benches/scripts/flow_vs_dis.py [--runs 5] [--backend cpu|gpu]
+    python3 benches/scripts/flow_vs_dis.py [--runs 10] [--rounds 3] [--backend cpu|gpu] [--setting 'NAME=FLAGS' ...]
 Run from the repository root after `cargo build --release`.
 """
 
 import argparse
+import collections
 import os
 import re
 import statistics
@@ -40,21 +44,36 @@ def epe(est, gt):
     return float(np.linalg.norm(est - gt, axis=-1)[valid].mean())
 
 
-def deepavo_flow(a, b, out, extra=()):
-    """Runs `deepavo flow` and returns (flow, the milliseconds it reports, the device)."""
+def deepavo_flow(a, b, out, runs, extra=()):
+    """Runs `deepavo flow --repeat RUNS` and returns (flow, the median ms it reports, the device)."""
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
-    res = subprocess.run([EXE, "flow", a, b, "--out", out, *extra], capture_output=True, text=True, check=True, env=env)
+    res = subprocess.run([EXE, "flow", a, b, "--out", out, "--repeat", str(runs), *extra],
+                         capture_output=True, text=True, check=True, env=env)
     ms = float(re.search(r"\(([\d.]+) ms on", res.stdout).group(1))
-    return read_flo(out), ms, re.search(r"ms on (.*)\)", res.stdout).group(1)
+    return read_flo(out), ms, re.search(r"ms on (.*?)(, median|\))", res.stdout).group(1)
 
 
 def timed(fn, runs):
+    """fn's result and the median ms of `runs` calls after a first, untimed one."""
+    out = fn()
     times = []
     for _ in range(runs):
         t = time.perf_counter()
         out = fn()
         times.append((time.perf_counter() - t) * 1e3)
     return out, statistics.median(times)
+
+
+def in_rounds(methods, rounds):
+    """Runs each (name, fn) in turn, `rounds` times; fn returns (result, ms). Returns
+    {name: (the first result, the median of the rounds' ms)}."""
+    results, times = {}, collections.defaultdict(list)
+    for _ in range(rounds):
+        for name, fn in methods:
+            out, ms = fn()
+            results.setdefault(name, out)
+            times[name].append(ms)
+    return {name: (results[name], statistics.median(times[name])) for name, _ in methods}
 
 
 # deepavo settings: the default flow and the two TV-L1 presets.
@@ -65,10 +84,16 @@ SETTINGS = [("deepavo dis (default)", ()),
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=10, help="timed runs per round and method")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds the methods take turns in")
     ap.add_argument("--accurate-at-driving-sizes", action="store_true")
     ap.add_argument("--backend", choices=["cpu", "gpu"], default="cpu")
+    ap.add_argument("--setting", action="append", default=[], metavar="NAME=FLAGS",
+                    help="one more row: `deepavo flow` with these flags, e.g. 'stride 2=--set patch_stride=2'")
     args = ap.parse_args()
+    for extra in args.setting:
+        name, _, flags = extra.partition("=")
+        SETTINGS.append((f"deepavo {name}", tuple(flags.split())))
     backend = ("--backend", args.backend)
     tmp = tempfile.mkdtemp()
     a, b = os.path.join(RW, "frame10.png"), os.path.join(RW, "frame11.png")
@@ -77,20 +102,35 @@ def main():
     gb = cv2.cvtColor(cv2.imread(b), cv2.COLOR_BGR2GRAY)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     dis_fast = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
-    dis_flow, dis_ms = timed(lambda: dis.calc(ga, gb, None), args.runs)
-    fast_flow, fast_ms = timed(lambda: dis_fast.calc(ga, gb, None), args.runs)
-    fb_flow, fb_ms = timed(lambda: cv2.calcOpticalFlowFarneback(ga, gb, None, 0.5, 5, 15, 5, 7, 1.5, 0), args.runs)
-    rows = [("OpenCV DIS MEDIUM", epe(dis_flow, gt), dis_ms), ("OpenCV DIS FAST", epe(fast_flow, gt), fast_ms),
-            ("OpenCV Farneback", epe(fb_flow, gt), fb_ms)]
+    out = os.path.join(tmp, "f.flo")
     device = "?"
-    for name, extra in SETTINGS:
-        results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra + backend) for _ in range(args.runs)]
-        device = results[0][2]
-        rows.append((name, epe(results[0][0], gt), statistics.median(r[1] for r in results)))
-    print(f"RubberWhale 584x388, median of {args.runs} runs; deepavo on {device}, OpenCV on the CPU")
+
+    def methods(a, b, ga, gb, driving):
+        rows = [("OpenCV DIS MEDIUM", lambda: timed(lambda: dis.calc(ga, gb, None), args.runs)),
+                ("OpenCV DIS FAST", lambda: timed(lambda: dis_fast.calc(ga, gb, None), args.runs))]
+        if not driving:
+            rows.append(("OpenCV Farneback", lambda: timed(
+                lambda: cv2.calcOpticalFlowFarneback(ga, gb, None, 0.5, 5, 15, 5, 7, 1.5, 0), args.runs)))
+        for name, extra in SETTINGS:
+            if driving and "accurate" in name and not args.accurate_at_driving_sizes:
+                continue
+
+            def run(extra=extra):
+                nonlocal device
+                flow, ms, device = deepavo_flow(a, b, out, args.runs, extra + backend)
+                return flow, ms
+            rows.append((name, run))
+        return rows
+
+    ga = cv2.cvtColor(cv2.imread(a), cv2.COLOR_BGR2GRAY)
+    gb = cv2.cvtColor(cv2.imread(b), cv2.COLOR_BGR2GRAY)
+    res = in_rounds(methods(a, b, ga, gb, False), args.rounds)
+    dis_ms = res["OpenCV DIS MEDIUM"][1]
+    print(f"RubberWhale 584x388, median of {args.rounds} rounds of {args.runs} runs; deepavo on {device}, "
+          "OpenCV on the CPU")
     print(f"{'method':<40} {'EPE px':>8} {'ms/frame':>10} {'ms / DIS ms':>12}")
-    for name, e, ms in rows:
-        print(f"{name:<40} {e:>8.4f} {ms:>10.1f} {ms / dis_ms:>12.2f}")
+    for name, (flow, ms) in res.items():
+        print(f"{name:<40} {epe(flow, gt):>8.4f} {ms:>10.1f} {ms / dis_ms:>12.2f}")
 
     # Speed on synthetic driving pairs at the shipped model's size and at KITTI's.
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
@@ -101,20 +141,13 @@ def main():
         a, b = (os.path.join(data, "sequences", "00", "image_2", f"{i:06d}.png") for i in (0, 1))
         ga = cv2.cvtColor(cv2.imread(a), cv2.COLOR_BGR2GRAY)
         gb = cv2.cvtColor(cv2.imread(b), cv2.COLOR_BGR2GRAY)
-        _, dis_ms = timed(lambda: dis.calc(ga, gb, None), args.runs)
-        _, fast_ms = timed(lambda: dis_fast.calc(ga, gb, None), args.runs)
-        rows = [("OpenCV DIS MEDIUM", dis_ms), ("OpenCV DIS FAST", fast_ms)]
-        for name, extra in SETTINGS:
-            if "accurate" in name and not args.accurate_at_driving_sizes:
-                continue
-            results = [deepavo_flow(a, b, os.path.join(tmp, "f.flo"), extra + backend) for _ in range(args.runs)]
-            rows.append((name, statistics.median(r[1] for r in results)))
-        print(f"\nsynthetic driving pair {width}x{height}, median of {args.runs} runs; deepavo on {device}, "
-              "OpenCV on the CPU")
+        res = in_rounds(methods(a, b, ga, gb, True), args.rounds)
+        dis_ms = res["OpenCV DIS MEDIUM"][1]
+        print(f"\nsynthetic driving pair {width}x{height}, median of {args.rounds} rounds of {args.runs} runs; "
+              f"deepavo on {device}, OpenCV on the CPU")
         print(f"{'method':<40} {'ms/frame':>10} {'ms / DIS ms':>12}")
-        for name, ms in rows:
+        for name, (_, ms) in res.items():
             print(f"{name:<40} {ms:>10.1f} {ms / dis_ms:>12.2f}")
-
 
 if __name__ == "__main__":
     main()

@@ -69,6 +69,11 @@ pub struct FlowArgs {
     /// Where the flow runs (PWC-Net on the CPU backend takes seconds per pair).
     #[arg(long, value_enum, default_value_t = Backend::Auto)]
     pub backend: Backend,
+    /// Compute the flow this many more times after the first and print the median of those
+    /// times (the first includes starting the thread pool and, on the GPU, compiling the
+    /// pipelines; each GPU repeat still sets up its buffers); at most 1000.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=1000))]
+    pub repeat: u32,
 }
 
 /// Mean end-point error over the pixels known in `gt`, and the share above 3 px.
@@ -179,28 +184,48 @@ pub fn run(args: FlowArgs) -> Result<()> {
             config.to_spec()
         )?;
     }
-    let start = Instant::now();
-    let flow = match (&config, &engine) {
-        (Some(config), engine) => flow_pair(engine.as_ref(), config, &a.data, &b.data, (a.width, a.height), 3)?,
-        (None, engine) => {
+    let pwc = match config {
+        Some(_) => None,
+        None => {
             let path = args
                 .weights
                 .as_ref()
                 .ok_or_else(|| Error::Invalid("--method pwc needs --weights PWC.safetensors".into()))?;
-            let weights = PwcWeights::load(path)?;
-            match engine {
-                Some(engine) => {
-                    PwcGpu::new(engine, &weights, a.height, a.width)?.flow_pair(&engine.ctx, &a.data, &b.data)?
-                }
-                None => deepavo::model::pwc::forward_cpu(&weights, &a.data, &b.data, a.height, a.width)?.flow,
-            }
+            Some(PwcWeights::load(path)?)
         }
     };
-    let elapsed = start.elapsed();
+    let compute = || -> Result<_> {
+        Ok(match (&config, &engine) {
+            (Some(config), engine) => flow_pair(engine.as_ref(), config, &a.data, &b.data, (a.width, a.height), 3)?,
+            (None, engine) => {
+                let weights = pwc.as_ref().expect("loaded above for --method pwc");
+                match engine {
+                    Some(engine) => {
+                        PwcGpu::new(engine, weights, a.height, a.width)?.flow_pair(&engine.ctx, &a.data, &b.data)?
+                    }
+                    None => deepavo::model::pwc::forward_cpu(weights, &a.data, &b.data, a.height, a.width)?.flow,
+                }
+            }
+        })
+    };
+    let start = Instant::now();
+    let flow = compute()?;
+    let first = start.elapsed();
+    let mut repeats = Vec::with_capacity(args.repeat as usize);
+    for _ in 0..args.repeat {
+        let start = Instant::now();
+        compute()?;
+        repeats.push(start.elapsed());
+    }
+    repeats.sort();
+    let (elapsed, timing) = match repeats.get(repeats.len() / 2) {
+        Some(&median) => (median, format!(", median of {} repeats", repeats.len())),
+        None => (first, String::new()),
+    };
     let field = FlowField::from_tensor(flow);
     write_flo(&args.out, &field)?;
     outln!(
-        "flow {}x{} written to {} ({:.1} ms on {})",
+        "flow {}x{} written to {} ({:.1} ms on {}{timing})",
         a.width,
         a.height,
         args.out.display(),

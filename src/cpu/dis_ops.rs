@@ -265,31 +265,32 @@ fn search_one<const P: usize>(
     let mut t = [[0.0f32; P]; P];
     let mut gx = [[0.0f32; P]; P];
     let mut gy = [[0.0f32; P]; P];
-    let (mut sgx, mut sgy) = (0.0f32, 0.0f32);
     for r in 0..P {
         let base = (oy + r) * w + ox;
         t[r].copy_from_slice(&i0.data[base..base + P]);
         gx[r].copy_from_slice(&grad0.data[base..base + P]);
         gy[r].copy_from_slice(&grad0.data[plane + base..plane + base + P]);
     }
+    let (mut sgx, mut sgy) = ([0.0f32; P], [0.0f32; P]);
     for r in 0..P {
         for c in 0..P {
-            sgx += gx[r][c];
-            sgy += gy[r][c];
+            sgx[c] += gx[r][c];
+            sgy[c] += gy[r][c];
         }
     }
     let inv_n = 1.0 / (P * P) as f32;
-    let (mgx, mgy) = (sgx * inv_n, sgy * inv_n);
-    let (mut hxx, mut hxy, mut hyy) = (0.0f32, 0.0f32, 0.0f32);
+    let (mgx, mgy) = (total(&sgx) * inv_n, total(&sgy) * inv_n);
+    let (mut hxx, mut hxy, mut hyy) = ([0.0f32; P], [0.0f32; P], [0.0f32; P]);
     for r in 0..P {
         for c in 0..P {
             gx[r][c] -= mgx;
             gy[r][c] -= mgy;
-            hxx += gx[r][c] * gx[r][c];
-            hxy += gx[r][c] * gy[r][c];
-            hyy += gy[r][c] * gy[r][c];
+            hxx[c] += gx[r][c] * gx[r][c];
+            hxy[c] += gx[r][c] * gy[r][c];
+            hyy[c] += gy[r][c] * gy[r][c];
         }
     }
+    let (hxx, hxy, hyy) = (total(&hxx), total(&hxy), total(&hyy));
     // Levenberg-style damping keeps edge patches (aperture problem) moving along their
     // gradient only; a textureless patch barely moves and keeps its start value.
     let damping = 1e-3 * (hxx + hyy) + 1.0;
@@ -339,7 +340,7 @@ struct Template<'a, const P: usize> {
 }
 
 /// The mean-normalised residual of the patch moved by (u, v): (SSD, sum gx d, sum gy d).
-/// Indexed loops: the same sums in the same order as the shader's.
+/// Indexed loops: the same sums in the same order as the shader's (`total`).
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
 fn evaluate_patch<const P: usize>(p: &Template<'_, P>, u: f32, v: f32) -> (f32, f32, f32) {
@@ -365,23 +366,31 @@ fn evaluate_patch<const P: usize>(p: &Template<'_, P>, u: f32, v: f32) -> (f32, 
         }
     }
     let inv_n = 1.0 / (P * P) as f32;
-    let mut sd = 0.0f32;
+    let mut sd = [0.0f32; P];
     for row in &d {
-        for &e in row {
-            sd += e;
+        for (s, &e) in sd.iter_mut().zip(row) {
+            *s += e;
         }
     }
-    let md = sd * inv_n;
-    let (mut ssd, mut bx, mut by) = (0.0f32, 0.0f32, 0.0f32);
+    let md = total(&sd) * inv_n;
+    let (mut ssd, mut bx, mut by) = ([0.0f32; P], [0.0f32; P], [0.0f32; P]);
     for r in 0..P {
         for c in 0..P {
             let e = d[r][c] - md;
-            ssd += e * e;
-            bx += p.gx[r][c] * e;
-            by += p.gy[r][c] * e;
+            ssd[c] += e * e;
+            bx[c] += p.gx[r][c] * e;
+            by[c] += p.gy[r][c] * e;
         }
     }
-    (ssd, bx, by)
+    (total(&ssd), total(&bx), total(&by))
+}
+
+/// The sum of a patch's column sums, in column order. Every patch sum is taken this way
+/// (down each column, then across), as in the shader: a patch row is one vector here, and
+/// the rows are added lane by lane instead of in one dependent chain.
+#[inline(always)]
+fn total<const P: usize>(columns: &[f32; P]) -> f32 {
+    columns.iter().fold(0.0, |s, &c| s + c)
 }
 
 /// Densification: each pixel's flow is the average of the vectors of the patches that cover
@@ -425,30 +434,53 @@ unsafe fn densify_row_avx2(row: &DensifyRow<'_>, urow: &mut [f32], vrow: &mut [f
     densify_row_any(row, urow, vrow)
 }
 
+/// Patch by patch along the row: pixel x gathers the patches covering it in the order of
+/// their indices (rows j, then columns i), as `covering` lists them, so the sums are those
+/// of a per-pixel gather; a patch's span is then one run of consecutive pixels.
 #[inline(always)]
 fn densify_row_any(row: &DensifyRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
     let DensifyRow { i0, i1, patches, grid, y } = *row;
     let (h, w) = (grid.height, grid.width);
-    let np = grid.nx * grid.ny;
+    let (np, size) = (grid.nx * grid.ny, grid.size);
     let (ylo, yhi, ylast) = grid.covering(y, grid.ny, h);
-    for x in 0..w {
-        let (xlo, xhi, xlast) = grid.covering(x, grid.nx, w);
-        let i0v = i0.data[y * w + x];
-        let (mut su, mut sv, mut sw) = (0.0f32, 0.0f32, 0.0f32);
-        for j in (ylo..=yhi).chain(ylast.then_some(grid.ny - 1)) {
-            for i in (xlo..=xhi).chain(xlast.then_some(grid.nx - 1)) {
-                let (pu, pv) = (patches.data[j * grid.nx + i], patches.data[np + j * grid.nx + i]);
-                let (iu, ax) = split(pu);
-                let (iv, ay) = split(pv);
-                let warped = sample(&i1.data, h, w, x as isize + iu, y as isize + iv, ax, ay);
-                let weight = 1.0 / (warped - i0v).abs().max(1.0);
-                su += weight * pu;
-                sv += weight * pv;
-                sw += weight;
+    let i0row = &i0.data[y * w..][..w];
+    let mut sw = vec![0.0f32; w];
+    urow.fill(0.0);
+    vrow.fill(0.0);
+    for j in (ylo..=yhi).chain(ylast.then_some(grid.ny - 1)) {
+        for i in 0..grid.nx {
+            let (pu, pv) = (patches.data[j * grid.nx + i], patches.data[np + j * grid.nx + i]);
+            let (iu, ax) = split(pu);
+            let (iv, ay) = split(pv);
+            let ox = grid.origin(i, w);
+            let span = ox..ox + size;
+            let first = ox as isize + iu;
+            let (r0, r1) = (clampi(y as isize + iv, h), clampi(y as isize + iv + 1, h));
+            let (r0, r1) = (&i1.data[r0 * w..][..w], &i1.data[r1 * w..][..w]);
+            let (su, sv, sw, i0s) =
+                (&mut urow[span.clone()], &mut vrow[span.clone()], &mut sw[span.clone()], &i0row[span]);
+            let mut add = |k: usize, warped: f32| {
+                let weight = 1.0 / (warped - i0s[k]).abs().max(1.0);
+                su[k] += weight * pu;
+                sv[k] += weight * pv;
+                sw[k] += weight;
+            };
+            if first >= 0 && first as usize + size < w {
+                let (a, b) = (&r0[first as usize..][..size + 1], &r1[first as usize..][..size + 1]);
+                for k in 0..size {
+                    add(k, lerp2(a[k], a[k + 1], b[k], b[k + 1], ax, ay));
+                }
+            } else {
+                for k in 0..size {
+                    let (c0, c1) = (clampi(first + k as isize, w), clampi(first + k as isize + 1, w));
+                    add(k, lerp2(r0[c0], r0[c1], r1[c0], r1[c1], ax, ay));
+                }
             }
         }
-        urow[x] = su / sw;
-        vrow[x] = sv / sw;
+    }
+    for ((u, v), &s) in urow.iter_mut().zip(vrow.iter_mut()).zip(&sw) {
+        *u /= s;
+        *v /= s;
     }
 }
 
@@ -783,13 +815,22 @@ pub fn flow_upsample(flow: &Tensor, out_h: usize, out_w: usize, factor: f32) -> 
     if c != 2 || h == 0 || w == 0 || out_h == 0 || out_w == 0 || factor <= 0.0 {
         return Err(Error::shape(format!("flow_upsample of {} to {out_h}x{out_w} by {factor}", flow.shape)));
     }
+    // `sample_at`'s taps, worked out once per column and once per row: the same values in
+    // the same expression, so the same results as sampling pixel by pixel.
+    let tap = |s: f32, n: usize| {
+        let (i, a) = split(s.clamp(0.0, (n - 1) as f32));
+        (clampi(i, n), clampi(i + 1, n), a)
+    };
+    let columns: Vec<(usize, usize, f32)> = (0..out_w).map(|x| tap(x as f32 / factor, w)).collect();
     let mut out = Tensor::zeros(Shape3::new(2, out_h, out_w));
     out.data.par_chunks_mut(out_w).with_min_len(super::flow_ops::rows_per_task(out_w)).enumerate().for_each(
         |(row, dst)| {
             let (ch, y) = (row / out_h, row % out_h);
             let src = &flow.data[ch * h * w..(ch + 1) * h * w];
-            for (x, d) in dst.iter_mut().enumerate() {
-                *d = sample_at(src, h, w, x as f32 / factor, y as f32 / factor) * factor;
+            let (y0, y1, ay) = tap(y as f32 / factor, h);
+            let (r0, r1) = (&src[y0 * w..][..w], &src[y1 * w..][..w]);
+            for (d, &(x0, x1, ax)) in dst.iter_mut().zip(&columns) {
+                *d = lerp2(r0[x0], r0[x1], r1[x0], r1[x1], ax, ay) * factor;
             }
         },
     );

@@ -1,0 +1,109 @@
+//! Where the CPU backend's default flow spends its time: each stage of `dis_flow_cpu` timed
+//! on its own, level by level, on a synthetic driving pair (seed 9100, pair 200, about
+//! 17 m/s). Prints the median of each stage over the runs and its share of the pair.
+//! Run: `cargo bench --bench flow_stages [-- WxH [RUNS] [key=value ...]]` (default 614x186,
+//! 21 runs, `DisConfig::default()`; each key=value changes one parameter, as `deepavo flow
+//! --set` does).
+
+use deepavo::cpu::{self, PatchGrid, PatchInit, Tensor};
+use deepavo::flow::dis::DisConfig;
+use deepavo::flow::{grey_from_pixels, FlowConfig};
+use deepavo::layers::Shape3;
+use deepavo::synth::{Sequence, SynthConfig};
+use std::time::Instant;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Times `f` `runs` times (after one warm-up) and returns its median in ms and its output.
+fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+    let mut out = f();
+    let mut times = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let t = Instant::now();
+        out = f();
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    (median(times), out)
+}
+
+fn main() {
+    let all: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
+    let (sets, args): (Vec<String>, Vec<String>) = all.into_iter().partition(|a| a.contains('='));
+    let (width, height) = args
+        .first()
+        .and_then(|s| s.split_once('x'))
+        .map(|(w, h)| (w.parse().expect("width"), h.parse().expect("height")))
+        .unwrap_or((614, 186));
+    let runs: usize = args.get(1).map(|s| s.parse().expect("runs")).unwrap_or(21);
+    let synth = SynthConfig { frames: 202, seed: 9100, width, height, ..SynthConfig::default() };
+    let sequence = Sequence::new(&synth, 0).expect("sequence");
+    let grey = |i: usize| {
+        let f = sequence.render_frame(i).expect("frame");
+        grey_from_pixels(&f.rgb, f.width, f.height, 3).expect("grey")
+    };
+    let (g0, g1) = (grey(200), grey(201));
+    let c = DisConfig::from_spec(&format!("dis {}", sets.join(" "))).expect("flow parameters");
+    let flow_config = FlowConfig::Dis(c.clone());
+    let mut rows: Vec<(String, f64)> = Vec::new();
+    let (t, f0) = time(runs, || flow_config.frame_pyramid_cpu(&g0).unwrap());
+    rows.push(("frame part (pyramid, gradients), x2".into(), 2.0 * t));
+    let f1 = flow_config.frame_pyramid_cpu(&g1).unwrap();
+    let (total, _) = time(runs, || flow_config.flow_cpu(&f0, &f1).unwrap());
+
+    // The same schedule as dis_flow_cpu, each call timed (on the rayon worker as there).
+    cpu::on_worker(|| {
+        let w8 = c.refine_weights();
+        let n = f0.levels.len();
+        let mut flow: Option<Tensor> = None;
+        for l in (c.finest_level..n).rev() {
+            let (i0, i1) = (&f0.levels[l], &f1.levels[l]);
+            let (h, w) = (i0.shape.h, i0.shape.w);
+            let (d0, d1) = (f0.gradients[l].as_ref().unwrap(), f1.gradients[l].as_ref().unwrap());
+            let tag = |s: &str| format!("level {l} ({w}x{h}) {s}");
+            let searched;
+            let init = if c.searches_level(l) {
+                let start = match &flow {
+                    None => Tensor::zeros(Shape3::new(2, h, w)),
+                    Some(coarse) => cpu::flow_upsample(coarse, h, w, 2.0).unwrap(),
+                };
+                let (t, s) = time(runs, || cpu::flow_search(i0, i1, &start, c.search_radius, c.search_patch).unwrap());
+                rows.push((tag("discrete search"), t));
+                let (t, s) = time(runs, || cpu::median_filter(&s, c.median_radius).unwrap());
+                rows.push((tag("median"), t));
+                searched = s;
+                PatchInit { flow: Some(&searched), factor: 1.0 }
+            } else {
+                PatchInit { flow: flow.as_ref(), factor: 2.0 }
+            };
+            let grid = PatchGrid::new(h, w, c.patch_size, c.patch_stride).unwrap();
+            let (t, patches) = time(runs, || {
+                let init = PatchInit { ..init };
+                cpu::dis_patch_search(i0, d0, i1, init, grid, c.iterations).unwrap()
+            });
+            rows.push((tag("patch search"), t));
+            let (t, mut dense) = time(runs, || cpu::dis_densify(i0, i1, &patches, grid).unwrap());
+            rows.push((tag("densify"), t));
+            for k in 0..c.refine_iterations {
+                let (t, next) = time(runs, || cpu::dis_refine(i0, d0, i1, d1, &dense, w8, c.refine_sweeps).unwrap());
+                rows.push((tag(&format!("refine {k}")), t));
+                dense = next;
+            }
+            flow = Some(dense);
+        }
+        let (h, w) = (f0.levels[0].shape.h, f0.levels[0].shape.w);
+        let flow = flow.unwrap();
+        let factor = (1u32 << c.finest_level) as f32;
+        let (t, _) = time(runs, || cpu::flow_upsample(&flow, h, w, factor).unwrap());
+        rows.push(("upsample to full resolution".into(), t));
+    });
+    let sum: f64 = rows.iter().skip(1).map(|r| r.1).sum();
+    println!("dis flow stages, CPU backend, {width}x{height}, median of {runs} runs (ms)");
+    for (name, t) in &rows {
+        println!("{name:<44} {t:8.3}  {:5.1} %", 100.0 * t / sum);
+    }
+    println!("{:<44} {sum:8.3}", "sum of the pair's stages");
+    println!("{:<44} {total:8.3}", "flow_cpu, the pair as one call");
+}
