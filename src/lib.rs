@@ -1,6 +1,7 @@
 //! deepavo: the DeepAVO monocular visual odometry network on any GPU through hand-written
 //! WGSL compute shaders (wgpu), with a plain-Rust CPU reference of every op.
 
+pub mod camera;
 pub mod cpu;
 pub mod dataset;
 pub mod error;

@@ -7,6 +7,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
+use crate::camera::{Calibration, Camera, CameraMap};
 use crate::error::{Error, Result};
 use crate::flow::classical::ClassicalConfig;
 use crate::flow::pyramid::FramePyramid;
@@ -178,6 +179,12 @@ pub trait Odometer: Send {
     fn describe(&self) -> String;
     /// Starts a new sequence.
     fn reset(&mut self);
+    /// Takes frames of `map.source` from now on, resampled into the model's camera on the
+    /// GPU; false when it cannot (the `Tracker` resamples on the CPU and pushes frames of
+    /// the model's size).
+    fn set_camera(&mut self, _map: &CameraMap) -> Result<bool> {
+        Ok(false)
+    }
 }
 
 pub struct GpuOdometer {
@@ -237,6 +244,9 @@ impl Odometer for GpuOdometer {
     }
     fn reset(&mut self) {
         self.flow.reset();
+    }
+    fn set_camera(&mut self, map: &CameraMap) -> Result<bool> {
+        self.flow.set_camera(&self.engine, map)
     }
 }
 
@@ -441,6 +451,27 @@ pub struct Tracker {
     time: Option<f64>,
     /// Why `auto` took the CPU backend, when it did (part of `describe`).
     backend_note: Option<CpuInstead>,
+    /// The camera the model was trained for (`model_camera`).
+    model_camera: Camera,
+    /// The frames' camera when it is calibrated and not the model's (`set_camera`).
+    camera: Option<CameraResampling>,
+}
+
+/// How a calibrated camera's frames reach the model: resampled on the GPU by the odometer,
+/// or here on the CPU.
+struct CameraResampling {
+    map: CameraMap,
+    on_gpu: bool,
+}
+
+/// The camera a pose model was trained for: its `camera` metadata (`fx,fy,cx,cy` at its
+/// input size), else the generator's camera at its input size (`deepavo synth`'s).
+pub fn model_camera(weights: &PoseWeights) -> Result<Camera> {
+    let size = (weights.config.input_width, weights.config.input_height);
+    match weights.metadata.get("camera") {
+        Some(text) => Calibration::parse(text, "the pose model's 'camera' metadata")?.camera(size),
+        None => Ok(Camera::synthetic(size.0, size.1)),
+    }
 }
 
 impl Tracker {
@@ -455,7 +486,42 @@ impl Tracker {
             frames: 0,
             time: None,
             backend_note: None,
+            // A loaded file's 'camera' was checked by `PoseWeights::load`.
+            model_camera: model_camera(weights)
+                .unwrap_or(Camera::synthetic(weights.config.input_width, weights.config.input_height)),
+            camera: None,
         }
+    }
+
+    /// The camera the model was trained for.
+    pub fn model_camera(&self) -> &Camera {
+        &self.model_camera
+    }
+
+    /// The resampling of the frames' camera into the model's, when one is set.
+    pub fn camera_map(&self) -> Option<&CameraMap> {
+        self.camera.as_ref().map(|c| &c.map)
+    }
+
+    /// The frames come from `camera` (calibrated): each is resampled into the model's
+    /// camera before the flow (on the GPU when the odometer can, else on the CPU), and
+    /// every frame must have the camera's size (also after `reset`). Returns false when the
+    /// camera is the model's own at any size: its frames are resized as uncalibrated ones
+    /// are. Only before the first frame.
+    pub fn set_camera(&mut self, camera: &Camera) -> Result<bool> {
+        if self.frames > 0 {
+            return Err(Error::Invalid("the camera is set before the first frame of a sequence".into()));
+        }
+        let model = &self.model_camera;
+        if camera.scaled_to(model.width, model.height).same_as(model) {
+            // The model's own view at another size: a resize, as for uncalibrated frames.
+            self.camera = None;
+            return Ok(false);
+        }
+        let map = CameraMap::new(camera, &self.model_camera)?;
+        let on_gpu = self.odometer.set_camera(&map)?;
+        self.camera = Some(CameraResampling { map, on_gpu });
+        Ok(true)
     }
 
     /// The weight-free-flow tracker: `weights` (None: the built-in shipped model) on `backend`.
@@ -539,11 +605,23 @@ impl Tracker {
             _ => {}
         }
         let resized;
-        let input = if size == self.input {
-            rgb
-        } else {
-            resized = resize_rgb8_pixels(rgb, size, self.input);
-            &resized
+        let input = match &self.camera {
+            Some(c) if (c.map.source.width, c.map.source.height) != size => {
+                return Err(Error::shape(format!(
+                    "frame {} is {}x{}, the camera calibration is for {}x{} frames",
+                    self.frames, size.0, size.1, c.map.source.width, c.map.source.height
+                )));
+            }
+            Some(c) if c.on_gpu => rgb,
+            Some(c) => {
+                resized = crate::cpu::camera_remap(rgb, 3, &c.map)?;
+                &resized
+            }
+            None if size == self.input => rgb,
+            None => {
+                resized = resize_rgb8_pixels(rgb, size, self.input);
+                &resized
+            }
         };
         let step = self
             .odometer

@@ -34,7 +34,14 @@ def sequence(cli, cli_env, tmp_path_factory):
     frames = [np.asarray(Image.open(p).convert("RGB")) for p in sorted((seq / "image_2").glob("*.png"))]
     assert len(frames) == FRAMES
     tum = run(cli, cli_env, seq, root / "png.tum")
-    return frames, tum
+    return frames, tum, rendered_camera(seq), seq
+
+
+def rendered_camera(sequence_dir):
+    """(fx, fy, cx, cy) of the rendered frames: P2 of the sequence's calib.txt."""
+    line = next(l for l in (sequence_dir / "calib.txt").read_text().splitlines() if l.startswith("P2:"))
+    p = [float(v) for v in line.split()[1:]]
+    return p[0], p[5], p[2], p[6]
 
 
 def run(cli, env, source, out, *extra, check=True):
@@ -50,8 +57,9 @@ def stamp(i):
     return T0 + i // 10, (i % 10) * 100_000_000
 
 
-def messages(frames, kind):
-    """(topic, message type, message) of every frame as `kind`, for rosbags' typestore."""
+def messages(frames, kind, camera, distortion):
+    """(topic, message type, message) of every frame as `kind`, for rosbags' typestore, and
+    a CameraInfo of `camera` (fx, fy, cx, cy) with plumb_bob `distortion`."""
     from PIL import Image as PilImage
     from rosbags.typesys import Stores, get_typestore
 
@@ -78,20 +86,27 @@ def messages(frames, kind):
         out.append(("/cam/image_raw", "sensor_msgs/msg/Image",
                     msg["sensor_msgs/msg/Image"](header=header, height=h, width=w, encoding=kind, is_bigendian=0,
                                                  step=w * channels + 4, data=padded.reshape(-1))))
+    fx, fy, cx, cy = camera
     info = msg["sensor_msgs/msg/CameraInfo"](
         header=Header(stamp=Time(sec=T0, nanosec=0), frame_id="camera"), height=64, width=96,
-        distortion_model="plumb_bob", d=np.array([0.01, -0.002, 0.0, 0.0, 0.0]),
-        k=np.array([80.0, 0, 48, 0, 80, 32, 0, 0, 1]), r=np.eye(3).reshape(-1),
-        p=np.array([80.0, 0, 48, 0, 0, 80, 32, 0, 0, 0, 1, 0]), binning_x=0, binning_y=0,
+        distortion_model="plumb_bob", d=np.array(distortion, dtype=np.float64),
+        k=np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1]), r=np.eye(3).reshape(-1),
+        p=np.array([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0]), binning_x=0, binning_y=0,
         roi=msg["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
     return store, out, info
 
 
-def write_rosbags(path, frames, kind, extra_topic=False):
-    """A rosbag2 folder with one MCAP file, written by `rosbags`."""
+# A lens other than the frames' own, for the resampling test.
+OTHER_CAMERA = (80.0, 80.0, 48.0, 32.0)
+OTHER_DISTORTION = (0.01, -0.002, 0.0, 0.0, 0.0)
+
+
+def write_rosbags(path, frames, kind, camera, extra_topic=False, distortion=(0.0,) * 5):
+    """A rosbag2 folder with one MCAP file, written by `rosbags`, with a CameraInfo of
+    `camera` (fx, fy, cx, cy) and `distortion`."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    store, msgs, info = messages(frames, kind)
+    store, msgs, info = messages(frames, kind, camera, distortion)
     with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
         conns = {}
         for topic, typename in {(t, n) for t, n, _ in msgs} | {("/cam/camera_info", "sensor_msgs/msg/CameraInfo")}:
@@ -117,8 +132,8 @@ def expected_tum(tum):
 
 @pytest.mark.parametrize("kind", ["rgb8", "bgr8", "rgba8", "png"])
 def test_lossless_bags_give_the_poses_of_the_png_frames(cli, cli_env, sequence, tmp_path, kind):
-    frames, tum = sequence
-    bag = write_rosbags(tmp_path / "bag", frames, kind)
+    frames, tum, camera, _ = sequence
+    bag = write_rosbags(tmp_path / "bag", frames, kind, camera)
     got = run(cli, cli_env, bag, tmp_path / "bag.tum")
     np.testing.assert_allclose(got[:, 1:], tum[:, 1:], rtol=0, atol=1e-12)
     np.testing.assert_allclose(got[:, 0], expected_tum(tum)[:, 0], rtol=0, atol=1e-6)
@@ -131,7 +146,7 @@ def test_lossless_bags_give_the_poses_of_the_png_frames(cli, cli_env, sequence, 
 def test_mono_bags_give_the_poses_of_grey_png_frames(cli, cli_env, sequence, tmp_path):
     from PIL import Image
 
-    frames, _ = sequence
+    frames, _, camera, _ = sequence
     grey = [np.asarray(f.mean(axis=2).round(), np.uint8) for f in frames]
     seq = tmp_path / "g" / "sequences" / "00"
     (seq / "image_2").mkdir(parents=True)
@@ -139,18 +154,39 @@ def test_mono_bags_give_the_poses_of_grey_png_frames(cli, cli_env, sequence, tmp
         Image.fromarray(g).save(seq / "image_2" / f"{i:06d}.png")
     (seq / "times.txt").write_text("".join(f"{i / 10:e}\n" for i in range(FRAMES)))
     want = run(cli, cli_env, seq, tmp_path / "grey.tum")
-    bag = write_rosbags(tmp_path / "mono", [np.repeat(g[..., None], 3, axis=2) for g in grey], "mono8")
+    bag = write_rosbags(tmp_path / "mono", [np.repeat(g[..., None], 3, axis=2) for g in grey], "mono8", camera)
     got = run(cli, cli_env, bag, tmp_path / "mono.tum")
     np.testing.assert_allclose(got[:, 1:], want[:, 1:], rtol=0, atol=1e-12)
 
 
 def test_jpeg_bags_give_poses_close_to_the_png_frames(cli, cli_env, sequence, tmp_path):
-    frames, tum = sequence
-    got = run(cli, cli_env, write_rosbags(tmp_path / "jpeg", frames, "jpeg"), tmp_path / "jpeg.tum")
+    frames, tum, camera, _ = sequence
+    got = run(cli, cli_env, write_rosbags(tmp_path / "jpeg", frames, "jpeg", camera), tmp_path / "jpeg.tum")
     assert got.shape == tum.shape
     # JPEG at quality 95 moves the end of the 7 m path by a few centimetres.
     end = np.linalg.norm(got[-1, 1:4] - tum[-1, 1:4])
     assert 0 < end < 0.05 * np.linalg.norm(np.diff(tum[:, 1:4], axis=0), axis=1).sum(), end
+
+
+def test_a_bags_camera_info_resamples_its_frames_as_the_same_calibration_given_by_hand(cli, cli_env, sequence,
+                                                                                     tmp_path):
+    """A CameraInfo of another lens: `run` resamples the bag's frames into the model's camera,
+    exactly as the PNG folder with the same calibration given as --camera."""
+    frames, tum, _, seq = sequence
+    bag = write_rosbags(tmp_path / "lens", frames, "rgb8", OTHER_CAMERA, distortion=OTHER_DISTORTION)
+    result = subprocess.run([cli, "run", str(bag), "--weights", str(WEIGHTS), "--backend", "cpu", "--quiet", "--out",
+                             str(tmp_path / "lens.tum")], capture_output=True, text=True, env=cli_env)
+    assert result.returncode == 0, result.stderr
+    assert "from the bag's CameraInfo on /cam/camera_info, resampled into the model's camera" in result.stderr
+    got = np.loadtxt(tmp_path / "lens.tum", ndmin=2)
+    by_hand = ",".join(str(v) for v in OTHER_CAMERA + OTHER_DISTORTION)
+    want = run(cli, cli_env, seq, tmp_path / "hand.tum", "--camera", by_hand)
+    np.testing.assert_allclose(got[:, 1:], want[:, 1:], rtol=0, atol=1e-12)
+    # Another camera than the frames' own: not the poses of the frames taken as they are.
+    assert np.abs(got[:, 1:] - tum[:, 1:]).max() > 1e-4
+    # --camera none takes the frames as the model's camera, as without a CameraInfo.
+    plain = run(cli, cli_env, bag, tmp_path / "plain.tum", "--camera", "none")
+    np.testing.assert_allclose(plain[:, 1:], tum[:, 1:], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4"])
@@ -158,7 +194,7 @@ def test_compressed_chunks_from_the_mcap_writer(cli, cli_env, sequence, tmp_path
     from mcap.writer import CompressionType
     from mcap_ros2.writer import Writer as Ros2Writer
 
-    frames, tum = sequence
+    frames, tum, camera, _ = sequence
     path = tmp_path / f"{compression}.mcap"
     with open(path, "wb") as f:
         writer = Ros2Writer(f, compression=getattr(CompressionType, compression.upper()), chunk_size=4096)
@@ -182,8 +218,8 @@ def test_compressed_chunks_from_the_mcap_writer(cli, cli_env, sequence, tmp_path
 
 
 def test_topics_are_chosen_and_named(cli, cli_env, sequence, tmp_path):
-    frames, tum = sequence
-    bag = write_rosbags(tmp_path / "two", frames, "rgb8", extra_topic=True)
+    frames, tum, camera, _ = sequence
+    bag = write_rosbags(tmp_path / "two", frames, "rgb8", camera, extra_topic=True)
     out = tmp_path / "t.tum"
     many = run(cli, cli_env, bag, out, check=False)
     assert many.returncode != 0 and "pick one with --topic" in many.stderr, many.stderr
@@ -193,17 +229,18 @@ def test_topics_are_chosen_and_named(cli, cli_env, sequence, tmp_path):
     assert not out.exists()
     chosen = run(cli, cli_env, bag, out, "--topic", "/other/image_raw")
     np.testing.assert_allclose(chosen[:, 1:], tum[:, 1:], rtol=0, atol=1e-12)
-    # The camera beside the topic is reported.
+    # The camera beside the topic is reported: here the frames' own, so they are only resized.
     result = run(cli, cli_env, bag, tmp_path / "u.tum", "--topic", "/cam/image_raw", check=False)
-    assert "fx 80.0" in result.stderr and "/cam/camera_info" in result.stderr, result.stderr
+    assert "camera from the bag's CameraInfo on /cam/camera_info: the model's own view (fx 55.4" in result.stderr, \
+        result.stderr
 
 
 def test_bad_bags_are_clear_errors_and_write_nothing(cli, cli_env, sequence, tmp_path):
-    frames, _ = sequence
+    frames, _, camera, _ = sequence
     out = tmp_path / "bad.tum"
     out.write_text("kept\n")
     # An encoding deepavo does not read: rgb8 data labelled yuv422, so the writer takes it.
-    store, msgs, _ = messages(frames, "rgb8")
+    store, msgs, _ = messages(frames, "rgb8", camera, (0.0,) * 5)
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     with Writer(tmp_path / "yuv", version=8, storage_plugin=StoragePlugin.MCAP) as writer:
@@ -216,7 +253,7 @@ def test_bad_bags_are_clear_errors_and_write_nothing(cli, cli_env, sequence, tmp
     assert result.returncode != 0
     assert "/cam/image_raw message 3" in result.stderr and "yuv422" in result.stderr, result.stderr
     # A corrupt chunk: a record inside it claims more bytes than the chunk has.
-    bag = write_rosbags(tmp_path / "corrupt", frames, "rgb8")
+    bag = write_rosbags(tmp_path / "corrupt", frames, "rgb8", camera)
     mcap_file = next(bag.glob("*.mcap"))
     data = bytearray(mcap_file.read_bytes())
     at = data.index(b"\x06", 8)  # the first chunk record's opcode
@@ -237,8 +274,8 @@ def test_bad_bags_are_clear_errors_and_write_nothing(cli, cli_env, sequence, tmp
 
 def test_the_python_package_reads_a_bag_through_the_same_code(deepavo, cli, cli_env, sequence, tmp_path):
     """`deepavo.frames` and `deepavo.trajectory` read the bag as `deepavo run` does."""
-    frames, _ = sequence
-    bag = write_rosbags(tmp_path / "py", frames, "bgr8", extra_topic=True)
+    frames, _, camera, _ = sequence
+    bag = write_rosbags(tmp_path / "py", frames, "bgr8", camera, extra_topic=True)
     got = list(deepavo.frames(bag, topic="/cam/image_raw"))
     assert [t for t, _ in got] == pytest.approx([stamp(i)[0] + stamp(i)[1] * 1e-9 for i in range(FRAMES)], abs=1e-6)
     for (_, frame), want in zip(got, frames):

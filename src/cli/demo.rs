@@ -75,6 +75,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let run_args = RunArgs {
         seq_dir: seq_dir.clone(),
         topic: None,
+        camera: None,
         weights: weights_path,
         flow: FlowChoice::Model,
         flow_weights: None,

@@ -54,6 +54,15 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
     for dir in &args.seq_dirs {
         let seq = open_sequence(dir)?;
         check_frame_headers(&seq.frames)?;
+        // The camera the network will learn: the sequence's, scaled as the frames are resized.
+        let camera = match (seq.calibration()?, seq.frames.first()) {
+            (Some(c), Some(first)) => {
+                let (w, h) = deepavo::io::image::header_size(first)?;
+                let k = c.camera((w as usize, h as usize))?.scaled_to(width, height);
+                Some(format!("{},{},{},{}", k.fx, k.fy, k.cx, k.cy))
+            }
+            _ => None,
+        };
         let start = Instant::now();
         let f = export_sequence(&seq, height, width, &flow, engine.as_ref(), args.stride, |done, total| {
             eprint!("\r{}: {done}/{total} frames", seq.name);
@@ -74,6 +83,7 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
             "gap_len": f.gap_len,
             "flow": flow.to_spec(),
             "has_targets": f.targets.is_some(),
+            "camera": camera,
         });
         let text = serde_json::to_string_pretty(&meta).map_err(|e| Error::Invalid(e.to_string()))?;
         deepavo::io::write_atomically(&stem.with_extension("json"), text.as_bytes())?;

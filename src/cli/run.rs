@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
+use deepavo::camera::Calibration;
 use deepavo::eval::align::Align;
 use deepavo::eval::evaluate_sequence;
 use deepavo::eval::plot::write_path_plot;
@@ -41,6 +42,13 @@ pub struct RunArgs {
     /// The image topic of a bag [default: its one image topic].
     #[arg(long)]
     pub topic: Option<String>,
+    /// The frames' camera, `fx,fy,cx,cy` or `fx,fy,cx,cy,k1,k2,p1,p2[,k3]` in pixels of the
+    /// frames (OpenCV's radial-tangential distortion), or `none`: each frame is resampled
+    /// into the camera the model was trained for. [default: the sequence's calib.txt (P2
+    /// for image_2/, P0 for image_0/) or the bag's CameraInfo; with neither, the frames
+    /// are resized to the model's input and taken to be from its camera]
+    #[arg(long, value_name = "FX,FY,CX,CY[,K1,K2,P1,P2[,K3]]|none")]
+    pub camera: Option<String>,
     /// Pose-network weights [default: the shipped model weights/deepavo-synth.safetensors,
     /// built into the binary].
     #[arg(long)]
@@ -95,6 +103,44 @@ pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     }
     let rank = (p / 100.0 * (sorted.len() - 1) as f64).round() as usize;
     sorted[rank.min(sorted.len() - 1)]
+}
+
+/// Sets the frames' camera on the tracker (from the first frame's `size`) and says what
+/// the network will see.
+fn describe_camera(tracker: &mut Tracker, calibration: Option<&Calibration>, size: (usize, usize)) -> Result<()> {
+    let model = *tracker.model_camera();
+    let Some(calibration) = calibration else {
+        eprintln!(
+            "note: no camera calibration (--camera, calib.txt or CameraInfo): the {}x{} frames are resized to {}x{} \
+             and taken to be from the model's camera ({})",
+            size.0,
+            size.1,
+            model.width,
+            model.height,
+            model.describe()
+        );
+        return Ok(());
+    };
+    let camera = calibration.camera(size)?;
+    if tracker.set_camera(&camera)? {
+        let coverage = tracker.camera_map().map_or(1.0, |m| m.coverage());
+        eprintln!(
+            "note: camera {} from {}, resampled into the model's camera ({}); {:.0} % of the model's view is in the frames",
+            camera.describe(),
+            calibration.source,
+            model.describe(),
+            100.0 * coverage
+        );
+    } else {
+        eprintln!(
+            "note: camera from {}: the model's own view ({}), resized to {}x{}",
+            calibration.source,
+            camera.describe(),
+            model.width,
+            model.height
+        );
+    }
+    Ok(())
 }
 
 /// The frame rate assumed when a sequence has no times.txt (KITTI's).
@@ -155,6 +201,24 @@ impl Input {
             (0..frames.len()).map(|i| i as f64 / DEFAULT_FRAME_RATE_HZ).collect()
         };
         Ok(Input::Sequence { seq, frames, times, timed })
+    }
+
+    /// The frames' calibration: `--camera` (or none with `--camera none`), else a
+    /// sequence's calib.txt or a bag's CameraInfo.
+    fn calibration(&self, flag: Option<&str>) -> Result<Option<Calibration>> {
+        match flag {
+            Some("none") => return Ok(None),
+            Some(text) => return Calibration::parse(text, "--camera").map(Some),
+            None => {}
+        }
+        match self {
+            Input::Sequence { seq, .. } => seq.calibration(),
+            Input::Video { .. } => Ok(None),
+            Input::Bag { bag, .. } => match &bag.info().camera {
+                Some(info) => info.calibration(),
+                None => Ok(None),
+            },
+        }
     }
 
     /// Frames to run (a video's packet count, which its decoding may fall short of).
@@ -218,15 +282,7 @@ pub fn run(args: RunArgs) -> Result<()> {
 
 pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let mut input = Input::open(&args.seq_dir, args.max_frames, args.topic.as_deref())?;
-    if let Input::Bag { bag, .. } = &input {
-        match &bag.info().camera {
-            Some(camera) => eprintln!(
-                "note: the bag's camera: {}; the frames go to the network as they are (the model was trained for its own camera)",
-                camera.describe()
-            ),
-            None => eprintln!("note: the bag has no CameraInfo; the frames go to the network as they are"),
-        }
-    }
+    let calibration = input.calibration(args.camera.as_deref())?;
     let weights = load_weights(args.weights.as_deref())?;
     let flow_config = flow_config_for(&weights)?;
     let (h, w) = (weights.config.input_height, weights.config.input_width);
@@ -326,6 +382,9 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
                 return Err(Error::Invalid("interrupted".into()));
             }
             let Some((img, time)) = input.next_frame(i)? else { break };
+            if i == 0 {
+                bar.suspend(|| describe_camera(&mut tracker, calibration.as_ref(), (img.width, img.height)))?;
+            }
             let start = Instant::now();
             if tracker.push_rgb(&img)?.is_some() {
                 latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);

@@ -23,7 +23,7 @@ pub struct SynthArgs {
     /// Seed: the same arguments give byte-identical output.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Image width (even); the KITTI 04-10 intrinsics are scaled to it.
+    /// Image width (even); the KITTI 04-10 intrinsics are scaled to it unless --camera.
     #[arg(long, default_value_t = synth::DEFAULT_WIDTH)]
     pub width: usize,
     /// Image height (even).
@@ -42,6 +42,27 @@ pub struct SynthArgs {
     /// Standard deviation of the sensor noise in grey levels (0 = none).
     #[arg(long, default_value_t = synth::DEFAULT_NOISE, allow_negative_numbers = true)]
     pub noise: f64,
+    /// The camera's intrinsics in pixels of the frames, `fx,fy,cx,cy` (pinhole; calib.txt
+    /// records them) [default: KITTI's, scaled to --width x --height].
+    #[arg(long, value_name = "FX,FY,CX,CY")]
+    pub camera: Option<String>,
+    /// Height of the camera above the road (m).
+    #[arg(long, default_value_t = synth::CAMERA_HEIGHT)]
+    pub camera_height: f64,
+    /// Downward tilt of the camera (degrees; negative looks up).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub camera_pitch: f64,
+}
+
+/// `fx,fy,cx,cy` (a distortion-free camera: the renderer is a pinhole).
+fn parse_intrinsics(text: &str) -> deepavo::Result<[f64; 4]> {
+    let c = deepavo::camera::Calibration::parse(text, "synth: --camera")?;
+    if !c.distortion.is_none() {
+        return Err(deepavo::Error::Invalid(format!(
+            "synth: --camera {text}: the renderer is a pinhole camera; give fx,fy,cx,cy only"
+        )));
+    }
+    Ok(c.intrinsics)
 }
 
 pub fn run(args: SynthArgs) -> deepavo::Result<()> {
@@ -56,6 +77,9 @@ pub fn run(args: SynthArgs) -> deepavo::Result<()> {
         force: args.force,
         exposure_jitter: args.exposure_jitter,
         noise: args.noise,
+        intrinsics: args.camera.as_deref().map(parse_intrinsics).transpose()?,
+        camera_height: args.camera_height,
+        camera_pitch_deg: args.camera_pitch,
     };
     config.validate()?;
     let start = Instant::now();

@@ -4,9 +4,11 @@
 //!
 //! All feature maps are batch-1 CHW `Tensor`s; weights use PyTorch layouts.
 
+mod camera_ops;
 mod dis_ops;
 mod flow_ops;
 mod ops;
+pub use camera_ops::*;
 pub use dis_ops::*;
 pub use flow_ops::*;
 pub use ops::*;

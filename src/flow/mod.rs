@@ -13,6 +13,7 @@ pub mod classical;
 pub mod dis;
 pub mod pyramid;
 
+use crate::camera::CameraMap;
 use crate::cpu::Tensor;
 use crate::error::{Error, Result};
 use crate::gpu::{Engine, GpuContext, GpuTensor, Schedule, View};
@@ -192,6 +193,12 @@ pub trait FlowStage {
     fn flow(&self) -> View<'_>;
     /// Forgets the previous frame (the next frame starts a new sequence).
     fn reset(&mut self);
+    /// Takes frames of `map.source` from now on and resamples them into the stage's camera
+    /// on the GPU; false when the stage cannot (the caller resamples on the CPU,
+    /// `cpu::camera_remap`, and keeps pushing frames of the stage's size).
+    fn set_camera(&mut self, _engine: &Engine, _map: &CameraMap) -> Result<bool> {
+        Ok(false)
+    }
 
     /// The flow between two frames in one submit (one-off use: `flow_pair`, tests).
     fn compute_pair(&mut self, ctx: &GpuContext, first: &[u8], second: &[u8]) -> Result<()> {
@@ -259,6 +266,11 @@ impl<C: Send> FlowStage for GpuFlowStage<C> {
 
     fn reset(&mut self) {
         self.pyramids.reset();
+    }
+
+    fn set_camera(&mut self, engine: &Engine, map: &CameraMap) -> Result<bool> {
+        self.pyramids.set_camera(engine, map)?;
+        Ok(true)
     }
 }
 

@@ -2,6 +2,7 @@
 //! gradients of the levels its solver visits, on the CPU (`FramePyramid`) and on the GPU
 //! (`GpuPyramids`).
 
+use crate::camera::CameraMap;
 use crate::cpu::{self, PixelOrder, Tensor};
 use crate::error::{Error, Result};
 use crate::gpu::{Engine, GpuContext, GpuPixels, GpuTensor, Schedule};
@@ -88,6 +89,15 @@ pub struct GpuPyramids {
     pub slots: [GpuFrameSlot; 2],
     frame_schedules: [Schedule; 2],
     frames: usize,
+    remap: Option<GpuRemap>,
+}
+
+/// Frames of another camera resampled into the stage's own (`set_camera`): the source
+/// frame's pixels, the map's points and one remap per slot, writing the slot's pixels.
+struct GpuRemap {
+    source: GpuPixels,
+    _points: GpuTensor,
+    schedules: [Schedule; 2],
 }
 
 impl GpuPyramids {
@@ -144,7 +154,29 @@ impl GpuPyramids {
                 )?);
             }
         }
-        Ok(GpuPyramids { width, height, channels, slots, frame_schedules, frames: 0 })
+        Ok(GpuPyramids { width, height, channels, slots, frame_schedules, frames: 0, remap: None })
+    }
+
+    /// From now on the frames are those of `map.source`, resampled into the stage's camera
+    /// (`map.target`, the stage's size) on the GPU before the frame schedule.
+    pub fn set_camera(&mut self, engine: &Engine, map: &CameraMap) -> Result<()> {
+        if (map.target.width, map.target.height) != (self.width, self.height) {
+            return Err(Error::shape(format!(
+                "a camera map into {}x{} for a {}x{} flow stage",
+                map.target.width, map.target.height, self.width, self.height
+            )));
+        }
+        let ctx = &engine.ctx;
+        let (sw, sh) = (map.source.width, map.source.height);
+        let source = GpuPixels::new(ctx, sw, sh, self.channels, "camera.source")?;
+        let points = GpuTensor::from_slice(ctx, &map.coords, &[map.coords.len()], "camera.map")?;
+        let samples = map.side * map.side;
+        let mut schedules = [Schedule::new(), Schedule::new()];
+        for (slot, sched) in self.slots.iter().zip(schedules.iter_mut()) {
+            sched.push(engine.ops().camera_remap("camera.remap", &source, points.view(), samples, &slot.pixels)?);
+        }
+        self.remap = Some(GpuRemap { source, _points: points, schedules });
+        Ok(())
     }
 
     /// (width, height) of the frames.
@@ -165,19 +197,28 @@ impl GpuPyramids {
         encoder: &mut wgpu::CommandEncoder,
         pixels: &[u8],
     ) -> Result<(usize, bool)> {
-        if pixels.len() != self.width * self.height * self.channels {
+        let (w, h) = match &self.remap {
+            Some(remap) => (remap.source.width, remap.source.height),
+            None => (self.width, self.height),
+        };
+        if pixels.len() != w * h * self.channels {
             return Err(Error::shape(format!(
-                "frame of {} bytes for a {}x{} flow stage with {} channels",
+                "frame of {} bytes for {w}x{h} frames with {} channels{}",
                 pixels.len(),
-                self.width,
-                self.height,
-                self.channels
+                self.channels,
+                if self.remap.is_some() { " (the calibrated camera's size)" } else { "" }
             )));
         }
         let slot = self.frames % 2;
         // Queue writes are ordered with submits: this upload lands after the previous
         // frame's commands (which read this slot as their first image) have run.
-        self.slots[slot].pixels.upload(ctx, pixels)?;
+        match &self.remap {
+            Some(remap) => {
+                remap.source.upload(ctx, pixels)?;
+                remap.schedules[slot].encode(encoder);
+            }
+            None => self.slots[slot].pixels.upload(ctx, pixels)?,
+        }
         self.frame_schedules[slot].encode(encoder);
         let has_pair = self.frames > 0;
         self.frames += 1;

@@ -163,11 +163,28 @@ impl GpuPixels {
         let buffer = ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
             size: bytes as u64,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         });
         ctx.note_allocation(buffer.size());
         Ok(GpuPixels { width, height, channels, buffer })
+    }
+
+    /// Reads the pixels back (tests; the pipeline reads back only its result).
+    pub fn download(&self, ctx: &GpuContext) -> Result<Vec<u8>> {
+        let bytes = self.buffer.size();
+        let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("pixels staging"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = ctx.device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(&self.buffer, 0, &staging, 0, bytes);
+        ctx.queue.submit([encoder.finish()]);
+        let mut out = super::schedule::read_mapped_raw(ctx, &staging, bytes)?;
+        out.truncate(self.width * self.height * self.channels);
+        Ok(out)
     }
 
     /// Queues new pixel data (exactly width * height * channels bytes).
@@ -284,6 +301,19 @@ struct ImageParams {
     height: u32,
     out_offset: u32,
     scale: f32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct CameraRemapParams {
+    src_width: u32,
+    src_height: u32,
+    dst_width: u32,
+    dst_height: u32,
+    samples: u32,
+    words: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 /// Builds dispatches against one context's compiled kernels.
@@ -662,6 +692,44 @@ impl<'a> Ops<'a> {
         Ok((d, out))
     }
 
+    /// `source` resampled into `target` through the map's `points` (the map's coordinates,
+    /// uploaded: `samples` (x, y) pairs per target pixel); CPU twin `cpu::camera_remap`.
+    pub fn camera_remap(
+        &self,
+        label: &str,
+        source: &GpuPixels,
+        points: View,
+        samples: usize,
+        target: &GpuPixels,
+    ) -> Result<Dispatch> {
+        if source.channels != target.channels || samples == 0 {
+            return Err(Error::shape(format!(
+                "{label}: {}-channel source, {}-channel target, {samples} samples per pixel",
+                source.channels, target.channels
+            )));
+        }
+        points.require(target.width * target.height * samples * 2, label)?;
+        let words = (target.width * target.height * target.channels).div_ceil(4);
+        let params = CameraRemapParams {
+            src_width: u(source.width),
+            src_height: u(source.height),
+            dst_width: u(target.width),
+            dst_height: u(target.height),
+            samples: u(samples),
+            words: u(words),
+            _pad0: 0,
+            _pad1: 0,
+        };
+        self.record_specialised(
+            Shader::CameraRemap,
+            &[("CHANNELS", source.channels as f64)],
+            label,
+            &params,
+            &[&source.buffer, &points.tensor.buffer, &target.buffer],
+            self.kernels.cover(Shader::CameraRemap, [words, 1, 1]),
+        )
+    }
+
     /// 8-bit pixels -> float CHW (`order`) times `scale`.
     pub fn image_prepare(
         &self,
@@ -756,5 +824,18 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
             }),
         ),
         (Shader::ImagePrepare, params_layout!(ImageParams { width, height, out_offset, scale })),
+        (
+            Shader::CameraRemap,
+            params_layout!(CameraRemapParams {
+                src_width,
+                src_height,
+                dst_width,
+                dst_height,
+                samples,
+                words,
+                _pad0,
+                _pad1
+            }),
+        ),
     ]
 }

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use mcap::records::Record;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
+use crate::camera::{Calibration, Distortion};
 use crate::error::{Error, Result};
 use crate::io::image::{check_frame_size, Rgb8};
 
@@ -57,6 +58,33 @@ impl CameraInfo {
             self.d.len(),
             self.topic
         )
+    }
+
+    /// The calibration it carries: None for an uncalibrated camera (K all zero, the ROS
+    /// convention); an error for a distortion model other than plumb_bob (or
+    /// rational_polynomial with k4 = k5 = k6 = 0).
+    pub fn calibration(&self) -> Result<Option<Calibration>> {
+        if self.k.iter().all(|&v| v == 0.0) {
+            return Ok(None);
+        }
+        let source = format!("the bag's CameraInfo on {}", self.topic);
+        let d = |i: usize| self.d.get(i).copied().unwrap_or(0.0);
+        let distortion = match self.distortion_model.as_str() {
+            _ if self.d.iter().all(|&v| v == 0.0) => Distortion::default(),
+            "plumb_bob" | "rational_polynomial" if (5..8).all(|i| d(i) == 0.0) => {
+                Distortion { k1: d(0), k2: d(1), p1: d(2), p2: d(3), k3: d(4) }
+            }
+            other => {
+                return Err(Error::Invalid(format!(
+                    "{source}: distortion model '{other}' with coefficients {:?} is not supported (plumb_bob, \
+                     or rational_polynomial without k4-k6); rectify the images or give --camera",
+                    self.d
+                )))
+            }
+        };
+        // Some drivers leave the size 0: the calibration is then for the frames' size.
+        let size = (self.width > 0 && self.height > 0).then_some((self.width as usize, self.height as usize));
+        Calibration::new([self.k[0], self.k[4], self.k[2], self.k[5]], distortion, size, source).map(Some)
     }
 }
 

@@ -19,6 +19,23 @@ pub struct Sequence {
     pub ground_truth: Option<PathBuf>,
 }
 
+impl Sequence {
+    /// The frames' camera from the folder's `calib.txt` (KITTI's: P2 for image_2/, P0 for
+    /// image_0/), if it has one.
+    pub fn calibration(&self) -> Result<Option<crate::camera::Calibration>> {
+        let calib = self.dir.join("calib.txt");
+        let matrix = match self.image_dir.file_name().and_then(|n| n.to_str()) {
+            Some("image_2") => "P2",
+            Some("image_0") => "P0",
+            _ => return Ok(None),
+        };
+        if !calib.is_file() {
+            return Ok(None);
+        }
+        crate::camera::Calibration::from_kitti_calib(&calib, matrix).map(Some)
+    }
+}
+
 fn is_frame(p: &Path) -> bool {
     matches!(
         p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(),

@@ -99,6 +99,13 @@ pub struct SynthConfig {
     pub exposure_jitter: f64,
     /// Standard deviation of the additive sensor noise in 8-bit levels (0 = none).
     pub noise: f64,
+    /// The camera's intrinsics (fx, fy, cx, cy) in pixels of the rendered frames; None:
+    /// KITTI's, scaled to the frame size (`Intrinsics::kitti`).
+    pub intrinsics: Option<[f64; 4]>,
+    /// Height of the camera above the road (m).
+    pub camera_height: f64,
+    /// Downward tilt of the camera from the vehicle's forward axis (degrees).
+    pub camera_pitch_deg: f64,
 }
 
 impl Default for SynthConfig {
@@ -114,6 +121,9 @@ impl Default for SynthConfig {
             force: false,
             exposure_jitter: DEFAULT_EXPOSURE_JITTER,
             noise: DEFAULT_NOISE,
+            intrinsics: None,
+            camera_height: CAMERA_HEIGHT,
+            camera_pitch_deg: 0.0,
         }
     }
 }
@@ -154,7 +164,32 @@ impl SynthConfig {
         if !(self.noise.is_finite() && (0.0..=64.0).contains(&self.noise)) {
             return bad(format!("--noise must be in [0, 64] grey levels, got {}", self.noise));
         }
+        if let Some(k) = self.intrinsics {
+            let [fx, fy, cx, cy] = k;
+            if !k.iter().all(|v| v.is_finite()) || fx <= 0.0 || fy <= 0.0 {
+                return bad(format!("--camera {fx},{fy},{cx},{cy}: expected finite numbers with fx, fy > 0"));
+            }
+            // The renderer's fan of rays stays below 170 degrees.
+            let fov = |n: usize, f: f64| 2.0 * (n as f64 / (2.0 * f)).atan().to_degrees();
+            if fov(self.width, fx) > 170.0 || fov(self.height, fy) > 170.0 {
+                return bad(format!("--camera {fx},{fy},{cx},{cy}: a field of view over 170 degrees"));
+            }
+        }
+        if !(self.camera_height.is_finite() && (0.3..=5.0).contains(&self.camera_height)) {
+            return bad(format!("--camera-height must be in [0.3, 5] m, got {}", self.camera_height));
+        }
+        if !(self.camera_pitch_deg.is_finite() && (-30.0..=30.0).contains(&self.camera_pitch_deg)) {
+            return bad(format!("--camera-pitch must be in [-30, 30] degrees, got {}", self.camera_pitch_deg));
+        }
         Ok(())
+    }
+
+    /// The rendered camera's intrinsics.
+    pub fn camera_intrinsics(&self) -> Intrinsics {
+        match self.intrinsics {
+            Some([fx, fy, cx, cy]) => Intrinsics { width: self.width, height: self.height, fx, fy, cx, cy },
+            None => Intrinsics::kitti(self.width, self.height),
+        }
     }
 }
 
@@ -272,9 +307,11 @@ impl Sequence {
         let world = World::build(seed, params, &route);
         let motion = motion::simulate(seed, &route, config.frames);
         let vib = Vibration::new(seed);
+        let mount = motion::Mount { height: config.camera_height, pitch: config.camera_pitch_deg.to_radians() };
         let cams = (0..config.frames)
             .map(|i| {
-                motion::camera_pose(&route, &world.terrain, &vib, motion.s[i], i as f64 * motion::FRAME_DT, motion.v[i])
+                let t = i as f64 * motion::FRAME_DT;
+                motion::camera_pose(&route, &world.terrain, &vib, &mount, motion.s[i], t, motion.v[i])
             })
             .collect();
         let mut r = Rng::derive(seed, STREAM_EXPOSURE, 0);
@@ -297,7 +334,7 @@ impl Sequence {
             cams,
             gains,
             noise: config.noise,
-            intrinsics: Intrinsics::kitti(config.width, config.height),
+            intrinsics: config.camera_intrinsics(),
         })
     }
 
@@ -497,8 +534,9 @@ pub fn generate_with_progress(
         sequences: config.sequences,
         first_id: config.first_id,
         frames: config.frames,
-        intrinsics: Intrinsics::kitti(config.width, config.height),
-        camera_height_m: CAMERA_HEIGHT,
+        intrinsics: config.camera_intrinsics(),
+        camera_height_m: config.camera_height,
+        camera_pitch_deg: config.camera_pitch_deg,
         frame_rate_hz: FRAME_RATE_HZ,
         exposure_jitter: config.exposure_jitter,
         noise_std_grey_levels: config.noise,
@@ -524,6 +562,9 @@ struct Meta<'a> {
     frames: usize,
     intrinsics: Intrinsics,
     camera_height_m: f64,
+    /// Only when the camera is tilted (a level camera's meta.json is as before).
+    #[serde(skip_serializing_if = "is_level")]
+    camera_pitch_deg: f64,
     frame_rate_hz: f64,
     exposure_jitter: f64,
     noise_std_grey_levels: f64,
@@ -532,6 +573,10 @@ struct Meta<'a> {
     notes: &'static str,
     #[serde(rename = "sequence")]
     sequence_summaries: &'a [SequenceSummary],
+}
+
+fn is_level(pitch: &f64) -> bool {
+    *pitch == 0.0
 }
 
 fn write_frame(seq: &Sequence, i: usize, seq_dir: &Path, flow_dir: &Path, gt_flow: bool) -> Result<()> {

@@ -313,19 +313,35 @@ impl Vibration {
     }
 }
 
+/// Where the camera sits on the vehicle: its height above the road (m) and its downward
+/// tilt (rad).
+pub(crate) struct Mount {
+    pub height: f64,
+    pub pitch: f64,
+}
+
 /// The camera pose at route position s, time t and speed v.
-pub(crate) fn camera_pose(route: &Route, terrain: &Terrain, vib: &Vibration, s: f64, t: f64, v: f64) -> Cam {
+pub(crate) fn camera_pose(
+    route: &Route,
+    terrain: &Terrain,
+    vib: &Vibration,
+    mount: &Mount,
+    s: f64,
+    t: f64,
+    v: f64,
+) -> Cam {
     let (p, h) = route.at(s);
     let g = terrain.gradient(p.x, p.y);
     let [vp, vr, vb] = vib.at(t, v);
     let fwd = tangent(h);
     let right = -left(h);
-    let pitch = g.dot(fwd).atan() + vp;
+    // Positive pitch looks up (an uphill road); the mount's tilt looks down.
+    let pitch = g.dot(fwd).atan() + vp - mount.pitch;
     let roll = -g.dot(right).atan() + vr;
     let base =
         DMat3::from_cols(DVec3::new(right.x, 0.0, right.y), DVec3::new(0.0, -1.0, 0.0), DVec3::new(fwd.x, 0.0, fwd.y));
     let r = base * DMat3::from_rotation_x(pitch) * DMat3::from_rotation_z(roll);
-    let c = DVec3::new(p.x, terrain.height(p.x, p.y) + CAMERA_HEIGHT + vb, p.y);
+    let c = DVec3::new(p.x, terrain.height(p.x, p.y) + mount.height + vb, p.y);
     Cam { r, c }
 }
 

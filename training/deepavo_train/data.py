@@ -29,9 +29,11 @@ def load_sequences(folder, names=None):
             raise ValueError(f"{m}: the sequence has no ground truth poses, cannot train on it")
         if first is None:
             first = meta
-        for key in ("input_height", "input_width", "flow"):
-            if meta[key] != first[key]:
-                raise ValueError(f"{m}: {key} = {meta[key]!r}, but {first[key]!r} in the other sequences")
+        # The camera (fx,fy,cx,cy at the input size, from the sequence's calib.txt) is absent
+        # from exports of sequences without one.
+        for key in ("input_height", "input_width", "flow", "camera"):
+            if meta.get(key) != first.get(key):
+                raise ValueError(f"{m}: {key} = {meta.get(key)!r}, but {first.get(key)!r} in the other sequences")
         xs.append(np.load(stem + ".quadrants.npy"))
         ys.append(np.load(stem + ".targets.npy"))
         used.append(os.path.basename(stem))

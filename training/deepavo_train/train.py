@@ -95,8 +95,10 @@ def main(argv=None):
         x_va, y_va, meta_va, val_names, len_va = data.load_sequences(args.data, args.val.split(","))
     except (FileNotFoundError, ValueError) as e:
         raise SystemExit(f"error: {e}")
-    if (meta_va["input_height"], meta_va["input_width"], meta_va["flow"]) != (meta["input_height"], meta["input_width"], meta["flow"]):
-        raise SystemExit("error: validation sequences were exported with another size or flow than the training ones")
+    same = ("input_height", "input_width", "flow", "camera")
+    if any(meta_va.get(k) != meta.get(k) for k in same):
+        raise SystemExit("error: validation sequences were exported with another size, flow or camera than the "
+                         "training ones")
     if args.max_train_samples:
         x_tr, y_tr = x_tr[: args.max_train_samples], y_tr[: args.max_train_samples]
         ends = np.minimum(np.cumsum(len_tr), len(x_tr))
@@ -269,6 +271,9 @@ def main(argv=None):
         "train_seconds": f"{time.time() - t0:.0f}",
         "max_minutes": repr(args.max_minutes),
     }
+    if meta.get("camera"):
+        # The camera the network learned (`deepavo run` resamples other cameras into it).
+        provenance["camera"] = meta["camera"]
     extra = os.path.join(args.data, "synth_seeds.txt")
     if os.path.exists(extra):
         with open(extra) as f:

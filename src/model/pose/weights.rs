@@ -236,6 +236,9 @@ impl PoseWeights {
                     file.error(format!("__metadata__ 'bn_eps' is '{v}', expected a non-negative number"))
                 })?,
             };
+        if let Some(text) = file.metadata.get("camera") {
+            crate::camera::Calibration::parse(text, "__metadata__ 'camera'").map_err(|e| file.error(e.to_string()))?;
+        }
         let geometry = PoseGeometry::new(input_height, input_width).map_err(|e| {
             file.error(format!("input size {input_height}x{input_width} is too small for the network: {e}"))
         })?;
