@@ -455,6 +455,8 @@ pub struct Tracker {
     model_camera: Camera,
     /// The frames' camera when it is calibrated and not the model's (`set_camera`).
     camera: Option<CameraResampling>,
+    /// A calibration to apply at the first frame, whose size it needs (`set_calibration`).
+    pending_calibration: Option<Calibration>,
 }
 
 /// How a calibrated camera's frames reach the model: resampled on the GPU by the odometer,
@@ -490,12 +492,24 @@ impl Tracker {
             model_camera: model_camera(weights)
                 .unwrap_or(Camera::synthetic(weights.config.input_width, weights.config.input_height)),
             camera: None,
+            pending_calibration: None,
         }
     }
 
     /// The camera the model was trained for.
     pub fn model_camera(&self) -> &Camera {
         &self.model_camera
+    }
+
+    /// `set_camera` with the camera `calibration` gives for the first frame's size, at the
+    /// first frame (a calibration for another size fails that frame). Only before the first
+    /// frame.
+    pub fn set_calibration(&mut self, calibration: Calibration) -> Result<()> {
+        if self.frames > 0 {
+            return Err(Error::Invalid("the camera is set before the first frame of a sequence".into()));
+        }
+        self.pending_calibration = Some(calibration);
+        Ok(())
     }
 
     /// The resampling of the frames' camera into the model's, when one is set.
@@ -603,6 +617,9 @@ impl Tracker {
                 )));
             }
             _ => {}
+        }
+        if let Some(calibration) = self.pending_calibration.take() {
+            self.set_camera(&calibration.camera(size)?)?;
         }
         let resized;
         let input = match &self.camera {

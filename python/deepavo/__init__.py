@@ -56,11 +56,15 @@ class Odometer:
     library. ``backend``: "auto" (a hardware GPU if there is one, else the CPU backend),
     "gpu" or "cpu". ``flow``: "model" (the flow setting the model was trained with), "dis"
     (dense inverse search, the default flow), or the TV-L1 presets "odometry" and "accurate".
+    ``camera``: the frames' calibration, "fx,fy,cx,cy" or "fx,fy,cx,cy,k1,k2,p1,p2[,k3]" in
+    pixels of the frames (``deepavo run --camera``): each frame is resampled into the
+    model's camera; None takes the frames as the model's camera.
     """
 
-    def __init__(self, weights: Optional[str | os.PathLike] = None, backend: str = "auto", flow: str = "model"):
+    def __init__(self, weights: Optional[str | os.PathLike] = None, backend: str = "auto", flow: str = "model",
+                 camera: Optional[str] = None):
         path = None if weights is None else os.fspath(weights)
-        self._native = _native.NativeOdometer(path, backend, flow)
+        self._native = _native.NativeOdometer(path, backend, flow, camera)
 
     def push(self, frame: np.ndarray, time: Optional[float] = None) -> Optional[Tuple[float, float]]:
         """Pushes the next frame, (H, W, 3) RGB or (H, W) grey uint8, every frame of a
@@ -114,7 +118,10 @@ def frames(path: str | os.PathLike, topic: Optional[str] = None):
     header stamps are the times) or a video (through the system ``ffmpeg``; the stream's
     times). Yields ``(time, frame)``, ``frame`` a uint8 (H, W, 3) RGB array. A bag is checked
     whole when the iterator is made, so a bad bag raises before the first frame."""
-    native = _native.NativeFrames(os.fspath(path), topic)
+    return _frames(_native.NativeFrames(os.fspath(path), topic))
+
+
+def _frames(native):
     while True:
         item = native.next()
         if item is None:
@@ -124,12 +131,16 @@ def frames(path: str | os.PathLike, topic: Optional[str] = None):
 
 
 def trajectory(path: str | os.PathLike, topic: Optional[str] = None, weights: Optional[str | os.PathLike] = None,
-               backend: str = "auto", flow: str = "model"):
+               backend: str = "auto", flow: str = "model", camera: Optional[str] = None):
     """``deepavo run`` on a recording, in-process: yields ``(time, pose)`` per frame, ``pose``
     the (3, 4) pose of that frame relative to the first, as `Odometer.pose` gives it
-    (`frames` says what is read)."""
-    odometer = Odometer(weights, backend=backend, flow=flow)
-    for time, frame in frames(path, topic):
+    (`frames` says what is read). The frames' camera is ``camera`` (as `Odometer` takes it;
+    "none": the model's camera), else a bag's CameraInfo, as ``deepavo run`` does."""
+    native = _native.NativeFrames(os.fspath(path), topic)
+    odometer = Odometer(weights, backend=backend, flow=flow, camera=camera)
+    if camera is None:
+        native.calibrate(odometer._native)
+    for time, frame in _frames(native):
         odometer.push(frame, time=time)
         yield time, odometer.pose
 

@@ -6,6 +6,7 @@
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
+use engine::camera::Calibration;
 use engine::eval::align::Align;
 use engine::flow::{flow_pair, FlowSetting};
 use engine::gpu::Engine;
@@ -46,11 +47,27 @@ struct NativeOdometer {
 
 #[pymethods]
 impl NativeOdometer {
+    /// `camera`: the frames' calibration as `run --camera` takes it (None or "none": the
+    /// frames are the model's camera).
     #[new]
-    fn new(py: Python<'_>, weights: Option<PathBuf>, backend: &str, flow: &str) -> PyResult<Self> {
+    #[pyo3(signature = (weights, backend, flow, camera=None))]
+    fn new(
+        py: Python<'_>,
+        weights: Option<PathBuf>,
+        backend: &str,
+        flow: &str,
+        camera: Option<String>,
+    ) -> PyResult<Self> {
         let backend = Backend::parse(backend).map_err(to_py)?;
         let preset = FlowPreset::parse(flow).map_err(to_py)?;
-        let tracker = py.detach(|| Tracker::weight_free(weights.as_deref(), backend, preset)).map_err(to_py)?;
+        let calibration = match camera.as_deref() {
+            None | Some("none") => None,
+            Some(text) => Some(Calibration::parse(text, "camera").map_err(|e| PyValueError::new_err(e.to_string()))?),
+        };
+        let mut tracker = py.detach(|| Tracker::weight_free(weights.as_deref(), backend, preset)).map_err(to_py)?;
+        if let Some(c) = calibration {
+            tracker.set_calibration(c).map_err(to_py)?;
+        }
         Ok(NativeOdometer { tracker: Mutex::new(tracker) })
     }
 
@@ -149,6 +166,22 @@ impl NativeFrames {
             })
             .map_err(to_py)?;
         Ok(NativeFrames { source })
+    }
+
+    /// Calibrates `odometer` with the recording's camera (a bag's CameraInfo), as `run`
+    /// does; false when the recording carries none.
+    fn calibrate(&self, odometer: &NativeOdometer) -> PyResult<bool> {
+        let calibration = match &self.source {
+            Source::Bag(b) => match &b.info().camera {
+                Some(info) => info.calibration().map_err(to_py)?,
+                None => None,
+            },
+            Source::Video(_) => None,
+        };
+        match calibration {
+            Some(c) => odometer.lock().set_calibration(c).map(|_| true).map_err(to_py),
+            None => Ok(false),
+        }
     }
 
     /// The next frame: (time, packed RGB bytes, width, height), or None after the last.

@@ -231,8 +231,8 @@ def test_topics_are_chosen_and_named(cli, cli_env, sequence, tmp_path):
     np.testing.assert_allclose(chosen[:, 1:], tum[:, 1:], rtol=0, atol=1e-12)
     # The camera beside the topic is reported: here the frames' own, so they are only resized.
     result = run(cli, cli_env, bag, tmp_path / "u.tum", "--topic", "/cam/image_raw", check=False)
-    assert "camera from the bag's CameraInfo on /cam/camera_info: the model's own view (fx 55.4" in result.stderr, \
-        result.stderr
+    assert "camera from the bag's CameraInfo on /cam/camera_info: the model's own view at 96x64, resized to 128x64" \
+        in result.stderr, result.stderr
 
 
 def test_bad_bags_are_clear_errors_and_write_nothing(cli, cli_env, sequence, tmp_path):
@@ -284,6 +284,18 @@ def test_the_python_package_reads_a_bag_through_the_same_code(deepavo, cli, cli_
     poses = list(deepavo.trajectory(bag, topic="/cam/image_raw", weights=WEIGHTS, backend="cpu"))
     assert len(poses) == FRAMES
     np.testing.assert_allclose([p[:, 3] for _, p in poses], run_tum[:, 1:4], rtol=0, atol=1e-9)
+    # A bag of another lens: trajectory resamples with its CameraInfo as run does, and a
+    # calibration given by hand does the same.
+    lens = write_rosbags(tmp_path / "pylens", frames, "rgb8", OTHER_CAMERA, distortion=OTHER_DISTORTION)
+    lens_tum = run(cli, cli_env, lens, tmp_path / "lens.tum")
+    by_hand = ",".join(str(v) for v in OTHER_CAMERA + OTHER_DISTORTION)
+    for extra in ({}, {"camera": by_hand}):
+        poses = list(deepavo.trajectory(lens, weights=WEIGHTS, backend="cpu", **extra))
+        np.testing.assert_allclose([p[:, 3] for _, p in poses], lens_tum[:, 1:4], rtol=0, atol=1e-9)
+    plain = list(deepavo.trajectory(lens, weights=WEIGHTS, backend="cpu", camera="none"))
+    assert np.abs(np.array([p[:, 3] for _, p in plain]) - lens_tum[:, 1:4]).max() > 1e-4
+    with pytest.raises(ValueError, match="camera 0,1,2,3: camera fx = 0, expected a focal length > 0 px"):
+        deepavo.Odometer(WEIGHTS, backend="cpu", camera="0,1,2,3")
     with pytest.raises(OSError, match="pick one with --topic"):
         next(deepavo.frames(bag))
     with pytest.raises(ValueError, match="is for a ROS 2 bag"):

@@ -105,12 +105,28 @@ pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[rank.min(sorted.len() - 1)]
 }
 
-/// Sets the frames' camera on the tracker (from the first frame's `size`) and says what
-/// the network will see.
-fn describe_camera(tracker: &mut Tracker, calibration: Option<&Calibration>, size: (usize, usize)) -> Result<()> {
-    let model = *tracker.model_camera();
-    let Some(calibration) = calibration else {
-        eprintln!(
+/// Says what the network sees of the frames' camera, after the first frame (which applied
+/// the calibration).
+fn describe_camera(tracker: &Tracker, calibration: Option<&Calibration>, size: (usize, usize)) {
+    let model = tracker.model_camera();
+    match (calibration, tracker.camera_map()) {
+        (Some(calibration), Some(map)) => eprintln!(
+            "note: camera {} from {}, resampled into the model's camera ({}); {:.0} % of the model's view is in the frames",
+            map.source.describe(),
+            calibration.source,
+            model.describe(),
+            100.0 * map.coverage()
+        ),
+        (Some(calibration), None) => eprintln!(
+            "note: camera from {}: the model's own view at {}x{}, resized to {}x{} ({})",
+            calibration.source,
+            size.0,
+            size.1,
+            model.width,
+            model.height,
+            model.describe()
+        ),
+        (None, _) => eprintln!(
             "note: no camera calibration (--camera, calib.txt or CameraInfo): the {}x{} frames are resized to {}x{} \
              and taken to be from the model's camera ({})",
             size.0,
@@ -118,29 +134,8 @@ fn describe_camera(tracker: &mut Tracker, calibration: Option<&Calibration>, siz
             model.width,
             model.height,
             model.describe()
-        );
-        return Ok(());
-    };
-    let camera = calibration.camera(size)?;
-    if tracker.set_camera(&camera)? {
-        let coverage = tracker.camera_map().map_or(1.0, |m| m.coverage());
-        eprintln!(
-            "note: camera {} from {}, resampled into the model's camera ({}); {:.0} % of the model's view is in the frames",
-            camera.describe(),
-            calibration.source,
-            model.describe(),
-            100.0 * coverage
-        );
-    } else {
-        eprintln!(
-            "note: camera from {}: the model's own view ({}), resized to {}x{}",
-            calibration.source,
-            camera.describe(),
-            model.width,
-            model.height
-        );
+        ),
     }
-    Ok(())
 }
 
 /// The frame rate assumed when a sequence has no times.txt (KITTI's).
@@ -351,6 +346,9 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
     let mut writer = PoseWriter::create(&out_path, format)?;
     super::keep_stdout_for_data([out_path.as_path()]);
     let mut tracker = Tracker::new(odometer, &weights);
+    if let Some(calibration) = &calibration {
+        tracker.set_calibration(calibration.clone())?;
+    }
     let mut poses: Vec<Pose> = Vec::with_capacity(count);
     let mut latencies_ms = Vec::with_capacity(count);
     let bar = if args.quiet {
@@ -382,12 +380,12 @@ pub fn run_sequence(args: &RunArgs) -> Result<RunSummary> {
                 return Err(Error::Invalid("interrupted".into()));
             }
             let Some((img, time)) = input.next_frame(i)? else { break };
-            if i == 0 {
-                bar.suspend(|| describe_camera(&mut tracker, calibration.as_ref(), (img.width, img.height)))?;
-            }
             let start = Instant::now();
             if tracker.push_rgb(&img)?.is_some() {
                 latencies_ms.push(start.elapsed().as_secs_f64() * 1e3);
+            }
+            if i == 0 {
+                bar.suspend(|| describe_camera(&tracker, calibration.as_ref(), (img.width, img.height)));
             }
             let pose = tracker.pose();
             writer.push(time, &pose)?;
