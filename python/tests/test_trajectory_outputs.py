@@ -1,6 +1,6 @@
-"""`deepavo run`'s MCAP output read back by an independent reader: the Python `mcap` package
-with its ROS 2 (CDR) decoder. Every frame's PoseStamped and the final Path must carry the
-poses and times of the TUM output of the same run."""
+"""`deepavo run`'s outputs read back by independent readers: the MCAP output by the Python
+`mcap` package with its ROS 2 (CDR) decoder (every frame's PoseStamped and the final Path
+must carry the poses and times of the TUM output of the same run), the TUM output by evo."""
 
 from __future__ import annotations
 
@@ -52,3 +52,29 @@ def test_mcap_output_reads_back_with_the_mcap_package(cli, tmp_path):
     bad = subprocess.run([cli, "run", str(seq), "--weights", str(weights), "--backend", "cpu", "--quiet", "--out",
                           "/dev/stdout", "--format", "mcap"], capture_output=True, text=True, env=env)
     assert bad.returncode != 0 and "MCAP file is written whole" in bad.stderr
+
+
+def test_tum_output_reads_with_evo(cli, tmp_path):
+    """evo (an independent trajectory tool, PyPI) reads the TUM output: the same positions
+    and rotations as the KITTI output of the same run, and the frames' times."""
+    import numpy as np
+    from evo.tools import file_interface
+
+    env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
+    subprocess.run([cli, "synth", "--out", str(tmp_path / "k"), "--frames", "6", "--width", "96", "--height", "64",
+                    "--seed", "5"], check=True, capture_output=True, env=env)
+    seq = tmp_path / "k" / "sequences" / "00"
+    weights = REPO / "tests" / "data" / "pose_golden_cbam.safetensors"
+    for out in ("t.tum", "t.txt"):
+        subprocess.run([cli, "run", str(seq), "--weights", str(weights), "--backend", "cpu", "--quiet", "--out",
+                        str(tmp_path / out)], check=True, capture_output=True, env=env)
+    tum = file_interface.read_tum_trajectory_file(str(tmp_path / "t.tum"))
+    kitti = file_interface.read_kitti_poses_file(str(tmp_path / "t.txt"))
+    assert tum.num_poses == kitti.num_poses == 6
+    np.testing.assert_allclose(tum.positions_xyz, kitti.positions_xyz, rtol=0, atol=1e-9)
+    for a, b in zip(tum.poses_se3, kitti.poses_se3):
+        np.testing.assert_allclose(a[:3, :3], b[:3, :3], rtol=0, atol=1e-8)
+    times = [float(line) for line in (seq / "times.txt").read_text().split()]
+    np.testing.assert_allclose(tum.timestamps, times[:6], rtol=0, atol=1e-6)
+    # The path moved: the comparison is not between identities.
+    assert tum.path_length > 0.1
