@@ -1,7 +1,7 @@
 //! `deepavo run` on video files decoded by the system ffmpeg: H.264 and MJPEG encodings of
 //! a rendered drive give the trajectory of its PNG frames; a truncated AVI gives the whole
 //! frames it holds; a truncated MP4 (no index), what is not a video, or a machine without
-//! ffmpeg, is a clear error.
+//! ffmpeg, is a clear error; ffmpeg failing part-way stops the run with the poses so far.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -122,4 +122,40 @@ fn a_truncated_or_foreign_video_gives_its_whole_frames_or_a_clear_error() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && stderr.contains("apt-get install ffmpeg"), "{stderr}");
+}
+
+#[test]
+fn ffmpeg_failing_part_way_stops_the_run_with_the_poses_so_far() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let seq = drive(dir.path());
+    let video = dir.path().join("drive.avi");
+    encode(&seq, &["-c:v", "mjpeg", "-q:v", "2"], &video);
+    // An ffmpeg that hands over five whole frames (1226x370 RGB) and then fails, as a decoder
+    // dying part-way through a file does.
+    let real = String::from_utf8(Command::new("sh").args(["-c", "command -v ffmpeg"]).output().unwrap().stdout)
+        .unwrap()
+        .trim()
+        .to_string();
+    let bin = dir.path().join("bin");
+    std::fs::create_dir(&bin).unwrap();
+    let wrapper = bin.join("ffmpeg");
+    let frame = 1226 * 370 * 3;
+    std::fs::write(&wrapper, format!("#!/bin/sh\n\"{real}\" \"$@\" | head -c {}\nexit 1\n", 5 * frame)).unwrap();
+    std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let out = dir.path().join("drive.txt");
+    std::fs::write(&out, "an earlier trajectory\n").unwrap();
+    let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap_or_default());
+    let o = Command::new(env!("CARGO_BIN_EXE_deepavo"))
+        .args([os("run"), video.as_os_str(), os("--backend"), os("cpu"), os("--quiet"), os("--out"), out.as_os_str()])
+        .env("PATH", path)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && stderr.contains("drive.avi") && stderr.contains("ffmpeg failed"), "{stderr}");
+    assert!(stderr.contains("the run stopped after 5 of 130 frames"), "{stderr}");
+    // The earlier file is untouched; the five poses are in OUT.partial.
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "an earlier trajectory\n");
+    let partial = std::fs::read_to_string(dir.path().join("drive.txt.partial")).unwrap();
+    assert_eq!(partial.lines().count(), 5, "{partial}");
 }
