@@ -7,10 +7,7 @@ struct Params {
     flow_offset: u32, out_offset: u32, flow_scale: f32, _pad0: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read> flow: array<f32>;
-@group(0) @binding(3) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read input: array<f32>; read flow: array<f32>; read_write output: array<f32>
 
 @compute @workgroup_size(8, 8, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

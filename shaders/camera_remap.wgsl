@@ -12,10 +12,9 @@ struct Params {
     samples: u32, words: u32, _pad0: u32, _pad1: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> source: array<u32>;       // src_width x src_height x CHANNELS bytes
-@group(0) @binding(2) var<storage, read> points: array<f32>;        // (x, y) x samples per target pixel
-@group(0) @binding(3) var<storage, read_write> result: array<u32>; // dst_width x dst_height x CHANNELS bytes
+// Bindings, in order: source: src_width x src_height x CHANNELS bytes; points: (x, y) x
+// samples per target pixel; result: dst_width x dst_height x CHANNELS bytes.
+#bindings uniform p: Params; read source: array<u32>; read points: array<f32>; read_write result: array<u32>
 
 fn byte_at(pixel: u32, channel: u32) -> f32 {
     let i = pixel * CHANNELS + channel;

@@ -13,9 +13,7 @@ struct Params {
     maps: array<vec4<u32>, 4>,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read_write> pooled: array<f32>;
+#bindings uniform p: Params; read input: array<f32>; read_write pooled: array<f32>
 
 const WG: u32 = 64u;
 // One slot per invocation (tree) or per subgroup (at most WG of them, for a subgroup

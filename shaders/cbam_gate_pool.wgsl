@@ -23,12 +23,7 @@ struct Params {
     maps: array<vec4<u32>, 12>,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read> gates: array<f32>;
-@group(0) @binding(3) var<storage, read> spatial_map: array<f32>;
-@group(0) @binding(4) var<storage, read> spatial_weights: array<f32>;
-@group(0) @binding(5) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read input: array<f32>; read gates: array<f32>; read spatial_map: array<f32>; read spatial_weights: array<f32>; read_write output: array<f32>
 
 const TILE: u32 = 8u;
 // Pixels under one tile: (TILE - 1) * POOL_STRIDE + POOL_KERNEL per side, at most 32.

@@ -15,12 +15,7 @@ struct Params {
     maps: array<vec4<u32>, 8>,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read> pooled: array<f32>;
-@group(0) @binding(3) var<storage, read> mlp: array<f32>;
-@group(0) @binding(4) var<storage, read_write> gates: array<f32>;
-@group(0) @binding(5) var<storage, read_write> spatial_map: array<f32>;
+#bindings uniform p: Params; read input: array<f32>; read pooled: array<f32>; read mlp: array<f32>; read_write gates: array<f32>; read_write spatial_map: array<f32>
 
 const WG: u32 = 64u;
 const MAX_HIDDEN: u32 = 128u;

@@ -50,15 +50,12 @@ struct Params {
     problems: array<vec4<u32>, 8>,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read_write> input: array<f32>;
 #ifdef SUBGROUP
-@group(0) @binding(2) var<storage, read> weights: array<f32>;
+alias Weights = array<f32>;
 #else
-@group(0) @binding(2) var<storage, read> weights: array<vec4<f32>>;
+alias Weights = array<vec4<f32>>;
 #endif
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read_write input: array<f32>; read weights: Weights; read bias: array<f32>; read_write output: array<f32>
 
 #ifdef SUBGROUP
 // The input coordinate of output coordinate o's first tap.

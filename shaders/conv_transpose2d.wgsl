@@ -9,11 +9,7 @@ struct Params {
     kernel: u32, stride: u32, pad: u32, _pad0: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read> weights: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read input: array<f32>; read weights: array<vec4<f32>>; read bias: array<f32>; read_write output: array<f32>
 
 @compute @workgroup_size(8, 8, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

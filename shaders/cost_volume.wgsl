@@ -10,10 +10,7 @@ struct Params {
     width: u32, out_offset: u32, max_disp: u32, _pad0: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read_write> f1: array<f32>;
-@group(0) @binding(2) var<storage, read> f2: array<f32>;
-@group(0) @binding(3) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read_write f1: array<f32>; read f2: array<f32>; read_write output: array<f32>
 
 const MAX_SPAN: u32 = 9u; // max_disp <= 4
 

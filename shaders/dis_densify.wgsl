@@ -8,11 +8,8 @@ struct Params {
     patch_offset: u32, out_offset: u32, _pad0: u32, _pad1: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> i0: array<f32>;
-@group(0) @binding(2) var<storage, read> i1: array<f32>;
-@group(0) @binding(3) var<storage, read> patches: array<f32>;      // 2 x ny x nx
-@group(0) @binding(4) var<storage, read_write> result: array<f32>; // 2 x H x W
+// Bindings, in order: patches: 2 x ny x nx; result: 2 x H x W.
+#bindings uniform p: Params; read i0: array<f32>; read i1: array<f32>; read patches: array<f32>; read_write result: array<f32>
 
 #import plane
 

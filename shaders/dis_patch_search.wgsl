@@ -17,12 +17,9 @@ struct Params {
     init_factor: f32, has_init: u32, out_offset: u32, _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> i0: array<f32>;            // first image
-@group(0) @binding(2) var<storage, read> grad0: array<f32>;         // its gradient, 2 x H x W
-@group(0) @binding(3) var<storage, read> i1: array<f32>;            // second image
-@group(0) @binding(4) var<storage, read> init: array<f32>;          // start flow, 2 x Hi x Wi
-@group(0) @binding(5) var<storage, read_write> result: array<f32>;  // 2 x ny x nx
+// Bindings, in order: i0: first image; grad0: its gradient, 2 x H x W; i1: second image;
+// init: start flow, 2 x Hi x Wi; result: 2 x ny x nx.
+#bindings uniform p: Params; read i0: array<f32>; read grad0: array<f32>; read i1: array<f32>; read init: array<f32>; read_write result: array<f32>
 
 var<private> diff: array<f32, MAX_PATCH_PIXELS>;
 

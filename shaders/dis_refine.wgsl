@@ -21,13 +21,8 @@ struct Params {
     out_offset: u32, delta: f32, gamma: f32, alpha: f32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> i0: array<f32>;
-@group(0) @binding(2) var<storage, read> grad0: array<f32>;
-@group(0) @binding(3) var<storage, read> i1: array<f32>;
-@group(0) @binding(4) var<storage, read> grad1: array<f32>;
-@group(0) @binding(5) var<storage, read> flow: array<f32>;          // 2 x H x W
-@group(0) @binding(6) var<storage, read_write> result: array<f32>;  // flow + increment
+// Bindings, in order: flow: 2 x H x W; result: flow + increment.
+#bindings uniform p: Params; read i0: array<f32>; read grad0: array<f32>; read i1: array<f32>; read grad1: array<f32>; read flow: array<f32>; read_write result: array<f32>
 
 var<workgroup> inc_u: array<f32, MAX_CELLS>;
 var<workgroup> inc_v: array<f32, MAX_CELLS>;

@@ -14,11 +14,9 @@ struct Params {
     i0_offset: u32, i1_offset: u32, flow_offset: u32, out_offset: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> i0: array<f32>;          // first image
-@group(0) @binding(2) var<storage, read> i1: array<f32>;          // second image
-@group(0) @binding(3) var<storage, read> flow: array<f32>;        // u, 2 x H x W
-@group(0) @binding(4) var<storage, read_write> result: array<f32>; // u + best d, 2 x H x W
+// Bindings, in order: i0: first image; i1: second image; flow: u, 2 x H x W; result: u +
+// best d, 2 x H x W.
+#bindings uniform p: Params; read i0: array<f32>; read i1: array<f32>; read flow: array<f32>; read_write result: array<f32>
 
 #import plane
 

@@ -7,9 +7,8 @@ struct Params {
     out_height: u32, out_width: u32, factor: f32, _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> flow: array<f32>;          // 2 x Hi x Wi
-@group(0) @binding(2) var<storage, read_write> result: array<f32>;  // 2 x Ho x Wo
+// Bindings, in order: flow: 2 x Hi x Wi; result: 2 x Ho x Wo.
+#bindings uniform p: Params; read flow: array<f32>; read_write result: array<f32>
 
 #import plane
 

@@ -22,12 +22,7 @@ struct Params {
     out_offset: u32, slope: f32, _pad0: u32, _pad1: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read> weights: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> in_bias: array<f32>;
-@group(0) @binding(4) var<storage, read> bias: array<f32>;
-@group(0) @binding(5) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read input: array<f32>; read weights: array<vec4<f32>>; read in_bias: array<f32>; read bias: array<f32>; read_write output: array<f32>
 
 const WG: u32 = 64u;
 const SPLIT: u32 = 512u;

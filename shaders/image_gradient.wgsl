@@ -5,9 +5,7 @@ struct Params {
     in_offset: u32, height: u32, width: u32, out_offset: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> image: array<f32>;
-@group(0) @binding(2) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read image: array<f32>; read_write output: array<f32>
 
 fn at(x: u32, y: u32) -> f32 {
     return image[p.in_offset + y * p.width + x];

@@ -13,9 +13,7 @@ struct Params {
     width: u32, height: u32, out_offset: u32, scale: f32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> pixels: array<u32>;
-@group(0) @binding(2) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read pixels: array<u32>; read_write output: array<f32>
 
 fn byte_at(i: u32) -> f32 {
     return f32((pixels[i / 4u] >> ((i % 4u) * 8u)) & 0xffu);

@@ -7,9 +7,7 @@ struct Params {
     out_offset: u32, out_height: u32, out_width: u32, _pad0: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read input: array<f32>; read_write output: array<f32>
 
 const TAPS = array<f32, 5>(0.0625, 0.25, 0.375, 0.25, 0.0625);
 

@@ -17,9 +17,7 @@ struct Params {
     pooled: array<vec4<u32>, 4>,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> flow: array<f32>;
-@group(0) @binding(2) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read flow: array<f32>; read_write output: array<f32>
 
 @compute @workgroup_size(8, 8, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {

@@ -9,9 +9,7 @@ struct Params {
     scale_c0: f32, scale_c1: f32, _pad1: u32, _pad2: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> input: array<f32>;
-@group(0) @binding(2) var<storage, read_write> output: array<f32>;
+#bindings uniform p: Params; read input: array<f32>; read_write output: array<f32>
 
 fn source_coord(dst: u32, in_size: u32, out_size: u32) -> f32 {
     let s = (f32(dst) + 0.5) * f32(in_size) / f32(out_size) - 0.5;

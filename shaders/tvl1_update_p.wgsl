@@ -6,9 +6,7 @@ struct Params {
     height: u32, width: u32, tau_over_theta: f32, _pad0: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> flow: array<f32>;
-@group(0) @binding(2) var<storage, read_write> dual: array<f32>;
+#bindings uniform p: Params; read flow: array<f32>; read_write dual: array<f32>
 
 #import plane
 

@@ -7,10 +7,8 @@ struct Params {
     height: u32, width: u32, lambda_theta: f32, theta: f32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> state: array<f32>;  // [gx, gy, |g|^2, rho_c]
-@group(0) @binding(2) var<storage, read> dual: array<f32>;   // [p1x, p1y, p2x, p2y]
-@group(0) @binding(3) var<storage, read_write> flow: array<f32>;
+// Bindings, in order: state: [gx, gy, |g|^2, rho_c]; dual: [p1x, p1y, p2x, p2y].
+#bindings uniform p: Params; read state: array<f32>; read dual: array<f32>; read_write flow: array<f32>
 
 fn divergence(cx: u32, cy: u32, base: u32) -> f32 {
     let plane = p.height * p.width;

@@ -10,12 +10,9 @@ struct Params {
     grad_offset: u32, flow_offset: u32, out_offset: u32, _pad0: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> i0: array<f32>;      // first image
-@group(0) @binding(2) var<storage, read> i1: array<f32>;      // second image
-@group(0) @binding(3) var<storage, read> grad1: array<f32>;   // [dI1/dx, dI1/dy]
-@group(0) @binding(4) var<storage, read> flow: array<f32>;    // u0, 2 x H x W
-@group(0) @binding(5) var<storage, read_write> state: array<f32>; // 4 x H x W
+// Bindings, in order: i0: first image; i1: second image; grad1: [dI1/dx, dI1/dy]; flow:
+// u0, 2 x H x W; state: 4 x H x W.
+#bindings uniform p: Params; read i0: array<f32>; read i1: array<f32>; read grad1: array<f32>; read flow: array<f32>; read_write state: array<f32>
 
 #import plane
 

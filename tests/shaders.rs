@@ -117,10 +117,30 @@ fn the_composer_names_the_file_and_line_of_a_bad_directive() {
         ("#define X\n", "line 1: unknown directive #define"),
         ("#ifdef\n#endif\n", "line 1: #ifdef needs a define"),
         ("#ifdef X Y\n#endif\n", "line 1: unexpected 'Y'"),
+        ("a\n#bindings uniform p: P; write x: array<f32>\n", "line 2: #bindings: 'write' in 'write x: array<f32>'"),
+        ("#bindings read x\n", "line 1: #bindings: 'read x' is not 'kind name: type'"),
+        ("#bindings\n", "line 1: #bindings lists nothing"),
     ] {
         let err = compose("bad.wgsl", source, &[]).unwrap_err().to_string();
         assert!(err.contains("bad.wgsl") && err.contains(expected), "{source:?}: {err}");
     }
+}
+
+#[test]
+fn bindings_are_numbered_in_their_order_on_one_line() {
+    let source =
+        "// x\n#bindings uniform p: Params; read a: array<f32>;  read_write out: array<vec4<f32>>\nfn f() {}\n";
+    let composed = compose("b.wgsl", source, &[]).unwrap();
+    let lines: Vec<&str> = composed.lines().collect();
+    assert_eq!(lines.len(), 3, "the line count is kept: {composed}");
+    assert_eq!(
+        lines[1],
+        "@group(0) @binding(0) var<uniform> p: Params; @group(0) @binding(1) var<storage, read> a: array<f32>; \
+         @group(0) @binding(2) var<storage, read_write> out: array<vec4<f32>>;"
+    );
+    // Inside a block that is not kept, nothing is declared.
+    let composed = compose("b.wgsl", "#ifdef X\n#bindings read a: array<f32>\n#endif\n", &[]).unwrap();
+    assert!(!composed.contains("@binding"), "{composed}");
 }
 
 #[test]

@@ -3,7 +3,10 @@
 //! - `#import name` pastes `shaders/shared/name.wgsl` (once per composed module, however
 //!   many files import it; a shared module may import others);
 //! - `#ifdef NAME`, `#ifndef NAME`, `#else` and `#endif` keep the lines of the defines a
-//!   variant sets (`ShaderSpec::defines`), so the variants of one stage are one source.
+//!   variant sets (`ShaderSpec::defines`), so the variants of one stage are one source;
+//! - `#bindings uniform p: Params; read a: array<f32>; read_write out: array<f32>` declares
+//!   the entry file's resources in order: `@group(0) @binding(0, 1, 2...)` are derived from
+//!   it (the order the engine binds buffers in, `registry::reflect_bindings`), on one line.
 //!
 //! Directive lines become empty lines, so a line of an entry file keeps its number when
 //! nothing above it is imported. Anything else that starts with `#` is an error.
@@ -20,6 +23,36 @@ pub fn compose(file: &str, source: &str, defines: &[&str]) -> Result<String> {
     let mut imported = Vec::new();
     paste(file, source, defines, &mut imported, &mut out)?;
     Ok(out)
+}
+
+/// The declarations of a `#bindings` list (`kind name: type` items separated by `;`), on
+/// one line, numbered in order.
+fn bindings(file: &str, number: usize, list: &str) -> Result<String> {
+    let mut out = Vec::new();
+    for (index, item) in list.split(';').map(str::trim).filter(|i| !i.is_empty()).enumerate() {
+        let (kind, declaration) = item.split_once(char::is_whitespace).unwrap_or((item, ""));
+        let space = match kind {
+            "uniform" => "uniform",
+            "read" => "storage, read",
+            "read_write" => "storage, read_write",
+            other => {
+                return Err(error(
+                    file,
+                    number,
+                    format!("#bindings: '{other}' in '{item}' is not uniform, read or read_write"),
+                ))
+            }
+        };
+        let declaration = declaration.trim();
+        if !declaration.contains(':') {
+            return Err(error(file, number, format!("#bindings: '{item}' is not 'kind name: type'")));
+        }
+        out.push(format!("@group(0) @binding({index}) var<{space}> {declaration};"));
+    }
+    if out.is_empty() {
+        return Err(error(file, number, "#bindings lists nothing".to_string()));
+    }
+    Ok(out.join(" "))
 }
 
 fn error(file: &str, line: usize, message: String) -> Error {
@@ -47,6 +80,13 @@ fn paste(file: &str, source: &str, defines: &[&str], imported: &mut Vec<&'static
             out.push('\n');
             continue;
         };
+        if let Some(list) = directive.strip_prefix("bindings") {
+            if keeping {
+                out.push_str(&bindings(file, number, list)?);
+            }
+            out.push('\n');
+            continue;
+        }
         let mut words = directive.split_whitespace();
         let (word, argument, rest) = (words.next().unwrap_or(""), words.next(), words.next());
         if let Some(extra) = rest {
