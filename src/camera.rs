@@ -13,6 +13,7 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::synth::Intrinsics;
 
 /// Radial-tangential (OpenCV "plumb_bob") distortion: k1, k2, p1, p2, k3.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -40,16 +41,19 @@ impl Distortion {
     }
 }
 
-/// A pinhole camera with its image size (pixels; pixel centres at integer coordinates).
+/// A calibrated camera: its pinhole intrinsics with the image size (the generator's type,
+/// read through `Deref`: `camera.fx`) and its lens distortion.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {
-    pub width: usize,
-    pub height: usize,
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
+    pub intrinsics: Intrinsics,
     pub distortion: Distortion,
+}
+
+impl std::ops::Deref for Camera {
+    type Target = Intrinsics;
+    fn deref(&self) -> &Intrinsics {
+        &self.intrinsics
+    }
 }
 
 impl Camera {
@@ -77,14 +81,13 @@ impl Camera {
         if width == 0 || height == 0 {
             return Err(Error::Invalid(format!("{source}: camera image size {width}x{height}")));
         }
-        Ok(Camera { width, height, fx, fy, cx, cy, distortion })
+        Ok(Camera { intrinsics: Intrinsics { width, height, fx, fy, cx, cy }, distortion })
     }
 
     /// The generator's camera (KITTI 04-10 intrinsics) at `width` x `height`: the camera of
     /// a model trained on `deepavo synth` frames of that size.
     pub fn synthetic(width: usize, height: usize) -> Camera {
-        let k = crate::synth::Intrinsics::kitti(width, height);
-        Camera { width, height, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, distortion: Distortion::default() }
+        Camera { intrinsics: Intrinsics::kitti(width, height), distortion: Distortion::default() }
     }
 
     /// Horizontal field of view in degrees.
@@ -110,15 +113,15 @@ impl Camera {
     /// pixel-area alignment maps them (`Intrinsics::kitti`'s rule).
     pub fn scaled_to(&self, width: usize, height: usize) -> Camera {
         let (sx, sy) = (width as f64 / self.width as f64, height as f64 / self.height as f64);
-        Camera {
+        let intrinsics = Intrinsics {
             width,
             height,
             fx: self.fx * sx,
             fy: self.fy * sy,
             cx: (self.cx + 0.5) * sx - 0.5,
             cy: (self.cy + 0.5) * sy - 0.5,
-            distortion: self.distortion,
-        }
+        };
+        Camera { intrinsics, distortion: self.distortion }
     }
 
     /// Whether frames of `self` are already frames of `other` (same size and intrinsics to

@@ -13,18 +13,27 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 
 
+ENV = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
+WEIGHTS = REPO / "tests" / "data" / "pose_golden_cbam.safetensors"
+
+
+def run_drive(cli, tmp_path, seed, outputs):
+    """Renders a 6-frame drive (seed `seed`) and runs it once per output file name;
+    returns the sequence folder."""
+    subprocess.run([cli, "synth", "--out", str(tmp_path / "k"), "--frames", "6", "--width", "96", "--height", "64",
+                    "--seed", str(seed)], check=True, capture_output=True, env=ENV)
+    seq = tmp_path / "k" / "sequences" / "00"
+    for out in outputs:
+        subprocess.run([cli, "run", str(seq), "--weights", str(WEIGHTS), "--backend", "cpu", "--quiet", "--out",
+                        str(tmp_path / out)], check=True, capture_output=True, env=ENV)
+    return seq
+
+
 def test_mcap_output_reads_back_with_the_mcap_package(cli, tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
-    subprocess.run([cli, "synth", "--out", str(tmp_path / "k"), "--frames", "6", "--width", "96", "--height", "64",
-                    "--seed", "3"], check=True, capture_output=True, env=env)
-    seq = tmp_path / "k" / "sequences" / "00"
-    weights = REPO / "tests" / "data" / "pose_golden_cbam.safetensors"
-    for out in ("t.mcap", "t.tum"):
-        subprocess.run([cli, "run", str(seq), "--weights", str(weights), "--backend", "cpu", "--quiet", "--out",
-                        str(tmp_path / out)], check=True, capture_output=True, env=env)
+    seq = run_drive(cli, tmp_path, 3, ("t.mcap", "t.tum"))
     tum = [list(map(float, line.split())) for line in (tmp_path / "t.tum").read_text().splitlines()]
     assert len(tum) == 6
 
@@ -49,8 +58,8 @@ def test_mcap_output_reads_back_with_the_mcap_package(cli, tmp_path):
     assert [s.pose.position.z for s in paths[0].poses] == [r.pose.position.z for _, r in poses]
 
     # MCAP is written whole at the end: a stream is refused before the work.
-    bad = subprocess.run([cli, "run", str(seq), "--weights", str(weights), "--backend", "cpu", "--quiet", "--out",
-                          "/dev/stdout", "--format", "mcap"], capture_output=True, text=True, env=env)
+    bad = subprocess.run([cli, "run", str(seq), "--weights", str(WEIGHTS), "--backend", "cpu", "--quiet", "--out",
+                          "/dev/stdout", "--format", "mcap"], capture_output=True, text=True, env=ENV)
     assert bad.returncode != 0 and "MCAP file is written whole" in bad.stderr
 
 
@@ -60,14 +69,7 @@ def test_tum_output_reads_with_evo(cli, tmp_path):
     import numpy as np
     from evo.tools import file_interface
 
-    env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
-    subprocess.run([cli, "synth", "--out", str(tmp_path / "k"), "--frames", "6", "--width", "96", "--height", "64",
-                    "--seed", "5"], check=True, capture_output=True, env=env)
-    seq = tmp_path / "k" / "sequences" / "00"
-    weights = REPO / "tests" / "data" / "pose_golden_cbam.safetensors"
-    for out in ("t.tum", "t.txt"):
-        subprocess.run([cli, "run", str(seq), "--weights", str(weights), "--backend", "cpu", "--quiet", "--out",
-                        str(tmp_path / out)], check=True, capture_output=True, env=env)
+    seq = run_drive(cli, tmp_path, 5, ("t.tum", "t.txt"))
     tum = file_interface.read_tum_trajectory_file(str(tmp_path / "t.tum"))
     kitti = file_interface.read_kitti_poses_file(str(tmp_path / "t.txt"))
     assert tum.num_poses == kitti.num_poses == 6
