@@ -43,10 +43,10 @@ pub struct RunArgs {
     #[arg(long)]
     pub topic: Option<String>,
     /// The frames' camera, `fx,fy,cx,cy` or `fx,fy,cx,cy,k1,k2,p1,p2[,k3]` in pixels of the
-    /// frames (OpenCV's radial-tangential distortion), or `none`: each frame is resampled
-    /// into the camera the model was trained for. [default: the sequence's calib.txt (P2
-    /// for image_2/, P0 for image_0/) or the bag's CameraInfo; with neither, the frames
-    /// are resized to the model's input and taken to be from its camera]
+    /// frames (OpenCV's radial-tangential distortion): each frame is resampled into the
+    /// camera the model was trained for; `none` takes the frames to be from the model's
+    /// camera (only resized). [default: the sequence's calib.txt (P2 for image_2/, P0 for
+    /// image_0/) or the bag's CameraInfo; with neither, as `none`]
     #[arg(long, value_name = "FX,FY,CX,CY[,K1,K2,P1,P2[,K3]]|none")]
     pub camera: Option<String>,
     /// Pose-network weights [default: the shipped model weights/deepavo-synth.safetensors,
