@@ -51,7 +51,7 @@ fn main() {
     let (t, f0) = time(runs, || flow_config.frame_pyramid_cpu(&g0).unwrap());
     rows.push(("frame part (pyramid, gradients), x2".into(), 2.0 * t));
     let f1 = flow_config.frame_pyramid_cpu(&g1).unwrap();
-    let (total, _) = time(runs, || flow_config.flow_cpu(&f0, &f1).unwrap());
+    let (total, whole) = time(runs, || flow_config.flow_cpu(&f0, &f1).unwrap());
 
     // The same schedule as dis_flow_cpu, each call timed (on the rayon worker as there).
     cpu::on_worker(|| {
@@ -96,8 +96,13 @@ fn main() {
         let (h, w) = (f0.levels[0].shape.h, f0.levels[0].shape.w);
         let flow = flow.unwrap();
         let factor = (1u32 << c.finest_level) as f32;
-        let (t, _) = time(runs, || cpu::flow_upsample(&flow, h, w, factor).unwrap());
+        let (t, staged) = time(runs, || cpu::flow_upsample(&flow, h, w, factor).unwrap());
         rows.push(("upsample to full resolution".into(), t));
+        // The stages timed here are the flow's own: the same result, bit for bit.
+        assert!(
+            c.full_refine_iterations == 0 && staged.data == whole.data,
+            "the staged schedule no longer matches dis_flow_cpu"
+        );
     });
     let sum: f64 = rows.iter().skip(1).map(|r| r.1).sum();
     println!("dis flow stages, CPU backend, {width}x{height}, median of {runs} runs (ms)");

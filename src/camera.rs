@@ -90,11 +90,6 @@ impl Camera {
         Camera { intrinsics: Intrinsics::kitti(width, height), distortion: Distortion::default() }
     }
 
-    /// Horizontal field of view in degrees.
-    pub fn horizontal_fov_deg(&self) -> f64 {
-        2.0 * (self.width as f64 / (2.0 * self.fx)).atan().to_degrees()
-    }
-
     pub fn describe(&self) -> String {
         let d = if self.distortion.is_none() { String::new() } else { ", with distortion".to_string() };
         format!(
@@ -105,23 +100,13 @@ impl Camera {
             self.cy,
             self.width,
             self.height,
-            self.horizontal_fov_deg()
+            self.fov_deg().0
         )
     }
 
-    /// The same view at `width` x `height`: the intrinsics scaled as a resize with
-    /// pixel-area alignment maps them (`Intrinsics::kitti`'s rule).
+    /// The same view at `width` x `height` (`Intrinsics::scaled_to`), the lens unchanged.
     pub fn scaled_to(&self, width: usize, height: usize) -> Camera {
-        let (sx, sy) = (width as f64 / self.width as f64, height as f64 / self.height as f64);
-        let intrinsics = Intrinsics {
-            width,
-            height,
-            fx: self.fx * sx,
-            fy: self.fy * sy,
-            cx: (self.cx + 0.5) * sx - 0.5,
-            cy: (self.cy + 0.5) * sy - 0.5,
-        };
-        Camera { intrinsics, distortion: self.distortion }
+        Camera { intrinsics: self.intrinsics.scaled_to(width, height), distortion: self.distortion }
     }
 
     /// Whether frames of `self` are already frames of `other` (same size and intrinsics to
@@ -269,9 +254,7 @@ impl CameraMap {
                     for sx in 0..side {
                         let tu = u as f64 + (sx as f64 + 0.5) / side as f64 - 0.5;
                         let tv = v as f64 + (sy as f64 + 0.5) / side as f64 - 0.5;
-                        let (x, y) = ((tu - target.cx) / target.fx, (tv - target.cy) / target.fy);
-                        let (xd, yd) = source.distortion.apply(x, y);
-                        let (su, sv) = (source.fx * xd + source.cx, source.fy * yd + source.cy);
+                        let (su, sv) = source_point(source, target, tu, tv);
                         coords.push(su.clamp(0.0, w - 1.0) as f32);
                         coords.push(sv.clamp(0.0, h - 1.0) as f32);
                     }
@@ -288,10 +271,7 @@ impl CameraMap {
         let mut inside = 0usize;
         for v in 0..self.target.height {
             for u in 0..self.target.width {
-                let (x, y) =
-                    ((u as f64 - self.target.cx) / self.target.fx, (v as f64 - self.target.cy) / self.target.fy);
-                let (xd, yd) = self.source.distortion.apply(x, y);
-                let (su, sv) = (self.source.fx * xd + self.source.cx, self.source.fy * yd + self.source.cy);
+                let (su, sv) = source_point(&self.source, &self.target, u as f64, v as f64);
                 if (-0.5..w - 0.5).contains(&su) && (-0.5..h - 0.5).contains(&sv) {
                     inside += 1;
                 }
@@ -299,4 +279,12 @@ impl CameraMap {
         }
         inside as f64 / (self.target.width * self.target.height) as f64
     }
+}
+
+/// Where point (u, v) of the (pinhole) target camera's image lies in the source camera's:
+/// its ray through the target, distorted by the source's lens, projected by the source.
+fn source_point(source: &Camera, target: &Camera, u: f64, v: f64) -> (f64, f64) {
+    let (x, y) = ((u - target.cx) / target.fx, (v - target.cy) / target.fy);
+    let (xd, yd) = source.distortion.apply(x, y);
+    (source.fx * xd + source.cx, source.fy * yd + source.cy)
 }

@@ -442,7 +442,6 @@ impl Frame<'_> {
 /// the trajectory integrated from the identity, KITTI camera axes.
 pub struct Tracker {
     odometer: Box<dyn Odometer>,
-    input: (usize, usize),
     frame_size: Option<(usize, usize)>,
     integrator: Integrator,
     last_step: Option<Step>,
@@ -451,7 +450,7 @@ pub struct Tracker {
     time: Option<f64>,
     /// Why `auto` took the CPU backend, when it did (part of `describe`).
     backend_note: Option<CpuInstead>,
-    /// The camera the model was trained for (`model_camera`).
+    /// The camera the model was trained for (`model_camera`), at the model's input size.
     model_camera: Camera,
     /// The frames' camera when it is calibrated and not the model's (`set_camera`).
     camera: Option<CameraResampling>,
@@ -481,7 +480,6 @@ impl Tracker {
     pub fn new(odometer: Box<dyn Odometer>, weights: &PoseWeights) -> Self {
         Tracker {
             odometer,
-            input: (weights.config.input_width, weights.config.input_height),
             frame_size: None,
             integrator: Integrator::new(),
             last_step: None,
@@ -634,9 +632,9 @@ impl Tracker {
                 resized = crate::cpu::camera_remap(rgb, 3, &c.map)?;
                 &resized
             }
-            None if size == self.input => rgb,
+            None if size == self.input_size() => rgb,
             None => {
-                resized = resize_rgb8_pixels(rgb, size, self.input);
+                resized = resize_rgb8_pixels(rgb, size, self.input_size());
                 &resized
             }
         };
@@ -672,7 +670,7 @@ impl Tracker {
 
     /// The model's input size (width, height).
     pub fn input_size(&self) -> (usize, usize) {
-        self.input
+        (self.model_camera.width, self.model_camera.height)
     }
 
     pub fn describe(&self) -> String {

@@ -50,7 +50,7 @@ fn a_camera_twice_as_fine_is_averaged_over_each_2x2_block() {
                 // Rounded half up: (sum + 2) / 4.
                 let want = ((sum + 2) / 4) as u8;
                 let g = got[(y * 21 + x) * 3 + c];
-                assert!(g.abs_diff(want) <= 1, "({x}, {y}, {c}): {g} vs {want}");
+                assert_eq!(g, want, "({x}, {y}, {c})");
             }
         }
     }

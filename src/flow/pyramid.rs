@@ -93,11 +93,11 @@ pub struct GpuPyramids {
 }
 
 /// Frames of another camera resampled into the stage's own (`set_camera`): the source
-/// frame's pixels, the map's points and one remap per slot, writing the slot's pixels.
+/// frame's pixels and the map's points; each frame schedule starts with the remap into its
+/// slot's pixels.
 struct GpuRemap {
     source: GpuPixels,
     _points: GpuTensor,
-    schedules: [Schedule; 2],
 }
 
 impl GpuPyramids {
@@ -171,11 +171,16 @@ impl GpuPyramids {
         let source = GpuPixels::new(ctx, sw, sh, self.channels, "camera.source")?;
         let points = GpuTensor::from_slice(ctx, &map.coords, &[map.coords.len()], "camera.map")?;
         let samples = map.side * map.side;
-        let mut schedules = [Schedule::new(), Schedule::new()];
-        for (slot, sched) in self.slots.iter().zip(schedules.iter_mut()) {
-            sched.push(engine.ops().camera_remap("camera.remap", &source, points.view(), samples, &slot.pixels)?);
+        for (slot, sched) in self.slots.iter().zip(self.frame_schedules.iter_mut()) {
+            let remap = engine.ops().camera_remap("camera.remap", &source, points.view(), samples, &slot.pixels)?;
+            // A camera set before replaces the remap at the head of the schedule.
+            if self.remap.is_some() {
+                sched.dispatches[0] = remap;
+            } else {
+                sched.dispatches.insert(0, remap);
+            }
         }
-        self.remap = Some(GpuRemap { source, _points: points, schedules });
+        self.remap = Some(GpuRemap { source, _points: points });
         Ok(())
     }
 
@@ -213,10 +218,7 @@ impl GpuPyramids {
         // Queue writes are ordered with submits: this upload lands after the previous
         // frame's commands (which read this slot as their first image) have run.
         match &self.remap {
-            Some(remap) => {
-                remap.source.upload(ctx, pixels)?;
-                remap.schedules[slot].encode(encoder);
-            }
+            Some(remap) => remap.source.upload(ctx, pixels)?,
             None => self.slots[slot].pixels.upload(ctx, pixels)?,
         }
         self.frame_schedules[slot].encode(encoder);

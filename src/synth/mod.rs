@@ -170,8 +170,8 @@ impl SynthConfig {
                 return bad(format!("--camera {fx},{fy},{cx},{cy}: expected finite numbers with fx, fy > 0"));
             }
             // The renderer's fan of rays stays below 170 degrees.
-            let fov = |n: usize, f: f64| 2.0 * (n as f64 / (2.0 * f)).atan().to_degrees();
-            if fov(self.width, fx) > 170.0 || fov(self.height, fy) > 170.0 {
+            let (across, down) = self.camera_intrinsics().fov_deg();
+            if across > 170.0 || down > 170.0 {
                 return bad(format!("--camera {fx},{fy},{cx},{cy}: a field of view over 170 degrees"));
             }
         }
@@ -209,15 +209,35 @@ impl Intrinsics {
     /// alignment (PyTorch align_corners=False) maps them, so a W x H sequence is exactly the
     /// 1226x370 geometry resized.
     pub fn kitti(width: usize, height: usize) -> Self {
-        let (sx, sy) = (width as f64 / DEFAULT_WIDTH as f64, height as f64 / DEFAULT_HEIGHT as f64);
+        let k = Intrinsics {
+            width: DEFAULT_WIDTH,
+            height: DEFAULT_HEIGHT,
+            fx: KITTI_FOCAL,
+            fy: KITTI_FOCAL,
+            cx: KITTI_CX,
+            cy: KITTI_CY,
+        };
+        k.scaled_to(width, height)
+    }
+
+    /// The same view at `width` x `height`: scaled as a resize with pixel-area alignment
+    /// maps pixel coordinates (x' = (x + 0.5) s - 0.5).
+    pub fn scaled_to(&self, width: usize, height: usize) -> Self {
+        let (sx, sy) = (width as f64 / self.width as f64, height as f64 / self.height as f64);
         Intrinsics {
             width,
             height,
-            fx: KITTI_FOCAL * sx,
-            fy: KITTI_FOCAL * sy,
-            cx: (KITTI_CX + 0.5) * sx - 0.5,
-            cy: (KITTI_CY + 0.5) * sy - 0.5,
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: (self.cx + 0.5) * sx - 0.5,
+            cy: (self.cy + 0.5) * sy - 0.5,
         }
+    }
+
+    /// The (horizontal, vertical) field of view in degrees.
+    pub fn fov_deg(&self) -> (f64, f64) {
+        let fov = |n: usize, f: f64| 2.0 * (n as f64 / (2.0 * f)).atan().to_degrees();
+        (fov(self.width, self.fx), fov(self.height, self.fy))
     }
 
     /// The 3x4 projection matrix K [I | (-fx b, 0, 0)] of a camera `baseline` metres to the right.
