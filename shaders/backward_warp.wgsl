@@ -2,10 +2,7 @@
 // centres at integer coordinates (align_corners=True), zero outside; then the pixel is
 // zeroed for all channels unless the in-bounds corner weights sum to more than 0.999.
 
-struct Params {
-    in_offset: u32, channels: u32, height: u32, width: u32,
-    flow_offset: u32, out_offset: u32, flow_scale: f32, _pad0: u32,
-}
+#params in_offset, channels, height, width, flow_offset, out_offset, flow_scale: f32
 
 #bindings uniform p: Params; read input: array<f32>; read flow: array<f32>; read_write output: array<f32>
 

@@ -7,10 +7,7 @@
 
 override CHANNELS: u32 = 3u;
 
-struct Params {
-    src_width: u32, src_height: u32, dst_width: u32, dst_height: u32,
-    samples: u32, words: u32, _pad0: u32, _pad1: u32,
-}
+#params src_width, src_height, dst_width, dst_height, samples, words
 
 // Bindings, in order: source: src_width x src_height x CHANNELS bytes; points: (x, y) x
 // samples per target pixel; result: dst_width x dst_height x CHANNELS bytes.

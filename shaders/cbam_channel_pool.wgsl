@@ -7,11 +7,8 @@
 // workgroup-memory exchange between subgroups. The subgroup variant adds the partial sums
 // in another order, so the two agree to rounding.
 
-struct Params {
-    channels: u32, count: u32, _pad0: u32, _pad1: u32,
-    // Map b: (input offset, plane size, output offset, 0).
-    maps: array<vec4<u32>, 4>,
-}
+// Map b: (input offset, plane size, output offset, 0).
+#params channels, count, maps: array<vec4<u32>, 4>
 
 #bindings uniform p: Params; read input: array<f32>; read_write pooled: array<f32>
 

@@ -14,14 +14,10 @@ override POOL_KERNEL: u32 = 4u;
 override POOL_STRIDE: u32 = 4u;
 override POOL_PAD: u32 = 2u;
 
-struct Params {
-    channels: u32, count: u32, flags: u32, _pad0: u32,
-    _pad1: u32, _pad2: u32, _pad3: u32, _pad4: u32,
-    // Map b: [3b] = (input offset, height, width, output offset),
-    // [3b + 1] = (pooled height, pooled width, gate offset, spatial map offset),
-    // [3b + 2] = (spatial weights offset: [2, k, k] then the bias, 0, 0, 0).
-    maps: array<vec4<u32>, 12>,
-}
+// Map b: [3b] = (input offset, height, width, output offset),
+// [3b + 1] = (pooled height, pooled width, gate offset, spatial map offset),
+// [3b + 2] = (spatial weights offset: [2, k, k] then the bias, 0, 0, 0).
+#params channels, count, flags, maps: array<vec4<u32>, 12>
 
 #bindings uniform p: Params; read input: array<f32>; read gates: array<f32>; read spatial_map: array<f32>; read spatial_weights: array<f32>; read_write output: array<f32>
 

@@ -7,13 +7,10 @@
 // written. Workgroups: (pixel blocks of 64, map). 64 invocations, not 256: llvmpipe ran this
 // shader 90x slower with 256 (13 ms against 0.15 ms for the pose network's second stage).
 
-struct Params {
-    channels: u32, hidden: u32, count: u32, spatial: u32,
-    // Map b: [2b] = (input offset, plane, pooled-statistics offset, gate output offset),
-    // [2b + 1] = (spatial map output offset, MLP weights offset, 0, 0). The MLP weights of
-    // a map are w1 [hidden, C], b1 [hidden], w2 [C, hidden], b2 [C], consecutive.
-    maps: array<vec4<u32>, 8>,
-}
+// Map b: [2b] = (input offset, plane, pooled-statistics offset, gate output offset),
+// [2b + 1] = (spatial map output offset, MLP weights offset, 0, 0). The MLP weights of
+// a map are w1 [hidden, C], b1 [hidden], w2 [C, hidden], b2 [C], consecutive.
+#params channels, hidden, count, spatial, maps: array<vec4<u32>, 8>
 
 #bindings uniform p: Params; read input: array<f32>; read pooled: array<f32>; read mlp: array<f32>; read_write gates: array<f32>; read_write spatial_map: array<f32>
 

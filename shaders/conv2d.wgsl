@@ -43,12 +43,9 @@ const WG: u32 = 64u;
 
 const MAX_PROBLEMS: u32 = 4u;
 
-struct Params {
-    in_channels: u32, out_channels: u32, count: u32, groups: u32,
-    // Problem b: [2b] = (in_offset, in_height, in_width, out_offset),
-    // [2b + 1] = (out_height, out_width, weight offset in vec4s, bias offset).
-    problems: array<vec4<u32>, 8>,
-}
+// Problem b: [2b] = (in_offset, in_height, in_width, out_offset),
+// [2b + 1] = (out_height, out_width, weight offset in vec4s, bias offset).
+#params in_channels, out_channels, count, groups, problems: array<vec4<u32>, 8>
 
 #ifdef SUBGROUP
 alias Weights = array<f32>;

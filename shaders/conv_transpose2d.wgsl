@@ -3,11 +3,7 @@
 // Written as a gather: each invocation owns one output pixel and 4 output channels.
 // Weights are packed on the host as [oc/4][ic][kh][kw] vec4 (same packing as conv2d).
 
-struct Params {
-    in_offset: u32, in_channels: u32, in_height: u32, in_width: u32,
-    out_offset: u32, out_channels: u32, out_height: u32, out_width: u32,
-    kernel: u32, stride: u32, pad: u32, _pad0: u32,
-}
+#params in_offset, in_channels, in_height, in_width, out_offset, out_channels, out_height, out_width, kernel, stride, pad
 
 #bindings uniform p: Params; read input: array<f32>; read weights: array<vec4<f32>>; read bias: array<f32>; read_write output: array<f32>
 

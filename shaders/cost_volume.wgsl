@@ -5,10 +5,7 @@
 // the volume is written into (disjoint channel ranges of a decoder's dense-block buffer),
 // and wgpu forbids read-only and read-write storage uses of one buffer in one dispatch.
 
-struct Params {
-    f1_offset: u32, f2_offset: u32, channels: u32, height: u32,
-    width: u32, out_offset: u32, max_disp: u32, _pad0: u32,
-}
+#params f1_offset, f2_offset, channels, height, width, out_offset, max_disp
 
 #bindings uniform p: Params; read_write f1: array<f32>; read f2: array<f32>; read_write output: array<f32>
 

@@ -2,11 +2,7 @@
 // cover it (gathered, not scattered), each weighted by 1 / max(1, |I1(x + u_i) - I0(x)|).
 // CPU twin `cpu::dis_densify`: the same patches in the same order.
 
-struct Params {
-    height: u32, width: u32, nx: u32, ny: u32,
-    size: u32, stride: u32, i0_offset: u32, i1_offset: u32,
-    patch_offset: u32, out_offset: u32, _pad0: u32, _pad1: u32,
-}
+#params height, width, nx, ny, size, stride, i0_offset, i1_offset, patch_offset, out_offset
 
 // Bindings, in order: patches: 2 x ny x nx; result: 2 x H x W.
 #bindings uniform p: Params; read i0: array<f32>; read i1: array<f32>; read patches: array<f32>; read_write result: array<f32>

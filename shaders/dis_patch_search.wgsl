@@ -10,12 +10,7 @@ override PATCH: u32 = 8u;                 // patch side, one of cpu::PATCH_SIZES
 const MAX_PATCH_SIDE: u32 = 12u;          // cpu::MAX_PATCH_SIZE
 const MAX_PATCH_PIXELS: u32 = 144u;       // its square
 
-struct Params {
-    height: u32, width: u32, nx: u32, ny: u32,
-    stride: u32, iterations: u32, i0_offset: u32, g0_offset: u32,
-    i1_offset: u32, init_offset: u32, init_height: u32, init_width: u32,
-    init_factor: f32, has_init: u32, out_offset: u32, _pad: u32,
-}
+#params height, width, nx, ny, stride, iterations, i0_offset, g0_offset, i1_offset, init_offset, init_height, init_width, init_factor: f32, has_init, out_offset
 
 // Bindings, in order: i0: first image; grad0: its gradient, 2 x H x W; i1: second image;
 // init: start flow, 2 x Hi x Wi; result: 2 x ny x nx.

@@ -15,11 +15,7 @@ const CELLS_PER_INVOCATION: u32 = 9u;              // MAX_CELLS / 64
 const ZETA2: f32 = 0.01;                           // cpu::REFINE_ZETA2
 const EPS2: f32 = 1e-6;                            // cpu::REFINE_EPS2
 
-struct Params {
-    height: u32, width: u32, sweeps: u32, i0_offset: u32,
-    g0_offset: u32, i1_offset: u32, g1_offset: u32, flow_offset: u32,
-    out_offset: u32, delta: f32, gamma: f32, alpha: f32,
-}
+#params height, width, sweeps, i0_offset, g0_offset, i1_offset, g1_offset, flow_offset, out_offset, delta: f32, gamma: f32, alpha: f32
 
 // Bindings, in order: flow: 2 x H x W; result: flow + increment.
 #bindings uniform p: Params; read i0: array<f32>; read grad0: array<f32>; read i1: array<f32>; read grad1: array<f32>; read flow: array<f32>; read_write result: array<f32>

@@ -1,10 +1,7 @@
 // Finishes a split-K fully connected layer (`fully_connected.wgsl`): out[o] =
 // act(bias[o] + sum over splits of partial[s][o]).
 
-struct Params {
-    splits: u32, out_features: u32, out_offset: u32, activation: u32,
-    slope: f32, _pad0: u32, _pad1: u32, _pad2: u32,
-}
+#params splits, out_features, out_offset, activation, slope: f32
 
 #bindings uniform p: Params; read partial: array<f32>; read bias: array<f32>; read_write output: array<f32>
 

@@ -9,10 +9,7 @@
 const MAX_PATCH_SIDE: u32 = 5u;   // 2 patch + 1 with patch <= MAX_SEARCH_PATCH (src/gpu/flow_ops.rs)
 const MAX_GRID_SIDE: u32 = 17u;   // 2 (radius + patch) + 1 with radius <= MAX_SEARCH_RADIUS
 
-struct Params {
-    height: u32, width: u32, radius: u32, patch_radius: u32,
-    i0_offset: u32, i1_offset: u32, flow_offset: u32, out_offset: u32,
-}
+#params height, width, radius, patch_radius, i0_offset, i1_offset, flow_offset, out_offset
 
 // Bindings, in order: i0: first image; i1: second image; flow: u, 2 x H x W; result: u +
 // best d, 2 x H x W.

@@ -2,10 +2,7 @@
 // (the pyramid keeps the even pixels), bilinear with the coordinate clamped, values times
 // `factor`. CPU twin `cpu::flow_upsample`.
 
-struct Params {
-    in_offset: u32, in_height: u32, in_width: u32, out_offset: u32,
-    out_height: u32, out_width: u32, factor: f32, _pad: u32,
-}
+#params in_offset, in_height, in_width, out_offset, out_height, out_width, factor: f32
 
 // Bindings, in order: flow: 2 x Hi x Wi; result: 2 x Ho x Wo.
 #bindings uniform p: Params; read flow: array<f32>; read_write result: array<f32>

@@ -16,11 +16,7 @@
 // Every invocation then stays to the end (a broadcast reads other lanes' values); outputs
 // past the layer's width compute on a clamped row and store nothing.
 
-struct Params {
-    in_offset: u32, in_features: u32, out_features: u32, chunks_per_split: u32,
-    in_splits: u32, in_activation: u32, out_direct: u32, out_activation: u32,
-    out_offset: u32, slope: f32, _pad0: u32, _pad1: u32,
-}
+#params in_offset, in_features, out_features, chunks_per_split, in_splits, in_activation, out_direct, out_activation, out_offset, slope: f32
 
 #bindings uniform p: Params; read input: array<f32>; read weights: array<vec4<f32>>; read in_bias: array<f32>; read bias: array<f32>; read_write output: array<f32>
 

@@ -1,9 +1,7 @@
 // Image gradient by central differences (one-sided at the borders):
 // out[0] = dI/dx, out[1] = dI/dy, for a single-channel H x W image.
 
-struct Params {
-    in_offset: u32, height: u32, width: u32, out_offset: u32,
-}
+#params in_offset, height, width, out_offset
 
 #bindings uniform p: Params; read image: array<f32>; read_write output: array<f32>
 

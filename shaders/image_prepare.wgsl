@@ -9,9 +9,7 @@
 override SRC_CHANNELS: u32 = 3u;
 override MODE: u32 = 2u;
 
-struct Params {
-    width: u32, height: u32, out_offset: u32, scale: f32,
-}
+#params width, height, out_offset, scale: f32
 
 #bindings uniform p: Params; read pixels: array<u32>; read_write output: array<f32>
 

@@ -1,10 +1,7 @@
 // Median filter of each channel over a (2r+1) x (2r+1) window (r <= 2), edges clamped.
 // Removes flow outliers between pyramid levels (Wedel et al. 2009).
 
-struct Params {
-    in_offset: u32, channels: u32, height: u32, width: u32,
-    out_offset: u32, radius: u32, _pad0: u32, _pad1: u32,
-}
+#params in_offset, channels, height, width, out_offset, radius
 
 #bindings uniform p: Params; read input: array<f32>; read_write output: array<f32>
 

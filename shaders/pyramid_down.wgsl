@@ -2,10 +2,7 @@
 // with 2x decimation. out[y, x] samples the blurred input at (2y, 2x); output size is
 // ceil(n / 2). Operates on every channel of a CHW map.
 
-struct Params {
-    in_offset: u32, channels: u32, in_height: u32, in_width: u32,
-    out_offset: u32, out_height: u32, out_width: u32, _pad0: u32,
-}
+#params in_offset, channels, in_height, in_width, out_offset, out_height, out_width
 
 #bindings uniform p: Params; read input: array<f32>; read_write output: array<f32>
 

@@ -8,14 +8,9 @@ override KERNEL: u32 = 4u;
 override STRIDE: u32 = 4u;
 override PAD: u32 = 2u;
 
-struct Params {
-    in_offset: u32, height: u32, width: u32, _pad0: u32,
-    _pad1: u32, _pad2: u32, _pad3: u32, _pad4: u32,
-    // per quadrant: (row0, col0, rows, cols)
-    region: array<vec4<u32>, 4>,
-    // per quadrant: (out_height, out_width, out_offset, 0)
-    pooled: array<vec4<u32>, 4>,
-}
+// per quadrant: (row0, col0, rows, cols)
+// per quadrant: (out_height, out_width, out_offset, 0)
+#params in_offset, height, width, region: array<vec4<u32>, 4>, pooled: array<vec4<u32>, 4>
 
 #bindings uniform p: Params; read flow: array<f32>; read_write output: array<f32>
 

@@ -3,11 +3,7 @@
 // scale_c0 and channel 1 by scale_c1 (u *= W_out/W_in, v *= H_out/H_in); other channels
 // and images use 1.
 
-struct Params {
-    in_offset: u32, channels: u32, in_height: u32, in_width: u32,
-    out_offset: u32, out_height: u32, out_width: u32, _pad0: u32,
-    scale_c0: f32, scale_c1: f32, _pad1: u32, _pad2: u32,
-}
+#params in_offset, channels, in_height, in_width, out_offset, out_height, out_width, scale_c0: f32, scale_c1: f32
 
 #bindings uniform p: Params; read input: array<f32>; read_write output: array<f32>
 

@@ -2,9 +2,7 @@
 // components, forward differences with grad = 0 across the last column/row. In place:
 // each invocation writes only its own pixel of p.
 
-struct Params {
-    height: u32, width: u32, tau_over_theta: f32, _pad0: u32,
-}
+#params height, width, tau_over_theta: f32
 
 #bindings uniform p: Params; read flow: array<f32>; read_write dual: array<f32>
 

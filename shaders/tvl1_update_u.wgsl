@@ -3,9 +3,7 @@
 // its own pixel of u; it reads p at its left/upper neighbours, written by the previous
 // dispatch). div uses backward differences with p = 0 outside (IPOL 2013 conventions).
 
-struct Params {
-    height: u32, width: u32, lambda_theta: f32, theta: f32,
-}
+#params height, width, lambda_theta: f32, theta: f32
 
 // Bindings, in order: state: [gx, gy, |g|^2, rho_c]; dual: [p1x, p1y, p2x, p2y].
 #bindings uniform p: Params; read state: array<f32>; read dual: array<f32>; read_write flow: array<f32>

@@ -5,10 +5,7 @@
 // so that rho(u) = rho_c + g . u. Samples falling outside the image get g = 0 and
 // rho_c = 0: no data term there, the smoothness term fills them in.
 
-struct Params {
-    height: u32, width: u32, i0_offset: u32, i1_offset: u32,
-    grad_offset: u32, flow_offset: u32, out_offset: u32, _pad0: u32,
-}
+#params height, width, i0_offset, i1_offset, grad_offset, flow_offset, out_offset
 
 // Bindings, in order: i0: first image; i1: second image; grad1: [dI1/dx, dI1/dy]; flow:
 // u0, 2 x H x W; state: 4 x H x W.

@@ -120,6 +120,10 @@ fn the_composer_names_the_file_and_line_of_a_bad_directive() {
         ("a\n#bindings uniform p: P; write x: array<f32>\n", "line 2: #bindings: 'write' in 'write x: array<f32>'"),
         ("#bindings read x\n", "line 1: #bindings: 'read x' is not 'kind name: type'"),
         ("#bindings\n", "line 1: #bindings lists nothing"),
+        ("#params a, 2b\n", "line 1: #params: '2b' in '2b' is not a field name"),
+        ("#params a, m: mat4x4<f32>\n", "line 1: #params: 'mat4x4<f32>' of 'm' is not u32"),
+        ("#params\n", "line 1: #params lists nothing"),
+        ("#paramsx a\n", "line 1: unknown directive #paramsx"),
     ] {
         let err = compose("bad.wgsl", source, &[]).unwrap_err().to_string();
         assert!(err.contains("bad.wgsl") && err.contains(expected), "{source:?}: {err}");
@@ -141,6 +145,26 @@ fn bindings_are_numbered_in_their_order_on_one_line() {
     // Inside a block that is not kept, nothing is declared.
     let composed = compose("b.wgsl", "#ifdef X\n#bindings read a: array<f32>\n#endif\n", &[]).unwrap();
     assert!(!composed.contains("@binding"), "{composed}");
+}
+
+#[test]
+fn params_derive_the_uniform_padding() {
+    // Vector fields start on 16 bytes and the struct ends on 16; naga agrees with the offsets.
+    let source = "#params a, s: f32, v: vec2<f32>, maps: array<vec4<u32>, 2>, b\n\
+                  @group(0) @binding(0) var<uniform> p: Params;\n\
+                  @compute @workgroup_size(1) fn main() { _ = p.a; }\n";
+    let composed = compose("p.wgsl", source, &[]).unwrap();
+    assert_eq!(
+        composed.lines().next().unwrap(),
+        "struct Params { a: u32, s: f32, v: vec2<f32>, maps: array<vec4<u32>, 2>, b: u32, _pad0: u32, _pad1: u32, _pad2: u32 }"
+    );
+    let module = naga::front::wgsl::parse_str(&composed).unwrap();
+    let (size, fields) = reflect_params(&module).unwrap();
+    let offsets: Vec<(&str, usize)> = fields.iter().map(|(n, o, _)| (n.as_str(), *o)).collect();
+    assert_eq!(size, 64);
+    assert_eq!(&offsets[..5], [("a", 0), ("s", 4), ("v", 8), ("maps", 16), ("b", 48)]);
+    let composed = compose("p.wgsl", "#params a, m: vec4<f32>\n", &[]).unwrap();
+    assert_eq!(composed, "struct Params { a: u32, _pad0: u32, _pad1: u32, _pad2: u32, m: vec4<f32> }\n");
 }
 
 #[test]

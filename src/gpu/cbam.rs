@@ -52,7 +52,7 @@ pub(crate) struct GatePoolParams {
     pub channels: u32,
     pub count: u32,
     pub flags: u32,
-    pub _pad: [u32; 5],
+    pub _pad: u32,
     pub maps: [[u32; 4]; 3 * MAX_MAPS],
 }
 
@@ -305,7 +305,7 @@ impl Ops<'_> {
             channels: c as u32,
             count: maps.len() as u32,
             flags: has_gate as u32 | (has_spatial as u32) << 1,
-            _pad: [0; 5],
+            _pad: 0,
             maps: table,
         };
         let constants = [

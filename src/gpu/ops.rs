@@ -247,7 +247,7 @@ struct QuadrantPoolParams {
     in_offset: u32,
     height: u32,
     width: u32,
-    _pad: [u32; 5],
+    _pad: u32,
     region: [[u32; 4]; 4],
     pooled: [[u32; 4]; 4],
 }
@@ -288,10 +288,9 @@ struct ResizeParams {
     out_offset: u32,
     out_height: u32,
     out_width: u32,
-    _pad0: u32,
     scale_c0: f32,
     scale_c1: f32,
-    _pad1: [u32; 2],
+    _pad: [u32; 3],
 }
 
 #[repr(C)]
@@ -556,7 +555,7 @@ impl<'a> Ops<'a> {
             in_offset: u(flow.offset),
             height: u(h),
             width: u(w),
-            _pad: [0; 5],
+            _pad: 0,
             region: [[0; 4]; 4],
             pooled: [[0; 4]; 4],
         };
@@ -677,10 +676,9 @@ impl<'a> Ops<'a> {
             out_offset: u(output.offset),
             out_height: u(out_h),
             out_width: u(out_w),
-            _pad0: 0,
             scale_c0: channel_scale[0],
             scale_c1: channel_scale[1],
-            _pad1: [0; 2],
+            _pad: [0; 3],
         };
         let d = self.record(
             Shader::ResizeBilinear,
@@ -817,10 +815,9 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
                 out_offset,
                 out_height,
                 out_width,
-                _pad0,
                 scale_c0,
                 scale_c1,
-                _pad1
+                _pad
             }),
         ),
         (Shader::ImagePrepare, params_layout!(ImageParams { width, height, out_offset, scale })),
