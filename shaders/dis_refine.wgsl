@@ -48,7 +48,7 @@ fn cell_at(i: i32) -> u32 { return u32(clamp(i, 0, i32(MAX_CELLS) - 1)); }
 fn flow_u(x: u32, y: u32) -> f32 { return flow[p.flow_offset + y * p.width + x]; }
 fn flow_v(x: u32, y: u32) -> f32 { return flow[p.flow_offset + p.width * p.height + y * p.width + x]; }
 
-// The linearised data term at pixel (x, y): A11, A12, A22, b1, b2 (cpu::refine_data_term).
+// The linearised data term at pixel (x, y): A11, A12, A22, b1, b2 (`refine_derivatives` and `data_system` in cpu::dis_ops).
 fn data_term(x: u32, y: u32) -> array<f32, 5> {
     let u = flow_u(x, y);
     let v = flow_v(x, y);

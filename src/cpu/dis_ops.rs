@@ -498,11 +498,12 @@ pub struct RefineWeights {
 pub const REFINE_ZETA2: f32 = 0.01;
 pub const REFINE_EPS2: f32 = 1e-6;
 
-/// The linearised data term of one pixel: [A11, A12, A22, b1, b2] of the 2x2 system
-/// A (du, dv) = b, at flow (u, v).
+/// What the data term of one pixel is made of, at flow (u, v): [ix, iy, iz, ixx, iyy, ixy,
+/// ixz, iyz] (the image derivatives averaged over both frames, the temporal difference,
+/// the gradient's derivatives and its temporal differences).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn refine_data_term(
+fn refine_derivatives(
     i0: &[f32],
     g0: &[f32],
     i1: &[f32],
@@ -513,8 +514,7 @@ pub(crate) fn refine_data_term(
     y: usize,
     u: f32,
     v: f32,
-    weights: RefineWeights,
-) -> [f32; 5] {
+) -> [f32; 8] {
     let plane = h * w;
     let (g1x, g1y) = (&g1[..plane], &g1[plane..]);
     let (iu, ax) = split(u);
@@ -534,9 +534,15 @@ pub(crate) fn refine_data_term(
     let ixx = 0.5 * (s(g1x, 1, 0) - s(g1x, -1, 0));
     let iyy = 0.5 * (s(g1y, 0, 1) - s(g1y, 0, -1));
     let ixy = 0.25 * ((s(g1x, 0, 1) - s(g1x, 0, -1)) + (s(g1y, 1, 0) - s(g1y, -1, 0)));
-    let ixz = wx - i0x;
-    let iyz = wy - i0y;
-    // Each constancy term is normalised by its gradient's magnitude and robustly weighted.
+    [ix, iy, iz, ixx, iyy, ixy, wx - i0x, wy - i0y]
+}
+
+/// The linearised data term of one pixel, [A11, A12, A22, b1, b2] of the 2x2 system
+/// A (du, dv) = b, from `refine_derivatives`' values: each constancy term is normalised by its
+/// gradient's magnitude and robustly weighted. No branch and no sampling, so a row of
+/// pixels vectorises (square roots and divisions are exact in every vector width).
+#[inline(always)]
+fn data_system([ix, iy, iz, ixx, iyy, ixy, ixz, iyz]: [f32; 8], weights: RefineWeights) -> [f32; 5] {
     let robust = |strength: f32, gx: f32, gy: f32, z: f32| {
         let norm = gx * gx + gy * gy + REFINE_ZETA2;
         0.5 * strength / (z * z / norm + REFINE_EPS2).sqrt() / norm
@@ -671,21 +677,38 @@ unsafe fn terms_row_avx2(row: &TermsRow<'_>, out: [&mut [f32]; 6]) {
     terms_row_any(row, out)
 }
 
+/// One row of the data terms: the derivatives of each pixel first (scalar: every pixel
+/// samples where its own flow points), then the systems and the smoothness weights of the
+/// whole row, which vectorise.
 #[inline(always)]
 fn terms_row_any(row: &TermsRow<'_>, out: [&mut [f32]; 6]) {
     let TermsRow { i0, grad0, i1, grad1, u, v, weights, y } = *row;
     let Shape3 { h, w, .. } = i0.shape;
     let [r11, r12, r22, rb1, rb2, rs] = out;
-    for x in 0..w {
+    let mut derivatives = vec![[0.0f32; 8]; w];
+    for (x, d) in derivatives.iter_mut().enumerate() {
         let p = y * w + x;
-        let t = refine_data_term(&i0.data, &grad0.data, &i1.data, &grad1.data, h, w, x, y, u[p], v[p], weights);
+        *d = refine_derivatives(&i0.data, &grad0.data, &i1.data, &grad1.data, h, w, x, y, u[p], v[p]);
+    }
+    for x in 0..w {
+        let t = data_system(derivatives[x], weights);
         r11[x] = t[0];
         r12[x] = t[1];
         r22[x] = t[2];
         rb1[x] = t[3];
         rb2[x] = t[4];
-        rs[x] = smoothness_weight(u, v, h, w, x, y, weights.alpha);
     }
+    // The smoothness weights: the interior of the row (both forward differences present)
+    // vectorises; the last column and the last row lose their missing differences.
+    let p = y * w;
+    let (uc, vc) = (&u[p..p + w], &v[p..p + w]);
+    let (ub, vb) = if y + 1 < h { (&u[p + w..p + 2 * w], &v[p + w..p + 2 * w]) } else { (uc, vc) };
+    for x in 0..w.saturating_sub(1) {
+        let (ux, vx) = (uc[x + 1] - uc[x], vc[x + 1] - vc[x]);
+        let (uy, vy) = (ub[x] - uc[x], vb[x] - vc[x]);
+        rs[x] = 0.5 * weights.alpha / (ux * ux + uy * uy + vx * vx + vy * vy + REFINE_EPS2).sqrt();
+    }
+    rs[w - 1] = smoothness_weight(u, v, h, w, w - 1, y, weights.alpha);
 }
 
 /// The refinement's linear system: six planes (A11, A12, A22, b1, b2, smoothness weight)

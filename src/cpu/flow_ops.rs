@@ -516,43 +516,50 @@ impl AxisTap {
     }
 }
 
-/// The search for one image row (`flow_search`'s per-row work), inlined into each of the
-/// instruction-set variants below.
+/// The search for one image row (`flow_search`'s per-row work) with patch radius `PR`
+/// (a constant, so the window loops unroll and the sums stay in registers), inlined into
+/// each of the instruction-set variants below.
 #[inline(always)]
-fn search_row(i0: &Tensor, i1: &Tensor, flow: &Tensor, y: usize, radius: usize, patch: usize) -> Vec<(f32, f32)> {
+fn search_row<const PR: usize>(
+    i0: &Tensor,
+    i1: &Tensor,
+    flow: &Tensor,
+    y: usize,
+    radius: usize,
+    simd: Simd,
+) -> Vec<(f32, f32)> {
     let Shape3 { h, w, .. } = i0.shape;
     let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
-    let (r, pr) = (radius as isize, patch as isize);
-    let side = (2 * pr + 1) as usize;
-    let area = (side * side) as f32;
+    let (r, pr) = (radius as isize, PR as isize);
+    let side = 2 * PR + 1;
     let reach = r + pr;
     let grid_side = (2 * reach + 1) as usize;
-    // Grid rows are padded so that every window start kx has SEARCH_LANES samples after it;
-    // the lanes past the n candidates see zeros and are ignored.
-    let stride = grid_side.max(side - 1 + SEARCH_LANES);
-    let n = (2 * r + 1) as usize;
-    let mut p0 = vec![0.0f32; side * side];
-    let mut grid = vec![0.0f32; grid_side * stride];
-    let mut xs = vec![AxisTap { i0: 0, i1: 0, a: 0.0 }; grid_side];
-    let (mut xa, mut xb) = (vec![0.0f32; grid_side], vec![0.0f32; grid_side]);
+    // Every window start kx has SEARCH_LANES samples after it in a grid row; the cells and
+    // lanes past the n candidates stay zero and are ignored.
+    let mut p0 = [0.0f32; SEARCH_PATCH_CELLS];
+    let mut grid = [0.0f32; SEARCH_GRID_ROWS * SEARCH_GRID_STRIDE];
+    let mut xs = [AxisTap { i0: 0, i1: 0, a: 0.0 }; SEARCH_GRID_ROWS];
+    let (mut xa, mut xb) = ([0.0f32; SEARCH_GRID_ROWS], [0.0f32; SEARCH_GRID_ROWS]);
+    // Lane l scores dx = l - radius.
+    let dx2: [f32; SEARCH_LANES] = std::array::from_fn(|l| ((l as isize - r) * (l as isize - r)) as f32);
     let mut out = Vec::with_capacity(w);
     for x in 0..w {
         out.push({
             for (k, (qy, qx)) in (-pr..=pr).flat_map(|qy| (-pr..=pr).map(move |qx| (qy, qx))).enumerate() {
                 p0[k] = i0.at(0, clampi(y as isize + qy, h), clampi(x as isize + qx, w));
             }
-            let mean0 = p0.iter().sum::<f32>() / area;
+            let mean0 = p0[..side * side].iter().sum::<f32>() / (side * side) as f32;
             let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
             // The grid's sample columns and rows, each worked out once; each sample is then
             // `bilinear`'s expression over them.
-            for (g, tap) in xs.iter_mut().enumerate() {
+            for (g, tap) in xs[..grid_side].iter_mut().enumerate() {
                 *tap = AxisTap::new((x as isize + g as isize - reach) as f32 + u, w);
             }
             // Away from the image's sides the columns are consecutive pixels: contiguous
             // loads, which the compiler vectorises.
             let first = xs[0].i0;
-            let consecutive = xs.iter().enumerate().all(|(g, c)| c.i0 == first + g && c.i1 == c.i0 + 1);
-            for (g, c) in xs.iter().enumerate() {
+            let consecutive = xs[..grid_side].iter().enumerate().all(|(g, c)| c.i0 == first + g && c.i1 == c.i0 + 1);
+            for (g, c) in xs[..grid_side].iter().enumerate() {
                 (xa[g], xb[g]) = (c.a, 1.0 - c.a);
             }
             for gy in 0..grid_side {
@@ -560,7 +567,7 @@ fn search_row(i0: &Tensor, i1: &Tensor, flow: &Tensor, y: usize, radius: usize, 
                 let (ra, rb) = (row.a, 1.0 - row.a);
                 let row0 = &i1.data[row.i0 * w..][..w];
                 let row1 = &i1.data[row.i1 * w..][..w];
-                let cells = &mut grid[gy * stride..][..grid_side];
+                let cells = &mut grid[gy * SEARCH_GRID_STRIDE..][..grid_side];
                 if consecutive {
                     let (r0, r1) = (&row0[first..][..grid_side + 1], &row1[first..][..grid_side + 1]);
                     for g in 0..grid_side {
@@ -573,17 +580,86 @@ fn search_row(i0: &Tensor, i1: &Tensor, flow: &Tensor, y: usize, radius: usize, 
                     }
                 }
             }
-            // Best so far: (cost, dx, dy, |d|^2). The costs of one row of candidates
-            // (all dx for one dy, one per lane) are summed side by side, each in patch
-            // order.
-            let mut best = (f32::INFINITY, 0isize, 0isize, 0isize);
+            let best = best_candidate::<PR>(&grid, &p0, mean0, r, &dx2, simd);
+            (u + best.1 as f32, v + best.2 as f32)
+        });
+    }
+    out
+}
+
+/// Which build of the candidate scoring runs.
+#[derive(Clone, Copy, PartialEq)]
+enum Simd {
+    Portable,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+}
+
+/// `search_row` compiled for AVX2, scoring with AVX2 intrinsics: the same operations in the
+/// same order, so the same results.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn search_row_avx2<const PR: usize>(
+    i0: &Tensor,
+    i1: &Tensor,
+    flow: &Tensor,
+    y: usize,
+    radius: usize,
+) -> Vec<(f32, f32)> {
+    search_row::<PR>(i0, i1, flow, y, radius, Simd::Avx2)
+}
+
+fn search_row_best<const PR: usize>(
+    i0: &Tensor,
+    i1: &Tensor,
+    flow: &Tensor,
+    y: usize,
+    radius: usize,
+) -> Vec<(f32, f32)> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        return unsafe { search_row_avx2::<PR>(i0, i1, flow, y, radius) };
+    }
+    search_row::<PR>(i0, i1, flow, y, radius, Simd::Portable)
+}
+
+/// The best candidate of one pixel's sample grid: (cost, dx, dy). The costs of one row of
+/// candidates (all dx for one dy, one per lane) are summed side by side, each in patch
+/// order. Each lane keeps its best candidate: the lowest cost, ties to the shorter offset,
+/// then to the first row; the lanes are compared the same way at the end, ties to the
+/// first lane. That is a row-major scan's choice, without a branch per candidate.
+#[inline(always)]
+fn best_candidate<const PR: usize>(
+    grid: &[f32; SEARCH_GRID_ROWS * SEARCH_GRID_STRIDE],
+    p0: &[f32; SEARCH_PATCH_CELLS],
+    mean0: f32,
+    r: isize,
+    dx2: &[f32; SEARCH_LANES],
+    simd: Simd,
+) -> (f32, isize, isize) {
+    let mut lane_cost = [f32::INFINITY; SEARCH_LANES];
+    let mut lane_length2 = [0.0f32; SEARCH_LANES];
+    let mut lane_dy = [0.0f32; SEARCH_LANES];
+    match simd {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Simd::Avx2` is only chosen where AVX2 was detected.
+        Simd::Avx2 => unsafe {
+            score_rows_avx2::<PR>(grid, p0, mean0, r, dx2, &mut lane_cost, &mut lane_length2, &mut lane_dy)
+        },
+        Simd::Portable => {
+            let side = 2 * PR + 1;
+            let area = (side * side) as f32;
             for dy in -r..=r {
-                let cy = (dy + r) as usize;
+                let rows = &grid[(dy + r) as usize * SEARCH_GRID_STRIDE..];
+                let window = |ky: usize, kx: usize| &rows[ky * SEARCH_GRID_STRIDE + kx..][..SEARCH_LANES];
                 let mut sum1 = [0.0f32; SEARCH_LANES];
                 for ky in 0..side {
                     for kx in 0..side {
-                        let window = &grid[(cy + ky) * stride + kx..][..SEARCH_LANES];
-                        for (s, &g) in sum1.iter_mut().zip(window) {
+                        for (s, &g) in sum1.iter_mut().zip(window(ky, kx)) {
                             *s += g;
                         }
                     }
@@ -593,52 +669,119 @@ fn search_row(i0: &Tensor, i1: &Tensor, flow: &Tensor, y: usize, radius: usize, 
                 for ky in 0..side {
                     for kx in 0..side {
                         let a = p0[ky * side + kx] - mean0;
-                        let window = &grid[(cy + ky) * stride + kx..][..SEARCH_LANES];
-                        for ((c, &g), &m) in cost.iter_mut().zip(window).zip(&mean1) {
+                        for ((c, &g), &m) in cost.iter_mut().zip(window(ky, kx)).zip(&mean1) {
                             *c += (a - (g - m)).abs();
                         }
                     }
                 }
-                for (i, &c) in cost.iter().take(n).enumerate() {
-                    let dx = i as isize - r;
-                    let length2 = dx * dx + dy * dy;
-                    if c < best.0 || (c == best.0 && length2 < best.3) {
-                        best = (c, dx, dy, length2);
+                let (dyf, dy2) = (dy as f32, (dy * dy) as f32);
+                for l in 0..SEARCH_LANES {
+                    let length2 = dx2[l] + dy2;
+                    let (c, bc) = (cost[l], lane_cost[l]);
+                    if c < bc || (c == bc && length2 < lane_length2[l]) {
+                        (lane_cost[l], lane_length2[l], lane_dy[l]) = (c, length2, dyf);
                     }
                 }
             }
-            (u + best.1 as f32, v + best.2 as f32)
-        });
+        }
     }
-    out
+    let mut best = (f32::INFINITY, 0.0f32, 0isize, 0.0f32);
+    for i in 0..(2 * r + 1) as usize {
+        let (c, length2, dyf) = (lane_cost[i], lane_length2[i], lane_dy[i]);
+        if c < best.0 || (c == best.0 && (length2 < best.1 || (length2 == best.1 && dyf < best.3))) {
+            best = (c, length2, i as isize - r, dyf);
+        }
+    }
+    (best.0, best.2, best.3 as isize)
 }
 
-/// `search_row` compiled for AVX2 (16 candidates in two vectors instead of four): the same
-/// operations in the same order, so the same results.
+/// `best_candidate`'s rows in AVX2 intrinsics: lanes 0-7 and 8-15 in two vectors, each
+/// operation the portable one's (the absolute value clears the sign bit, as `f32::abs`).
 ///
 /// # Safety
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn search_row_avx2(
-    i0: &Tensor,
-    i1: &Tensor,
-    flow: &Tensor,
-    y: usize,
-    radius: usize,
-    patch: usize,
-) -> Vec<(f32, f32)> {
-    search_row(i0, i1, flow, y, radius, patch)
+#[allow(clippy::too_many_arguments)]
+unsafe fn score_rows_avx2<const PR: usize>(
+    grid: &[f32; SEARCH_GRID_ROWS * SEARCH_GRID_STRIDE],
+    p0: &[f32; SEARCH_PATCH_CELLS],
+    mean0: f32,
+    r: isize,
+    dx2: &[f32; SEARCH_LANES],
+    lane_cost: &mut [f32; SEARCH_LANES],
+    lane_length2: &mut [f32; SEARCH_LANES],
+    lane_dy: &mut [f32; SEARCH_LANES],
+) {
+    use std::arch::x86_64::*;
+    let side = 2 * PR + 1;
+    let area = _mm256_set1_ps((side * side) as f32);
+    let magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+    let a: [__m256; SEARCH_PATCH_CELLS] = std::array::from_fn(|k| _mm256_set1_ps(p0[k] - mean0));
+    let (dx2_lo, dx2_hi) = (_mm256_loadu_ps(dx2.as_ptr()), _mm256_loadu_ps(dx2.as_ptr().add(8)));
+    let mut best_lo = [_mm256_set1_ps(f32::INFINITY), _mm256_setzero_ps(), _mm256_setzero_ps()];
+    let mut best_hi = best_lo;
+    let base = grid.as_ptr();
+    for dy in -r..=r {
+        let rows = base.add((dy + r) as usize * SEARCH_GRID_STRIDE);
+        // Every window lies inside the grid: its rows are SEARCH_GRID_STRIDE long and a
+        // window starts at most 2 PR cells in.
+        let window = |ky: usize, kx: usize| rows.add(ky * SEARCH_GRID_STRIDE + kx);
+        let (mut s_lo, mut s_hi) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        for ky in 0..side {
+            for kx in 0..side {
+                let g = window(ky, kx);
+                s_lo = _mm256_add_ps(s_lo, _mm256_loadu_ps(g));
+                s_hi = _mm256_add_ps(s_hi, _mm256_loadu_ps(g.add(8)));
+            }
+        }
+        let (m_lo, m_hi) = (_mm256_div_ps(s_lo, area), _mm256_div_ps(s_hi, area));
+        let (mut c_lo, mut c_hi) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        for ky in 0..side {
+            for kx in 0..side {
+                let g = window(ky, kx);
+                let ak = a[ky * side + kx];
+                let d_lo = _mm256_sub_ps(ak, _mm256_sub_ps(_mm256_loadu_ps(g), m_lo));
+                let d_hi = _mm256_sub_ps(ak, _mm256_sub_ps(_mm256_loadu_ps(g.add(8)), m_hi));
+                c_lo = _mm256_add_ps(c_lo, _mm256_and_ps(d_lo, magnitude));
+                c_hi = _mm256_add_ps(c_hi, _mm256_and_ps(d_hi, magnitude));
+            }
+        }
+        let (dyf, dy2) = (_mm256_set1_ps(dy as f32), _mm256_set1_ps((dy * dy) as f32));
+        for (best, cost, dx2) in [(&mut best_lo, c_lo, dx2_lo), (&mut best_hi, c_hi, dx2_hi)] {
+            let length2 = _mm256_add_ps(dx2, dy2);
+            let lower = _mm256_cmp_ps::<_CMP_LT_OQ>(cost, best[0]);
+            let tie = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_EQ_OQ>(cost, best[0]),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(length2, best[1]),
+            );
+            let better = _mm256_or_ps(lower, tie);
+            best[0] = _mm256_blendv_ps(best[0], cost, better);
+            best[1] = _mm256_blendv_ps(best[1], length2, better);
+            best[2] = _mm256_blendv_ps(best[2], dyf, better);
+        }
+    }
+    for (k, out) in [lane_cost, lane_length2, lane_dy].into_iter().enumerate() {
+        _mm256_storeu_ps(out.as_mut_ptr(), best_lo[k]);
+        _mm256_storeu_ps(out.as_mut_ptr().add(8), best_hi[k]);
+    }
 }
 
-fn search_row_best(i0: &Tensor, i1: &Tensor, flow: &Tensor, y: usize, radius: usize, patch: usize) -> Vec<(f32, f32)> {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: AVX2 was detected at run time.
-        return unsafe { search_row_avx2(i0, i1, flow, y, radius, patch) };
-    }
-    search_row(i0, i1, flow, y, radius, patch)
-}
+/// The largest search radius and patch radius the CPU search is built for (the GPU's).
+const SEARCH_MAX_RADIUS: usize = crate::gpu::MAX_SEARCH_RADIUS;
+const SEARCH_MAX_PATCH: usize = crate::gpu::MAX_SEARCH_PATCH;
+/// Cells of the largest zero-mean patch.
+const SEARCH_PATCH_CELLS: usize = (2 * SEARCH_MAX_PATCH + 1) * (2 * SEARCH_MAX_PATCH + 1);
+/// Rows (and used columns) of the largest sample grid of one pixel.
+const SEARCH_GRID_ROWS: usize = 2 * (SEARCH_MAX_RADIUS + SEARCH_MAX_PATCH) + 1;
+const _: () =
+    assert!(2 * SEARCH_MAX_RADIUS < SEARCH_LANES && SEARCH_MAX_PATCH == 2, "flow_search's lanes and patch radii");
+/// A grid row holds every window start's SEARCH_LANES samples.
+const SEARCH_GRID_STRIDE: usize = if SEARCH_GRID_ROWS > 2 * SEARCH_MAX_PATCH + SEARCH_LANES {
+    SEARCH_GRID_ROWS
+} else {
+    2 * SEARCH_MAX_PATCH + SEARCH_LANES
+};
 
 /// Candidates of one row (all dx for one dy) the search scores side by side.
 const SEARCH_LANES: usize = 16;
@@ -663,15 +806,17 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
         // A one-pixel zero-mean patch is always 0: every offset would tie.
         return Err(Error::shape("flow_search: patch radius 0 has no zero-mean cost; use 1 or more".to_string()));
     }
-    if 2 * radius + 1 > SEARCH_LANES {
+    if radius > SEARCH_MAX_RADIUS || patch > SEARCH_MAX_PATCH {
         return Err(Error::shape(format!(
-            "flow_search: radius {radius}, at most {} (one row of candidates per lane vector)",
-            (SEARCH_LANES - 1) / 2
+            "flow_search: radius {radius} and patch radius {patch}: at most {SEARCH_MAX_RADIUS} and {SEARCH_MAX_PATCH}"
         )));
     }
     // One rayon task per row.
-    let rows: Vec<Vec<(f32, f32)>> =
-        (0..h).into_par_iter().map(|y| search_row_best(i0, i1, flow, y, radius, patch)).collect();
+    let row = |y| match patch {
+        1 => search_row_best::<1>(i0, i1, flow, y, radius),
+        _ => search_row_best::<2>(i0, i1, flow, y, radius),
+    };
+    let rows: Vec<Vec<(f32, f32)>> = (0..h).into_par_iter().map(row).collect();
     let mut out = flow.clone();
     for (y, row) in rows.iter().enumerate() {
         for (x, &(u, v)) in row.iter().enumerate() {
@@ -680,4 +825,82 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::rng::Rng;
+
+    /// Random 0..255 images of an awkward size and a random start flow reaching past the
+    /// sides, so both the consecutive and the clamped grid paths run.
+    fn inputs(h: usize, w: usize, seed: u64) -> (Tensor, Tensor, Tensor) {
+        let mut rng = Rng::derive(seed, 0, 0);
+        let mut plane = |c: usize, scale: f64| {
+            let data = (0..c * h * w).map(|_| rng.range(0.0, scale) as f32).collect();
+            Tensor::from_vec(Shape3::new(c, h, w), data)
+        };
+        let (i0, i1) = (plane(1, 255.0), plane(1, 255.0));
+        let mut flow = plane(2, 14.0);
+        flow.data.iter_mut().for_each(|f| *f -= 7.0);
+        (i0, i1, flow)
+    }
+
+    #[test]
+    fn the_simd_scoring_chooses_what_the_portable_one_does() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            for (seed, radius) in [(1u64, 0usize), (2, 3), (3, SEARCH_MAX_RADIUS)] {
+                let (i0, i1, flow) = inputs(13, 29, seed);
+                for y in 0..13 {
+                    for (pr, portable, simd) in [
+                        (1, search_row::<1>(&i0, &i1, &flow, y, radius, Simd::Portable), unsafe {
+                            search_row_avx2::<1>(&i0, &i1, &flow, y, radius)
+                        }),
+                        (2, search_row::<2>(&i0, &i1, &flow, y, radius, Simd::Portable), unsafe {
+                            search_row_avx2::<2>(&i0, &i1, &flow, y, radius)
+                        }),
+                    ] {
+                        assert_eq!(portable, simd, "row {y}, radius {radius}, patch radius {pr}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_lane_scoring_keeps_the_row_major_choice() {
+        // Flat images: every candidate ties, so the shortest offset (zero) must win; a
+        // copy shifted by (2, -1) must be found exactly.
+        let (h, w) = (11, 23);
+        let flat = Tensor::from_vec(Shape3::new(1, h, w), vec![7.0; h * w]);
+        let zero = Tensor::zeros(Shape3::new(2, h, w));
+        assert!(flow_search(&flat, &flat, &zero, 4, 1).unwrap().data.iter().all(|&f| f == 0.0));
+        let (i0, _, _) = inputs(h, w, 9);
+        let mut i1 = i0.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let (sx, sy) = ((x as isize - 2).clamp(0, w as isize - 1), (y as isize + 1).clamp(0, h as isize - 1));
+                *i1.at_mut(0, y, x) = i0.at(0, sy as usize, sx as usize);
+            }
+        }
+        let found = flow_search(&i0, &i1, &zero, 4, 1).unwrap();
+        for y in 3..h - 3 {
+            for x in 4..w - 4 {
+                assert_eq!((found.at(0, y, x), found.at(1, y, x)), (2.0, -1.0), "pixel ({x}, {y})");
+            }
+        }
+        // Rows alternating between two values, the second frame one row on: dy = -1 and
+        // dy = +1 match exactly and are equally short, so the first row (dy = -1) wins.
+        let stripes = |phase: usize| {
+            let data = (0..h * w).map(|i| if (i / w + phase) % 2 == 0 { 10.0 } else { 50.0 }).collect();
+            Tensor::from_vec(Shape3::new(1, h, w), data)
+        };
+        let found = flow_search(&stripes(0), &stripes(1), &zero, 4, 1).unwrap();
+        for y in 5..h - 5 {
+            for x in 0..w {
+                assert_eq!((found.at(0, y, x), found.at(1, y, x)), (0.0, -1.0), "pixel ({x}, {y})");
+            }
+        }
+    }
 }

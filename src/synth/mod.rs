@@ -25,7 +25,7 @@ mod motion;
 mod params;
 mod place;
 mod render;
-mod rng;
+pub(crate) mod rng;
 mod road;
 mod scene;
 mod shade;
