@@ -202,23 +202,24 @@ fn search_row<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut 
         // SAFETY: AVX2 was detected at run time.
         return unsafe { search_row_avx2::<P>(row, urow, vrow) };
     }
-    search_row_any::<P>(row, urow, vrow)
+    search_row_any::<P, false>(row, urow, vrow)
 }
 
-/// `search_row_any` compiled for AVX2 (a patch row of 8 is one vector).
+/// `search_row_any` compiled for AVX2 (a patch row of 8 is one vector, evaluated with
+/// intrinsics where the patch lies inside the image).
 ///
 /// # Safety
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn search_row_avx2<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
-    search_row_any::<P>(row, urow, vrow)
+    search_row_any::<P, true>(row, urow, vrow)
 }
 
 #[inline(always)]
-fn search_row_any<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+fn search_row_any<const P: usize, const AVX2: bool>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
     for px in 0..row.grid.nx {
-        let (u, v) = search_one::<P>(row.i0, row.grad0, row.i1, row.init, row.grid, px, row.py, row.iterations);
+        let (u, v) = search_one::<P, AVX2>(row.i0, row.grad0, row.i1, row.init, row.grid, px, row.py, row.iterations);
         urow[px] = u;
         vrow[px] = v;
     }
@@ -245,7 +246,7 @@ pub(crate) fn initial_vector(init: PatchInit<'_>, cx: f32, cy: f32) -> (f32, f32
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn search_one<const P: usize>(
+fn search_one<const P: usize, const AVX2: bool>(
     i0: &Tensor,
     grad0: &Tensor,
     i1: &Tensor,
@@ -298,7 +299,7 @@ fn search_one<const P: usize>(
     let det = hxx * hyy - hxy * hxy;
 
     let patch = Template { t: &t, gx: &gx, gy: &gy, i1: &i1.data, h, w, ox, oy };
-    let evaluate = |u, v| evaluate_patch::<P>(&patch, u, v);
+    let evaluate = |u, v| evaluate_patch::<P, AVX2>(&patch, u, v);
     let (mut best_ssd, mut bx, mut by) = evaluate(u, v);
     let (mut best_u, mut best_v) = (u, v);
     let start = (u, v);
@@ -343,7 +344,7 @@ struct Template<'a, const P: usize> {
 /// Indexed loops: the same sums in the same order as the shader's (`total`).
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-fn evaluate_patch<const P: usize>(p: &Template<'_, P>, u: f32, v: f32) -> (f32, f32, f32) {
+fn evaluate_patch<const P: usize, const AVX2: bool>(p: &Template<'_, P>, u: f32, v: f32) -> (f32, f32, f32) {
     let (h, w) = (p.h, p.w);
     let (iu, ax) = split(u);
     let (iv, ay) = split(v);
@@ -351,6 +352,12 @@ fn evaluate_patch<const P: usize>(p: &Template<'_, P>, u: f32, v: f32) -> (f32, 
     let y = p.oy as isize + iv;
     let mut d = [[0.0f32; P]; P];
     let inside = x >= 0 && y >= 0 && x + (P as isize) < w as isize && y + (P as isize) < h as isize;
+    #[cfg(target_arch = "x86_64")]
+    if AVX2 && P == 8 && inside {
+        // SAFETY: AVX2 is only set by `search_row_avx2`, which runs where it was detected;
+        // the patch and its 9 x 9 footprint lie inside the image.
+        return unsafe { evaluate_patch8_avx2(p, y as usize * w + x as usize, ax, ay) };
+    }
     for r in 0..P {
         let yy = y + r as isize;
         if inside {
@@ -383,6 +390,57 @@ fn evaluate_patch<const P: usize>(p: &Template<'_, P>, u: f32, v: f32) -> (f32, 
         }
     }
     (total(&ssd), total(&bx), total(&by))
+}
+
+/// `evaluate_patch` for an 8x8 patch inside the image in AVX2 intrinsics, a patch row per
+/// vector: the same operations in the same order (`lerp2`, then the column sums and
+/// `total`), so the same results. `corner` is the index of the sample's top-left pixel.
+///
+/// # Safety
+/// The CPU must support AVX2, P must be 8 and the rows `corner / w` to `corner / w + 8`,
+/// columns `corner % w` to `corner % w + 8`, must lie in the image.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn evaluate_patch8_avx2<const P: usize>(
+    p: &Template<'_, P>,
+    corner: usize,
+    ax: f32,
+    ay: f32,
+) -> (f32, f32, f32) {
+    use std::arch::x86_64::*;
+    let w = p.w;
+    let i1 = p.i1[corner..corner + 8 * w + 9].as_ptr();
+    let row = |a: &[f32; P]| _mm256_loadu_ps(a.as_ptr());
+    let (bx0, bx1) = (_mm256_set1_ps(1.0 - ax), _mm256_set1_ps(ax));
+    let (by0, by1) = (_mm256_set1_ps(1.0 - ay), _mm256_set1_ps(ay));
+    let mut d = [_mm256_setzero_ps(); 8];
+    let mut sd = _mm256_setzero_ps();
+    for (r, dr) in d.iter_mut().enumerate() {
+        let (top, bottom) = (i1.add(r * w), i1.add((r + 1) * w));
+        let upper =
+            _mm256_add_ps(_mm256_mul_ps(bx0, _mm256_loadu_ps(top)), _mm256_mul_ps(bx1, _mm256_loadu_ps(top.add(1))));
+        let lower = _mm256_add_ps(
+            _mm256_mul_ps(bx0, _mm256_loadu_ps(bottom)),
+            _mm256_mul_ps(bx1, _mm256_loadu_ps(bottom.add(1))),
+        );
+        let sample = _mm256_add_ps(_mm256_mul_ps(by0, upper), _mm256_mul_ps(by1, lower));
+        *dr = _mm256_sub_ps(sample, row(&p.t[r]));
+        sd = _mm256_add_ps(sd, *dr);
+    }
+    let columns = |v: __m256| {
+        let mut c = [0.0f32; P];
+        _mm256_storeu_ps(c.as_mut_ptr(), v);
+        total(&c)
+    };
+    let md = _mm256_set1_ps(columns(sd) * (1.0 / (P * P) as f32));
+    let (mut ssd, mut bx, mut by) = (_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps());
+    for (r, &dr) in d.iter().enumerate() {
+        let e = _mm256_sub_ps(dr, md);
+        ssd = _mm256_add_ps(ssd, _mm256_mul_ps(e, e));
+        bx = _mm256_add_ps(bx, _mm256_mul_ps(row(&p.gx[r]), e));
+        by = _mm256_add_ps(by, _mm256_mul_ps(row(&p.gy[r]), e));
+    }
+    (columns(ssd), columns(bx), columns(by))
 }
 
 /// The sum of a patch's column sums, in column order. Every patch sum is taken this way
