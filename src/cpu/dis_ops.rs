@@ -917,3 +917,43 @@ pub fn flow_upsample(flow: &Tensor, out_h: usize, out_w: usize, factor: f32) -> 
     );
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::rng::Rng;
+
+    #[test]
+    fn the_avx2_patch_evaluation_gives_the_portable_results() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // A smooth random image (so the Gauss-Newton steps move), a second frame
+            // with noise, and start vectors that put some patches across the sides.
+            let (h, w) = (37, 53);
+            let mut rng = Rng::derive(5, 0, 0);
+            let mut noise = |scale: f64| rng.range(-scale, scale) as f32;
+            let i0: Vec<f32> = (0..h * w)
+                .map(|i| {
+                    let (x, y) = ((i % w) as f32, (i / w) as f32);
+                    128.0 + 60.0 * (0.3 * x).sin() * (0.23 * y).cos() + noise(5.0)
+                })
+                .collect();
+            let i1: Vec<f32> = i0.iter().map(|&v| v + noise(8.0)).collect();
+            let (i0, i1) = (Tensor::from_vec(Shape3::new(1, h, w), i0), Tensor::from_vec(Shape3::new(1, h, w), i1));
+            let grad0 = super::super::image_gradient(&i0).unwrap();
+            let start: Vec<f32> = (0..2 * h * w).map(|_| noise(6.0)).collect();
+            let start = Tensor::from_vec(Shape3::new(2, h, w), start);
+            let grid = PatchGrid::new(h, w, 8, 3).unwrap();
+            let init = PatchInit { flow: Some(&start), factor: 1.0 };
+            for py in 0..grid.ny {
+                let row = SearchRow { i0: &i0, grad0: &grad0, i1: &i1, init, grid: &grid, py, iterations: 6 };
+                let (mut u0, mut v0) = (vec![0.0; grid.nx], vec![0.0; grid.nx]);
+                let (mut u1, mut v1) = (vec![0.0; grid.nx], vec![0.0; grid.nx]);
+                search_row_any::<8, false>(&row, &mut u0, &mut v0);
+                // SAFETY: AVX2 was detected above.
+                unsafe { search_row_avx2::<8>(&row, &mut u1, &mut v1) };
+                assert_eq!((u0, v0), (u1, v1), "patch row {py}");
+            }
+        }
+    }
+}
