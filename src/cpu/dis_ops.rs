@@ -921,7 +921,7 @@ pub fn flow_upsample(flow: &Tensor, out_h: usize, out_w: usize, factor: f32) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::rng::Rng;
+    use crate::cpu::test_rng::Rng;
 
     #[test]
     fn the_avx2_patch_evaluation_gives_the_portable_results() {
@@ -930,7 +930,7 @@ mod tests {
             // A smooth random image (so the Gauss-Newton steps move), a second frame
             // with noise, and start vectors that put some patches across the sides.
             let (h, w) = (37, 53);
-            let mut rng = Rng::derive(5, 0, 0);
+            let mut rng = Rng::new(5);
             let mut noise = |scale: f64| rng.range(-scale, scale) as f32;
             let i0: Vec<f32> = (0..h * w)
                 .map(|i| {

@@ -520,14 +520,8 @@ impl AxisTap {
 /// (a constant, so the window loops unroll and the sums stay in registers), inlined into
 /// each of the instruction-set variants below.
 #[inline(always)]
-fn search_row<const PR: usize>(
-    i0: &Tensor,
-    i1: &Tensor,
-    flow: &Tensor,
-    y: usize,
-    radius: usize,
-    simd: Simd,
-) -> Vec<(f32, f32)> {
+fn search_row<const PR: usize>(inputs: &SearchInputs<'_>, y: usize, simd: Simd) -> Vec<(f32, f32)> {
+    let SearchInputs { i0, i1, flow, radius } = *inputs;
     let Shape3 { h, w, .. } = i0.shape;
     let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
     let (r, pr) = (radius as isize, PR as isize);
@@ -602,29 +596,26 @@ enum Simd {
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn search_row_avx2<const PR: usize>(
-    i0: &Tensor,
-    i1: &Tensor,
-    flow: &Tensor,
-    y: usize,
-    radius: usize,
-) -> Vec<(f32, f32)> {
-    search_row::<PR>(i0, i1, flow, y, radius, Simd::Avx2)
+unsafe fn search_row_avx2<const PR: usize>(inputs: &SearchInputs<'_>, y: usize) -> Vec<(f32, f32)> {
+    search_row::<PR>(inputs, y, Simd::Avx2)
 }
 
-fn search_row_best<const PR: usize>(
-    i0: &Tensor,
-    i1: &Tensor,
-    flow: &Tensor,
-    y: usize,
-    radius: usize,
-) -> Vec<(f32, f32)> {
+fn search_row_best<const PR: usize>(inputs: &SearchInputs<'_>, y: usize) -> Vec<(f32, f32)> {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: AVX2 was detected at run time.
-        return unsafe { search_row_avx2::<PR>(i0, i1, flow, y, radius) };
+        return unsafe { search_row_avx2::<PR>(inputs, y) };
     }
-    search_row::<PR>(i0, i1, flow, y, radius, Simd::Portable)
+    search_row::<PR>(inputs, y, Simd::Portable)
+}
+
+/// What the rows of one search read.
+#[derive(Clone, Copy)]
+struct SearchInputs<'a> {
+    i0: &'a Tensor,
+    i1: &'a Tensor,
+    flow: &'a Tensor,
+    radius: usize,
 }
 
 /// The best candidate of one pixel's sample grid: (cost, dx, dy). The costs of one row of
@@ -812,9 +803,10 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
         )));
     }
     // One rayon task per row.
+    let inputs = SearchInputs { i0, i1, flow, radius };
     let row = |y| match patch {
-        1 => search_row_best::<1>(i0, i1, flow, y, radius),
-        _ => search_row_best::<2>(i0, i1, flow, y, radius),
+        1 => search_row_best::<1>(&inputs, y),
+        _ => search_row_best::<2>(&inputs, y),
     };
     let rows: Vec<Vec<(f32, f32)>> = (0..h).into_par_iter().map(row).collect();
     let mut out = flow.clone();
@@ -830,12 +822,12 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::rng::Rng;
+    use crate::cpu::test_rng::Rng;
 
     /// Random 0..255 images of an awkward size and a random start flow reaching past the
     /// sides, so both the consecutive and the clamped grid paths run.
     fn inputs(h: usize, w: usize, seed: u64) -> (Tensor, Tensor, Tensor) {
-        let mut rng = Rng::derive(seed, 0, 0);
+        let mut rng = Rng::new(seed);
         let mut plane = |c: usize, scale: f64| {
             let data = (0..c * h * w).map(|_| rng.range(0.0, scale) as f32).collect();
             Tensor::from_vec(Shape3::new(c, h, w), data)
@@ -853,14 +845,14 @@ mod tests {
             for (seed, radius) in [(1u64, 0usize), (2, 3), (3, SEARCH_MAX_RADIUS)] {
                 let (i0, i1, flow) = inputs(13, 29, seed);
                 for y in 0..13 {
-                    for (pr, portable, simd) in [
-                        (1, search_row::<1>(&i0, &i1, &flow, y, radius, Simd::Portable), unsafe {
-                            search_row_avx2::<1>(&i0, &i1, &flow, y, radius)
-                        }),
-                        (2, search_row::<2>(&i0, &i1, &flow, y, radius, Simd::Portable), unsafe {
-                            search_row_avx2::<2>(&i0, &i1, &flow, y, radius)
-                        }),
-                    ] {
+                    let inputs = SearchInputs { i0: &i0, i1: &i1, flow: &flow, radius };
+                    // SAFETY: AVX2 was detected above.
+                    for (pr, portable, simd) in unsafe {
+                        [
+                            (1, search_row::<1>(&inputs, y, Simd::Portable), search_row_avx2::<1>(&inputs, y)),
+                            (2, search_row::<2>(&inputs, y, Simd::Portable), search_row_avx2::<2>(&inputs, y)),
+                        ]
+                    } {
                         assert_eq!(portable, simd, "row {y}, radius {radius}, patch radius {pr}");
                     }
                 }

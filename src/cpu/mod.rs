@@ -125,3 +125,24 @@ pub struct ChannelGateWeights {
 pub struct SpatialGateWeights {
     pub conv: ConvWeights,
 }
+
+/// A small deterministic generator for the unit tests' inputs (xorshift64*).
+#[cfg(test)]
+pub(crate) mod test_rng {
+    pub struct Rng(u64);
+
+    impl Rng {
+        pub fn new(seed: u64) -> Self {
+            Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+        }
+
+        /// Uniform in [lo, hi).
+        pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            let unit = (self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64;
+            lo + (hi - lo) * unit
+        }
+    }
+}

@@ -25,7 +25,7 @@ mod motion;
 mod params;
 mod place;
 mod render;
-pub(crate) mod rng;
+mod rng;
 mod road;
 mod scene;
 mod shade;
