@@ -45,7 +45,9 @@ fn main() {
         grey_from_pixels(&f.rgb, f.width, f.height, 3).expect("grey")
     };
     let (g0, g1) = (grey(200), grey(201));
-    let c = DisConfig::from_spec(&format!("dis {}", sets.join(" "))).expect("flow parameters");
+    // The default setting with the command line's key=value changes.
+    let c = DisConfig::from_spec(&format!("{} {}", DisConfig::default().to_spec(), sets.join(" ")))
+        .expect("flow parameters");
     let flow_config = FlowConfig::Dis(c.clone());
     let mut rows: Vec<(String, f64)> = Vec::new();
     let (t, f0) = time(runs, || flow_config.frame_pyramid_cpu(&g0).unwrap());
@@ -69,7 +71,8 @@ fn main() {
                     None => Tensor::zeros(Shape3::new(2, h, w)),
                     Some(coarse) => cpu::flow_upsample(coarse, h, w, 2.0).unwrap(),
                 };
-                let (t, s) = time(runs, || cpu::flow_search(i0, i1, &start, c.search_radius, c.search_patch).unwrap());
+                let (t, s) =
+                    time(runs, || cpu::flow_search(i0, i1, &start, c.search_radius_at(l), c.search_patch).unwrap());
                 rows.push((tag("discrete search"), t));
                 let (t, s) = time(runs, || cpu::median_filter(&s, c.median_radius).unwrap());
                 rows.push((tag("median"), t));

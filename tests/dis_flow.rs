@@ -255,6 +255,7 @@ fn dis_stage_matches_the_cpu_flow() {
             DisConfig { full_refine_iterations: 2, ..base.clone() },
             DisConfig { full_refine_iterations: 1, refine_iterations: 1, ..base.clone() },
             DisConfig { search_radius: 0, refine_iterations: 0, ..base.clone() },
+            DisConfig { fine_search_radius: 2, search_min_level: 1, ..base.clone() },
             DisConfig { median_radius: 0, patch_size: 6, patch_stride: 2, refine_sweeps: 3, ..base.clone() },
         ];
         let mut cpu_flow = None;
@@ -321,8 +322,15 @@ fn flow_specs_name_the_method_and_round_trip() {
     assert_eq!(FlowConfig::from_spec(&dis.to_spec()).unwrap(), dis);
     let tvl1 = deepavo::flow::FlowSetting::Odometry.config();
     assert_eq!(FlowConfig::from_spec(&tvl1.to_spec()).unwrap(), tvl1);
-    // Keys left out keep their defaults; unknown keys, bad values and ranges are named.
-    assert_eq!(FlowConfig::from_spec("dis").unwrap(), dis);
+    // Keys left out keep their defaults, except the fine search radius, which a spec from
+    // before it did not have (one radius on every level); unknown keys, bad values and
+    // ranges are named.
+    let FlowConfig::Dis(default) = &dis else { unreachable!() };
+    assert!(default.fine_search_radius > 0);
+    let older = FlowConfig::Dis(DisConfig { fine_search_radius: 0, ..default.clone() });
+    assert_eq!(FlowConfig::from_spec("dis").unwrap(), older);
+    let old_spec = dis.to_spec().replace(&format!(" fine_search_radius={}", default.fine_search_radius), "");
+    assert_eq!(FlowConfig::from_spec(&old_spec).unwrap(), older);
     let strided = FlowConfig::from_spec("dis patch_stride=4").unwrap();
     assert!(matches!(strided, FlowConfig::Dis(ref c) if c.patch_stride == 4 && c.patch_size == 8));
     for (spec, needle) in [
@@ -330,6 +338,7 @@ fn flow_specs_name_the_method_and_round_trip() {
         ("dis patch_size=7", "'patch_size' = 7: expected one of 4, 6, 8, 10, 12"),
         ("dis patch_stride=9", "'patch_stride' = 9: expected 1 to 8"),
         ("dis refine_sweeps=9", "'refine_sweeps' = 9: expected 1 to 8"),
+        ("dis fine_search_radius=7", "'fine_search_radius' = 7: expected 0 to 6"),
         ("dis alpha=-1", "'alpha' = -1"),
         ("dis iterations=x", "bad value 'x' for 'iterations'"),
         ("farneback x=1", "starts with neither 'dis' nor 'classical'"),

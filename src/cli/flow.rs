@@ -59,7 +59,8 @@ pub struct FlowArgs {
     /// Solve down to this pyramid level only, 0 = full resolution [default: the setting's].
     #[arg(long)]
     pub finest_level: Option<usize>,
-    /// Radius of the discrete search at the coarse levels, 0 = off [default: the setting's].
+    /// Radius of the discrete search at the coarse levels, 0 = off (the dense inverse
+    /// search's last searched level takes `--set fine_search_radius=R`) [default: the setting's].
     #[arg(long)]
     pub search_radius: Option<usize>,
     /// Any parameter of the method's spec as KEY=VALUE (repeatable; the keys are those of

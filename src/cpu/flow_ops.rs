@@ -638,8 +638,14 @@ fn best_candidate<const PR: usize>(
     match simd {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Simd::Avx2` is only chosen where AVX2 was detected.
+        // One vector of lanes covers radii up to 3.
         Simd::Avx2 => unsafe {
-            score_rows_avx2::<PR>(grid, p0, mean0, r, dx2, &mut lane_cost, &mut lane_length2, &mut lane_dy)
+            let lanes = (&mut lane_cost, &mut lane_length2, &mut lane_dy);
+            if 2 * r < 8 {
+                score_rows_avx2::<PR, 1>(grid, p0, mean0, r, dx2, lanes.0, lanes.1, lanes.2)
+            } else {
+                score_rows_avx2::<PR, 2>(grid, p0, mean0, r, dx2, lanes.0, lanes.1, lanes.2)
+            }
         },
         Simd::Portable => {
             let side = 2 * PR + 1;
@@ -686,15 +692,16 @@ fn best_candidate<const PR: usize>(
     (best.0, best.2, best.3 as isize)
 }
 
-/// `best_candidate`'s rows in AVX2 intrinsics: lanes 0-7 and 8-15 in two vectors, each
-/// operation the portable one's (the absolute value clears the sign bit, as `f32::abs`).
+/// `best_candidate`'s rows in AVX2 intrinsics: lanes 0-7 (and 8-15 when `HALVES` is 2) in
+/// one vector each, each operation the portable one's (the absolute value clears the sign
+/// bit, as `f32::abs`). Lanes past the vectors keep the caller's values.
 ///
 /// # Safety
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn score_rows_avx2<const PR: usize>(
+unsafe fn score_rows_avx2<const PR: usize, const HALVES: usize>(
     grid: &[f32; SEARCH_GRID_ROWS * SEARCH_GRID_STRIDE],
     p0: &[f32; SEARCH_PATCH_CELLS],
     mean0: f32,
@@ -709,52 +716,51 @@ unsafe fn score_rows_avx2<const PR: usize>(
     let area = _mm256_set1_ps((side * side) as f32);
     let magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
     let a: [__m256; SEARCH_PATCH_CELLS] = std::array::from_fn(|k| _mm256_set1_ps(p0[k] - mean0));
-    let (dx2_lo, dx2_hi) = (_mm256_loadu_ps(dx2.as_ptr()), _mm256_loadu_ps(dx2.as_ptr().add(8)));
-    let mut best_lo = [_mm256_set1_ps(f32::INFINITY), _mm256_setzero_ps(), _mm256_setzero_ps()];
-    let mut best_hi = best_lo;
+    let dx2: [__m256; HALVES] = std::array::from_fn(|h| _mm256_loadu_ps(dx2.as_ptr().add(8 * h)));
+    // Per half: (cost, |d|^2, dy) of each lane's best candidate.
+    let mut best = [[_mm256_set1_ps(f32::INFINITY), _mm256_setzero_ps(), _mm256_setzero_ps()]; HALVES];
     let base = grid.as_ptr();
     for dy in -r..=r {
         let rows = base.add((dy + r) as usize * SEARCH_GRID_STRIDE);
         // Every window lies inside the grid: its rows are SEARCH_GRID_STRIDE long and a
         // window starts at most 2 PR cells in.
-        let window = |ky: usize, kx: usize| rows.add(ky * SEARCH_GRID_STRIDE + kx);
-        let (mut s_lo, mut s_hi) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        let window = |ky: usize, kx: usize, h: usize| _mm256_loadu_ps(rows.add(ky * SEARCH_GRID_STRIDE + kx + 8 * h));
+        let mut sum = [_mm256_setzero_ps(); HALVES];
         for ky in 0..side {
             for kx in 0..side {
-                let g = window(ky, kx);
-                s_lo = _mm256_add_ps(s_lo, _mm256_loadu_ps(g));
-                s_hi = _mm256_add_ps(s_hi, _mm256_loadu_ps(g.add(8)));
+                for (h, s) in sum.iter_mut().enumerate() {
+                    *s = _mm256_add_ps(*s, window(ky, kx, h));
+                }
             }
         }
-        let (m_lo, m_hi) = (_mm256_div_ps(s_lo, area), _mm256_div_ps(s_hi, area));
-        let (mut c_lo, mut c_hi) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        let mean = sum.map(|s| _mm256_div_ps(s, area));
+        let mut cost = [_mm256_setzero_ps(); HALVES];
         for ky in 0..side {
             for kx in 0..side {
-                let g = window(ky, kx);
                 let ak = a[ky * side + kx];
-                let d_lo = _mm256_sub_ps(ak, _mm256_sub_ps(_mm256_loadu_ps(g), m_lo));
-                let d_hi = _mm256_sub_ps(ak, _mm256_sub_ps(_mm256_loadu_ps(g.add(8)), m_hi));
-                c_lo = _mm256_add_ps(c_lo, _mm256_and_ps(d_lo, magnitude));
-                c_hi = _mm256_add_ps(c_hi, _mm256_and_ps(d_hi, magnitude));
+                for (h, c) in cost.iter_mut().enumerate() {
+                    let d = _mm256_sub_ps(ak, _mm256_sub_ps(window(ky, kx, h), mean[h]));
+                    *c = _mm256_add_ps(*c, _mm256_and_ps(d, magnitude));
+                }
             }
         }
         let (dyf, dy2) = (_mm256_set1_ps(dy as f32), _mm256_set1_ps((dy * dy) as f32));
-        for (best, cost, dx2) in [(&mut best_lo, c_lo, dx2_lo), (&mut best_hi, c_hi, dx2_hi)] {
-            let length2 = _mm256_add_ps(dx2, dy2);
-            let lower = _mm256_cmp_ps::<_CMP_LT_OQ>(cost, best[0]);
-            let tie = _mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_EQ_OQ>(cost, best[0]),
-                _mm256_cmp_ps::<_CMP_LT_OQ>(length2, best[1]),
-            );
+        for h in 0..HALVES {
+            let b = &mut best[h];
+            let length2 = _mm256_add_ps(dx2[h], dy2);
+            let lower = _mm256_cmp_ps::<_CMP_LT_OQ>(cost[h], b[0]);
+            let tie =
+                _mm256_and_ps(_mm256_cmp_ps::<_CMP_EQ_OQ>(cost[h], b[0]), _mm256_cmp_ps::<_CMP_LT_OQ>(length2, b[1]));
             let better = _mm256_or_ps(lower, tie);
-            best[0] = _mm256_blendv_ps(best[0], cost, better);
-            best[1] = _mm256_blendv_ps(best[1], length2, better);
-            best[2] = _mm256_blendv_ps(best[2], dyf, better);
+            b[0] = _mm256_blendv_ps(b[0], cost[h], better);
+            b[1] = _mm256_blendv_ps(b[1], length2, better);
+            b[2] = _mm256_blendv_ps(b[2], dyf, better);
         }
     }
     for (k, out) in [lane_cost, lane_length2, lane_dy].into_iter().enumerate() {
-        _mm256_storeu_ps(out.as_mut_ptr(), best_lo[k]);
-        _mm256_storeu_ps(out.as_mut_ptr().add(8), best_hi[k]);
+        for (h, b) in best.iter().enumerate() {
+            _mm256_storeu_ps(out.as_mut_ptr().add(8 * h), b[k]);
+        }
     }
 }
 

@@ -48,6 +48,9 @@ pub struct DisConfig {
     pub max_levels: usize,
     /// Discrete search radius on the coarse levels (0 = off).
     pub search_radius: usize,
+    /// Discrete search radius on its finest level (`search_min_level`), where the coarser
+    /// levels' search has already found the large motions (0 = `search_radius`).
+    pub fine_search_radius: usize,
     /// Radius of the search's zero-mean SAD patch.
     pub search_patch: usize,
     /// Levels at or above this index start with the discrete search.
@@ -80,6 +83,7 @@ impl Default for DisConfig {
             min_size: 12,
             max_levels: 8,
             search_radius: 5,
+            fine_search_radius: 3,
             search_patch: 1,
             search_min_level: 2,
             median_radius: 2,
@@ -116,6 +120,7 @@ impl DisConfig {
             ("min_size", self.min_size, 2, 4096),
             ("max_levels", self.max_levels, self.finest_level + 1, Self::MAX_LEVELS),
             ("search_radius", self.search_radius, 0, crate::gpu::MAX_SEARCH_RADIUS),
+            ("fine_search_radius", self.fine_search_radius, 0, crate::gpu::MAX_SEARCH_RADIUS),
             ("search_patch", self.search_patch, 1, crate::gpu::MAX_SEARCH_PATCH),
             ("search_min_level", self.search_min_level, 0, Self::MAX_LEVELS),
             ("median_radius", self.median_radius, 0, 2),
@@ -153,6 +158,14 @@ impl DisConfig {
         self.search_radius > 0 && level >= self.search_min_level
     }
 
+    /// The discrete search radius of level `level` (one that `searches_level`).
+    pub fn search_radius_at(&self, level: usize) -> usize {
+        match self.fine_search_radius {
+            r if r > 0 && level == self.search_min_level => r,
+            _ => self.search_radius,
+        }
+    }
+
     pub fn refine_weights(&self) -> RefineWeights {
         RefineWeights { delta: self.delta, gamma: self.gamma, alpha: self.alpha }
     }
@@ -161,7 +174,7 @@ impl DisConfig {
     pub fn to_spec(&self) -> String {
         format!(
             "dis patch_size={} patch_stride={} iterations={} finest_level={} min_size={} max_levels={} \
-             search_radius={} search_patch={} search_min_level={} median_radius={} refine_iterations={} \
+             search_radius={} fine_search_radius={} search_patch={} search_min_level={} median_radius={} refine_iterations={} \
              refine_sweeps={} full_refine_iterations={} delta={} gamma={} alpha={}",
             self.patch_size,
             self.patch_stride,
@@ -170,6 +183,7 @@ impl DisConfig {
             self.min_size,
             self.max_levels,
             self.search_radius,
+            self.fine_search_radius,
             self.search_patch,
             self.search_min_level,
             self.median_radius,
@@ -182,14 +196,16 @@ impl DisConfig {
         )
     }
 
-    /// Parses `to_spec` output (keys may be left out: they keep the default); unknown keys
-    /// or bad values are errors naming them.
+    /// Parses `to_spec` output (keys may be left out: they keep the default, except
+    /// `fine_search_radius`, which came later: left out, it is 0, the one radius of the
+    /// specs written before it, so a model trained then runs the flow it was trained on);
+    /// unknown keys or bad values are errors naming them.
     pub fn from_spec(spec: &str) -> Result<Self> {
         let mut parts = spec.split_whitespace();
         if parts.next() != Some("dis") {
             return Err(Error::Invalid(format!("flow spec '{spec}' does not start with 'dis'")));
         }
-        let mut c = DisConfig::default();
+        let mut c = DisConfig { fine_search_radius: 0, ..DisConfig::default() };
         for kv in parts {
             let (k, v) =
                 kv.split_once('=').ok_or_else(|| Error::Invalid(format!("flow spec item '{kv}' is not key=value")))?;
@@ -204,6 +220,7 @@ impl DisConfig {
                 "min_size" => c.min_size = int()?,
                 "max_levels" => c.max_levels = int()?,
                 "search_radius" => c.search_radius = int()?,
+                "fine_search_radius" => c.fine_search_radius = int()?,
                 "search_patch" => c.search_patch = int()?,
                 "search_min_level" => c.search_min_level = int()?,
                 "median_radius" => c.median_radius = int()?,
@@ -257,7 +274,7 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
                 None => Tensor::zeros(Shape3::new(2, h, w)),
                 Some(coarse) => cpu::flow_upsample(coarse, h, w, 2.0)?,
             };
-            let mut s = cpu::flow_search(i0, i1, &start, config.search_radius, config.search_patch)?;
+            let mut s = cpu::flow_search(i0, i1, &start, config.search_radius_at(l), config.search_patch)?;
             if config.median_radius > 0 {
                 s = cpu::median_filter(&s, config.median_radius)?;
             }

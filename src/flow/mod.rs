@@ -166,11 +166,13 @@ pub fn flow_pair(
             let data = stage.flow().download(&engine.ctx)?;
             Ok(Tensor::from_vec(Shape3::new(2, height, width), data))
         }
-        None => {
+        // One hand-over to the rayon workers for the whole pair (each stage's own would be
+        // run in place there).
+        None => crate::cpu::on_worker(|| {
             let p0 = config.frame_pyramid_cpu(&grey_from_pixels(first, width, height, channels)?)?;
             let p1 = config.frame_pyramid_cpu(&grey_from_pixels(second, width, height, channels)?)?;
             config.flow_cpu(&p0, &p1)
-        }
+        }),
     }
 }
 

@@ -80,7 +80,7 @@ impl GpuFlowStage<DisConfig> {
                         i0,
                         i1,
                         b.dense[0].view(),
-                        config.search_radius,
+                        config.search_radius_at(l),
                         config.search_patch,
                         b.dense[1].view(),
                     )?);
