@@ -632,6 +632,12 @@ pub(crate) fn smoothness_weight(u: &[f32], v: &[f32], h: usize, w: usize, x: usi
         uy = u[p + w] - u[p];
         vy = v[p + w] - v[p];
     }
+    smoothness(ux, uy, vx, vy, alpha)
+}
+
+/// The smoothness weight of the forward differences (ux, uy) and (vx, vy).
+#[inline(always)]
+fn smoothness(ux: f32, uy: f32, vx: f32, vy: f32, alpha: f32) -> f32 {
     0.5 * alpha / (ux * ux + uy * uy + vx * vx + vy * vy + REFINE_EPS2).sqrt()
 }
 
@@ -743,18 +749,23 @@ fn terms_row_any(row: &TermsRow<'_>, out: [&mut [f32]; 6]) {
     let TermsRow { i0, grad0, i1, grad1, u, v, weights, y } = *row;
     let Shape3 { h, w, .. } = i0.shape;
     let [r11, r12, r22, rb1, rb2, rs] = out;
-    let mut derivatives = vec![[0.0f32; 8]; w];
-    for (x, d) in derivatives.iter_mut().enumerate() {
-        let p = y * w + x;
-        *d = refine_derivatives(&i0.data, &grad0.data, &i1.data, &grad1.data, h, w, x, y, u[p], v[p]);
-    }
-    for x in 0..w {
-        let t = data_system(derivatives[x], weights);
-        r11[x] = t[0];
-        r12[x] = t[1];
-        r22[x] = t[2];
-        rb1[x] = t[3];
-        rb2[x] = t[4];
+    // Chunks of the row on the stack, so no row allocates.
+    const CHUNK: usize = 64;
+    let mut derivatives = [[0.0f32; 8]; CHUNK];
+    for x0 in (0..w).step_by(CHUNK) {
+        let n = CHUNK.min(w - x0);
+        for (k, d) in derivatives[..n].iter_mut().enumerate() {
+            let (x, p) = (x0 + k, y * w + x0 + k);
+            *d = refine_derivatives(&i0.data, &grad0.data, &i1.data, &grad1.data, h, w, x, y, u[p], v[p]);
+        }
+        for (k, &d) in derivatives[..n].iter().enumerate() {
+            let (x, t) = (x0 + k, data_system(d, weights));
+            r11[x] = t[0];
+            r12[x] = t[1];
+            r22[x] = t[2];
+            rb1[x] = t[3];
+            rb2[x] = t[4];
+        }
     }
     // The smoothness weights: the interior of the row (both forward differences present)
     // vectorises; the last column and the last row lose their missing differences.
@@ -764,7 +775,7 @@ fn terms_row_any(row: &TermsRow<'_>, out: [&mut [f32]; 6]) {
     for x in 0..w.saturating_sub(1) {
         let (ux, vx) = (uc[x + 1] - uc[x], vc[x + 1] - vc[x]);
         let (uy, vy) = (ub[x] - uc[x], vb[x] - vc[x]);
-        rs[x] = 0.5 * weights.alpha / (ux * ux + uy * uy + vx * vx + vy * vy + REFINE_EPS2).sqrt();
+        rs[x] = smoothness(ux, uy, vx, vy, weights.alpha);
     }
     rs[w - 1] = smoothness_weight(u, v, h, w, w - 1, y, weights.alpha);
 }
@@ -940,7 +951,7 @@ mod tests {
                 .collect();
             let i1: Vec<f32> = i0.iter().map(|&v| v + noise(8.0)).collect();
             let (i0, i1) = (Tensor::from_vec(Shape3::new(1, h, w), i0), Tensor::from_vec(Shape3::new(1, h, w), i1));
-            let grad0 = super::super::image_gradient(&i0).unwrap();
+            let grad0 = crate::cpu::image_gradient(&i0).unwrap();
             let start: Vec<f32> = (0..2 * h * w).map(|_| noise(6.0)).collect();
             let start = Tensor::from_vec(Shape3::new(2, h, w), start);
             let grid = PatchGrid::new(h, w, 8, 3).unwrap();

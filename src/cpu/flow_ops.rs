@@ -582,7 +582,7 @@ fn search_row<const PR: usize>(inputs: &SearchInputs<'_>, y: usize, simd: Simd) 
 }
 
 /// Which build of the candidate scoring runs.
-#[derive(Clone, Copy, PartialEq)]
+#[derive(Clone, Copy)]
 enum Simd {
     Portable,
     #[cfg(target_arch = "x86_64")]
