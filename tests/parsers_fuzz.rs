@@ -221,7 +221,7 @@ impl CdrWriter {
         CdrWriter(vec![0, 1, 0, 0])
     }
     fn align(&mut self, n: usize) {
-        while (self.0.len() - 4) % n != 0 {
+        while !(self.0.len() - 4).is_multiple_of(n) {
             self.0.push(0);
         }
     }

@@ -432,7 +432,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     } else {
         let pose_name = format!("pose network ({})", weights.config.attention.name());
         let [f0, f1] = frames(width, height);
-        let frame = |i: usize| if i % 2 == 0 { &f0 } else { &f1 };
+        let frame = |i: usize| if i.is_multiple_of(2) { &f0 } else { &f1 };
         let flow_host: Vec<f32> = (0..2 * width * height).map(|i| ((i % 97) as f32 - 48.0) * 0.1).collect();
         // (entry, name, configuration, timed frames, the default flow).
         let flow_configs = [

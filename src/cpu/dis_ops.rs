@@ -351,12 +351,13 @@ fn evaluate_patch<const P: usize, const AVX2: bool>(p: &Template<'_, P>, u: f32,
     let x = p.ox as isize + iu;
     let y = p.oy as isize + iv;
     let mut d = [[0.0f32; P]; P];
-    let inside = x >= 0 && y >= 0 && x + (P as isize) < w as isize && y + (P as isize) < h as isize;
+    let columns_inside = x >= 0 && x + (P as isize) < w as isize;
+    let inside = columns_inside && y >= 0 && y + (P as isize) < h as isize;
     #[cfg(target_arch = "x86_64")]
-    if AVX2 && P == 8 && inside {
+    if AVX2 && P == 8 && columns_inside {
         // SAFETY: AVX2 is only set by `search_row_avx2`, which runs where it was detected;
-        // the patch and its 9 x 9 footprint lie inside the image.
-        return unsafe { evaluate_patch8_avx2(p, y as usize * w + x as usize, ax, ay) };
+        // the footprint's 9 columns lie inside the image (its rows are clamped).
+        return unsafe { evaluate_patch8_avx2(p, x as usize, y, ax, ay) };
     }
     for r in 0..P {
         let yy = y + r as isize;
@@ -392,31 +393,36 @@ fn evaluate_patch<const P: usize, const AVX2: bool>(p: &Template<'_, P>, u: f32,
     (total(&ssd), total(&bx), total(&by))
 }
 
-/// `evaluate_patch` for an 8x8 patch inside the image in AVX2 intrinsics, a patch row per
-/// vector: the same operations in the same order (`lerp2`, then the column sums and
-/// `total`), so the same results. `corner` is the index of the sample's top-left pixel.
+/// `evaluate_patch` for an 8x8 patch whose footprint's columns lie inside the image, in
+/// AVX2 intrinsics, a patch row per vector: the same operations in the same order
+/// (`lerp2` of the clamped rows, then the column sums and `total`), so the same results.
+/// (x, y) is the sample's top-left pixel; rows above or below the image are clamped, as
+/// `sample` clamps them.
 ///
 /// # Safety
-/// The CPU must support AVX2, P must be 8 and the rows `corner / w` to `corner / w + 8`,
-/// columns `corner % w` to `corner % w + 8`, must lie in the image.
+/// The CPU must support AVX2, P must be 8 and the columns `x` to `x + 8` must lie in the
+/// image.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn evaluate_patch8_avx2<const P: usize>(
     p: &Template<'_, P>,
-    corner: usize,
+    x: usize,
+    y: isize,
     ax: f32,
     ay: f32,
 ) -> (f32, f32, f32) {
     use std::arch::x86_64::*;
-    let w = p.w;
-    let i1 = p.i1[corner..corner + 8 * w + 9].as_ptr();
+    let (h, w) = (p.h, p.w);
+    assert!(x + 8 < w && p.i1.len() == h * w);
+    // The 9 samples of image row `yy` (clamped) from column x.
+    let line = |yy: isize| p.i1.as_ptr().add(clampi(yy, h) * w + x);
     let row = |a: &[f32; P]| _mm256_loadu_ps(a.as_ptr());
     let (bx0, bx1) = (_mm256_set1_ps(1.0 - ax), _mm256_set1_ps(ax));
     let (by0, by1) = (_mm256_set1_ps(1.0 - ay), _mm256_set1_ps(ay));
     let mut d = [_mm256_setzero_ps(); 8];
     let mut sd = _mm256_setzero_ps();
     for (r, dr) in d.iter_mut().enumerate() {
-        let (top, bottom) = (i1.add(r * w), i1.add((r + 1) * w));
+        let (top, bottom) = (line(y + r as isize), line(y + r as isize + 1));
         let upper =
             _mm256_add_ps(_mm256_mul_ps(bx0, _mm256_loadu_ps(top)), _mm256_mul_ps(bx1, _mm256_loadu_ps(top.add(1))));
         let lower = _mm256_add_ps(
@@ -462,14 +468,14 @@ pub fn dis_densify(i0: &Tensor, i1: &Tensor, patches: &Tensor, grid: PatchGrid) 
     let mut out = Tensor::zeros(Shape3::new(2, h, w));
     let (us, vs) = out.data.split_at_mut(h * w);
     let rows = us.par_chunks_mut(w).zip(vs.par_chunks_mut(w)).enumerate();
-    rows.with_min_len(super::flow_ops::rows_per_task(w)).for_each(|(y, (urow, vrow))| {
+    rows.with_min_len(super::flow_ops::rows_per_task_costing(w, 8)).for_each(|(y, (urow, vrow))| {
         let row = DensifyRow { i0, i1, patches, grid: &grid, y };
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: AVX2 was detected at run time.
             return unsafe { densify_row_avx2(&row, urow, vrow) };
         }
-        densify_row_any(&row, urow, vrow)
+        densify_row_any::<false>(&row, urow, vrow)
     });
     Ok(out)
 }
@@ -489,14 +495,15 @@ struct DensifyRow<'a> {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn densify_row_avx2(row: &DensifyRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
-    densify_row_any(row, urow, vrow)
+    densify_row_any::<true>(row, urow, vrow)
 }
 
 /// Patch by patch along the row: pixel x gathers the patches covering it in the order of
 /// their indices (rows j, then columns i), as `covering` lists them, so the sums are those
-/// of a per-pixel gather; a patch's span is then one run of consecutive pixels.
+/// of a per-pixel gather; a patch's span is then one run of consecutive pixels (one vector
+/// for an 8-pixel patch inside the image when `AVX2` is set).
 #[inline(always)]
-fn densify_row_any(row: &DensifyRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+fn densify_row_any<const AVX2: bool>(row: &DensifyRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
     let DensifyRow { i0, i1, patches, grid, y } = *row;
     let (h, w) = (grid.height, grid.width);
     let (np, size) = (grid.nx * grid.ny, grid.size);
@@ -525,6 +532,13 @@ fn densify_row_any(row: &DensifyRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
             };
             if first >= 0 && first as usize + size < w {
                 let (a, b) = (&r0[first as usize..][..size + 1], &r1[first as usize..][..size + 1]);
+                #[cfg(target_arch = "x86_64")]
+                if AVX2 && size == 8 {
+                    // SAFETY: AVX2 is only set by `densify_row_avx2`, which runs where it was
+                    // detected; every slice holds the 8 (a and b: 9) values read.
+                    unsafe { densify_span8_avx2([a, b], i0s, [su, sv, sw], (pu, pv), (ax, ay)) };
+                    continue;
+                }
                 for k in 0..size {
                     add(k, lerp2(a[k], a[k + 1], b[k], b[k + 1], ax, ay));
                 }
@@ -539,6 +553,41 @@ fn densify_row_any(row: &DensifyRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
     for ((u, v), &s) in urow.iter_mut().zip(vrow.iter_mut()).zip(&sw) {
         *u /= s;
         *v /= s;
+    }
+}
+
+/// One 8-pixel patch row of `densify_row_any` in AVX2 intrinsics: `lerp2` of the rows `a`
+/// and `b` (9 values each), the weight and the three sums, each operation the scalar one's
+/// (the absolute value clears the sign bit; `max` and the division are exact), so the same
+/// results.
+///
+/// # Safety
+/// The CPU must support AVX2; `a` and `b` hold at least 9 values, the other slices 8.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn densify_span8_avx2(
+    [a, b]: [&[f32]; 2],
+    i0: &[f32],
+    [su, sv, sw]: [&mut [f32]; 3],
+    (pu, pv): (f32, f32),
+    (ax, ay): (f32, f32),
+) {
+    use std::arch::x86_64::*;
+    assert!(a.len() >= 9 && b.len() >= 9 && i0.len() >= 8 && su.len() >= 8 && sv.len() >= 8 && sw.len() >= 8);
+    let (bx0, bx1) = (_mm256_set1_ps(1.0 - ax), _mm256_set1_ps(ax));
+    let (by0, by1) = (_mm256_set1_ps(1.0 - ay), _mm256_set1_ps(ay));
+    let load = |s: &[f32], k: usize| _mm256_loadu_ps(s.as_ptr().add(k));
+    let upper = _mm256_add_ps(_mm256_mul_ps(bx0, load(a, 0)), _mm256_mul_ps(bx1, load(a, 1)));
+    let lower = _mm256_add_ps(_mm256_mul_ps(bx0, load(b, 0)), _mm256_mul_ps(bx1, load(b, 1)));
+    let warped = _mm256_add_ps(_mm256_mul_ps(by0, upper), _mm256_mul_ps(by1, lower));
+    let magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+    let one = _mm256_set1_ps(1.0);
+    let error = _mm256_and_ps(_mm256_sub_ps(warped, load(i0, 0)), magnitude);
+    let weight = _mm256_div_ps(one, _mm256_max_ps(error, one));
+    for (sum, value) in
+        [(su, _mm256_mul_ps(weight, _mm256_set1_ps(pu))), (sv, _mm256_mul_ps(weight, _mm256_set1_ps(pv))), (sw, weight)]
+    {
+        _mm256_storeu_ps(sum.as_mut_ptr(), _mm256_add_ps(load(sum, 0), value));
     }
 }
 
@@ -684,16 +733,18 @@ pub fn dis_refine(
             .zip(b2.par_chunks_mut(w))
             .zip(smooth.par_chunks_mut(w))
             .enumerate();
-        rows.with_min_len(per_task).for_each(|(y, (((((r11, r12), r22), rb1), rb2), rs))| {
-            let row = TermsRow { i0, grad0, i1, grad1, u, v, weights, y };
-            let out = [r11, r12, r22, rb1, rb2, rs];
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: AVX2 was detected at run time.
-                return unsafe { terms_row_avx2(&row, out) };
-            }
-            terms_row_any(&row, out)
-        });
+        rows.with_min_len(super::flow_ops::rows_per_task_costing(w, 16)).for_each(
+            |(y, (((((r11, r12), r22), rb1), rb2), rs))| {
+                let row = TermsRow { i0, grad0, i1, grad1, u, v, weights, y };
+                let out = [r11, r12, r22, rb1, rb2, rs];
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: AVX2 was detected at run time.
+                    return unsafe { terms_row_avx2(&row, out) };
+                }
+                terms_row_any(&row, out)
+            },
+        );
     }
     let system = System { terms: &terms, plane, u, v, h, w };
     let mut du = vec![0.0f32; 2 * plane];
@@ -964,6 +1015,33 @@ mod tests {
                 // SAFETY: AVX2 was detected above.
                 unsafe { search_row_avx2::<8>(&row, &mut u1, &mut v1) };
                 assert_eq!((u0, v0), (u1, v1), "patch row {py}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_avx2_densification_gives_the_portable_results() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // Random images and patch vectors reaching past every side, so both the
+            // vector spans and the clamped ones run; a stride that leaves a last patch
+            // flush with the side.
+            let (h, w) = (29, 47);
+            let mut rng = Rng::new(11);
+            let mut plane =
+                |n: usize, lo: f64, hi: f64| -> Vec<f32> { (0..n).map(|_| rng.range(lo, hi) as f32).collect() };
+            let i0 = Tensor::from_vec(Shape3::new(1, h, w), plane(h * w, 0.0, 255.0));
+            let i1 = Tensor::from_vec(Shape3::new(1, h, w), plane(h * w, 0.0, 255.0));
+            let grid = PatchGrid::new(h, w, 8, 3).unwrap();
+            let patches = Tensor::from_vec(Shape3::new(2, grid.ny, grid.nx), plane(2 * grid.ny * grid.nx, -9.0, 9.0));
+            for y in 0..h {
+                let row = DensifyRow { i0: &i0, i1: &i1, patches: &patches, grid: &grid, y };
+                let (mut u0, mut v0) = (vec![0.0; w], vec![0.0; w]);
+                let (mut u1, mut v1) = (vec![0.0; w], vec![0.0; w]);
+                densify_row_any::<false>(&row, &mut u0, &mut v0);
+                // SAFETY: AVX2 was detected above.
+                unsafe { densify_row_avx2(&row, &mut u1, &mut v1) };
+                assert_eq!((u0, v0), (u1, v1), "row {y}");
             }
         }
     }

@@ -12,7 +12,14 @@ const BINOMIAL: [f32; 5] = [0.0625, 0.25, 0.375, 0.25, 0.0625];
 /// Rows per rayon task for pointwise work on rows of `width` pixels: a few thousand pixels
 /// per task, so the small pyramid levels are not dominated by task overhead.
 pub(crate) fn rows_per_task(width: usize) -> usize {
-    (4096 / width.max(1)).max(1)
+    rows_per_task_costing(width, 1)
+}
+
+/// `rows_per_task` for work that costs about `cost` times a pointwise op per pixel (a
+/// median, a sampled data term): fewer rows per task, so a small level still splits
+/// across the workers.
+pub(crate) fn rows_per_task_costing(width: usize, cost: usize) -> usize {
+    (4096 / (width.max(1) * cost.max(1))).max(1)
 }
 
 /// Output size of one pyramid step.
@@ -53,7 +60,7 @@ pub fn image_gradient(image: &Tensor) -> Result<Tensor> {
         return Err(Error::shape(format!("image_gradient takes one channel, got {}", image.shape)));
     }
     let mut out = Tensor::zeros(Shape3::new(2, h, w));
-    out.data.par_chunks_mut(w.max(1)).with_min_len(rows_per_task(w)).enumerate().for_each(|(row, dst)| {
+    out.data.par_chunks_mut(w.max(1)).with_min_len(rows_per_task_costing(w, 8)).enumerate().for_each(|(row, dst)| {
         let (ch, y) = (row / h, row % h);
         for (x, d) in dst.iter_mut().enumerate() {
             let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
@@ -329,7 +336,7 @@ pub fn median_filter(input: &Tensor, radius: usize) -> Result<Tensor> {
     // selection, which sorts in total order like the shader.
     let network = (!input.data.iter().any(|v| v.is_nan())).then(|| median_network(radius));
     // One rayon task per few output rows (of any channel).
-    out.data.par_chunks_mut(w.max(1)).with_min_len(rows_per_task(w)).enumerate().for_each(|(row, dst)| {
+    out.data.par_chunks_mut(w.max(1)).with_min_len(rows_per_task_costing(w, 8)).enumerate().for_each(|(row, dst)| {
         let (ch, y) = (row / h, row % h);
         let rows: Vec<&[f32]> = (-r..=r)
             .map(|dy| {
@@ -564,6 +571,12 @@ fn search_row<const PR: usize>(inputs: &SearchInputs<'_>, y: usize, simd: Simd) 
                 let cells = &mut grid[gy * SEARCH_GRID_STRIDE..][..grid_side];
                 if consecutive {
                     let (r0, r1) = (&row0[first..][..grid_side + 1], &row1[first..][..grid_side + 1]);
+                    #[cfg(target_arch = "x86_64")]
+                    if !matches!(simd, Simd::Portable) {
+                        // SAFETY: a SIMD build runs only where AVX2 was detected.
+                        unsafe { sample_grid_row_avx2([r0, r1], [&xa, &xb], (ra, rb), cells) };
+                        continue;
+                    }
                     for g in 0..grid_side {
                         cells[g] = rb * (xb[g] * r0[g] + xa[g] * r0[g + 1]) + ra * (xb[g] * r1[g] + xa[g] * r1[g + 1]);
                     }
@@ -581,12 +594,50 @@ fn search_row<const PR: usize>(inputs: &SearchInputs<'_>, y: usize, simd: Simd) 
     out
 }
 
+/// One row of `search_row`'s sample grid where its columns are consecutive pixels, in AVX2
+/// intrinsics: `cells[g]` from `r0[g..g + 2]` and `r1[g..g + 2]`, 8 cells a vector, the
+/// last vector masked (no read or write past the slices); each operation the portable
+/// loop's, so the same results.
+///
+/// # Safety
+/// The CPU must support AVX2; `r0` and `r1` hold `cells.len() + 1` values and the weight
+/// rows at least `cells.len()`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn sample_grid_row_avx2(
+    [r0, r1]: [&[f32]; 2],
+    [xa, xb]: [&[f32; SEARCH_GRID_ROWS]; 2],
+    (ra, rb): (f32, f32),
+    cells: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let n = cells.len();
+    assert!(r0.len() > n && r1.len() > n && n <= SEARCH_GRID_ROWS);
+    let (ra, rb) = (_mm256_set1_ps(ra), _mm256_set1_ps(rb));
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    for g in (0..n).step_by(8) {
+        // Lanes g + l < n: for `cells` and the weights; the second sample of a pair reads
+        // one further, which `r0` and `r1` hold.
+        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32((n - g) as i32), lanes);
+        let load = |s: &[f32], k: usize| _mm256_maskload_ps(s.as_ptr().add(k), mask);
+        let (wa, wb) = (load(xa, g), load(xb, g));
+        let upper = _mm256_add_ps(_mm256_mul_ps(wb, load(r0, g)), _mm256_mul_ps(wa, load(r0, g + 1)));
+        let lower = _mm256_add_ps(_mm256_mul_ps(wb, load(r1, g)), _mm256_mul_ps(wa, load(r1, g + 1)));
+        let cell = _mm256_add_ps(_mm256_mul_ps(rb, upper), _mm256_mul_ps(ra, lower));
+        _mm256_maskstore_ps(cells.as_mut_ptr().add(g), mask, cell);
+    }
+}
+
 /// Which build of the candidate scoring runs.
 #[derive(Clone, Copy)]
 enum Simd {
     Portable,
     #[cfg(target_arch = "x86_64")]
     Avx2,
+    /// AVX-512F: a row of up to 16 candidates (radii 4 to 7) in one vector; smaller radii
+    /// score as `Avx2` does.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
 }
 
 /// `search_row` compiled for AVX2, scoring with AVX2 intrinsics: the same operations in the
@@ -600,7 +651,26 @@ unsafe fn search_row_avx2<const PR: usize>(inputs: &SearchInputs<'_>, y: usize) 
     search_row::<PR>(inputs, y, Simd::Avx2)
 }
 
+/// `search_row` compiled for AVX-512F (and AVX2), scoring rows of more than 8 candidates
+/// with AVX-512 intrinsics: the same operations in the same order, so the same results.
+///
+/// # Safety
+/// The CPU must support AVX-512F and AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+unsafe fn search_row_avx512<const PR: usize>(inputs: &SearchInputs<'_>, y: usize) -> Vec<(f32, f32)> {
+    search_row::<PR>(inputs, y, Simd::Avx512)
+}
+
 fn search_row_best<const PR: usize>(inputs: &SearchInputs<'_>, y: usize) -> Vec<(f32, f32)> {
+    #[cfg(target_arch = "x86_64")]
+    if 2 * inputs.radius >= 8
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx2")
+    {
+        // SAFETY: AVX-512F and AVX2 were detected at run time.
+        return unsafe { search_row_avx512::<PR>(inputs, y) };
+    }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: AVX2 was detected at run time.
@@ -639,9 +709,12 @@ fn best_candidate<const PR: usize>(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Simd::Avx2` is only chosen where AVX2 was detected.
         // One vector of lanes covers radii up to 3.
-        Simd::Avx2 => unsafe {
+        Simd::Avx2 | Simd::Avx512 => unsafe {
             let lanes = (&mut lane_cost, &mut lane_length2, &mut lane_dy);
-            if 2 * r < 8 {
+            if 2 * r >= 8 && matches!(simd, Simd::Avx512) {
+                // SAFETY: `Simd::Avx512` is only chosen where AVX-512F was detected.
+                score_rows_avx512::<PR>(grid, p0, mean0, r, dx2, lanes.0, lanes.1, lanes.2)
+            } else if 2 * r < 8 {
                 score_rows_avx2::<PR, 1>(grid, p0, mean0, r, dx2, lanes.0, lanes.1, lanes.2)
             } else {
                 score_rows_avx2::<PR, 2>(grid, p0, mean0, r, dx2, lanes.0, lanes.1, lanes.2)
@@ -764,6 +837,65 @@ unsafe fn score_rows_avx2<const PR: usize, const HALVES: usize>(
     }
 }
 
+/// `score_rows_avx2` with all 16 lanes in one AVX-512 vector: each operation the portable
+/// one's (the absolute value clears the sign bit, as `f32::abs`).
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn score_rows_avx512<const PR: usize>(
+    grid: &[f32; SEARCH_GRID_ROWS * SEARCH_GRID_STRIDE],
+    p0: &[f32; SEARCH_PATCH_CELLS],
+    mean0: f32,
+    r: isize,
+    dx2: &[f32; SEARCH_LANES],
+    lane_cost: &mut [f32; SEARCH_LANES],
+    lane_length2: &mut [f32; SEARCH_LANES],
+    lane_dy: &mut [f32; SEARCH_LANES],
+) {
+    use std::arch::x86_64::*;
+    const _: () = assert!(SEARCH_LANES == 16, "one AVX-512 vector of lanes");
+    let side = 2 * PR + 1;
+    let area = _mm512_set1_ps((side * side) as f32);
+    let a: [__m512; SEARCH_PATCH_CELLS] = std::array::from_fn(|k| _mm512_set1_ps(p0[k] - mean0));
+    let dx2 = _mm512_loadu_ps(dx2.as_ptr());
+    let (mut best_cost, mut best_length2, mut best_dy) =
+        (_mm512_set1_ps(f32::INFINITY), _mm512_setzero_ps(), _mm512_setzero_ps());
+    let base = grid.as_ptr();
+    for dy in -r..=r {
+        let rows = base.add((dy + r) as usize * SEARCH_GRID_STRIDE);
+        // Every window lies inside the grid (see `score_rows_avx2`).
+        let window = |ky: usize, kx: usize| _mm512_loadu_ps(rows.add(ky * SEARCH_GRID_STRIDE + kx));
+        let mut sum = _mm512_setzero_ps();
+        for ky in 0..side {
+            for kx in 0..side {
+                sum = _mm512_add_ps(sum, window(ky, kx));
+            }
+        }
+        let mean = _mm512_div_ps(sum, area);
+        let mut cost = _mm512_setzero_ps();
+        for ky in 0..side {
+            for kx in 0..side {
+                let d = _mm512_sub_ps(a[ky * side + kx], _mm512_sub_ps(window(ky, kx), mean));
+                cost = _mm512_add_ps(cost, _mm512_abs_ps(d));
+            }
+        }
+        let length2 = _mm512_add_ps(dx2, _mm512_set1_ps((dy * dy) as f32));
+        let lower = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(cost, best_cost);
+        let tie =
+            _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(cost, best_cost) & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(length2, best_length2);
+        let better = lower | tie;
+        best_cost = _mm512_mask_blend_ps(better, best_cost, cost);
+        best_length2 = _mm512_mask_blend_ps(better, best_length2, length2);
+        best_dy = _mm512_mask_blend_ps(better, best_dy, _mm512_set1_ps(dy as f32));
+    }
+    _mm512_storeu_ps(lane_cost.as_mut_ptr(), best_cost);
+    _mm512_storeu_ps(lane_length2.as_mut_ptr(), best_length2);
+    _mm512_storeu_ps(lane_dy.as_mut_ptr(), best_dy);
+}
+
 /// The largest search radius and patch radius the CPU search is built for (the GPU's).
 const SEARCH_MAX_RADIUS: usize = crate::gpu::MAX_SEARCH_RADIUS;
 const SEARCH_MAX_PATCH: usize = crate::gpu::MAX_SEARCH_PATCH;
@@ -848,7 +980,7 @@ mod tests {
     fn the_simd_scoring_chooses_what_the_portable_one_does() {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
-            for (seed, radius) in [(1u64, 0usize), (2, 3), (3, SEARCH_MAX_RADIUS)] {
+            for (seed, radius) in [(1u64, 0usize), (2, 3), (4, 4), (5, 5), (3, SEARCH_MAX_RADIUS)] {
                 let (i0, i1, flow) = inputs(13, 29, seed);
                 for y in 0..13 {
                     let inputs = SearchInputs { i0: &i0, i1: &i1, flow: &flow, radius };
@@ -860,6 +992,17 @@ mod tests {
                         ]
                     } {
                         assert_eq!(portable, simd, "row {y}, radius {radius}, patch radius {pr}");
+                    }
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        // SAFETY: AVX-512F and AVX2 were detected.
+                        for (pr, portable, simd) in unsafe {
+                            [
+                                (1, search_row::<1>(&inputs, y, Simd::Portable), search_row_avx512::<1>(&inputs, y)),
+                                (2, search_row::<2>(&inputs, y, Simd::Portable), search_row_avx512::<2>(&inputs, y)),
+                            ]
+                        } {
+                            assert_eq!(portable, simd, "AVX-512: row {y}, radius {radius}, patch radius {pr}");
+                        }
                     }
                 }
             }
@@ -891,7 +1034,7 @@ mod tests {
         // Rows alternating between two values, the second frame one row on: dy = -1 and
         // dy = +1 match exactly and are equally short, so the first row (dy = -1) wins.
         let stripes = |phase: usize| {
-            let data = (0..h * w).map(|i| if (i / w + phase) % 2 == 0 { 10.0 } else { 50.0 }).collect();
+            let data = (0..h * w).map(|i| if (i / w + phase).is_multiple_of(2) { 10.0 } else { 50.0 }).collect();
             Tensor::from_vec(Shape3::new(1, h, w), data)
         };
         let found = flow_search(&stripes(0), &stripes(1), &zero, 4, 1).unwrap();

@@ -79,7 +79,7 @@ fn params(file: &str, number: usize, list: &str) -> Result<String> {
     let mut fields = Vec::new();
     let (mut offset, mut pads) = (0usize, 0usize);
     let mut pad_to = |fields: &mut Vec<String>, offset: &mut usize, align: usize| {
-        while *offset % align != 0 {
+        while !(*offset).is_multiple_of(align) {
             fields.push(format!("_pad{pads}: u32"));
             pads += 1;
             *offset += 4;

@@ -162,7 +162,7 @@ fn ground(scene: &Scene, p: DVec3, fp: f64, cos: f64, vh: DVec2) -> Vec3 {
         c += Vec3::splat(concrete as f32) * (w_curb - w_side) as f32;
     }
     if w_side > w_off {
-        let base = if seed % 3 == 0 { Vec3::new(0.52, 0.36, 0.3) } else { Vec3::new(0.5, 0.49, 0.47) };
+        let base = if seed.is_multiple_of(3) { Vec3::new(0.52, 0.36, 0.3) } else { Vec3::new(0.5, 0.49, 0.47) };
         c += pavers(along, q.lat, fs, fl, seed + 6, base) * (w_side - w_off) as f32;
     }
     if w_off > 0.0 {
