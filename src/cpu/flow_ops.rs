@@ -27,27 +27,74 @@ pub fn pyramid_down_size(n: usize) -> usize {
     n.div_ceil(2)
 }
 
-/// 5x5 binomial blur (edges clamped) sampled at even pixels: one pyramid step.
+/// 5x5 binomial blur (edges clamped) sampled at even pixels: one pyramid step. Each output
+/// is the weighted sum of five row sums (each the weighted sum of five pixels, in tap
+/// order), as the shader takes it; a task of several output rows takes each input row's
+/// sums once and reuses them in the up to three output rows that read it.
 pub fn pyramid_down(input: &Tensor) -> Tensor {
     let Shape3 { c, h, w } = input.shape;
     let (oh, ow) = (pyramid_down_size(h), pyramid_down_size(w));
     let mut out = Tensor::zeros(Shape3::new(c, oh, ow));
     let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
-    // One rayon task per few output rows (of any channel).
-    out.data.par_chunks_mut(ow.max(1)).with_min_len(rows_per_task(ow)).enumerate().for_each(|(row, dst)| {
-        let (ch, oy) = (row / oh, row % oh);
-        for (ox, d) in dst.iter_mut().enumerate() {
-            let mut sum = 0.0f32;
-            for (j, wy) in BINOMIAL.iter().enumerate() {
-                let y = clampi(2 * oy as isize + j as isize - 2, h);
-                let mut row = 0.0f32;
-                for (i, wx) in BINOMIAL.iter().enumerate() {
-                    let x = clampi(2 * ox as isize + i as isize - 2, w);
-                    row += wx * input.at(ch, y, x);
+    // The five input columns of each output column.
+    let columns: Vec<[usize; 5]> =
+        (0..ow).map(|ox| std::array::from_fn(|i| clampi(2 * ox as isize + i as isize - 2, w))).collect();
+    // Output columns whose taps are all inside: 2 ox - 2 >= 0 and 2 ox + 2 <= w - 1.
+    let inner = 1..ow.min((w.saturating_sub(1)) / 2).max(1);
+    let row_sums = |src: &[f32], sums: &mut [f32]| {
+        for (ox, (s, taps)) in sums.iter_mut().zip(&columns).enumerate() {
+            let mut acc = 0.0f32;
+            if inner.contains(&ox) {
+                let px = &src[2 * ox - 2..2 * ox + 3];
+                for (wx, &p) in BINOMIAL.iter().zip(px) {
+                    acc += wx * p;
                 }
-                sum += wy * row;
+            } else {
+                for (wx, &x) in BINOMIAL.iter().zip(taps) {
+                    acc += wx * src[x];
+                }
             }
-            *d = sum;
+            *s = acc;
+        }
+    };
+    let per_task = rows_per_task(ow);
+    out.data.par_chunks_mut(ow.max(1) * per_task).enumerate().for_each(|(task, chunk)| {
+        // The row sums of the last five input rows read (channel and row), oldest replaced.
+        let mut cache: Vec<(usize, Vec<f32>)> = Vec::with_capacity(5);
+        let mut next = 0;
+        for (k, dst) in chunk.chunks_mut(ow.max(1)).enumerate() {
+            let row = task * per_task + k;
+            let (ch, oy) = (row / oh, row % oh);
+            let mut slots = [0usize; 5];
+            for (j, slot) in slots.iter_mut().enumerate() {
+                let key = ch * h + clampi(2 * oy as isize + j as isize - 2, h);
+                *slot = match cache.iter().position(|(k, _)| *k == key) {
+                    Some(i) => i,
+                    None => {
+                        let src = &input.data[key * w..][..w];
+                        let i = if cache.len() < 5 {
+                            cache.push((key, vec![0.0; ow]));
+                            cache.len() - 1
+                        } else {
+                            // The oldest entry; never one this output row still reads, as
+                            // its rows are consecutive and at most five.
+                            let i = next;
+                            next = (next + 1) % 5;
+                            cache[i].0 = key;
+                            i
+                        };
+                        row_sums(src, &mut cache[i].1);
+                        i
+                    }
+                };
+            }
+            for (ox, d) in dst.iter_mut().enumerate() {
+                let mut sum = 0.0f32;
+                for (wy, &slot) in BINOMIAL.iter().zip(&slots) {
+                    sum += wy * cache[slot].1[ox];
+                }
+                *d = sum;
+            }
         }
     });
     out
@@ -1003,6 +1050,35 @@ mod tests {
                         } {
                             assert_eq!(portable, simd, "AVX-512: row {y}, radius {radius}, patch radius {pr}");
                         }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_pyramid_step_reusing_row_sums_equals_the_direct_sum() {
+        // The 25-tap sum of every output pixel, written out, against the row-sum form, on
+        // sizes whose tasks cross channels and whose sides clamp (1 and 2 wide too).
+        for (c, h, w, seed) in [(2, 37, 29, 1u64), (1, 5, 1, 2), (3, 2, 7, 3), (1, 93, 307, 4)] {
+            let mut rng = Rng::new(seed);
+            let data = (0..c * h * w).map(|_| rng.range(0.0, 255.0) as f32).collect();
+            let input = Tensor::from_vec(Shape3::new(c, h, w), data);
+            let out = pyramid_down(&input);
+            let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+            for ch in 0..c {
+                for oy in 0..out.shape.h {
+                    for ox in 0..out.shape.w {
+                        let mut sum = 0.0f32;
+                        for (j, wy) in BINOMIAL.iter().enumerate() {
+                            let y = clampi(2 * oy as isize + j as isize - 2, h);
+                            let mut row = 0.0f32;
+                            for (i, wx) in BINOMIAL.iter().enumerate() {
+                                row += wx * input.at(ch, y, clampi(2 * ox as isize + i as isize - 2, w));
+                            }
+                            sum += wy * row;
+                        }
+                        assert_eq!(out.at(ch, oy, ox), sum, "{c}x{h}x{w}: ({ch}, {oy}, {ox})");
                     }
                 }
             }

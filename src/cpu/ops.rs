@@ -503,27 +503,22 @@ pub fn prepare_image(
         )));
     }
     let mut out = Tensor::zeros(Shape3::new(order.channels(), height, width));
-    for y in 0..height {
-        for x in 0..width {
-            let i = (y * width + x) * src_channels;
-            let rgb = if src_channels == 1 {
-                [pixels[i] as f32; 3]
-            } else {
-                [pixels[i] as f32, pixels[i + 1] as f32, pixels[i + 2] as f32]
-            };
-            match order {
-                PixelOrder::Grey => {
-                    let g = if src_channels == 1 { rgb[0] } else { 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2] };
-                    *out.at_mut(0, y, x) = g * scale;
-                }
-                PixelOrder::Rgb | PixelOrder::Bgr => {
-                    for ch in 0..3 {
-                        let src = if order == PixelOrder::Bgr { 2 - ch } else { ch };
-                        *out.at_mut(ch, y, x) = rgb[src] * scale;
-                    }
-                }
+    // Row tasks over the output planes (a row of plane ch reads image row y).
+    let rows = out.data.par_chunks_mut(width.max(1)).with_min_len(super::flow_ops::rows_per_task(width));
+    rows.enumerate().for_each(|(row, dst)| {
+        let (ch, y) = (row / height, row % height);
+        let src = &pixels[y * width * src_channels..][..width * src_channels];
+        match (order, src_channels) {
+            (PixelOrder::Grey, 1) => dst.iter_mut().zip(src).for_each(|(d, &p)| *d = p as f32 * scale),
+            (PixelOrder::Grey, _) => dst.iter_mut().zip(src.chunks_exact(3)).for_each(|(d, p)| {
+                *d = (0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32) * scale;
+            }),
+            (_, 1) => dst.iter_mut().zip(src).for_each(|(d, &p)| *d = p as f32 * scale),
+            (_, _) => {
+                let k = if order == PixelOrder::Bgr { 2 - ch } else { ch };
+                dst.iter_mut().zip(src.chunks_exact(3)).for_each(|(d, p)| *d = p[k] as f32 * scale);
             }
         }
-    }
+    });
     Ok(out)
 }
