@@ -644,6 +644,109 @@ fn refine_derivatives(
     [ix, iy, iz, ixx, iyy, ixy, wx - i0x, wy - i0y]
 }
 
+/// `refine_derivatives` of the 8 pixels from (x, row.y), written to lanes `k..k + 8` of
+/// the derivative planes, in AVX2 intrinsics: the pixels that share an integer
+/// displacement (most of a group, where the flow is smooth) read their 4x4 neighbourhoods
+/// as consecutive columns, so each sample of all of them is four vector loads and one
+/// `lerp2` with each lane's own fractions, the same operations in the same order as the
+/// scalar code, so the same results. One pass per distinct displacement, at most three;
+/// pixels left over, or whose neighbourhood reaches a side, take `refine_derivatives`.
+///
+/// # Safety
+/// The CPU must support AVX2, and x + 8 <= the row's width, k + 8 <= CHUNK.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn refine_derivatives8_avx2<const CHUNK: usize>(
+    row: &TermsRow<'_>,
+    x: usize,
+    out: &mut [[f32; CHUNK]; 8],
+    k: usize,
+) {
+    use std::arch::x86_64::*;
+    let TermsRow { i0, grad0, i1, grad1, u, v, y, .. } = *row;
+    let Shape3 { h, w, .. } = i0.shape;
+    let plane = h * w;
+    let p = y * w + x;
+    assert!(x + 8 <= w && k + 8 <= CHUNK && grad0.data.len() == 2 * plane && grad1.data.len() == 2 * plane);
+    let load = |s: &[f32], at: usize| _mm256_loadu_ps(s[at..at + 8].as_ptr());
+    let (uf, vf) = (load(u, p), load(v, p));
+    let (fu, fv) = (_mm256_floor_ps(uf), _mm256_floor_ps(vf));
+    let (ax, ay) = (_mm256_sub_ps(uf, fu), _mm256_sub_ps(vf, fv));
+    let one = _mm256_set1_ps(1.0);
+    let (bx, by) = (_mm256_sub_ps(one, ax), _mm256_sub_ps(one, ay));
+    let (mut fus, mut fvs) = ([0.0f32; 8], [0.0f32; 8]);
+    _mm256_storeu_ps(fus.as_mut_ptr(), fu);
+    _mm256_storeu_ps(fvs.as_mut_ptr(), fv);
+    let (g1x, g1y) = (&grad1.data[..plane], &grad1.data[plane..]);
+    let (i0v, i0x, i0y) = (load(&i0.data, p), load(&grad0.data, p), load(&grad0.data, plane + p));
+    let (half, quarter) = (_mm256_set1_ps(0.5), _mm256_set1_ps(0.25));
+    let mut values = [_mm256_setzero_ps(); 8];
+    let mut left: u32 = 0xff;
+    for _ in 0..3 {
+        if left == 0 {
+            break;
+        }
+        let lane = left.trailing_zeros() as usize;
+        let (du, dv) = (fus[lane], fvs[lane]);
+        let same = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_EQ_OQ>(fu, _mm256_set1_ps(du)),
+            _mm256_cmp_ps::<_CMP_EQ_OQ>(fv, _mm256_set1_ps(dv)),
+        );
+        let mask = _mm256_movemask_ps(same) as u32 & left;
+        // Lane 0's sample column and row; every lane's 4x4 neighbourhood and the vectors
+        // loaded for it (columns c - 1 to c + 9, rows r - 1 to r + 2) inside the image.
+        // (A displacement too large for i32 fails the test.)
+        let (c, r) = (x as f64 + du as f64, y as f64 + dv as f64);
+        if !(c >= 1.0 && c + 9.0 <= (w - 1) as f64 && r >= 1.0 && r + 2.0 <= (h - 1) as f64) {
+            break;
+        }
+        let (c, r) = (c as usize, r as usize);
+        // `lerp2` of the 2x2 footprints at (c + dx + lane, r + dy).
+        let sample = |data: &[f32], dx: isize, dy: isize| {
+            let at = ((r as isize + dy) as usize) * w + (c as isize + dx) as usize;
+            let (a, b) = (load(data, at), load(data, at + 1));
+            let (cc, d) = (load(data, at + w), load(data, at + w + 1));
+            let upper = _mm256_add_ps(_mm256_mul_ps(bx, a), _mm256_mul_ps(ax, b));
+            let lower = _mm256_add_ps(_mm256_mul_ps(bx, cc), _mm256_mul_ps(ax, d));
+            _mm256_add_ps(_mm256_mul_ps(by, upper), _mm256_mul_ps(ay, lower))
+        };
+        let (wx, wy) = (sample(g1x, 0, 0), sample(g1y, 0, 0));
+        let iz = _mm256_sub_ps(sample(&i1.data, 0, 0), i0v);
+        let ix = _mm256_mul_ps(half, _mm256_add_ps(wx, i0x));
+        let iy = _mm256_mul_ps(half, _mm256_add_ps(wy, i0y));
+        let ixx = _mm256_mul_ps(half, _mm256_sub_ps(sample(g1x, 1, 0), sample(g1x, -1, 0)));
+        let iyy = _mm256_mul_ps(half, _mm256_sub_ps(sample(g1y, 0, 1), sample(g1y, 0, -1)));
+        let ixy = _mm256_mul_ps(
+            quarter,
+            _mm256_add_ps(
+                _mm256_sub_ps(sample(g1x, 0, 1), sample(g1x, 0, -1)),
+                _mm256_sub_ps(sample(g1y, 1, 0), sample(g1y, -1, 0)),
+            ),
+        );
+        let pass = [ix, iy, iz, ixx, iyy, ixy, _mm256_sub_ps(wx, i0x), _mm256_sub_ps(wy, i0y)];
+        let take = _mm256_castsi256_ps(_mm256_cmpgt_epi32(
+            _mm256_and_si256(_mm256_set1_epi32(mask as i32), _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128)),
+            _mm256_setzero_si256(),
+        ));
+        for (value, new) in values.iter_mut().zip(pass) {
+            *value = _mm256_blendv_ps(*value, new, take);
+        }
+        left &= !mask;
+    }
+    for (plane, value) in out.iter_mut().zip(values) {
+        _mm256_storeu_ps(plane[k..k + 8].as_mut_ptr(), value);
+    }
+    while left != 0 {
+        let lane = left.trailing_zeros() as usize;
+        let q = p + lane;
+        let d = refine_derivatives(&i0.data, &grad0.data, &i1.data, &grad1.data, h, w, x + lane, y, u[q], v[q]);
+        for (plane, value) in out.iter_mut().zip(d) {
+            plane[k + lane] = value;
+        }
+        left &= left - 1;
+    }
+}
+
 /// The linearised data term of one pixel, [A11, A12, A22, b1, b2] of the 2x2 system
 /// A (du, dv) = b, from `refine_derivatives`' values: each constancy term is normalised by its
 /// gradient's magnitude and robustly weighted. No branch and no sampling, so a row of
@@ -742,7 +845,7 @@ pub fn dis_refine(
                     // SAFETY: AVX2 was detected at run time.
                     return unsafe { terms_row_avx2(&row, out) };
                 }
-                terms_row_any(&row, out)
+                terms_row_any::<false>(&row, out)
             },
         );
     }
@@ -789,33 +892,47 @@ struct TermsRow<'a> {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn terms_row_avx2(row: &TermsRow<'_>, out: [&mut [f32]; 6]) {
-    terms_row_any(row, out)
+    terms_row_any::<true>(row, out)
 }
 
-/// One row of the data terms: the derivatives of each pixel first (scalar: every pixel
-/// samples where its own flow points), then the systems and the smoothness weights of the
-/// whole row, which vectorise.
+/// One row of the data terms: the derivatives of each pixel first (every pixel samples
+/// where its own flow points; with AVX2, 8 pixels at a time where they share a few
+/// integer displacements), then the systems and the smoothness weights of the whole row,
+/// which vectorise.
 #[inline(always)]
-fn terms_row_any(row: &TermsRow<'_>, out: [&mut [f32]; 6]) {
+fn terms_row_any<const AVX2: bool>(row: &TermsRow<'_>, out: [&mut [f32]; 6]) {
     let TermsRow { i0, grad0, i1, grad1, u, v, weights, y } = *row;
     let Shape3 { h, w, .. } = i0.shape;
     let [r11, r12, r22, rb1, rb2, rs] = out;
     // Chunks of the row on the stack, so no row allocates.
     const CHUNK: usize = 64;
-    let mut derivatives = [[0.0f32; 8]; CHUNK];
+    // One plane per derivative, so the systems' loop reads each as a vector.
+    let mut derivatives = [[0.0f32; CHUNK]; 8];
     for x0 in (0..w).step_by(CHUNK) {
         let n = CHUNK.min(w - x0);
-        for (k, d) in derivatives[..n].iter_mut().enumerate() {
+        let mut k = 0;
+        while k < n {
+            #[cfg(target_arch = "x86_64")]
+            if AVX2 && k + 8 <= n {
+                // SAFETY: AVX2 is only set by `terms_row_avx2`, which runs where it was
+                // detected; the 8 pixels lie in the row and in the chunk.
+                unsafe { refine_derivatives8_avx2(row, x0 + k, &mut derivatives, k) };
+                k += 8;
+                continue;
+            }
             let (x, p) = (x0 + k, y * w + x0 + k);
-            *d = refine_derivatives(&i0.data, &grad0.data, &i1.data, &grad1.data, h, w, x, y, u[p], v[p]);
+            let d = refine_derivatives(&i0.data, &grad0.data, &i1.data, &grad1.data, h, w, x, y, u[p], v[p]);
+            for (plane, value) in derivatives.iter_mut().zip(d) {
+                plane[k] = value;
+            }
+            k += 1;
         }
-        for (k, &d) in derivatives[..n].iter().enumerate() {
-            let (x, t) = (x0 + k, data_system(d, weights));
-            r11[x] = t[0];
-            r12[x] = t[1];
-            r22[x] = t[2];
-            rb1[x] = t[3];
-            rb2[x] = t[4];
+        let span = x0..x0 + n;
+        let (o11, o12, o22) = (&mut r11[span.clone()], &mut r12[span.clone()], &mut r22[span.clone()]);
+        let (ob1, ob2) = (&mut rb1[span.clone()], &mut rb2[span]);
+        for k in 0..n {
+            let t = data_system(std::array::from_fn(|j| derivatives[j][k]), weights);
+            (o11[k], o12[k], o22[k], ob1[k], ob2[k]) = (t[0], t[1], t[2], t[3], t[4]);
         }
     }
     // The smoothness weights: the interior of the row (both forward differences present)
@@ -1015,6 +1132,50 @@ mod tests {
                 // SAFETY: AVX2 was detected above.
                 unsafe { search_row_avx2::<8>(&row, &mut u1, &mut v1) };
                 assert_eq!((u0, v0), (u1, v1), "patch row {py}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_avx2_data_terms_give_the_portable_results() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // Smooth random images and two flows: a smooth one (groups of 8 pixels share
+            // one to three integer displacements) and a rough one reaching past every
+            // side (more, and clamped neighbourhoods), on a width that leaves a remainder.
+            let (h, w) = (23, 61);
+            let mut rng = Rng::new(17);
+            let mut noise = |scale: f64| rng.range(-scale, scale) as f32;
+            let image = |noise: &mut dyn FnMut(f64) -> f32, phase: f32| {
+                let data = (0..h * w)
+                    .map(|i| {
+                        let (x, y) = ((i % w) as f32, (i / w) as f32);
+                        128.0 + 60.0 * (0.21 * x + phase).sin() * (0.17 * y).cos() + noise(4.0)
+                    })
+                    .collect();
+                Tensor::from_vec(Shape3::new(1, h, w), data)
+            };
+            let (i0, i1) = (image(&mut noise, 0.0), image(&mut noise, 0.4));
+            let (grad0, grad1) = (crate::cpu::image_gradient(&i0).unwrap(), crate::cpu::image_gradient(&i1).unwrap());
+            let smooth: Vec<f32> =
+                (0..2 * h * w).map(|i| 2.3 + 0.09 * (i % w) as f32 - 0.05 * (i / w % h) as f32).collect();
+            let rough: Vec<f32> = (0..2 * h * w).map(|_| noise(9.0)).collect();
+            let weights = RefineWeights { delta: 5.0, gamma: 10.0, alpha: 10.0 };
+            for flow in [smooth, rough] {
+                let (u, v) = flow.split_at(h * w);
+                for y in 0..h {
+                    let row = TermsRow { i0: &i0, grad0: &grad0, i1: &i1, grad1: &grad1, u, v, weights, y };
+                    let mut a = vec![vec![0.0f32; w]; 6];
+                    let mut b = vec![vec![0.0f32; w]; 6];
+                    fn planes(p: &mut [Vec<f32>]) -> [&mut [f32]; 6] {
+                        let mut it = p.iter_mut().map(|r| r.as_mut_slice());
+                        std::array::from_fn(|_| it.next().unwrap())
+                    }
+                    terms_row_any::<false>(&row, planes(&mut a));
+                    // SAFETY: AVX2 was detected above.
+                    unsafe { terms_row_avx2(&row, planes(&mut b)) };
+                    assert_eq!(a, b, "row {y}");
+                }
             }
         }
     }

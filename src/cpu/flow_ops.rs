@@ -565,8 +565,10 @@ impl AxisTap {
     #[inline(always)]
     fn new(s: f32, n: usize) -> Self {
         let s = s.clamp(0.0, (n - 1) as f32);
-        let i0 = s as usize;
-        AxisTap { i0, i1: (i0 + 1).min(n - 1), a: s - i0 as f32 }
+        // In [0, n - 1], so the signed conversion (cheaper than the unsigned one) is exact.
+        let i = s as i32;
+        let i0 = i as usize;
+        AxisTap { i0, i1: (i0 + 1).min(n - 1), a: s - i as f32 }
     }
 }
 

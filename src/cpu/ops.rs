@@ -510,9 +510,14 @@ pub fn prepare_image(
         let src = &pixels[y * width * src_channels..][..width * src_channels];
         match (order, src_channels) {
             (PixelOrder::Grey, 1) => dst.iter_mut().zip(src).for_each(|(d, &p)| *d = p as f32 * scale),
-            (PixelOrder::Grey, _) => dst.iter_mut().zip(src.chunks_exact(3)).for_each(|(d, p)| {
-                *d = (0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32) * scale;
-            }),
+            (PixelOrder::Grey, _) => {
+                // Indexed, so the three-byte stride vectorises.
+                let src = &src[..3 * dst.len()];
+                for (x, d) in dst.iter_mut().enumerate() {
+                    let (r, g, b) = (src[3 * x] as f32, src[3 * x + 1] as f32, src[3 * x + 2] as f32);
+                    *d = (0.299 * r + 0.587 * g + 0.114 * b) * scale;
+                }
+            }
             (_, 1) => dst.iter_mut().zip(src).for_each(|(d, &p)| *d = p as f32 * scale),
             (_, _) => {
                 let k = if order == PixelOrder::Bgr { 2 - ch } else { ch };
