@@ -354,10 +354,9 @@ fn evaluate_patch<const P: usize, const AVX2: bool>(p: &Template<'_, P>, u: f32,
     let columns_inside = x >= 0 && x + (P as isize) < w as isize;
     let inside = columns_inside && y >= 0 && y + (P as isize) < h as isize;
     #[cfg(target_arch = "x86_64")]
-    if AVX2 && P == 8 && columns_inside {
-        // SAFETY: AVX2 is only set by `search_row_avx2`, which runs where it was detected;
-        // the footprint's 9 columns lie inside the image (its rows are clamped).
-        return unsafe { evaluate_patch8_avx2(p, x as usize, y, ax, ay) };
+    if AVX2 && P == 8 {
+        // SAFETY: AVX2 is only set by `search_row_avx2`, which runs where it was detected.
+        return unsafe { evaluate_patch8_avx2(p, x, y, ax, ay) };
     }
     for r in 0..P {
         let yy = y + r as isize;
@@ -393,29 +392,43 @@ fn evaluate_patch<const P: usize, const AVX2: bool>(p: &Template<'_, P>, u: f32,
     (total(&ssd), total(&bx), total(&by))
 }
 
-/// `evaluate_patch` for an 8x8 patch whose footprint's columns lie inside the image, in
-/// AVX2 intrinsics, a patch row per vector: the same operations in the same order
-/// (`lerp2` of the clamped rows, then the column sums and `total`), so the same results.
-/// (x, y) is the sample's top-left pixel; rows above or below the image are clamped, as
-/// `sample` clamps them.
+/// `evaluate_patch` for an 8x8 patch in AVX2 intrinsics, a patch row per vector: the same
+/// operations in the same order (`lerp2` of the clamped rows and columns, then the column
+/// sums and `total`), so the same results. (x, y) is the sample's top-left pixel; a
+/// footprint that reaches past a side reads the clamped pixels `sample` reads, copied into
+/// a row buffer first.
 ///
 /// # Safety
-/// The CPU must support AVX2, P must be 8 and the columns `x` to `x + 8` must lie in the
-/// image.
+/// The CPU must support AVX2 and P must be 8.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn evaluate_patch8_avx2<const P: usize>(
     p: &Template<'_, P>,
-    x: usize,
+    x: isize,
     y: isize,
     ax: f32,
     ay: f32,
 ) -> (f32, f32, f32) {
     use std::arch::x86_64::*;
     let (h, w) = (p.h, p.w);
-    assert!(x + 8 < w && p.i1.len() == h * w);
-    // The 9 samples of image row `yy` (clamped) from column x.
-    let line = |yy: isize| p.i1.as_ptr().add(clampi(yy, h) * w + x);
+    assert!(P == 8 && p.i1.len() == h * w);
+    // The footprint's 9 rows, each 9 samples from column x (clamped).
+    let mut clamped = [[0.0f32; 9]; 9];
+    let columns_inside = x >= 0 && x + 8 < w as isize;
+    let start = |r: usize| clampi(y + r as isize, h) * w;
+    if !columns_inside {
+        for (r, buffer) in clamped.iter_mut().enumerate() {
+            let line = &p.i1[start(r)..start(r) + w];
+            for (c, v) in buffer.iter_mut().enumerate() {
+                *v = line[clampi(x + c as isize, w)];
+            }
+        }
+    }
+    let lines: [*const f32; 9] = std::array::from_fn(|r| match columns_inside {
+        true => p.i1[start(r) + x as usize..][..9].as_ptr(),
+        false => clamped[r].as_ptr(),
+    });
+    let line = |r: isize| lines[(r - y) as usize];
     let row = |a: &[f32; P]| _mm256_loadu_ps(a.as_ptr());
     let (bx0, bx1) = (_mm256_set1_ps(1.0 - ax), _mm256_set1_ps(ax));
     let (by0, by1) = (_mm256_set1_ps(1.0 - ay), _mm256_set1_ps(ay));
