@@ -30,6 +30,8 @@ fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
 }
 
 fn main() {
+    // As the `deepavo` command does: freed buffers are reused, not faulted in again.
+    deepavo::cpu::retain_freed_memory();
     let all: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
     let (sets, args): (Vec<String>, Vec<String>) = all.into_iter().partition(|a| a.contains('='));
     let (width, height) = args

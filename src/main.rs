@@ -44,6 +44,7 @@ enum Command {
 }
 
 fn main() {
+    deepavo::cpu::retain_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bench(args) => cli::bench::run(args),

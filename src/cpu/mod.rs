@@ -22,6 +22,24 @@ pub fn on_worker<T: Send>(work: impl FnOnce() -> T + Send) -> T {
     rayon::scope(|_| work())
 }
 
+/// Lets the process keep the memory it frees for its next allocations (glibc on Linux;
+/// elsewhere nothing). By default glibc maps every block over 128 KiB afresh and hands
+/// freed memory at the top of a heap back to the system, so every frame of the CPU
+/// backend, whose ops allocate their outputs, page-faults its large buffers in again:
+/// about 320 faults per 614x186 flow pair (`perf stat -e page-faults deepavo flow A B
+/// --repeat N`), 3 with this. Process-wide, so the `deepavo` command and the benchmarks
+/// call it, and a program that embeds the library may call it once at start; the cost is
+/// that the process keeps its peak memory (up to 256 MiB freed) instead of returning it.
+pub fn retain_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes two of the allocator's thresholds (blocks up to 32 MiB
+    // come from the heaps, up to 256 MiB freed at a heap's top stay mapped).
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
+
 use crate::layers::Shape3;
 
 /// A CHW float tensor.
