@@ -9,7 +9,10 @@ a benchmark-only dependency) the same pairs also go through OpenCV's DIS optical
 (presets MEDIUM and FAST) for comparison, and the last column is the ratio of each mean
 EPE to DIS MEDIUM's in the same bucket.
     python3 benches/scripts/synth_flow_eval.py [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
-        [--settings dis (default),tvl1 odometry] [--setting 'NAME=FLAGS' ...]
+        [--settings dis (default),tvl1 odometry] [--setting 'NAME=FLAGS' ...] [--by-motion]
+`--by-motion` adds a second table: the pixels grouped by the length of their true motion,
+each group's share of the pixels and each setting's mean EPE there and its part of the
+mean EPE over all pixels (where the error is).
 Run from the repository root after `cargo build --release`.
 """
 
@@ -49,6 +52,8 @@ def main():
     ap.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated subset of: " + ", ".join(SETTINGS))
     ap.add_argument("--setting", action="append", default=[], metavar="NAME=FLAGS",
                     help="one more row: `deepavo flow` with these flags, e.g. 'stride 2=--set patch_stride=2'")
+    ap.add_argument("--by-motion", action="store_true",
+                    help="also tabulate the error by the length of the true motion")
     args = ap.parse_args()
     for extra in args.setting:
         name, _, flags = extra.partition("=")
@@ -74,12 +79,23 @@ def main():
         poses = np.loadtxt(os.path.join(data, "poses", "00.txt")).reshape(-1, 3, 4)
         speed = np.linalg.norm(np.diff(poses[:, :, 3], axis=0), axis=1) * 10.0  # 10 Hz
         rows = collections.defaultdict(list)
+        # Per (setting, motion group): summed error, over every pair's mean (each pair
+        # weighs as in the mean EPE); and each group's summed share of the pixels.
+        motion_groups = [0, 2, 5, 10, 20, 30, 60, np.inf]
+        by_motion = collections.defaultdict(float)
+        shares = collections.defaultdict(float)
+        pairs = 0
         out = os.path.join(tmp, "est.flo")
         for f in range(0, len(speed), args.every):
             a = os.path.join(data, "sequences", "00", "image_2", f"{f:06d}.png")
             b = os.path.join(data, "sequences", "00", "image_2", f"{f + 1:06d}.png")
             gt = read_flo(os.path.join(data, "flow", "00", f"{f:06d}.flo"))
             valid = (np.abs(gt) < 1e9).all(-1)
+            length = np.linalg.norm(np.where(valid[..., None], gt, 0), axis=-1)
+            group = np.digitize(length, motion_groups[1:-1])
+            pairs += 1
+            for g in range(len(motion_groups) - 1):
+                shares[g] += ((group == g) & valid).sum() / valid.sum()
             for name in names:
                 if name in SETTINGS:
                     subprocess.run([EXE, "flow", a, b, "--out", out, *SETTINGS[name]], check=True,
@@ -88,8 +104,11 @@ def main():
                 else:
                     grey = [cv2.cvtColor(cv2.imread(p), cv2.COLOR_BGR2GRAY) for p in (a, b)]
                     est = opencv[name].calc(grey[0], grey[1], None)
-                err = np.linalg.norm(est - gt, axis=-1)[valid]
+                full = np.linalg.norm(est - gt, axis=-1)
+                err = full[valid]
                 rows[(name, min(int(speed[f] // 5), 4))].append((err.mean(), (err > 3).mean()))
+                for g in range(len(motion_groups) - 1):
+                    by_motion[(name, g)] += full[(group == g) & valid].sum() / valid.sum()
     print(f"synthetic driving {width}x{height}, seed {args.seed}, generator version {version}, "
           f"every {args.every}th pair")
     print("setting | speed m/s | pairs | mean EPE px | > 3 px % | EPE / DIS MEDIUM")
@@ -112,6 +131,16 @@ def main():
             ref = mean_epe(peer, bucket) if peer in names else np.zeros((0, 2))
             ratio = f"{v[:, 0].mean() / ref[:, 0].mean():.2f}" if len(ref) else "-"
             print(f"{name} | {label} | {len(v)} | {v[:, 0].mean():.2f} | {100 * v[:, 1].mean():.1f} | {ratio}")
+    if args.by_motion:
+        print()
+        print("true motion px | share of pixels % | " + " | ".join(f"{n}: EPE there / part of the mean EPE" for n in names))
+        for g in range(len(motion_groups) - 1):
+            lo, hi = motion_groups[g], motion_groups[g + 1]
+            label = f"{lo}-{hi}" if np.isfinite(hi) else f">= {lo}"
+            share = shares[g] / pairs
+            cells = [f"{by_motion[(n, g)] / pairs / share:.2f} / {by_motion[(n, g)] / pairs:.3f}" if share else "-"
+                     for n in names]
+            print(f"{label} | {100 * share:.1f} | " + " | ".join(cells))
 
 
 if __name__ == "__main__":
