@@ -636,7 +636,7 @@ fn search_row<const PR: usize>(inputs: &SearchInputs<'_>, y: usize, simd: Simd) 
                     }
                 }
             }
-            let best = best_candidate::<PR>(&grid, &p0, mean0, r, &dx2, simd);
+            let best = best_candidate::<PR>(&Scoring { grid: &grid, p0: &p0, mean0, r, dx2: &dx2 }, simd);
             (u + best.1 as f32, v + best.2 as f32)
         });
     }
@@ -737,36 +737,44 @@ struct SearchInputs<'a> {
     radius: usize,
 }
 
+/// What the candidate scoring of one pixel reads: its sample grid, its zero-mean patch's
+/// cells and mean, the radius and each lane's dx^2.
+struct Scoring<'a> {
+    grid: &'a [f32; SEARCH_GRID_ROWS * SEARCH_GRID_STRIDE],
+    p0: &'a [f32; SEARCH_PATCH_CELLS],
+    mean0: f32,
+    r: isize,
+    dx2: &'a [f32; SEARCH_LANES],
+}
+
+/// Each lane's best candidate so far: its cost, |d|^2 and dy.
+struct LaneBest {
+    cost: [f32; SEARCH_LANES],
+    length2: [f32; SEARCH_LANES],
+    dy: [f32; SEARCH_LANES],
+}
+
 /// The best candidate of one pixel's sample grid: (cost, dx, dy). The costs of one row of
 /// candidates (all dx for one dy, one per lane) are summed side by side, each in patch
 /// order. Each lane keeps its best candidate: the lowest cost, ties to the shorter offset,
 /// then to the first row; the lanes are compared the same way at the end, ties to the
 /// first lane. That is a row-major scan's choice, without a branch per candidate.
 #[inline(always)]
-fn best_candidate<const PR: usize>(
-    grid: &[f32; SEARCH_GRID_ROWS * SEARCH_GRID_STRIDE],
-    p0: &[f32; SEARCH_PATCH_CELLS],
-    mean0: f32,
-    r: isize,
-    dx2: &[f32; SEARCH_LANES],
-    simd: Simd,
-) -> (f32, isize, isize) {
-    let mut lane_cost = [f32::INFINITY; SEARCH_LANES];
-    let mut lane_length2 = [0.0f32; SEARCH_LANES];
-    let mut lane_dy = [0.0f32; SEARCH_LANES];
+fn best_candidate<const PR: usize>(s: &Scoring<'_>, simd: Simd) -> (f32, isize, isize) {
+    let Scoring { grid, p0, mean0, r, dx2 } = *s;
+    let mut lanes =
+        LaneBest { cost: [f32::INFINITY; SEARCH_LANES], length2: [0.0; SEARCH_LANES], dy: [0.0; SEARCH_LANES] };
     match simd {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: `Simd::Avx2` is only chosen where AVX2 was detected.
-        // One vector of lanes covers radii up to 3.
+        // SAFETY: `Simd::Avx2` and `Simd::Avx512` are only chosen where AVX2 (and
+        // AVX-512F) were detected. One AVX2 vector of lanes covers radii up to 3.
         Simd::Avx2 | Simd::Avx512 => unsafe {
-            let lanes = (&mut lane_cost, &mut lane_length2, &mut lane_dy);
             if 2 * r >= 8 && matches!(simd, Simd::Avx512) {
-                // SAFETY: `Simd::Avx512` is only chosen where AVX-512F was detected.
-                score_rows_avx512::<PR>(grid, p0, mean0, r, dx2, lanes.0, lanes.1, lanes.2)
+                score_rows_avx512::<PR>(s, &mut lanes)
             } else if 2 * r < 8 {
-                score_rows_avx2::<PR, 1>(grid, p0, mean0, r, dx2, lanes.0, lanes.1, lanes.2)
+                score_rows_avx2::<PR, 1>(s, &mut lanes)
             } else {
-                score_rows_avx2::<PR, 2>(grid, p0, mean0, r, dx2, lanes.0, lanes.1, lanes.2)
+                score_rows_avx2::<PR, 2>(s, &mut lanes)
             }
         },
         Simd::Portable => {
@@ -796,9 +804,9 @@ fn best_candidate<const PR: usize>(
                 let (dyf, dy2) = (dy as f32, (dy * dy) as f32);
                 for l in 0..SEARCH_LANES {
                     let length2 = dx2[l] + dy2;
-                    let (c, bc) = (cost[l], lane_cost[l]);
-                    if c < bc || (c == bc && length2 < lane_length2[l]) {
-                        (lane_cost[l], lane_length2[l], lane_dy[l]) = (c, length2, dyf);
+                    let (c, bc) = (cost[l], lanes.cost[l]);
+                    if c < bc || (c == bc && length2 < lanes.length2[l]) {
+                        (lanes.cost[l], lanes.length2[l], lanes.dy[l]) = (c, length2, dyf);
                     }
                 }
             }
@@ -806,7 +814,7 @@ fn best_candidate<const PR: usize>(
     }
     let mut best = (f32::INFINITY, 0.0f32, 0isize, 0.0f32);
     for i in 0..(2 * r + 1) as usize {
-        let (c, length2, dyf) = (lane_cost[i], lane_length2[i], lane_dy[i]);
+        let (c, length2, dyf) = (lanes.cost[i], lanes.length2[i], lanes.dy[i]);
         if c < best.0 || (c == best.0 && (length2 < best.1 || (length2 == best.1 && dyf < best.3))) {
             best = (c, length2, i as isize - r, dyf);
         }
@@ -822,18 +830,9 @@ fn best_candidate<const PR: usize>(
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn score_rows_avx2<const PR: usize, const HALVES: usize>(
-    grid: &[f32; SEARCH_GRID_ROWS * SEARCH_GRID_STRIDE],
-    p0: &[f32; SEARCH_PATCH_CELLS],
-    mean0: f32,
-    r: isize,
-    dx2: &[f32; SEARCH_LANES],
-    lane_cost: &mut [f32; SEARCH_LANES],
-    lane_length2: &mut [f32; SEARCH_LANES],
-    lane_dy: &mut [f32; SEARCH_LANES],
-) {
+unsafe fn score_rows_avx2<const PR: usize, const HALVES: usize>(s: &Scoring<'_>, lanes: &mut LaneBest) {
     use std::arch::x86_64::*;
+    let Scoring { grid, p0, mean0, r, dx2 } = *s;
     let side = 2 * PR + 1;
     let area = _mm256_set1_ps((side * side) as f32);
     let magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
@@ -879,7 +878,7 @@ unsafe fn score_rows_avx2<const PR: usize, const HALVES: usize>(
             b[2] = _mm256_blendv_ps(b[2], dyf, better);
         }
     }
-    for (k, out) in [lane_cost, lane_length2, lane_dy].into_iter().enumerate() {
+    for (k, out) in [&mut lanes.cost, &mut lanes.length2, &mut lanes.dy].into_iter().enumerate() {
         for (h, b) in best.iter().enumerate() {
             _mm256_storeu_ps(out.as_mut_ptr().add(8 * h), b[k]);
         }
@@ -893,18 +892,9 @@ unsafe fn score_rows_avx2<const PR: usize, const HALVES: usize>(
 /// The CPU must support AVX-512F.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn score_rows_avx512<const PR: usize>(
-    grid: &[f32; SEARCH_GRID_ROWS * SEARCH_GRID_STRIDE],
-    p0: &[f32; SEARCH_PATCH_CELLS],
-    mean0: f32,
-    r: isize,
-    dx2: &[f32; SEARCH_LANES],
-    lane_cost: &mut [f32; SEARCH_LANES],
-    lane_length2: &mut [f32; SEARCH_LANES],
-    lane_dy: &mut [f32; SEARCH_LANES],
-) {
+unsafe fn score_rows_avx512<const PR: usize>(s: &Scoring<'_>, lanes: &mut LaneBest) {
     use std::arch::x86_64::*;
+    let Scoring { grid, p0, mean0, r, dx2 } = *s;
     const _: () = assert!(SEARCH_LANES == 16, "one AVX-512 vector of lanes");
     let side = 2 * PR + 1;
     let area = _mm512_set1_ps((side * side) as f32);
@@ -940,9 +930,9 @@ unsafe fn score_rows_avx512<const PR: usize>(
         best_length2 = _mm512_mask_blend_ps(better, best_length2, length2);
         best_dy = _mm512_mask_blend_ps(better, best_dy, _mm512_set1_ps(dy as f32));
     }
-    _mm512_storeu_ps(lane_cost.as_mut_ptr(), best_cost);
-    _mm512_storeu_ps(lane_length2.as_mut_ptr(), best_length2);
-    _mm512_storeu_ps(lane_dy.as_mut_ptr(), best_dy);
+    _mm512_storeu_ps(lanes.cost.as_mut_ptr(), best_cost);
+    _mm512_storeu_ps(lanes.length2.as_mut_ptr(), best_length2);
+    _mm512_storeu_ps(lanes.dy.as_mut_ptr(), best_dy);
 }
 
 /// The largest search radius and patch radius the CPU search is built for (the GPU's).
