@@ -250,15 +250,23 @@ def test_an_odometer_cannot_be_copied_or_pickled(deepavo):
 
 def test_a_long_flow_can_be_interrupted(deepavo):
     import _thread
+    import signal
 
     big = np.random.default_rng(1).integers(0, 256, (2048, 2048), dtype=np.uint8)
+    # Python's own Ctrl-C handler, whatever the runner inherited: a shell that starts the
+    # tests in the background without job control ignores SIGINT, and then Python never
+    # installs it and interrupt_main does nothing.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.3, _thread.interrupt_main)
-    timer.start()
-    start = time.perf_counter()
-    with pytest.raises(KeyboardInterrupt):
-        deepavo.flow(big, big, backend="cpu", preset="accurate")
-    timer.cancel()
-    assert time.perf_counter() - start < 3.0, "the interrupt waited for the whole flow"
+    try:
+        timer.start()
+        start = time.perf_counter()
+        with pytest.raises(KeyboardInterrupt):
+            deepavo.flow(big, big, backend="cpu", preset="accurate")
+        assert time.perf_counter() - start < 3.0, "the interrupt waited for the whole flow"
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_timed_frames_give_tum_lines(deepavo):
