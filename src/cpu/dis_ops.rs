@@ -436,13 +436,8 @@ unsafe fn evaluate_patch8_avx2<const P: usize>(
     let mut sd = _mm256_setzero_ps();
     for (r, dr) in d.iter_mut().enumerate() {
         let (top, bottom) = (line(y + r as isize), line(y + r as isize + 1));
-        let upper =
-            _mm256_add_ps(_mm256_mul_ps(bx0, _mm256_loadu_ps(top)), _mm256_mul_ps(bx1, _mm256_loadu_ps(top.add(1))));
-        let lower = _mm256_add_ps(
-            _mm256_mul_ps(bx0, _mm256_loadu_ps(bottom)),
-            _mm256_mul_ps(bx1, _mm256_loadu_ps(bottom.add(1))),
-        );
-        let sample = _mm256_add_ps(_mm256_mul_ps(by0, upper), _mm256_mul_ps(by1, lower));
+        let corners = [top, top.add(1), bottom, bottom.add(1)].map(|q| _mm256_loadu_ps(q));
+        let sample = super::lerp2_avx2(corners, [bx0, bx1], [by0, by1]);
         *dr = _mm256_sub_ps(sample, row(&p.t[r]));
         sd = _mm256_add_ps(sd, *dr);
     }
@@ -590,9 +585,7 @@ unsafe fn densify_span8_avx2(
     let (bx0, bx1) = (_mm256_set1_ps(1.0 - ax), _mm256_set1_ps(ax));
     let (by0, by1) = (_mm256_set1_ps(1.0 - ay), _mm256_set1_ps(ay));
     let load = |s: &[f32], k: usize| _mm256_loadu_ps(s.as_ptr().add(k));
-    let upper = _mm256_add_ps(_mm256_mul_ps(bx0, load(a, 0)), _mm256_mul_ps(bx1, load(a, 1)));
-    let lower = _mm256_add_ps(_mm256_mul_ps(bx0, load(b, 0)), _mm256_mul_ps(bx1, load(b, 1)));
-    let warped = _mm256_add_ps(_mm256_mul_ps(by0, upper), _mm256_mul_ps(by1, lower));
+    let warped = super::lerp2_avx2([load(a, 0), load(a, 1), load(b, 0), load(b, 1)], [bx0, bx1], [by0, by1]);
     let magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
     let one = _mm256_set1_ps(1.0);
     let error = _mm256_and_ps(_mm256_sub_ps(warped, load(i0, 0)), magnitude);
@@ -717,11 +710,8 @@ unsafe fn refine_derivatives8_avx2<const CHUNK: usize>(
         // `lerp2` of the 2x2 footprints at (c + dx + lane, r + dy).
         let sample = |data: &[f32], dx: isize, dy: isize| {
             let at = ((r as isize + dy) as usize) * w + (c as isize + dx) as usize;
-            let (a, b) = (load(data, at), load(data, at + 1));
-            let (cc, d) = (load(data, at + w), load(data, at + w + 1));
-            let upper = _mm256_add_ps(_mm256_mul_ps(bx, a), _mm256_mul_ps(ax, b));
-            let lower = _mm256_add_ps(_mm256_mul_ps(bx, cc), _mm256_mul_ps(ax, d));
-            _mm256_add_ps(_mm256_mul_ps(by, upper), _mm256_mul_ps(ay, lower))
+            let corners = [at, at + 1, at + w, at + w + 1].map(|q| load(data, q));
+            super::lerp2_avx2(corners, [bx, ax], [by, ay])
         };
         let (wx, wy) = (sample(g1x, 0, 0), sample(g1y, 0, 0));
         let iz = _mm256_sub_ps(sample(&i1.data, 0, 0), i0v);
@@ -1115,6 +1105,18 @@ mod tests {
     use super::*;
     use crate::cpu::test_rng::Rng;
 
+    /// 128 + 60 sin(fx x + phase) cos(fy y) plus uniform noise of +-`noise`, h x w: texture
+    /// that Gauss-Newton steps and the refinement's derivatives can follow.
+    fn smooth_image(h: usize, w: usize, rng: &mut Rng, [fx, fy, phase]: [f32; 3], noise: f64) -> Tensor {
+        let data = (0..h * w)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                128.0 + 60.0 * (fx * x + phase).sin() * (fy * y).cos() + rng.range(-noise, noise) as f32
+            })
+            .collect();
+        Tensor::from_vec(Shape3::new(1, h, w), data)
+    }
+
     #[test]
     fn the_avx2_patch_evaluation_gives_the_portable_results() {
         #[cfg(target_arch = "x86_64")]
@@ -1123,15 +1125,9 @@ mod tests {
             // with noise, and start vectors that put some patches across the sides.
             let (h, w) = (37, 53);
             let mut rng = Rng::new(5);
+            let i0 = smooth_image(h, w, &mut rng, [0.3, 0.23, 0.0], 5.0);
             let mut noise = |scale: f64| rng.range(-scale, scale) as f32;
-            let i0: Vec<f32> = (0..h * w)
-                .map(|i| {
-                    let (x, y) = ((i % w) as f32, (i / w) as f32);
-                    128.0 + 60.0 * (0.3 * x).sin() * (0.23 * y).cos() + noise(5.0)
-                })
-                .collect();
-            let i1: Vec<f32> = i0.iter().map(|&v| v + noise(8.0)).collect();
-            let (i0, i1) = (Tensor::from_vec(Shape3::new(1, h, w), i0), Tensor::from_vec(Shape3::new(1, h, w), i1));
+            let i1 = Tensor::from_vec(i0.shape, i0.data.iter().map(|&v| v + noise(8.0)).collect());
             let grad0 = crate::cpu::image_gradient(&i0).unwrap();
             let start: Vec<f32> = (0..2 * h * w).map(|_| noise(6.0)).collect();
             let start = Tensor::from_vec(Shape3::new(2, h, w), start);
@@ -1158,17 +1154,9 @@ mod tests {
             // side (more, and clamped neighbourhoods), on a width that leaves a remainder.
             let (h, w) = (23, 61);
             let mut rng = Rng::new(17);
+            let i0 = smooth_image(h, w, &mut rng, [0.21, 0.17, 0.0], 4.0);
+            let i1 = smooth_image(h, w, &mut rng, [0.21, 0.17, 0.4], 4.0);
             let mut noise = |scale: f64| rng.range(-scale, scale) as f32;
-            let image = |noise: &mut dyn FnMut(f64) -> f32, phase: f32| {
-                let data = (0..h * w)
-                    .map(|i| {
-                        let (x, y) = ((i % w) as f32, (i / w) as f32);
-                        128.0 + 60.0 * (0.21 * x + phase).sin() * (0.17 * y).cos() + noise(4.0)
-                    })
-                    .collect();
-                Tensor::from_vec(Shape3::new(1, h, w), data)
-            };
-            let (i0, i1) = (image(&mut noise, 0.0), image(&mut noise, 0.4));
             let (grad0, grad1) = (crate::cpu::image_gradient(&i0).unwrap(), crate::cpu::image_gradient(&i1).unwrap());
             let smooth: Vec<f32> =
                 (0..2 * h * w).map(|i| 2.3 + 0.09 * (i % w) as f32 - 0.05 * (i / w % h) as f32).collect();

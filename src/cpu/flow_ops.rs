@@ -59,39 +59,27 @@ pub fn pyramid_down(input: &Tensor) -> Tensor {
     };
     let per_task = rows_per_task(ow);
     out.data.par_chunks_mut(ow.max(1) * per_task).enumerate().for_each(|(task, chunk)| {
-        // The row sums of the last five input rows read (channel and row), oldest replaced.
-        let mut cache: Vec<(usize, Vec<f32>)> = Vec::with_capacity(5);
-        let mut next = 0;
+        // The row sums of the last five input rows read, input row (of all channels) k in
+        // slot k % 5: an output row reads five consecutive rows (or repeats of a clamped
+        // one), so they never share a slot.
+        let mut keys = [usize::MAX; 5];
+        let mut sums = vec![0.0f32; 5 * ow];
         for (k, dst) in chunk.chunks_mut(ow.max(1)).enumerate() {
             let row = task * per_task + k;
             let (ch, oy) = (row / oh, row % oh);
-            let mut slots = [0usize; 5];
-            for (j, slot) in slots.iter_mut().enumerate() {
+            let slots: [usize; 5] = std::array::from_fn(|j| {
                 let key = ch * h + clampi(2 * oy as isize + j as isize - 2, h);
-                *slot = match cache.iter().position(|(k, _)| *k == key) {
-                    Some(i) => i,
-                    None => {
-                        let src = &input.data[key * w..][..w];
-                        let i = if cache.len() < 5 {
-                            cache.push((key, vec![0.0; ow]));
-                            cache.len() - 1
-                        } else {
-                            // The oldest entry; never one this output row still reads, as
-                            // its rows are consecutive and at most five.
-                            let i = next;
-                            next = (next + 1) % 5;
-                            cache[i].0 = key;
-                            i
-                        };
-                        row_sums(src, &mut cache[i].1);
-                        i
-                    }
-                };
-            }
+                let slot = key % 5;
+                if keys[slot] != key {
+                    keys[slot] = key;
+                    row_sums(&input.data[key * w..][..w], &mut sums[slot * ow..][..ow]);
+                }
+                slot
+            });
             for (ox, d) in dst.iter_mut().enumerate() {
                 let mut sum = 0.0f32;
                 for (wy, &slot) in BINOMIAL.iter().zip(&slots) {
-                    sum += wy * cache[slot].1[ox];
+                    sum += wy * sums[slot * ow + ox];
                 }
                 *d = sum;
             }
@@ -670,9 +658,8 @@ unsafe fn sample_grid_row_avx2(
         let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32((n - g) as i32), lanes);
         let load = |s: &[f32], k: usize| _mm256_maskload_ps(s.as_ptr().add(k), mask);
         let (wa, wb) = (load(xa, g), load(xb, g));
-        let upper = _mm256_add_ps(_mm256_mul_ps(wb, load(r0, g)), _mm256_mul_ps(wa, load(r0, g + 1)));
-        let lower = _mm256_add_ps(_mm256_mul_ps(wb, load(r1, g)), _mm256_mul_ps(wa, load(r1, g + 1)));
-        let cell = _mm256_add_ps(_mm256_mul_ps(rb, upper), _mm256_mul_ps(ra, lower));
+        let corners = [load(r0, g), load(r0, g + 1), load(r1, g), load(r1, g + 1)];
+        let cell = super::lerp2_avx2(corners, [wb, wa], [rb, ra]);
         _mm256_maskstore_ps(cells.as_mut_ptr().add(g), mask, cell);
     }
 }

@@ -22,12 +22,33 @@ pub fn on_worker<T: Send>(work: impl FnOnce() -> T + Send) -> T {
     rayon::scope(|_| work())
 }
 
+/// `lerp2` of vectors of samples in AVX2: (1 - ay) ((1 - ax) a + ax b) + ay ((1 - ax) c +
+/// ax d), the weights given as `[1 - ax, ax]` and `[1 - ay, ay]` (one per lane or the same
+/// in all), the scalar expression's operations in its order (no fused multiply-add), so
+/// each lane equals the scalar `lerp2` of its samples.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(crate) unsafe fn lerp2_avx2(
+    [a, b, c, d]: [std::arch::x86_64::__m256; 4],
+    [bx, ax]: [std::arch::x86_64::__m256; 2],
+    [by, ay]: [std::arch::x86_64::__m256; 2],
+) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let upper = _mm256_add_ps(_mm256_mul_ps(bx, a), _mm256_mul_ps(ax, b));
+    let lower = _mm256_add_ps(_mm256_mul_ps(bx, c), _mm256_mul_ps(ax, d));
+    _mm256_add_ps(_mm256_mul_ps(by, upper), _mm256_mul_ps(ay, lower))
+}
+
 /// Lets the process keep the memory it frees for its next allocations (glibc on Linux;
 /// elsewhere nothing). By default glibc maps every block over 128 KiB afresh and hands
 /// freed memory at the top of a heap back to the system, so every frame of the CPU
 /// backend, whose ops allocate their outputs, page-faults its large buffers in again:
 /// about 320 faults per 614x186 flow pair (`perf stat -e page-faults deepavo flow A B
-/// --repeat N`), 3 with this. Process-wide, so the `deepavo` command and the benchmarks
+/// --repeat N`), about 10 with this. Process-wide, so the `deepavo` command and the benchmarks
 /// call it, and a program that embeds the library may call it once at start; the cost is
 /// that the process keeps its peak memory (up to 256 MiB freed) instead of returning it.
 pub fn retain_freed_memory() {
