@@ -5,7 +5,7 @@
 //! 21 runs, `DisConfig::default()`; each key=value changes one parameter, as `deepavo flow
 //! --set` does).
 
-use deepavo::cpu::{self, PatchGrid, PatchInit, Tensor};
+use deepavo::cpu::{self, PatchInit, Tensor};
 use deepavo::flow::dis::DisConfig;
 use deepavo::flow::{grey_from_pixels, FlowConfig};
 use deepavo::layers::Shape3;
@@ -68,7 +68,7 @@ fn main() {
             let (d0, d1) = (f0.gradients[l].as_ref().unwrap(), f1.gradients[l].as_ref().unwrap());
             let tag = |s: &str| format!("level {l} ({w}x{h}) {s}");
             let searched;
-            let init = if c.searches_level(l) {
+            let init = if c.searches_level(l, n) {
                 let start = match &flow {
                     None => Tensor::zeros(Shape3::new(2, h, w)),
                     Some(coarse) => cpu::flow_upsample(coarse, h, w, 2.0).unwrap(),
@@ -83,7 +83,7 @@ fn main() {
             } else {
                 PatchInit { flow: flow.as_ref(), factor: 2.0 }
             };
-            let grid = PatchGrid::new(h, w, c.patch_size, c.patch_stride).unwrap();
+            let grid = c.patch_grid(l, h, w).unwrap();
             let (t, patches) = time(runs, || {
                 let init = PatchInit { ..init };
                 cpu::dis_patch_search(i0, d0, i1, init, grid, c.iterations).unwrap()
@@ -91,7 +91,7 @@ fn main() {
             rows.push((tag("patch search"), t));
             let (t, mut dense) = time(runs, || cpu::dis_densify(i0, i1, &patches, grid).unwrap());
             rows.push((tag("densify"), t));
-            for k in 0..c.refine_iterations {
+            for k in 0..c.refine_iterations_at(l) {
                 let (t, next) = time(runs, || cpu::dis_refine(i0, d0, i1, d1, &dense, w8, c.refine_sweeps).unwrap());
                 rows.push((tag(&format!("refine {k}")), t));
                 dense = next;

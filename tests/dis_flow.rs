@@ -248,9 +248,11 @@ fn dis_stage_matches_the_cpu_flow() {
         let base = DisConfig { min_size: 8, ..DisConfig::default() };
         // The default, and the variants that take other paths through the stage: solved at
         // full resolution (the level-0 copy), refined at full resolution, no search, no
-        // refinement, odd refinement counts.
+        // refinement, odd refinement counts, the search on the coarsest level, one grid and
+        // one refinement count on every level.
         let variants = [
             base.clone(),
+            DisConfig { search_coarsest: true, coarse_patch_stride: 0, coarse_refine_iterations: 1, ..base.clone() },
             DisConfig { finest_level: 0, ..base.clone() },
             DisConfig { full_refine_iterations: 2, ..base.clone() },
             DisConfig { full_refine_iterations: 1, refine_iterations: 1, ..base.clone() },
@@ -322,15 +324,29 @@ fn flow_specs_name_the_method_and_round_trip() {
     assert_eq!(FlowConfig::from_spec(&dis.to_spec()).unwrap(), dis);
     let tvl1 = deepavo::flow::FlowSetting::Odometry.config();
     assert_eq!(FlowConfig::from_spec(&tvl1.to_spec()).unwrap(), tvl1);
-    // Keys left out keep their defaults, except the fine search radius, which a spec from
-    // before it did not have (one radius on every level); unknown keys, bad values and
-    // ranges are named.
+    // Keys left out keep their defaults, except those a spec from before them did not have:
+    // one search radius and one patch grid and refinement count on every level, the
+    // search on the coarsest level too; unknown keys, bad values and ranges are named.
     let FlowConfig::Dis(default) = &dis else { unreachable!() };
-    assert!(default.fine_search_radius > 0);
-    let older = FlowConfig::Dis(DisConfig { fine_search_radius: 0, ..default.clone() });
+    assert!(default.fine_search_radius > 0 && default.coarse_patch_stride > 0 && !default.search_coarsest);
+    assert_ne!(default.coarse_refine_iterations, default.refine_iterations);
+    let older = FlowConfig::Dis(DisConfig {
+        fine_search_radius: 0,
+        coarse_patch_stride: 0,
+        search_coarsest: true,
+        coarse_refine_iterations: default.refine_iterations,
+        ..default.clone()
+    });
     assert_eq!(FlowConfig::from_spec("dis").unwrap(), older);
-    let old_spec = dis.to_spec().replace(&format!(" fine_search_radius={}", default.fine_search_radius), "");
+    let mut old_spec = dis.to_spec();
+    for key in ["fine_search_radius", "coarse_patch_stride", "search_coarsest", "coarse_refine_iterations"] {
+        let at = old_spec.find(&format!(" {key}=")).unwrap();
+        let end = old_spec[at + 1..].find(' ').map_or(old_spec.len(), |e| at + 1 + e);
+        old_spec.replace_range(at..end, "");
+    }
     assert_eq!(FlowConfig::from_spec(&old_spec).unwrap(), older);
+    let FlowConfig::Dis(refined) = FlowConfig::from_spec("dis refine_iterations=3").unwrap() else { unreachable!() };
+    assert_eq!((refined.refine_iterations, refined.coarse_refine_iterations), (3, 3));
     let strided = FlowConfig::from_spec("dis patch_stride=4").unwrap();
     assert!(matches!(strided, FlowConfig::Dis(ref c) if c.patch_stride == 4 && c.patch_size == 8));
     for (spec, needle) in [
@@ -339,6 +355,9 @@ fn flow_specs_name_the_method_and_round_trip() {
         ("dis patch_stride=9", "'patch_stride' = 9: expected 1 to 8"),
         ("dis refine_sweeps=9", "'refine_sweeps' = 9: expected 1 to 8"),
         ("dis fine_search_radius=7", "'fine_search_radius' = 7: expected 0 to 6"),
+        ("dis coarse_patch_stride=9", "'coarse_patch_stride' = 9: expected 0 to 8"),
+        ("dis coarse_refine_iterations=51", "'coarse_refine_iterations' = 51: expected 0 to 50"),
+        ("dis search_coarsest=2", "bad value '2' for 'search_coarsest' (expected 0 or 1)"),
         ("dis alpha=-1", "'alpha' = -1"),
         ("dis iterations=x", "bad value 'x' for 'iterations'"),
         ("farneback x=1", "starts with neither 'dis' nor 'classical'"),

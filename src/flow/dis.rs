@@ -4,18 +4,20 @@
 //! Per frame (streamed, reused by the next pair): grey conversion, the binomial pyramid and
 //! the gradient of every level the solver visits (the classical flow's frame part). Per
 //! pair, from the coarsest level down to `finest_level`:
-//! 1. on the coarse levels (index >= `search_min_level`), the discrete search of the
-//!    classical flow (`flow_search`: every integer offset within `search_radius` of the
-//!    coarser flow, zero-mean SAD) and a median filter give the start values: DIS alone
-//!    starts from the coarser level's flow, which misses the 40-140 px of near road and
-//!    facades at driving speed;
-//! 2. `dis_patch_search`: a grid of `patch_size` patches at `patch_stride`, each refined
+//! 1. on the coarse levels (index >= `search_min_level`, the coarsest only with
+//!    `search_coarsest`), the discrete search of the classical flow (`flow_search`: every
+//!    integer offset within `search_radius` of the coarser flow, zero-mean SAD) and a
+//!    median filter give the start values: DIS alone starts from the coarser level's
+//!    flow, which misses the 40-140 px of near road and facades at driving speed;
+//! 2. `dis_patch_search`: a grid of `patch_size` patches at `patch_stride` (at
+//!    `coarse_patch_stride` above the finest level), each refined
 //!    from its start value by inverse-compositional Gauss-Newton on mean-normalised
 //!    patches (robust to exposure changes; the template's Hessian once per patch), keeping
 //!    the vector of lowest error seen;
 //! 3. `dis_densify`: every pixel averages the vectors of the patches covering it, weighted
 //!    by 1 / max(1, |I1(x + u) - I0(x)|);
-//! 4. `refine_iterations` x `dis_refine`: the variational refinement (brightness and
+//! 4. `refine_iterations` x `dis_refine` (`coarse_refine_iterations` above the finest
+//!    level): the variational refinement (brightness and
 //!    gradient constancy, smoothness, robust penalties, each linearised once and solved by
 //!    `refine_sweeps` Jacobi sweeps).
 //!
@@ -36,8 +38,11 @@ pub use gpu::DisFlowGpu;
 pub struct DisConfig {
     /// Side of the square patches (one of `cpu::PATCH_SIZES`).
     pub patch_size: usize,
-    /// Distance between patch origins (1 to `patch_size`).
+    /// Distance between patch origins on the finest solved level (1 to `patch_size`).
     pub patch_stride: usize,
+    /// Distance between patch origins on the coarser levels (0 = `patch_stride`): they are
+    /// small, so a denser grid there costs little.
+    pub coarse_patch_stride: usize,
     /// Gauss-Newton iterations per patch.
     pub iterations: usize,
     /// The solver stops this many levels above full resolution, then upsamples.
@@ -55,10 +60,17 @@ pub struct DisConfig {
     pub search_patch: usize,
     /// Levels at or above this index start with the discrete search.
     pub search_min_level: usize,
+    /// Whether the coarsest level starts with the search too (otherwise its patches start
+    /// from zero): there an 8x8 patch covers most of the frame, so a search there hands a
+    /// near object's motion to the textureless sky and road around it.
+    pub search_coarsest: bool,
     /// Median radius after the search (0 = off, at most 2).
     pub median_radius: usize,
-    /// Linearisations of the variational refinement per level (0 = no refinement).
+    /// Linearisations of the variational refinement on the finest solved level (0 = no
+    /// refinement).
     pub refine_iterations: usize,
+    /// Linearisations of the variational refinement on each coarser level.
+    pub coarse_refine_iterations: usize,
     /// Jacobi sweeps per linearisation.
     pub refine_sweeps: usize,
     /// Linearisations of the refinement at full resolution, after the flow of
@@ -78,6 +90,7 @@ impl Default for DisConfig {
         DisConfig {
             patch_size: 8,
             patch_stride: 3,
+            coarse_patch_stride: 2,
             iterations: 4,
             finest_level: 1,
             min_size: 12,
@@ -86,8 +99,10 @@ impl Default for DisConfig {
             fine_search_radius: 3,
             search_patch: 1,
             search_min_level: 2,
+            search_coarsest: false,
             median_radius: 2,
             refine_iterations: 2,
+            coarse_refine_iterations: 4,
             refine_sweeps: 8,
             full_refine_iterations: 0,
             delta: 5.0,
@@ -115,6 +130,7 @@ impl DisConfig {
         }
         for (name, v, lo, hi) in [
             ("patch_stride", self.patch_stride, 1, self.patch_size),
+            ("coarse_patch_stride", self.coarse_patch_stride, 0, self.patch_size),
             ("iterations", self.iterations, 1, Self::MAX_ITERATIONS),
             ("finest_level", self.finest_level, 0, Self::MAX_LEVELS - 1),
             ("min_size", self.min_size, 2, 4096),
@@ -125,6 +141,7 @@ impl DisConfig {
             ("search_min_level", self.search_min_level, 0, Self::MAX_LEVELS),
             ("median_radius", self.median_radius, 0, 2),
             ("refine_iterations", self.refine_iterations, 0, Self::MAX_REFINE),
+            ("coarse_refine_iterations", self.coarse_refine_iterations, 0, Self::MAX_REFINE),
             ("refine_sweeps", self.refine_sweeps, 1, Self::MAX_SWEEPS),
             ("full_refine_iterations", self.full_refine_iterations, 0, Self::MAX_REFINE),
         ] {
@@ -153,9 +170,27 @@ impl DisConfig {
         l >= self.finest_level || (l == 0 && self.full_refine_iterations > 0)
     }
 
-    /// Whether level `level` starts with the discrete search.
-    pub fn searches_level(&self, level: usize) -> bool {
-        self.search_radius > 0 && level >= self.search_min_level
+    /// Whether level `level` of `levels` starts with the discrete search.
+    pub fn searches_level(&self, level: usize, levels: usize) -> bool {
+        self.search_radius > 0 && level >= self.search_min_level && (self.search_coarsest || level + 1 < levels)
+    }
+
+    /// The patch grid of solved level `level`, `height` x `width`.
+    pub fn patch_grid(&self, level: usize, height: usize, width: usize) -> Result<PatchGrid> {
+        let stride = match self.coarse_patch_stride {
+            s if s > 0 && level > self.finest_level => s,
+            _ => self.patch_stride,
+        };
+        PatchGrid::new(height, width, self.patch_size, stride)
+    }
+
+    /// Linearisations of the refinement on solved level `level`.
+    pub fn refine_iterations_at(&self, level: usize) -> usize {
+        if level > self.finest_level {
+            self.coarse_refine_iterations
+        } else {
+            self.refine_iterations
+        }
     }
 
     /// The discrete search radius of level `level` (one that `searches_level`).
@@ -173,11 +208,13 @@ impl DisConfig {
     /// A one-line description (`key=value` pairs), stored in trained weights' metadata.
     pub fn to_spec(&self) -> String {
         format!(
-            "dis patch_size={} patch_stride={} iterations={} finest_level={} min_size={} max_levels={} \
-             search_radius={} fine_search_radius={} search_patch={} search_min_level={} median_radius={} refine_iterations={} \
-             refine_sweeps={} full_refine_iterations={} delta={} gamma={} alpha={}",
+            "dis patch_size={} patch_stride={} coarse_patch_stride={} iterations={} finest_level={} min_size={} \
+             max_levels={} search_radius={} fine_search_radius={} search_patch={} search_min_level={} search_coarsest={} \
+             median_radius={} refine_iterations={} coarse_refine_iterations={} refine_sweeps={} full_refine_iterations={} \
+             delta={} gamma={} alpha={}",
             self.patch_size,
             self.patch_stride,
+            self.coarse_patch_stride,
             self.iterations,
             self.finest_level,
             self.min_size,
@@ -186,8 +223,10 @@ impl DisConfig {
             self.fine_search_radius,
             self.search_patch,
             self.search_min_level,
+            u8::from(self.search_coarsest),
             self.median_radius,
             self.refine_iterations,
+            self.coarse_refine_iterations,
             self.refine_sweeps,
             self.full_refine_iterations,
             self.delta,
@@ -196,25 +235,34 @@ impl DisConfig {
         )
     }
 
-    /// Parses `to_spec` output (keys may be left out: they keep the default, except
-    /// `fine_search_radius`, which came later: left out, it is 0, the one radius of the
-    /// specs written before it, so a model trained then runs the flow it was trained on);
-    /// unknown keys or bad values are errors naming them.
+    /// Parses `to_spec` output (keys may be left out: they keep the default, except those
+    /// that came later, which take the one value of the specs written before them, so a
+    /// model trained then runs the flow it was trained on: `fine_search_radius` 0,
+    /// `coarse_patch_stride` 0, `search_coarsest` 1, `coarse_refine_iterations` =
+    /// `refine_iterations`); unknown keys or bad values are errors naming them.
     pub fn from_spec(spec: &str) -> Result<Self> {
         let mut parts = spec.split_whitespace();
         if parts.next() != Some("dis") {
             return Err(Error::Invalid(format!("flow spec '{spec}' does not start with 'dis'")));
         }
-        let mut c = DisConfig { fine_search_radius: 0, ..DisConfig::default() };
+        let mut c =
+            DisConfig { fine_search_radius: 0, coarse_patch_stride: 0, search_coarsest: true, ..DisConfig::default() };
+        let mut coarse_refine = None;
         for kv in parts {
             let (k, v) =
                 kv.split_once('=').ok_or_else(|| Error::Invalid(format!("flow spec item '{kv}' is not key=value")))?;
             let bad = || Error::Invalid(format!("flow spec: bad value '{v}' for '{k}'"));
             let int = || v.parse::<usize>().map_err(|_| bad());
             let real = || v.parse::<f32>().map_err(|_| bad());
+            let flag = || match v {
+                "0" => Ok(false),
+                "1" => Ok(true),
+                _ => Err(Error::Invalid(format!("flow spec: bad value '{v}' for '{k}' (expected 0 or 1)"))),
+            };
             match k {
                 "patch_size" => c.patch_size = int()?,
                 "patch_stride" => c.patch_stride = int()?,
+                "coarse_patch_stride" => c.coarse_patch_stride = int()?,
                 "iterations" => c.iterations = int()?,
                 "finest_level" => c.finest_level = int()?,
                 "min_size" => c.min_size = int()?,
@@ -223,8 +271,10 @@ impl DisConfig {
                 "fine_search_radius" => c.fine_search_radius = int()?,
                 "search_patch" => c.search_patch = int()?,
                 "search_min_level" => c.search_min_level = int()?,
+                "search_coarsest" => c.search_coarsest = flag()?,
                 "median_radius" => c.median_radius = int()?,
                 "refine_iterations" => c.refine_iterations = int()?,
+                "coarse_refine_iterations" => coarse_refine = Some(int()?),
                 "refine_sweeps" => c.refine_sweeps = int()?,
                 "full_refine_iterations" => c.full_refine_iterations = int()?,
                 "delta" => c.delta = real()?,
@@ -233,6 +283,7 @@ impl DisConfig {
                 _ => return Err(Error::Invalid(format!("flow spec: unknown key '{k}'"))),
             }
         }
+        c.coarse_refine_iterations = coarse_refine.unwrap_or(c.refine_iterations);
         c.validate()?;
         Ok(c)
     }
@@ -269,7 +320,7 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
         let (h, w) = (i0.shape.h, i0.shape.w);
         let (g0, g1) = (gradient(f0, l)?, gradient(f1, l)?);
         let searched;
-        let init = if config.searches_level(l) {
+        let init = if config.searches_level(l, n) {
             let start = match &flow {
                 None => Tensor::zeros(Shape3::new(2, h, w)),
                 Some(coarse) => cpu::flow_upsample(coarse, h, w, 2.0)?,
@@ -283,10 +334,10 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
         } else {
             PatchInit { flow: flow.as_ref(), factor: 2.0 }
         };
-        let grid = PatchGrid::new(h, w, config.patch_size, config.patch_stride)?;
+        let grid = config.patch_grid(l, h, w)?;
         let patches = cpu::dis_patch_search(i0, g0, i1, init, grid, config.iterations)?;
         let mut dense = cpu::dis_densify(i0, i1, &patches, grid)?;
-        for _ in 0..config.refine_iterations {
+        for _ in 0..config.refine_iterations_at(l) {
             dense = cpu::dis_refine(i0, g0, i1, g1, &dense, weights, config.refine_sweeps)?;
         }
         flow = Some(dense);

@@ -37,8 +37,8 @@ impl GpuFlowStage<DisConfig> {
         let full_scratch = GpuTensor::zeros(ctx, &full_scratch, "dis.full_refine")?;
         let mut buffers = Vec::new();
         for (l, &(h, w)) in sizes.iter().enumerate() {
-            let grid = PatchGrid::new(h, w, config.patch_size, config.patch_stride)?;
             let solved = l >= config.finest_level;
+            let grid = config.patch_grid(l, h, w)?;
             let dense_shape = if solved { [2, h, w] } else { [2, 1, 1] };
             let patch_shape = if solved { [2, grid.ny, grid.nx] } else { [2, 1, 1] };
             buffers.push(LevelBuffers {
@@ -61,7 +61,7 @@ impl GpuFlowStage<DisConfig> {
                 let b = &buffers[l];
                 let (i0, i1) = (f0.levels[l].view(), f1.levels[l].view());
                 let (g0, g1) = (f0.gradients[l].view(), f1.gradients[l].view());
-                let init = if config.searches_level(l) {
+                let init = if config.searches_level(l, n) {
                     match latest {
                         None => sched.clear_each_run(&b.dense[0]),
                         Some((cl, ci)) => sched.push(ops.flow_upsample(
@@ -125,7 +125,7 @@ impl GpuFlowStage<DisConfig> {
                     b.patches.view(),
                     b.dense[current].view(),
                 )?);
-                for k in 0..config.refine_iterations {
+                for k in 0..config.refine_iterations_at(l) {
                     sched.push(ops.dis_refine(
                         &format!("dis.l{l}.refine{k}"),
                         (h, w),
