@@ -822,7 +822,10 @@ pub fn dis_refine(
     check("flow", flow, 2, h, w, op)?;
     let plane = h * w;
     let (u, v) = flow.data.split_at(plane);
-    let per_task = super::flow_ops::rows_per_task(w);
+    // A sweep's row costs a few pointwise ops per pixel (four neighbours, a 2x2 solve):
+    // smaller tasks keep both workers busy on the coarse levels (at the pointwise size,
+    // level 2's 47 rows were two tasks of 26 and 21).
+    let per_task = super::flow_ops::rows_per_task_costing(w, 4);
     // Data terms (A11, A12, A22, b1, b2 planes) and smoothness weights at the current flow.
     let mut terms = vec![0.0f32; 6 * plane];
     {
