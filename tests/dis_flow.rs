@@ -317,6 +317,34 @@ fn default_flow_records_at_most_40_dispatches_per_pair_at_614x186() {
     assert!(total <= 40, "{} frame + {} pair dispatches", frame.len(), pair.len());
 }
 
+/// What each solved level does, finest first: (starts with the search, patch stride,
+/// linearisations of the refinement), the plan the CPU flow and the GPU schedule both read.
+fn level_plan(c: &DisConfig, height: usize, width: usize) -> Vec<(bool, usize, usize)> {
+    let sizes = c.level_sizes(height, width).unwrap();
+    let n = sizes.len();
+    (c.finest_level..n)
+        .map(|l| {
+            let (h, w) = sizes[l];
+            (c.searches_level(l, n), c.patch_grid(l, h, w).unwrap().stride, c.refine_iterations_at(l))
+        })
+        .collect()
+}
+
+#[test]
+fn the_default_searches_below_the_coarsest_level_and_works_the_coarse_levels_longer() {
+    // At the shipped model's size: levels 1-4 solved, 2 and 3 searched, the coarse ones
+    // on a denser grid with more linearisations.
+    let plan = level_plan(&DisConfig::default(), 186, 614);
+    assert_eq!(plan, [(false, 3, 2), (true, 2, 4), (true, 2, 4), (false, 2, 4)]);
+    // At KITTI's size one more level, also left to its patches.
+    let plan = level_plan(&DisConfig::default(), 370, 1226);
+    assert_eq!(plan, [(false, 3, 2), (true, 2, 4), (true, 2, 4), (true, 2, 4), (false, 2, 4)]);
+    // A spec from before these keys: the search down from level 2 including the coarsest,
+    // one grid and one refinement count everywhere.
+    let FlowConfig::Dis(older) = FlowConfig::from_spec("dis").unwrap() else { unreachable!() };
+    assert_eq!(level_plan(&older, 186, 614), [(false, 3, 2), (true, 3, 2), (true, 3, 2), (true, 3, 2)]);
+}
+
 #[test]
 fn flow_specs_name_the_method_and_round_trip() {
     let dis = FlowConfig::default();
