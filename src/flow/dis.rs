@@ -175,7 +175,8 @@ impl DisConfig {
         self.search_radius > 0 && level >= self.search_min_level && (self.search_coarsest || level + 1 < levels)
     }
 
-    /// The patch grid of solved level `level`, `height` x `width`.
+    /// The patch grid of level `level`, `height` x `width` (the coarse stride above the
+    /// finest solved level).
     pub fn patch_grid(&self, level: usize, height: usize, width: usize) -> Result<PatchGrid> {
         let stride = match self.coarse_patch_stride {
             s if s > 0 && level > self.finest_level => s,
