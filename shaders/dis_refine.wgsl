@@ -1,17 +1,20 @@
 // Dense inverse search, stage 3: one linearisation of the variational refinement and
 // `sweeps` Jacobi sweeps of its increment (CPU twin `cpu::dis_refine`, the same terms in
-// the same order). A workgroup owns an 8x8 tile and works on the tile grown by `sweeps`
+// the same order). A workgroup owns a 16x16 tile and works on the tile grown by `sweeps`
 // pixels on every side: the data terms and smoothness weights are pointwise in the input
 // flow, and a sweep moves information by one pixel, so after `sweeps` sweeps the tile's
-// increments are those of the whole-image sweeps (the ring around it is discarded). Only
-// the increments and the smoothness weights are shared; each invocation keeps the 2x2
+// increments are those of the whole-image sweeps (the ring around it is discarded). The
+// ring is recomputed by each workgroup, so the tile is as large as 256 invocations make
+// it: 32x32 cells for 16x16 results (an 8x8 tile did 9 cells' work per result). Only the
+// increments and the smoothness weights are shared (12 KB); each invocation keeps the 2x2
 // systems of its own cells.
 
-const TILE: u32 = 8u;
+const TILE: u32 = 16u;
+const INVOCATIONS: u32 = 256u;                     // TILE^2
 const MAX_SWEEPS: u32 = 8u;                        // gpu::MAX_REFINE_SWEEPS
-const MAX_SIDE: u32 = 24u;                         // TILE + 2 MAX_SWEEPS
-const MAX_CELLS: u32 = 576u;                       // MAX_SIDE^2
-const CELLS_PER_INVOCATION: u32 = 9u;              // MAX_CELLS / 64
+const MAX_SIDE: u32 = 32u;                         // TILE + 2 MAX_SWEEPS
+const MAX_CELLS: u32 = 1024u;                      // MAX_SIDE^2
+const CELLS_PER_INVOCATION: u32 = 4u;              // MAX_CELLS / INVOCATIONS
 const ZETA2: f32 = 0.01;                           // cpu::REFINE_ZETA2
 const EPS2: f32 = 1e-6;                            // cpu::REFINE_EPS2
 
@@ -102,7 +105,7 @@ fn smoothness_weight(x: u32, y: u32) -> f32 {
     return 0.5 * p.alpha / sqrt(ux * ux + uy * uy + vx * vx + vy * vy + EPS2);
 }
 
-@compute @workgroup_size(8, 8, 1)
+@compute @workgroup_size(16, 16, 1)
 fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) tid: u32) {
     let k = p.sweeps;
     let side = TILE + 2u * k;
@@ -111,7 +114,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) t
     let y0 = i32(wg.y * TILE) - i32(k);
     var systems: array<array<f32, 5>, CELLS_PER_INVOCATION>;
     for (var j = 0u; j < CELLS_PER_INVOCATION; j++) {
-        let cell = tid + 64u * j;
+        let cell = tid + INVOCATIONS * j;
         if cell >= cells { break; }
         let gx = x0 + i32(cell % side);
         let gy = y0 + i32(cell / side);
@@ -130,7 +133,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) t
     var next_v: array<f32, CELLS_PER_INVOCATION>;
     for (var sweep = 0u; sweep < k; sweep++) {
         for (var j = 0u; j < CELLS_PER_INVOCATION; j++) {
-            let cell = tid + 64u * j;
+            let cell = tid + INVOCATIONS * j;
             if cell >= cells { break; }
             let lx = cell % side;
             let ly = cell / side;
@@ -192,7 +195,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) t
         }
         workgroupBarrier();
         for (var j = 0u; j < CELLS_PER_INVOCATION; j++) {
-            let cell = tid + 64u * j;
+            let cell = tid + INVOCATIONS * j;
             if cell >= cells { break; }
             inc_u[cell] = next_u[j];
             inc_v[cell] = next_v[j];

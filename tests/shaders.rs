@@ -324,6 +324,7 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
     let refine = Shader::DisRefine;
     let tile = const_u32(refine, "TILE");
     assert_eq!(workgroup_size(refine), [tile, tile, 1]);
+    assert_eq!(const_u32(refine, "INVOCATIONS"), tile * tile);
     let max_patch = deepavo::cpu::MAX_PATCH_SIZE as u32;
     assert_eq!(const_u32(Shader::DisPatchSearch, "MAX_PATCH_SIDE"), max_patch);
     assert_eq!(const_u32(Shader::DisPatchSearch, "MAX_PATCH_PIXELS"), max_patch * max_patch);
@@ -332,6 +333,9 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
     assert_eq!(const_u32(refine, "MAX_SIDE"), tile + 2 * sweeps);
     assert_eq!(const_u32(refine, "MAX_CELLS"), (tile + 2 * sweeps) * (tile + 2 * sweeps));
     assert!(const_u32(refine, "CELLS_PER_INVOCATION") * tile * tile >= const_u32(refine, "MAX_CELLS"));
+    // Its workgroup memory (increments u, v and the smoothness weights) fits WebGPU's
+    // default limit, the one every adapter offers.
+    assert!(3 * 4 * const_u32(refine, "MAX_CELLS") <= 16384);
     assert_eq!(const_f32(refine, "ZETA2"), deepavo::cpu::REFINE_ZETA2);
     assert_eq!(const_f32(refine, "EPS2"), deepavo::cpu::REFINE_EPS2);
 }
