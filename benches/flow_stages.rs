@@ -101,13 +101,19 @@ fn main() {
         let (h, w) = (f0.levels[0].shape.h, f0.levels[0].shape.w);
         let flow = flow.unwrap();
         let factor = (1u32 << c.finest_level) as f32;
-        let (t, staged) = time(runs, || cpu::flow_upsample(&flow, h, w, factor).unwrap());
+        let (t, mut staged) = time(runs, || cpu::flow_upsample(&flow, h, w, factor).unwrap());
         rows.push(("upsample to full resolution".into(), t));
+        if c.finest_level > 0 {
+            for k in 0..c.full_refine_iterations {
+                let (i0, i1) = (&f0.levels[0], &f1.levels[0]);
+                let (d0, d1) = (f0.gradients[0].as_ref().unwrap(), f1.gradients[0].as_ref().unwrap());
+                let (t, next) = time(runs, || cpu::dis_refine(i0, d0, i1, d1, &staged, w8, c.refine_sweeps).unwrap());
+                rows.push((format!("full resolution ({w}x{h}) refine {k}"), t));
+                staged = next;
+            }
+        }
         // The stages timed here are the flow's own: the same result, bit for bit.
-        assert!(
-            c.full_refine_iterations == 0 && staged.data == whole.data,
-            "the staged schedule no longer matches dis_flow_cpu"
-        );
+        assert!(staged.data == whole.data, "the staged schedule no longer matches dis_flow_cpu");
     });
     let sum: f64 = rows.iter().skip(1).map(|r| r.1).sum();
     println!("dis flow stages, CPU backend, {width}x{height}, median of {runs} runs (ms)");
