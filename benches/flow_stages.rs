@@ -92,7 +92,7 @@ fn main() {
             let (t, mut dense) = time(runs, || cpu::dis_densify(i0, i1, &patches, grid).unwrap());
             rows.push((tag("densify"), t));
             for k in 0..c.refine_iterations_at(l) {
-                let (t, next) = time(runs, || cpu::dis_refine(i0, d0, i1, d1, &dense, w8, c.refine_sweeps).unwrap());
+                let (t, next) = time(runs, || cpu::dis_refine(i0, d0, i1, d1, &dense, w8, c.refine_solver()).unwrap());
                 rows.push((tag(&format!("refine {k}")), t));
                 dense = next;
             }
@@ -107,7 +107,7 @@ fn main() {
             for k in 0..c.full_refine_iterations {
                 let (i0, i1) = (&f0.levels[0], &f1.levels[0]);
                 let (d0, d1) = (f0.gradients[0].as_ref().unwrap(), f1.gradients[0].as_ref().unwrap());
-                let (t, next) = time(runs, || cpu::dis_refine(i0, d0, i1, d1, &staged, w8, c.refine_sweeps).unwrap());
+                let (t, next) = time(runs, || cpu::dis_refine(i0, d0, i1, d1, &staged, w8, c.refine_solver()).unwrap());
                 rows.push((format!("full resolution ({w}x{h}) refine {k}"), t));
                 staged = next;
             }

@@ -1,6 +1,7 @@
 // Dense inverse search, stage 3: one linearisation of the variational refinement and
-// `sweeps` Jacobi sweeps of its increment (CPU twin `cpu::dis_refine`, the same terms in
-// the same order). A workgroup owns a 16x16 tile and works on the tile grown by `sweeps`
+// `sweeps` sweeps of its increment, Jacobi or (relaxation > 0) red-black over-relaxed, sweep
+// k moving only the pixels with x + y + k even (CPU twin `cpu::dis_refine`, the same terms
+// in the same order). A workgroup owns a 16x16 tile and works on the tile grown by `sweeps`
 // pixels on every side: the data terms and smoothness weights are pointwise in the input
 // flow, and a sweep moves information by one pixel, so after `sweeps` sweeps the tile's
 // increments are those of the whole-image sweeps (the ring around it is discarded). The
@@ -18,7 +19,7 @@ const CELLS_PER_INVOCATION: u32 = 4u;              // MAX_CELLS / INVOCATIONS
 const ZETA2: f32 = 0.01;                           // cpu::REFINE_ZETA2
 const EPS2: f32 = 1e-6;                            // cpu::REFINE_EPS2
 
-#params height, width, sweeps, i0_offset, g0_offset, i1_offset, g1_offset, flow_offset, out_offset, delta: f32, gamma: f32, alpha: f32
+#params height, width, sweeps, i0_offset, g0_offset, i1_offset, g1_offset, flow_offset, out_offset, delta: f32, gamma: f32, alpha: f32, relaxation: f32
 
 // Bindings, in order: flow: 2 x H x W; result: flow + increment.
 #bindings uniform p: Params; read i0: array<f32>; read grad0: array<f32>; read i1: array<f32>; read grad1: array<f32>; read flow: array<f32>; read_write result: array<f32>
@@ -190,8 +191,19 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) t
             let m22 = sys[2] + sum;
             let det = m11 * m22 - m12 * m12;
             let inv = select(0.0, 1.0 / det, abs(det) >= 1e-20);
-            next_u[j] = (m22 * ru - m12 * rv) * inv;
-            next_v[j] = (m11 * rv - m12 * ru) * inv;
+            var nu = (m22 * ru - m12 * rv) * inv;
+            var nv = (m11 * rv - m12 * ru) * inv;
+            if p.relaxation > 0.0 {
+                // Red-black: this sweep's colour moves, over-relaxed; the other keeps its
+                // value (cpu::dis_ops::relax_row).
+                let du = inc_u[cell];
+                let dv = inc_v[cell];
+                let moves = ((x + y + sweep) & 1u) == 0u;
+                nu = select(du, du + p.relaxation * (nu - du), moves);
+                nv = select(dv, dv + p.relaxation * (nv - dv), moves);
+            }
+            next_u[j] = nu;
+            next_v[j] = nv;
         }
         workgroupBarrier();
         for (var j = 0u; j < CELLS_PER_INVOCATION; j++) {

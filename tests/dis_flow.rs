@@ -7,7 +7,7 @@
 mod common;
 
 use common::{assert_close, engine, run, upload, Rng};
-use deepavo::cpu::{self, PatchGrid, PatchInit, RefineWeights, Tensor};
+use deepavo::cpu::{self, PatchGrid, PatchInit, RefineSweeps, RefineWeights, Tensor};
 use deepavo::flow::dis::{DisConfig, DisFlowGpu};
 use deepavo::flow::{flow_pair, FlowConfig, FlowStage};
 use deepavo::gpu::{GpuPatchInit, GpuTensor};
@@ -141,7 +141,21 @@ fn dis_refine_matches_cpu_for_every_sweep_count() {
     let e = engine();
     let mut rng = Rng::new(43);
     let weights = RefineWeights { delta: 5.0, gamma: 10.0, alpha: 10.0 };
-    for ((h, w), sweeps) in [((1, 1), 1), ((5, 3), 2), ((13, 29), 8), ((37, 61), 5), ((47, 154), 8), ((20, 9), 3)] {
+    // Jacobi (relaxation 0) and red-black sweeps, odd and even counts, tiles cut by the sides.
+    for ((h, w), count, relaxation) in [
+        ((1, 1), 1, 0.0),
+        ((5, 3), 2, 0.0),
+        ((13, 29), 8, 0.0),
+        ((37, 61), 5, 0.0),
+        ((47, 154), 8, 0.0),
+        ((20, 9), 3, 0.0),
+        ((1, 1), 1, 1.8),
+        ((13, 29), 8, 1.8),
+        ((37, 61), 5, 1.5),
+        ((47, 154), 8, 1.8),
+        ((20, 9), 2, 1.0),
+    ] {
+        let sweeps = RefineSweeps { count, relaxation };
         let i0 = texture(&mut rng, h, w);
         let i1 = texture(&mut rng, h, w);
         let (g0, g1) = (cpu::image_gradient(&i0).unwrap(), cpu::image_gradient(&i1).unwrap());
@@ -165,7 +179,7 @@ fn dis_refine_matches_cpu_for_every_sweep_count() {
             )
             .unwrap());
         assert_close(
-            &format!("dis_refine {h}x{w}, {sweeps} sweeps"),
+            &format!("dis_refine {h}x{w}, {count} sweeps, relaxation {relaxation}"),
             &out.download(&e.ctx).unwrap(),
             &want.data,
             2e-3,
@@ -354,20 +368,29 @@ fn flow_specs_name_the_method_and_round_trip() {
     assert_eq!(FlowConfig::from_spec(&tvl1.to_spec()).unwrap(), tvl1);
     // Keys left out keep their defaults, except those a spec from before them did not have:
     // one search radius and one patch grid and refinement count on every level, the
-    // search on the coarsest level too; unknown keys, bad values and ranges are named.
+    // search on the coarsest level too, Jacobi sweeps; unknown keys, bad values and ranges
+    // are named.
     let FlowConfig::Dis(default) = &dis else { unreachable!() };
     assert!(default.fine_search_radius > 0 && default.coarse_patch_stride > 0 && !default.search_coarsest);
+    assert!(default.refine_relaxation > 0.0, "the default sweeps are red-black");
     assert_ne!(default.coarse_refine_iterations, default.refine_iterations);
     let older = FlowConfig::Dis(DisConfig {
         fine_search_radius: 0,
         coarse_patch_stride: 0,
         search_coarsest: true,
         coarse_refine_iterations: default.refine_iterations,
+        refine_relaxation: 0.0,
         ..default.clone()
     });
     assert_eq!(FlowConfig::from_spec("dis").unwrap(), older);
     let mut old_spec = dis.to_spec();
-    for key in ["fine_search_radius", "coarse_patch_stride", "search_coarsest", "coarse_refine_iterations"] {
+    for key in [
+        "fine_search_radius",
+        "coarse_patch_stride",
+        "search_coarsest",
+        "coarse_refine_iterations",
+        "refine_relaxation",
+    ] {
         let at = old_spec.find(&format!(" {key}=")).unwrap();
         let end = old_spec[at + 1..].find(' ').map_or(old_spec.len(), |e| at + 1 + e);
         old_spec.replace_range(at..end, "");
@@ -386,6 +409,8 @@ fn flow_specs_name_the_method_and_round_trip() {
         ("dis coarse_patch_stride=9", "'coarse_patch_stride' = 9: expected 0 to 8"),
         ("dis coarse_refine_iterations=51", "'coarse_refine_iterations' = 51: expected 0 to 50"),
         ("dis search_coarsest=2", "bad value '2' for 'search_coarsest' (expected 0 or 1)"),
+        ("dis refine_relaxation=2", "'refine_relaxation' = 2: expected 0 (Jacobi sweeps) or a number below 2"),
+        ("dis refine_relaxation=-0.5", "'refine_relaxation' = -0.5"),
         ("dis alpha=-1", "'alpha' = -1"),
         ("dis iterations=x", "bad value 'x' for 'iterations'"),
         ("farneback x=1", "starts with neither 'dis' nor 'classical'"),

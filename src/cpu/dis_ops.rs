@@ -606,6 +606,19 @@ pub struct RefineWeights {
     pub alpha: f32,
 }
 
+/// How the refinement solves for its increment: `count` sweeps over the grid, each of which
+/// moves information by one pixel (so a GPU tile grown by `count` pixels sees all it
+/// needs). `relaxation` 0: Jacobi sweeps, every pixel from its neighbours' previous values.
+/// `relaxation` w in (0, 2): red-black successive over-relaxation, sweep k updating only
+/// the pixels with x + y + k even (whose neighbours are all of the other colour) to
+/// d + w (d_jacobi - d), the others kept: half the updates of a Jacobi sweep, and
+/// over-relaxed (w above 1) a faster convergence to the same solution.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineSweeps {
+    pub count: usize,
+    pub relaxation: f32,
+}
+
 /// Normalisation of each data term by its gradient magnitude (zeta^2) and the robust
 /// penalty's epsilon^2 (both OpenCV's).
 pub const REFINE_ZETA2: f32 = 0.01;
@@ -798,9 +811,9 @@ fn smoothness(ux: f32, uy: f32, vx: f32, vy: f32, alpha: f32) -> f32 {
 
 /// One outer iteration of the variational refinement: the data term is linearised at
 /// `flow` (I1 and its gradients sampled at x + u; second derivatives by central differences
-/// of the sampled gradients), the robust weights are taken there too, and `sweeps` Jacobi
-/// sweeps solve for the increment, each pixel's 2x2 system solved exactly with its
-/// neighbours' increments from the previous sweep:
+/// of the sampled gradients), the robust weights are taken there too, and `sweeps` (Jacobi
+/// or red-black over-relaxed, `RefineSweeps`) solve for the increment, each pixel's 2x2
+/// system solved exactly with its neighbours' increments from the previous sweep:
 ///   [A11 + S, A12; A12, A22 + S] (du, dv) = b + sum_n w_n (u_n + du_n - u),  S = sum_n w_n,
 /// the neighbours taken left, right, above, below (an edge out of the image has weight 0).
 /// Returns flow + increment.
@@ -811,10 +824,13 @@ pub fn dis_refine(
     grad1: &Tensor,
     flow: &Tensor,
     weights: RefineWeights,
-    sweeps: usize,
+    sweeps: RefineSweeps,
 ) -> Result<Tensor> {
     let Shape3 { h, w, .. } = i0.shape;
     let op = "dis_refine";
+    if !(0.0..2.0).contains(&sweeps.relaxation) {
+        return Err(Error::shape(format!("{op}: relaxation {}, expected 0 (Jacobi) or below 2", sweeps.relaxation)));
+    }
     check("i0", i0, 1, h, w, op)?;
     check("grad0", grad0, 2, h, w, op)?;
     check("i1", i1, 1, h, w, op)?;
@@ -858,7 +874,8 @@ pub fn dis_refine(
     let system = System { terms: &terms, plane, u, v, h, w };
     let mut du = vec![0.0f32; 2 * plane];
     let mut next = vec![0.0f32; 2 * plane];
-    for _ in 0..sweeps {
+    let omega = sweeps.relaxation;
+    for sweep in 0..sweeps.count {
         let (nu, nv) = next.split_at_mut(plane);
         let (du_u, du_v) = du.split_at(plane);
         nu.par_chunks_mut(w).zip(nv.par_chunks_mut(w)).enumerate().with_min_len(per_task).for_each(
@@ -866,9 +883,19 @@ pub fn dis_refine(
                 #[cfg(target_arch = "x86_64")]
                 if std::arch::is_x86_feature_detected!("avx2") {
                     // SAFETY: AVX2 was detected at run time.
-                    return unsafe { jacobi_row_avx2(&system, du_u, du_v, y, urow, vrow) };
+                    unsafe { jacobi_row_avx2(&system, du_u, du_v, y, urow, vrow) };
+                    if omega > 0.0 {
+                        // SAFETY: as above.
+                        unsafe { relax_row_avx2(omega, (y + sweep) % 2, &du_u[y * w..][..w], urow) };
+                        unsafe { relax_row_avx2(omega, (y + sweep) % 2, &du_v[y * w..][..w], vrow) };
+                    }
+                    return;
                 }
-                jacobi_row_any(&system, du_u, du_v, y, urow, vrow)
+                jacobi_row_any(&system, du_u, du_v, y, urow, vrow);
+                if omega > 0.0 {
+                    relax_row(omega, (y + sweep) % 2, &du_u[y * w..][..w], urow);
+                    relax_row(omega, (y + sweep) % 2, &du_v[y * w..][..w], vrow);
+                }
             },
         );
         std::mem::swap(&mut du, &mut next);
@@ -973,6 +1000,26 @@ struct System<'a> {
 #[target_feature(enable = "avx2")]
 unsafe fn jacobi_row_avx2(s: &System<'_>, du: &[f32], dv: &[f32], y: usize, urow: &mut [f32], vrow: &mut [f32]) {
     jacobi_row_any(s, du, dv, y, urow, vrow)
+}
+
+/// A red-black sweep's row: `jacobi` holds the Jacobi values of the whole row; the pixels
+/// of this sweep's colour (x + `parity` even) take d + w (jacobi - d), the others keep
+/// their previous increment `previous`.
+#[inline(always)]
+fn relax_row(omega: f32, parity: usize, previous: &[f32], jacobi: &mut [f32]) {
+    for (x, (j, &d)) in jacobi.iter_mut().zip(previous).enumerate() {
+        *j = if (x + parity).is_multiple_of(2) { d + omega * (*j - d) } else { d };
+    }
+}
+
+/// `relax_row` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn relax_row_avx2(omega: f32, parity: usize, previous: &[f32], jacobi: &mut [f32]) {
+    relax_row(omega, parity, previous, jacobi)
 }
 
 /// One row of a Jacobi sweep. The edge pixels are taken out of the loop (their missing
@@ -1118,6 +1165,39 @@ mod tests {
             })
             .collect();
         Tensor::from_vec(Shape3::new(1, h, w), data)
+    }
+
+    #[test]
+    fn red_black_sweeps_reach_the_jacobi_solution_sooner() {
+        // One linearisation's linear system: Jacobi sweeps run long enough to converge
+        // give its solution; red-black sweeps reach the same one, and over-relaxed they
+        // get nearer it in the few sweeps a linearisation has.
+        let (h, w) = (21, 34);
+        let mut rng = Rng::new(29);
+        let i0 = smooth_image(h, w, &mut rng, [0.25, 0.19, 0.0], 2.0);
+        let i1 = smooth_image(h, w, &mut rng, [0.25, 0.19, 0.5], 2.0);
+        let (g0, g1) = (crate::cpu::image_gradient(&i0).unwrap(), crate::cpu::image_gradient(&i1).unwrap());
+        let flow =
+            Tensor::from_vec(Shape3::new(2, h, w), (0..2 * h * w).map(|_| rng.range(-1.0, 1.0) as f32).collect());
+        let weights = RefineWeights { delta: 5.0, gamma: 10.0, alpha: 10.0 };
+        let solve = |count, relaxation| {
+            dis_refine(&i0, &g0, &i1, &g1, &flow, weights, RefineSweeps { count, relaxation }).unwrap()
+        };
+        let solution = solve(3000, 0.0);
+        let distance = |t: &Tensor| {
+            let sum: f32 = t.data.iter().zip(&solution.data).map(|(a, b)| (a - b).abs()).sum();
+            sum / t.data.len() as f32
+        };
+        for relaxation in [1.0, 1.5, 1.8] {
+            let d = distance(&solve(3000, relaxation));
+            assert!(d < 1e-5, "red-black sweeps relaxed by {relaxation}: {d} px from the solution");
+        }
+        let (jacobi, relaxed) = (distance(&solve(8, 0.0)), distance(&solve(8, 1.5)));
+        assert!(relaxed < 0.5 * jacobi, "8 sweeps: Jacobi {jacobi} px from the solution, over-relaxed {relaxed}");
+        assert!(
+            dis_refine(&i0, &g0, &i1, &g1, &flow, weights, RefineSweeps { count: 1, relaxation: 2.0 }).is_err(),
+            "a relaxation of 2 or more diverges and is refused"
+        );
     }
 
     #[test]

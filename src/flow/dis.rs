@@ -19,13 +19,13 @@
 //! 4. `refine_iterations` x `dis_refine` (`coarse_refine_iterations` above the finest
 //!    level): the variational refinement (brightness and
 //!    gradient constancy, smoothness, robust penalties, each linearised once and solved by
-//!    `refine_sweeps` Jacobi sweeps).
+//!    `refine_sweeps` sweeps, red-black over-relaxed by `refine_relaxation`).
 //!
 //! The flow of `finest_level` is then brought to full resolution (`flow_upsample`).
 //! Every stage is one dispatch on the GPU (`DisFlowGpu`) and one function of `cpu::dis_ops`
 //! on the CPU, which is also the CPU backend.
 
-use crate::cpu::{self, PatchGrid, PatchInit, RefineWeights, Tensor};
+use crate::cpu::{self, PatchGrid, PatchInit, RefineSweeps, RefineWeights, Tensor};
 use crate::error::{Error, Result};
 use crate::flow::pyramid::{pyramid_sizes, FramePyramid};
 use crate::layers::Shape3;
@@ -71,8 +71,11 @@ pub struct DisConfig {
     pub refine_iterations: usize,
     /// Linearisations of the variational refinement on each coarser level.
     pub coarse_refine_iterations: usize,
-    /// Jacobi sweeps per linearisation.
+    /// Sweeps per linearisation (each moves information by one pixel).
     pub refine_sweeps: usize,
+    /// 0: Jacobi sweeps; w in (0, 2): red-black over-relaxation, each sweep updating one
+    /// colour (`cpu::RefineSweeps`).
+    pub refine_relaxation: f32,
     /// Linearisations of the refinement at full resolution, after the flow of
     /// `finest_level` is upsampled (0 = none).
     pub full_refine_iterations: usize,
@@ -104,6 +107,7 @@ impl Default for DisConfig {
             refine_iterations: 2,
             coarse_refine_iterations: 4,
             refine_sweeps: 8,
+            refine_relaxation: 1.6,
             full_refine_iterations: 0,
             delta: 5.0,
             gamma: 10.0,
@@ -148,6 +152,13 @@ impl DisConfig {
             if !(lo..=hi).contains(&v) {
                 return bad(name, v.to_string(), format!("{lo} to {hi}"));
             }
+        }
+        if !(0.0..2.0).contains(&self.refine_relaxation) {
+            return bad(
+                "refine_relaxation",
+                self.refine_relaxation.to_string(),
+                "0 (Jacobi sweeps) or a number below 2".to_string(),
+            );
         }
         for (name, v) in [("delta", self.delta), ("gamma", self.gamma), ("alpha", self.alpha)] {
             if !(0.0..=1e4).contains(&v) {
@@ -206,13 +217,18 @@ impl DisConfig {
         RefineWeights { delta: self.delta, gamma: self.gamma, alpha: self.alpha }
     }
 
+    /// The refinement's sweeps per linearisation.
+    pub fn refine_solver(&self) -> RefineSweeps {
+        RefineSweeps { count: self.refine_sweeps, relaxation: self.refine_relaxation }
+    }
+
     /// A one-line description (`key=value` pairs), stored in trained weights' metadata.
     pub fn to_spec(&self) -> String {
         format!(
             "dis patch_size={} patch_stride={} coarse_patch_stride={} iterations={} finest_level={} min_size={} \
              max_levels={} search_radius={} fine_search_radius={} search_patch={} search_min_level={} search_coarsest={} \
-             median_radius={} refine_iterations={} coarse_refine_iterations={} refine_sweeps={} full_refine_iterations={} \
-             delta={} gamma={} alpha={}",
+             median_radius={} refine_iterations={} coarse_refine_iterations={} refine_sweeps={} refine_relaxation={} \
+             full_refine_iterations={} delta={} gamma={} alpha={}",
             self.patch_size,
             self.patch_stride,
             self.coarse_patch_stride,
@@ -229,6 +245,7 @@ impl DisConfig {
             self.refine_iterations,
             self.coarse_refine_iterations,
             self.refine_sweeps,
+            self.refine_relaxation,
             self.full_refine_iterations,
             self.delta,
             self.gamma,
@@ -240,14 +257,19 @@ impl DisConfig {
     /// that came later, which take the one value of the specs written before them, so a
     /// model trained then runs the flow it was trained on: `fine_search_radius` 0,
     /// `coarse_patch_stride` 0, `search_coarsest` 1, `coarse_refine_iterations` =
-    /// `refine_iterations`); unknown keys or bad values are errors naming them.
+    /// `refine_iterations`, `refine_relaxation` 0); unknown keys or bad values are errors naming them.
     pub fn from_spec(spec: &str) -> Result<Self> {
         let mut parts = spec.split_whitespace();
         if parts.next() != Some("dis") {
             return Err(Error::Invalid(format!("flow spec '{spec}' does not start with 'dis'")));
         }
-        let mut c =
-            DisConfig { fine_search_radius: 0, coarse_patch_stride: 0, search_coarsest: true, ..DisConfig::default() };
+        let mut c = DisConfig {
+            fine_search_radius: 0,
+            coarse_patch_stride: 0,
+            search_coarsest: true,
+            refine_relaxation: 0.0,
+            ..DisConfig::default()
+        };
         let mut coarse_refine = None;
         for kv in parts {
             let (k, v) =
@@ -277,6 +299,7 @@ impl DisConfig {
                 "refine_iterations" => c.refine_iterations = int()?,
                 "coarse_refine_iterations" => coarse_refine = Some(int()?),
                 "refine_sweeps" => c.refine_sweeps = int()?,
+                "refine_relaxation" => c.refine_relaxation = real()?,
                 "full_refine_iterations" => c.full_refine_iterations = int()?,
                 "delta" => c.delta = real()?,
                 "gamma" => c.gamma = real()?,
@@ -339,7 +362,7 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
         let patches = cpu::dis_patch_search(i0, g0, i1, init, grid, config.iterations)?;
         let mut dense = cpu::dis_densify(i0, i1, &patches, grid)?;
         for _ in 0..config.refine_iterations_at(l) {
-            dense = cpu::dis_refine(i0, g0, i1, g1, &dense, weights, config.refine_sweeps)?;
+            dense = cpu::dis_refine(i0, g0, i1, g1, &dense, weights, config.refine_solver())?;
         }
         flow = Some(dense);
     }
@@ -352,7 +375,7 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
     if config.full_refine_iterations > 0 {
         let (g0, g1) = (gradient(f0, 0)?, gradient(f1, 0)?);
         for _ in 0..config.full_refine_iterations {
-            flow = cpu::dis_refine(&f0.levels[0], g0, &f1.levels[0], g1, &flow, weights, config.refine_sweeps)?;
+            flow = cpu::dis_refine(&f0.levels[0], g0, &f1.levels[0], g1, &flow, weights, config.refine_solver())?;
         }
     }
     Ok(flow)

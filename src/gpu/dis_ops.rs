@@ -7,10 +7,10 @@ use super::ops::{u, Ops};
 use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::View;
-use crate::cpu::{PatchGrid, RefineWeights, PATCH_SIZES};
+use crate::cpu::{PatchGrid, RefineSweeps, RefineWeights, PATCH_SIZES};
 use crate::error::{Error, Result};
 
-/// Most Jacobi sweeps one `dis_refine` dispatch runs (its tile grows by that much).
+/// Most sweeps one `dis_refine` dispatch runs (its tile grows by that much).
 pub const MAX_REFINE_SWEEPS: usize = 8;
 
 #[repr(C)]
@@ -66,6 +66,10 @@ struct RefineParams {
     delta: f32,
     gamma: f32,
     alpha: f32,
+    relaxation: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 #[repr(C)]
@@ -190,8 +194,8 @@ impl Ops<'_> {
         )
     }
 
-    /// `cpu::dis_refine`: one linearisation and `sweeps` Jacobi sweeps; flow + increment
-    /// to `output` (which must not be `flow`).
+    /// `cpu::dis_refine`: one linearisation and its sweeps (Jacobi or red-black
+    /// over-relaxed); flow + increment to `output` (which must not be `flow`).
     #[allow(clippy::too_many_arguments)]
     pub fn dis_refine(
         &self,
@@ -203,11 +207,15 @@ impl Ops<'_> {
         grad1: View,
         flow: View,
         weights: RefineWeights,
-        sweeps: usize,
+        sweeps: RefineSweeps,
         output: View,
     ) -> Result<Dispatch> {
-        if !(1..=MAX_REFINE_SWEEPS).contains(&sweeps) {
-            return Err(Error::shape(format!("{label}: {sweeps} sweeps, expected 1 to {MAX_REFINE_SWEEPS}")));
+        let RefineSweeps { count, relaxation } = sweeps;
+        if !(1..=MAX_REFINE_SWEEPS).contains(&count) {
+            return Err(Error::shape(format!("{label}: {count} sweeps, expected 1 to {MAX_REFINE_SWEEPS}")));
+        }
+        if !(0.0..2.0).contains(&relaxation) {
+            return Err(Error::shape(format!("{label}: relaxation {relaxation}, expected 0 (Jacobi) or below 2")));
         }
         let plane = height * width;
         i0.require(plane, label)?;
@@ -219,7 +227,7 @@ impl Ops<'_> {
         let params = RefineParams {
             height: u(height),
             width: u(width),
-            sweeps: u(sweeps),
+            sweeps: u(count),
             i0_offset: u(i0.offset),
             g0_offset: u(grad0.offset),
             i1_offset: u(i1.offset),
@@ -229,6 +237,10 @@ impl Ops<'_> {
             delta: weights.delta,
             gamma: weights.gamma,
             alpha: weights.alpha,
+            relaxation,
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
         };
         self.record(
             Shader::DisRefine,
@@ -336,7 +348,11 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
                 out_offset,
                 delta,
                 gamma,
-                alpha
+                alpha,
+                relaxation,
+                _pad0,
+                _pad1,
+                _pad2
             }),
         ),
         (

@@ -135,7 +135,7 @@ impl GpuFlowStage<DisConfig> {
                         g1,
                         b.dense[current].view(),
                         weights,
-                        config.refine_sweeps,
+                        config.refine_solver(),
                         b.dense[1 - current].view(),
                     )?);
                     current = 1 - current;
@@ -171,7 +171,7 @@ impl GpuFlowStage<DisConfig> {
                         f1.gradients[0].view(),
                         targets[target].view(),
                         weights,
-                        config.refine_sweeps,
+                        config.refine_solver(),
                         targets[1 - target].view(),
                     )?);
                     target = 1 - target;
