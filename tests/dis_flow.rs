@@ -409,7 +409,10 @@ fn flow_specs_name_the_method_and_round_trip() {
         ("dis coarse_patch_stride=9", "'coarse_patch_stride' = 9: expected 0 to 8"),
         ("dis coarse_refine_iterations=51", "'coarse_refine_iterations' = 51: expected 0 to 50"),
         ("dis search_coarsest=2", "bad value '2' for 'search_coarsest' (expected 0 or 1)"),
-        ("dis refine_relaxation=2", "'refine_relaxation' = 2: expected 0 (Jacobi sweeps) or a number below 2"),
+        (
+            "dis refine_relaxation=2",
+            "'refine_relaxation' = 2: expected 0 (Jacobi sweeps) or a number between 0 and 2 (red-black sweeps)",
+        ),
         ("dis refine_relaxation=-0.5", "'refine_relaxation' = -0.5"),
         ("dis alpha=-1", "'alpha' = -1"),
         ("dis iterations=x", "bad value 'x' for 'iterations'"),

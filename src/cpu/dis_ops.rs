@@ -829,7 +829,7 @@ pub fn dis_refine(
     let Shape3 { h, w, .. } = i0.shape;
     let op = "dis_refine";
     if !(0.0..2.0).contains(&sweeps.relaxation) {
-        return Err(Error::shape(format!("{op}: relaxation {}, expected 0 (Jacobi) or below 2", sweeps.relaxation)));
+        return Err(Error::shape(format!("{op}: relaxation {}, expected 0 (Jacobi) to below 2", sweeps.relaxation)));
     }
     check("i0", i0, 1, h, w, op)?;
     check("grad0", grad0, 2, h, w, op)?;

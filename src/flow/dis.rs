@@ -157,7 +157,7 @@ impl DisConfig {
             return bad(
                 "refine_relaxation",
                 self.refine_relaxation.to_string(),
-                "0 (Jacobi sweeps) or a number below 2".to_string(),
+                "0 (Jacobi sweeps) or a number between 0 and 2 (red-black sweeps)".to_string(),
             );
         }
         for (name, v) in [("delta", self.delta), ("gamma", self.gamma), ("alpha", self.alpha)] {

@@ -215,7 +215,7 @@ impl Ops<'_> {
             return Err(Error::shape(format!("{label}: {count} sweeps, expected 1 to {MAX_REFINE_SWEEPS}")));
         }
         if !(0.0..2.0).contains(&relaxation) {
-            return Err(Error::shape(format!("{label}: relaxation {relaxation}, expected 0 (Jacobi) or below 2")));
+            return Err(Error::shape(format!("{label}: relaxation {relaxation}, expected 0 (Jacobi) to below 2")));
         }
         let plane = height * width;
         i0.require(plane, label)?;
