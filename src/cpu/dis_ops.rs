@@ -619,6 +619,18 @@ pub struct RefineSweeps {
     pub relaxation: f32,
 }
 
+impl RefineSweeps {
+    /// The relaxation is 0 (Jacobi) or in (0, 2), where over-relaxation converges; `op`
+    /// names the caller in the error.
+    pub fn check(&self, op: &str) -> Result<()> {
+        if (0.0..2.0).contains(&self.relaxation) {
+            Ok(())
+        } else {
+            Err(Error::shape(format!("{op}: relaxation {}, expected 0 (Jacobi) to below 2", self.relaxation)))
+        }
+    }
+}
+
 /// Normalisation of each data term by its gradient magnitude (zeta^2) and the robust
 /// penalty's epsilon^2 (both OpenCV's).
 pub const REFINE_ZETA2: f32 = 0.01;
@@ -828,9 +840,7 @@ pub fn dis_refine(
 ) -> Result<Tensor> {
     let Shape3 { h, w, .. } = i0.shape;
     let op = "dis_refine";
-    if !(0.0..2.0).contains(&sweeps.relaxation) {
-        return Err(Error::shape(format!("{op}: relaxation {}, expected 0 (Jacobi) to below 2", sweeps.relaxation)));
-    }
+    sweeps.check(op)?;
     check("i0", i0, 1, h, w, op)?;
     check("grad0", grad0, 2, h, w, op)?;
     check("i1", i1, 1, h, w, op)?;

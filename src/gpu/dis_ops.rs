@@ -214,9 +214,7 @@ impl Ops<'_> {
         if !(1..=MAX_REFINE_SWEEPS).contains(&count) {
             return Err(Error::shape(format!("{label}: {count} sweeps, expected 1 to {MAX_REFINE_SWEEPS}")));
         }
-        if !(0.0..2.0).contains(&relaxation) {
-            return Err(Error::shape(format!("{label}: relaxation {relaxation}, expected 0 (Jacobi) to below 2")));
-        }
+        sweeps.check(label)?;
         let plane = height * width;
         i0.require(plane, label)?;
         grad0.require(2 * plane, label)?;
