@@ -89,22 +89,35 @@ pub fn pyramid_down(input: &Tensor) -> Tensor {
 }
 
 /// Central-difference gradient of a one-channel image (one-sided at borders): [Ix, Iy].
+/// Each output row is one slice expression (the interior's halved difference is the
+/// division by 2 exactly), so it vectorises.
 pub fn image_gradient(image: &Tensor) -> Result<Tensor> {
     let Shape3 { c, h, w } = image.shape;
     if c != 1 {
         return Err(Error::shape(format!("image_gradient takes one channel, got {}", image.shape)));
     }
     let mut out = Tensor::zeros(Shape3::new(2, h, w));
-    out.data.par_chunks_mut(w.max(1)).with_min_len(rows_per_task_costing(w, 8)).enumerate().for_each(|(row, dst)| {
+    out.data.par_chunks_mut(w.max(1)).with_min_len(rows_per_task(w)).enumerate().for_each(|(row, dst)| {
         let (ch, y) = (row / h, row % h);
-        for (x, d) in dst.iter_mut().enumerate() {
-            let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
+        let line = |yy: usize| &image.data[yy * w..][..w];
+        if ch == 0 {
+            let src = line(y);
+            if w == 1 {
+                // (I - I) / 1 of a finite pixel.
+                dst[0] = 0.0;
+                return;
+            }
+            dst[0] = src[1] - src[0];
+            for ((d, &right), &left) in dst[1..w - 1].iter_mut().zip(&src[2..]).zip(&src[..w - 2]) {
+                *d = (right - left) * 0.5;
+            }
+            dst[w - 1] = src[w - 1] - src[w - 2];
+        } else {
             let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
-            *d = if ch == 0 {
-                (image.at(0, y, x1) - image.at(0, y, x0)) / (x1 - x0).max(1) as f32
-            } else {
-                (image.at(0, y1, x) - image.at(0, y0, x)) / (y1 - y0).max(1) as f32
-            };
+            let scale = if y1 - y0 == 2 { 0.5 } else { 1.0 };
+            for ((d, &below), &above) in dst.iter_mut().zip(line(y1)).zip(line(y0)) {
+                *d = (below - above) * scale;
+            }
         }
     });
     Ok(out)
@@ -987,6 +1000,27 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
 mod tests {
     use super::*;
     use crate::cpu::test_rng::Rng;
+
+    /// `image_gradient` against the definition: (I(x + 1) - I(x - 1)) / 2 inside, the
+    /// one-sided difference at a side, 0 across a side of one pixel; bit for bit.
+    #[test]
+    fn the_image_gradient_is_the_central_difference() {
+        let mut rng = Rng::new(17);
+        for (h, w) in [(1, 1), (1, 7), (6, 1), (2, 2), (13, 29), (37, 70)] {
+            let data: Vec<f32> = (0..h * w).map(|_| rng.range(0.0, 255.0) as f32).collect();
+            let image = Tensor::from_vec(Shape3::new(1, h, w), data);
+            let g = image_gradient(&image).unwrap();
+            for y in 0..h {
+                for x in 0..w {
+                    let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                    let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                    let gx = (image.at(0, y, x1) - image.at(0, y, x0)) / (x1 - x0).max(1) as f32;
+                    let gy = (image.at(0, y1, x) - image.at(0, y0, x)) / (y1 - y0).max(1) as f32;
+                    assert_eq!((g.at(0, y, x), g.at(1, y, x)), (gx, gy), "{h}x{w} at ({x}, {y})");
+                }
+            }
+        }
+    }
 
     /// Random 0..255 images of an awkward size and a random start flow reaching past the
     /// sides, so both the consecutive and the clamped grid paths run.
