@@ -10,9 +10,11 @@ a benchmark-only dependency) the same pairs also go through OpenCV's DIS optical
 EPE to DIS MEDIUM's in the same bucket.
     python3 benches/scripts/synth_flow_eval.py [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
         [--settings dis (default),tvl1 odometry] [--setting 'NAME=FLAGS' ...] [--by-motion]
+        [--speeds LO-HI]
 `--by-motion` adds a second table: the pixels grouped by the length of their true motion,
 each group's share of the pixels and each setting's mean EPE there and its part of the
-mean EPE over all pixels (where the error is).
+mean EPE over all pixels (where the error is). `--speeds 5-15` keeps only the pairs driven
+at 5 to 15 m/s (both tables).
 Run from the repository root after `cargo build --release`.
 """
 
@@ -54,7 +56,15 @@ def main():
                     help="one more row: `deepavo flow` with these flags, e.g. 'stride 2=--set patch_stride=2'")
     ap.add_argument("--by-motion", action="store_true",
                     help="also tabulate the error by the length of the true motion")
+    ap.add_argument("--speeds", metavar="LO-HI", help="only the pairs driven at LO to HI m/s, e.g. 5-15")
     args = ap.parse_args()
+    speed_range = (0.0, np.inf)
+    if args.speeds:
+        try:
+            speed_range = tuple(float(v) for v in args.speeds.split("-"))
+            assert len(speed_range) == 2 and speed_range[0] < speed_range[1]
+        except (ValueError, AssertionError):
+            ap.error(f"--speeds '{args.speeds}': expected LO-HI in m/s with LO < HI, e.g. 5-15")
     for extra in args.setting:
         name, _, flags = extra.partition("=")
         SETTINGS[name] = flags.split()
@@ -87,6 +97,8 @@ def main():
         pairs = 0
         out = os.path.join(tmp, "est.flo")
         for f in range(0, len(speed), args.every):
+            if not speed_range[0] <= speed[f] < speed_range[1]:
+                continue
             a = os.path.join(data, "sequences", "00", "image_2", f"{f:06d}.png")
             b = os.path.join(data, "sequences", "00", "image_2", f"{f + 1:06d}.png")
             gt = read_flo(os.path.join(data, "flow", "00", f"{f:06d}.flo"))
@@ -110,7 +122,7 @@ def main():
                 for g in range(len(motion_groups) - 1):
                     by_motion[(name, g)] += full[(group == g) & valid].sum() / valid.sum()
     print(f"synthetic driving {width}x{height}, seed {args.seed}, generator version {version}, "
-          f"every {args.every}th pair")
+          f"every {args.every}th pair" + (f", driven at {args.speeds} m/s" if args.speeds else ""))
     print("setting | speed m/s | pairs | mean EPE px | > 3 px % | EPE / DIS MEDIUM")
     peer = "OpenCV DIS MEDIUM"
 
