@@ -4,8 +4,9 @@
 # (all entries: pose network, PWC-Net with random weights of the official shapes, the
 # weight-free flows (the dis default, TV-L1), the full pipeline) and the pose network on the
 # shipped model, and writes one JSON file and one Markdown table. It needs no network and nothing but the binary and
-# this repository's weights/. (A PyTorch-eager reference, benches/scripts/torch_reference.py,
-# does not exist yet.)
+# this repository's weights/. Where PyTorch is installed, the pose network's PyTorch-eager
+# reference (benches/scripts/torch_reference.py: checked against the engine, then timed on
+# CUDA side by side with `deepavo bench --backend gpu`) is added to both.
 #
 #   benches/gpu_check.sh [BINARY] [OUT_DIR]      # defaults: target/release/deepavo, gpu_check/
 #   DEEPAVO_CHECK_SIZE=614x186 DEEPAVO_CHECK_FRAMES=5 benches/gpu_check.sh   # a quick run
@@ -29,10 +30,19 @@ mkdir -p "$OUT"
     --only pose,flow,pipeline,tvl1,tvl1-accurate,pwc --json >"$OUT/bench.json"
 "$BIN" bench --backend gpu --weights weights/deepavo-synth.safetensors --only pose --frames "$FRAMES" --json \
     >"$OUT/bench_shipped_pose.json"
+if python3 -c "import torch, numpy" 2>/dev/null; then
+    python3 benches/scripts/torch_reference.py --bin "$BIN" --backend gpu --runs "$FRAMES" --json "$OUT/torch.json" \
+        | tee "$OUT/torch.txt"
+else
+    echo "gpu_check: no PyTorch (pip install torch numpy): no PyTorch-eager reference timings"
+    rm -f "$OUT/torch.json"
+fi
 python3 - "$OUT" <<'PY'
 import json, os, sys
 out = sys.argv[1]
 runs = [json.load(open(os.path.join(out, f))) for f in ("bench.json", "bench_shipped_pose.json")]
+torch_path = os.path.join(out, "torch.json")
+torch_run = json.load(open(torch_path)) if os.path.exists(torch_path) else None
 lines = [f"adapter: {runs[0]['adapter']} ({runs[0]['device_type']})", "",
          "| entry | size | wall p50 ms | p95 ms | GPU ms | dispatches | GFLOP/s |", "|---|---|---|---|---|---|---|"]
 for r in runs:
@@ -43,9 +53,19 @@ for r in runs:
         lines.append(f"| {t['name']} | {r['width']}x{r['height']} | {t['wall_ms_p50']:.3f} | {t['wall_ms_p95']:.3f} | "
                      f"{gpu:.3f} | {t['dispatches']} | {rate} |" if gpu is not None else
                      f"| {t['name']} | {r['width']}x{r['height']} | {t['wall_ms_p50']:.3f} | {t['wall_ms_p95']:.3f} | - | {t['dispatches']} | - |")
-json.dump({"bench": runs[0], "shipped_pose": runs[1]}, open(os.path.join(out, "gpu_check.json"), "w"), indent=1)
+if torch_run:
+    lines += ["", f"PyTorch {torch_run['torch']} eager on {torch_run['device']} against `deepavo bench --only pose`, "
+              f"medians of {torch_run['runs']} frames:", "",
+              "| model | size | PyTorch ms | PyTorch TF32 ms | deepavo wall ms | deepavo GPU ms | deepavo / PyTorch |",
+              "|---|---|---|---|---|---|---|"]
+    for r in torch_run["rows"]:
+        tf32 = f"{r['torch_tf32_ms']:.3f}" if "torch_tf32_ms" in r else "-"
+        gpu = f"{r['deepavo_gpu_ms']:.3f}" if r.get("deepavo_gpu_ms") is not None else "-"
+        lines.append(f"| {r['model']} | {r['size']} | {r['torch_ms']:.3f} | {tf32} | {r['deepavo_ms']:.3f} | {gpu} | "
+                     f"{r['deepavo_ms'] / r['torch_ms']:.2f}x |")
+json.dump({"bench": runs[0], "shipped_pose": runs[1], "torch": torch_run}, open(os.path.join(out, "gpu_check.json"), "w"),
+          indent=1)
 open(os.path.join(out, "gpu_check.md"), "w").write("\n".join(lines) + "\n")
 print("\n".join(lines))
 PY
 echo "gpu_check: wrote $OUT/gpu_check.json and $OUT/gpu_check.md"
-echo "gpu_check: no PyTorch-eager timings: benches/scripts/torch_reference.py is not written yet"
