@@ -4,12 +4,14 @@
 # (all entries: pose network, PWC-Net with random weights of the official shapes, the
 # weight-free flows (the dis default, TV-L1), the full pipeline) and the pose network on the
 # shipped model, and writes one JSON file and one Markdown table. It needs no network and nothing but the binary and
-# this repository's weights/. Where PyTorch is installed, the pose network's PyTorch-eager
+# this repository's weights/. Where PyTorch with CUDA is installed, the pose network's PyTorch-eager
 # reference (benches/scripts/torch_reference.py: checked against the engine, then timed on
 # CUDA side by side with `deepavo bench --backend gpu`) is added to both.
 #
 #   benches/gpu_check.sh [BINARY] [OUT_DIR]      # defaults: target/release/deepavo, gpu_check/
 #   DEEPAVO_CHECK_SIZE=614x186 DEEPAVO_CHECK_FRAMES=5 benches/gpu_check.sh   # a quick run
+#   (the size is the bench's; the PyTorch reference always runs the shipped 614x186 model and
+#   a random 1226x370 one)
 #
 # On an H100-class card it takes well under 5 minutes (PWC-Net is timed on 3 frames).
 set -euo pipefail
@@ -30,12 +32,20 @@ mkdir -p "$OUT"
     --only pose,flow,pipeline,tvl1,tvl1-accurate,pwc --json >"$OUT/bench.json"
 "$BIN" bench --backend gpu --weights weights/deepavo-synth.safetensors --only pose --frames "$FRAMES" --json \
     >"$OUT/bench_shipped_pose.json"
-if python3 -c "import torch, numpy" 2>/dev/null; then
-    python3 benches/scripts/torch_reference.py --bin "$BIN" --backend gpu --runs "$FRAMES" --json "$OUT/torch.json" \
-        | tee "$OUT/torch.txt"
+# The PyTorch-eager reference (always at 614x186 and 1226x370): on CUDA only, since the
+# peer of the GPU backend is PyTorch on the same GPU. A failed reference run is reported
+# and the summary still written; the script then exits non-zero.
+rm -f "$OUT/torch.json" "$OUT/torch.txt"
+torch_failed=0
+if python3 -c "import numpy, torch, sys; sys.exit(0 if torch.cuda.is_available() else 3)" 2>/dev/null; then
+    if ! python3 benches/scripts/torch_reference.py --bin "$BIN" --backend gpu --device cuda --runs "$FRAMES" \
+        --json "$OUT/torch.json" 2>&1 | tee "$OUT/torch.txt"; then
+        echo "gpu_check: torch_reference.py failed (its output: $OUT/torch.txt)" >&2
+        rm -f "$OUT/torch.json"
+        torch_failed=1
+    fi
 else
-    echo "gpu_check: no PyTorch (pip install torch numpy): no PyTorch-eager reference timings"
-    rm -f "$OUT/torch.json"
+    echo "gpu_check: no PyTorch with CUDA here (pip install torch numpy): no PyTorch-eager reference timings"
 fi
 python3 - "$OUT" <<'PY'
 import json, os, sys
@@ -56,7 +66,7 @@ for r in runs:
 if torch_run:
     lines += ["", f"PyTorch {torch_run['torch']} eager on {torch_run['device']} against `deepavo bench --only pose`, "
               f"medians of {torch_run['runs']} frames:", "",
-              "| model | size | PyTorch ms | PyTorch TF32 ms | deepavo wall ms | deepavo GPU ms | deepavo / PyTorch |",
+              "| model | size | PyTorch ms | PyTorch default precision (TF32) ms | deepavo wall ms | deepavo GPU ms | deepavo / PyTorch |",
               "|---|---|---|---|---|---|---|"]
     for r in torch_run["rows"]:
         tf32 = f"{r['torch_tf32_ms']:.3f}" if "torch_tf32_ms" in r else "-"
@@ -69,3 +79,4 @@ open(os.path.join(out, "gpu_check.md"), "w").write("\n".join(lines) + "\n")
 print("\n".join(lines))
 PY
 echo "gpu_check: wrote $OUT/gpu_check.json and $OUT/gpu_check.md"
+exit "$torch_failed"

@@ -26,6 +26,7 @@ spec = importlib.util.spec_from_file_location("pose_vs_ort", os.path.join(HERE, 
 pose_vs_ort = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(pose_vs_ort)
 EXE, SHIPPED = pose_vs_ort.EXE, pose_vs_ort.SHIPPED
+from pose_file import read_safetensors, smooth_flow  # noqa: E402 (beside this script, as pose_vs_ort's import)
 
 
 def main():
@@ -35,12 +36,12 @@ def main():
     ap.add_argument("--weights", default=SHIPPED)
     args = ap.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
-    tensors, meta = pose_vs_ort.read_safetensors(args.weights)
+    tensors, meta = read_safetensors(args.weights)
     if (int(meta["input_width"]), int(meta["input_height"])) != (width, height):
         raise SystemExit(f"{args.weights} takes {meta['input_width']}x{meta['input_height']}, not {args.size}")
     model, h, w = pose_vs_ort.build_onnx(tensors, meta)
     sess = pose_vs_ort.session(model)
-    flow = pose_vs_ort.smooth_flow(h, w)
+    flow = smooth_flow(h, w)
     ort_ms = pose_vs_ort.time_ort(sess, {"flow": flow[None]}, args.runs)
 
     with tempfile.TemporaryDirectory() as tmp:

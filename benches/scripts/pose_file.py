@@ -1,8 +1,8 @@
 """A deepavo-pose safetensors file for the benchmark scripts (numpy only): reading and
 writing it, the feature length of an input size (`../shared/reference/deepavo.md`'s
 geometry), a random CBAM + batch-norm model of any size, the batch-norm folding of the
-engine's loader, a smooth test flow and its .flo file. Used by `pose_vs_ort.py` and
-`torch_reference.py`.
+engine's loader, a smooth test flow and its .flo file. Used by `pose_vs_ort.py`,
+`pipeline_vs_peers.py` and `torch_reference.py`.
 """
 
 import json
@@ -116,9 +116,12 @@ def random_pose_file(path, h, w, hidden=(256, 64), seed=7):
     }
     write_safetensors(path, t, meta)
 
+
+# ---------------------------------------------------------------- batch norm, test flow
 def fold_conv_bn(tensors, prefix_conv, prefix_bn, eps):
-    """A conv's weight and bias with the batch norm after it folded in (in float64), as the
-    engine's loader folds it; the conv alone where the file has no such batch norm."""
+    """A conv's weight and bias with the batch norm after it folded in, as the engine's
+    loader folds it (here in float64, the engine in float32: within 1e-7); the conv alone
+    where the file has no such batch norm."""
     wt = tensors[f"{prefix_conv}.weight"].astype(np.float64)
     b = tensors.get(f"{prefix_conv}.bias", np.zeros(wt.shape[0])).astype(np.float64)
     if f"{prefix_bn}.weight" in tensors:
