@@ -1,14 +1,20 @@
 """A deepavo-pose safetensors file for the benchmark scripts (numpy only): reading and
-writing it, the feature length of an input size (`../shared/reference/deepavo.md`'s
-geometry), a random CBAM + batch-norm model of any size, the batch-norm folding of the
+writing it, a random CBAM + batch-norm model of any size (its head's width from
+`weights_format/export_pose.py`'s feature length), the batch-norm folding of the
 engine's loader, a smooth test flow and its .flo file. Used by `pose_vs_ort.py`,
 `pipeline_vs_peers.py` and `torch_reference.py`.
 """
 
 import json
+import os
 import struct
+import sys
 
 import numpy as np
+
+# The feature length of an input size: the one definition, beside the pose file's writer.
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "weights_format"))
+from export_pose import feature_length  # noqa: E402
 
 
 # ---------------------------------------------------------------- safetensors in and out
@@ -53,27 +59,6 @@ def write_flo(path, flow):  # flow: 2 x H x W
         f.write(b"PIEH" + struct.pack("<ii", w, h) + np.ascontiguousarray(flow.transpose(1, 2, 0), np.float32).tobytes())
 
 
-# ---------------------------------------------------------------- geometry (deepavo.md)
-def pool_out(n, k, s, p):
-    return (n + 2 * p - k) // s + 1
-
-
-def conv_out(n, k, s, p):
-    return (n + 2 * p - k) // s + 1
-
-
-def feature_len(h, w):
-    total = 0
-    for rows, cols in [(h // 2, w // 2), (h // 2, w - w // 2), (h - h // 2, w // 2), (h - h // 2, w - w // 2)]:
-        gh, gw = pool_out(rows, 4, 4, 2), pool_out(cols, 4, 4, 2)
-        c1h, c1w = conv_out(gh, 9, 2, 4), conv_out(gw, 9, 2, 4)
-        p1h, p1w = pool_out(c1h, 4, 4, 2), pool_out(c1w, 4, 4, 2)
-        c2h, c2w = conv_out(p1h, 3, 2, 1), conv_out(p1w, 3, 2, 1)
-        p2h, p2w = pool_out(c2h, 2, 2, 1), pool_out(c2w, 2, 2, 1)
-        total += 64 * p1h * p1w + 20 * p2h * p2w
-    return total
-
-
 def random_pose_file(path, h, w, hidden=(256, 64), seed=7):
     """A random CBAM model with batch norm everywhere (the paper's r = 16)."""
     rng = np.random.default_rng(seed)
@@ -102,7 +87,7 @@ def random_pose_file(path, h, w, hidden=(256, 64), seed=7):
             t[f"{p}.att{i}.spatial.conv.weight"] = u((1, 2, 7, 7), 98)
             t[f"{p}.att{i}.spatial.conv.bias"] = u((1,), 98)
             bn(f"{p}.att{i}.spatial.bn", 1)
-    widths = [feature_len(h, w), *hidden, 2]
+    widths = [feature_length(h, w), *hidden, 2]
     for i in range(len(widths) - 1):
         t[f"head.fc{i}.weight"] = u((widths[i + 1], widths[i]), widths[i])
         t[f"head.fc{i}.bias"] = u((widths[i + 1],), widths[i])
