@@ -620,10 +620,12 @@ pub struct RefineSweeps {
 }
 
 impl RefineSweeps {
-    /// The relaxation is 0 (Jacobi) or in (0, 2), where over-relaxation converges; `op`
-    /// names the caller in the error.
+    /// The relaxations accepted: 0 (Jacobi) or in (0, 2), where over-relaxation converges.
+    pub const RELAXATIONS: std::ops::Range<f32> = 0.0..2.0;
+
+    /// The relaxation is one of `RELAXATIONS`; `op` names the caller in the error.
     pub fn check(&self, op: &str) -> Result<()> {
-        if (0.0..2.0).contains(&self.relaxation) {
+        if Self::RELAXATIONS.contains(&self.relaxation) {
             Ok(())
         } else {
             Err(Error::shape(format!("{op}: relaxation {}, expected 0 (Jacobi) to below 2", self.relaxation)))

@@ -153,7 +153,7 @@ impl DisConfig {
                 return bad(name, v.to_string(), format!("{lo} to {hi}"));
             }
         }
-        if !(0.0..2.0).contains(&self.refine_relaxation) {
+        if !RefineSweeps::RELAXATIONS.contains(&self.refine_relaxation) {
             return bad(
                 "refine_relaxation",
                 self.refine_relaxation.to_string(),
