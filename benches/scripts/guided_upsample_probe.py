@@ -61,7 +61,7 @@ def deepavo_flow(a, b, out, env):
     return read_flo(out)
 
 
-def guided(flow, i0, i1, radius, margin, candidates, zero_mean):
+def guided(flow, i0, i1, radius, margin, candidates, zero_mean, cost, warped_bilinear):
     """The full-resolution flow with each pixel's vector chosen as the module describes."""
     H, W = i0.shape
     level1 = flow[::2, ::2] / 2
@@ -80,10 +80,21 @@ def guided(flow, i0, i1, radius, margin, candidates, zero_mean):
                                 borderMode=cv2.BORDER_REPLICATE) - f0 for (ox, oy), f0 in zip(offsets, frame0)])
         if zero_mean:
             d -= d.mean(0)
-        return np.abs(d).sum(0)
+        return np.abs(d).sum(0) if cost == "sad" else np.sqrt((d * d).sum(0) * len(offsets))
 
     best = flow.copy()
-    best_score = score(flow) - margin * len(offsets)
+    if warped_bilinear:
+        # Each window pixel warped by its own bilinear vector: one sample a pixel.
+        residual = cv2.remap(i1, xx + flow[..., 0], yy + flow[..., 1], cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE) - i0
+        d = np.stack([cv2.remap(residual, xx + ox, yy + oy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+                      for ox, oy in offsets])
+        if zero_mean:
+            d -= d.mean(0)
+        own = np.abs(d).sum(0) if cost == "sad" else np.sqrt((d * d).sum(0) * len(offsets))
+    else:
+        own = score(flow)
+    best_score = own - margin * len(offsets)
     for dy in span:
         for dx in span:
             vec = 2 * level1[np.clip(cy + dy, 0, h - 1), np.clip(cx + dx, 0, w - 1)]
@@ -100,6 +111,10 @@ def main():
     ap.add_argument("--margin", type=float, default=0.25, help="grey levels a window pixel a level-1 candidate must win by")
     ap.add_argument("--candidates", type=int, choices=(3, 4), default=4, help="level-1 pixels a side")
     ap.add_argument("--no-zero-mean", action="store_true", help="score raw differences")
+    ap.add_argument("--warped-bilinear", action="store_true",
+                    help="score the bilinear vector on the residual warped by each window pixel's own vector")
+    ap.add_argument("--cost", choices=("sad", "ssd"), default="sad",
+                    help="sum of absolute differences, or the root of the sum of squares times the window's size")
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--seed", type=int, default=9100)
@@ -107,7 +122,8 @@ def main():
     args = ap.parse_args()
     if not os.path.exists(EXE):
         raise SystemExit(f"{EXE}: not built; run `cargo build --release` first")
-    probe = dict(radius=args.radius, margin=args.margin, candidates=args.candidates, zero_mean=not args.no_zero_mean)
+    probe = dict(radius=args.radius, margin=args.margin, candidates=args.candidates, zero_mean=not args.no_zero_mean,
+                 cost=args.cost, warped_bilinear=args.warped_bilinear)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
     width, height = (int(v) for v in args.size.split("x"))
