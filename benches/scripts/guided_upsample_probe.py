@@ -15,7 +15,11 @@ score is the sum of absolute differences over a (2 `--radius` + 1)^2 window betw
 window's mean difference taken out unless `--no-zero-mean` (so a change of exposure
 between the frames costs nothing). A level-1 candidate replaces the bilinear vector only
 where its score is lower by more than `--margin` grey levels a window pixel; the lowest
-such score wins.
+such score wins. `--cost ssd` scores by the root of the window's sum of squared (zero-mean)
+differences times the window's size instead, which keeps the margin's units and can be
+taken from box sums of the differences and their squares; `--warped-bilinear` scores the
+bilinear vector on the residual warped by each window pixel's own bilinear vector (one
+sample a pixel) instead of by the centre pixel's vector.
 
 Reports the mean end-point error on Middlebury RubberWhale and, per speed bucket, on the
 synthetic driving pairs of `synth_flow_eval.py` (the same render, every `--every`th pair),
@@ -25,7 +29,7 @@ The frames are taken as OpenCV's grey, which rounds differently from deepavo's.
 OpenCV is a benchmark-only dependency (never a dependency of the project):
     pip install opencv-python-headless
     python3 benches/scripts/guided_upsample_probe.py [--radius 2] [--margin 0.25] [--candidates 4]
-        [--no-zero-mean] [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
+        [--no-zero-mean] [--cost sad|ssd] [--warped-bilinear] [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
 Run from the repository root after `cargo build --release`.
 """
 
