@@ -45,6 +45,7 @@ pub enum Shader {
     DisDensify,
     DisRefine,
     FlowUpsample,
+    FlowGuidedUpsample,
 }
 
 pub struct ShaderSpec {
@@ -120,6 +121,7 @@ pub const SHADERS: &[ShaderSpec] = &[
     spec!(DisDensify, "dis_densify.wgsl"),
     spec!(DisRefine, "dis_refine.wgsl"),
     spec!(FlowUpsample, "flow_upsample.wgsl"),
+    spec!(FlowGuidedUpsample, "flow_guided_upsample.wgsl"),
 ];
 
 impl Shader {
