@@ -101,13 +101,8 @@ fn main() {
         let (h, w) = (f0.levels[0].shape.h, f0.levels[0].shape.w);
         let flow = flow.unwrap();
         let factor = (1u32 << c.finest_level) as f32;
-        let (i0, i1) = (&f0.levels[0], &f1.levels[0]);
-        let (label, (t, mut staged)) = if c.guided_upsample {
-            ("guided upsample to full resolution", time(runs, || cpu::flow_guided_upsample(&flow, i0, i1).unwrap()))
-        } else {
-            ("upsample to full resolution", time(runs, || cpu::flow_upsample(&flow, h, w, factor).unwrap()))
-        };
-        rows.push((label.into(), t));
+        let (t, mut staged) = time(runs, || cpu::flow_upsample(&flow, h, w, factor).unwrap());
+        rows.push(("upsample to full resolution".into(), t));
         if c.finest_level > 0 {
             for k in 0..c.full_refine_iterations {
                 let (i0, i1) = (&f0.levels[0], &f1.levels[0]);

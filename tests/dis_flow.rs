@@ -119,43 +119,6 @@ fn flow_upsample_matches_cpu() {
     assert_eq!(cpu::flow_upsample(&x, 9, 11, 1.0).unwrap(), x);
 }
 
-/// The guided last upsampling against its CPU twin: a vector is chosen by comparing
-/// scores, so where two candidates' scores tie to the last bits the shader's rounding may
-/// pick the other; at most 0.5 % of the pixels may differ, and the rest agree to rounding.
-#[test]
-fn flow_guided_upsample_matches_cpu() {
-    let e = engine();
-    let mut rng = Rng::new(47);
-    for (h, w) in [(1, 3), (6, 9), (31, 45), (48, 77)] {
-        let i0 = texture(&mut rng, h, w);
-        let i1 = shifted(&i0, 3.5, -1.25);
-        let (h1, w1) = (h.div_ceil(2), w.div_ceil(2));
-        // Half-resolution flow near the shift, with a rough part for the images to decide.
-        let mut flow = smooth_flow(&mut rng, h1, w1, 2.0);
-        for (i, v) in flow.data.iter_mut().enumerate() {
-            *v += if i < h1 * w1 { 1.75 } else { -0.625 } + rng.uniform(-0.8, 0.8);
-        }
-        let want = cpu::flow_guided_upsample(&flow, &i0, &i1).unwrap();
-        let bilinear = cpu::flow_upsample(&flow, h, w, 2.0).unwrap();
-        let out = GpuTensor::zeros(&e.ctx, &[2, h, w], "o").unwrap();
-        let (g0, g1, gf) = (upload(&i0), upload(&i1), upload(&flow));
-        run(e.ops().flow_guided_upsample("guided", (h, w), g0.view(), g1.view(), gf.view(), out.view()).unwrap());
-        let got = out.download(&e.ctx).unwrap();
-        let plane = h * w;
-        let off = (0..plane)
-            .filter(|&i| {
-                let d = (got[i] - want.data[i]).hypot(got[plane + i] - want.data[plane + i]);
-                d > 1e-4 * (1.0 + want.data[i].abs().max(want.data[plane + i].abs()))
-            })
-            .count();
-        assert!(off as f64 <= 0.005 * plane as f64, "flow_guided_upsample {h}x{w}: {off} of {plane} pixels differ");
-        if plane > 100 {
-            let moved = want.data.iter().zip(&bilinear.data).filter(|(a, b)| a != b).count();
-            assert!(moved > plane / 20, "{h}x{w}: only {moved} values left the bilinear flow");
-        }
-    }
-}
-
 #[test]
 fn dis_densify_matches_cpu() {
     let e = engine();
@@ -298,8 +261,7 @@ fn dis_stage_matches_the_cpu_flow() {
         let (a, b) = (to_u8(&i0), to_u8(&i1));
         let base = DisConfig { min_size: 8, ..DisConfig::default() };
         // The default, and the variants that take other paths through the stage: solved at
-        // full resolution (the level-0 copy), refined at full resolution, the guided last
-        // upsampling (alone and refined after), no search, no
+        // full resolution (the level-0 copy), refined at full resolution, no search, no
         // refinement, odd refinement counts, the search on the coarsest level, one grid and
         // one refinement count on every level.
         let variants = [
@@ -308,8 +270,6 @@ fn dis_stage_matches_the_cpu_flow() {
             DisConfig { finest_level: 0, ..base.clone() },
             DisConfig { full_refine_iterations: 2, ..base.clone() },
             DisConfig { full_refine_iterations: 1, refine_iterations: 1, ..base.clone() },
-            DisConfig { guided_upsample: true, ..base.clone() },
-            DisConfig { guided_upsample: true, full_refine_iterations: 1, ..base.clone() },
             DisConfig { search_radius: 0, refine_iterations: 0, ..base.clone() },
             DisConfig { fine_search_radius: 2, search_min_level: 1, ..base.clone() },
             DisConfig { median_radius: 0, patch_size: 6, patch_stride: 2, refine_sweeps: 3, ..base.clone() },
@@ -420,7 +380,6 @@ fn flow_specs_name_the_method_and_round_trip() {
         search_coarsest: true,
         coarse_refine_iterations: default.refine_iterations,
         refine_relaxation: 0.0,
-        guided_upsample: false,
         ..default.clone()
     });
     assert_eq!(FlowConfig::from_spec("dis").unwrap(), older);
@@ -431,7 +390,6 @@ fn flow_specs_name_the_method_and_round_trip() {
         "search_coarsest",
         "coarse_refine_iterations",
         "refine_relaxation",
-        "guided_upsample",
     ] {
         let at = old_spec.find(&format!(" {key}=")).unwrap();
         let end = old_spec[at + 1..].find(' ').map_or(old_spec.len(), |e| at + 1 + e);
@@ -451,11 +409,6 @@ fn flow_specs_name_the_method_and_round_trip() {
         ("dis coarse_patch_stride=9", "'coarse_patch_stride' = 9: expected 0 to 8"),
         ("dis coarse_refine_iterations=51", "'coarse_refine_iterations' = 51: expected 0 to 50"),
         ("dis search_coarsest=2", "bad value '2' for 'search_coarsest' (expected 0 or 1)"),
-        ("dis guided_upsample=2", "bad value '2' for 'guided_upsample' (expected 0 or 1)"),
-        (
-            "dis guided_upsample=1 finest_level=2",
-            "'guided_upsample' = 1: expected 0 with finest_level 2 (the guided upsampling starts from level 1)",
-        ),
         (
             "dis refine_relaxation=2",
             "'refine_relaxation' = 2: expected 0 (Jacobi sweeps) or a number between 0 and 2 (red-black sweeps)",

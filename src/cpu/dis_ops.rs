@@ -65,18 +65,18 @@ impl PatchGrid {
 
 /// Splits a displacement into its integer part and fraction (the one sampling rule).
 #[inline(always)]
-pub(crate) fn split(d: f32) -> (isize, f32) {
+fn split(d: f32) -> (isize, f32) {
     let f = d.floor();
     (f as isize, d - f)
 }
 
 #[inline(always)]
-pub(crate) fn clampi(v: isize, n: usize) -> usize {
+fn clampi(v: isize, n: usize) -> usize {
     v.clamp(0, n as isize - 1) as usize
 }
 
 #[inline(always)]
-pub(crate) fn lerp2(a: f32, b: f32, c: f32, d: f32, ax: f32, ay: f32) -> f32 {
+fn lerp2(a: f32, b: f32, c: f32, d: f32, ax: f32, ay: f32) -> f32 {
     (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d)
 }
 

@@ -7,12 +7,10 @@
 mod camera_ops;
 mod dis_ops;
 mod flow_ops;
-mod guided_upsample;
 mod ops;
 pub use camera_ops::*;
 pub use dis_ops::*;
 pub use flow_ops::*;
-pub use guided_upsample::*;
 pub use ops::*;
 
 /// Runs `work` on one of rayon's worker threads (directly when already on one). A group of

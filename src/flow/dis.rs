@@ -21,9 +21,7 @@
 //!    gradient constancy, smoothness, robust penalties, each linearised once and solved by
 //!    `refine_sweeps` sweeps, red-black over-relaxed by `refine_relaxation`).
 //!
-//! The flow of `finest_level` is then brought to full resolution (`flow_upsample`, or
-//! from level 1 with `guided_upsample` `flow_guided_upsample`: each pixel's vector chosen
-//! among its bilinear one and the level-1 vectors around it by a windowed zero-mean SSD).
+//! The flow of `finest_level` is then brought to full resolution (`flow_upsample`).
 //! Every stage is one dispatch on the GPU (`DisFlowGpu`) and one function of `cpu::dis_ops`
 //! on the CPU, which is also the CPU backend.
 
@@ -78,10 +76,6 @@ pub struct DisConfig {
     /// 0: Jacobi sweeps; w in (0, 2): red-black over-relaxation, each sweep updating one
     /// colour (`cpu::RefineSweeps`).
     pub refine_relaxation: f32,
-    /// Whether the last upsampling (from level 1; needs `finest_level` 1) chooses each
-    /// pixel's vector by the images (`cpu::flow_guided_upsample`) instead of only
-    /// interpolating it.
-    pub guided_upsample: bool,
     /// Linearisations of the refinement at full resolution, after the flow of
     /// `finest_level` is upsampled (0 = none).
     pub full_refine_iterations: usize,
@@ -114,7 +108,6 @@ impl Default for DisConfig {
             coarse_refine_iterations: 4,
             refine_sweeps: 8,
             refine_relaxation: 1.6,
-            guided_upsample: false,
             full_refine_iterations: 0,
             delta: 5.0,
             gamma: 10.0,
@@ -159,13 +152,6 @@ impl DisConfig {
             if !(lo..=hi).contains(&v) {
                 return bad(name, v.to_string(), format!("{lo} to {hi}"));
             }
-        }
-        if self.guided_upsample && self.finest_level != 1 {
-            return bad(
-                "guided_upsample",
-                "1".to_string(),
-                format!("0 with finest_level {} (the guided upsampling starts from level 1)", self.finest_level),
-            );
         }
         if !RefineSweeps::RELAXATIONS.contains(&self.refine_relaxation) {
             return bad(
@@ -242,7 +228,7 @@ impl DisConfig {
             "dis patch_size={} patch_stride={} coarse_patch_stride={} iterations={} finest_level={} min_size={} \
              max_levels={} search_radius={} fine_search_radius={} search_patch={} search_min_level={} search_coarsest={} \
              median_radius={} refine_iterations={} coarse_refine_iterations={} refine_sweeps={} refine_relaxation={} \
-             guided_upsample={} full_refine_iterations={} delta={} gamma={} alpha={}",
+             full_refine_iterations={} delta={} gamma={} alpha={}",
             self.patch_size,
             self.patch_stride,
             self.coarse_patch_stride,
@@ -260,7 +246,6 @@ impl DisConfig {
             self.coarse_refine_iterations,
             self.refine_sweeps,
             self.refine_relaxation,
-            u8::from(self.guided_upsample),
             self.full_refine_iterations,
             self.delta,
             self.gamma,
@@ -272,8 +257,7 @@ impl DisConfig {
     /// that came later, which take the one value of the specs written before them, so a
     /// model trained then runs the flow it was trained on: `fine_search_radius` 0,
     /// `coarse_patch_stride` 0, `search_coarsest` 1, `coarse_refine_iterations` =
-    /// `refine_iterations`, `refine_relaxation` 0, `guided_upsample` 0); unknown keys or bad
-    /// values are errors naming them.
+    /// `refine_iterations`, `refine_relaxation` 0); unknown keys or bad values are errors naming them.
     pub fn from_spec(spec: &str) -> Result<Self> {
         let mut parts = spec.split_whitespace();
         if parts.next() != Some("dis") {
@@ -284,7 +268,6 @@ impl DisConfig {
             coarse_patch_stride: 0,
             search_coarsest: true,
             refine_relaxation: 0.0,
-            guided_upsample: false,
             ..DisConfig::default()
         };
         let mut coarse_refine = None;
@@ -317,7 +300,6 @@ impl DisConfig {
                 "coarse_refine_iterations" => coarse_refine = Some(int()?),
                 "refine_sweeps" => c.refine_sweeps = int()?,
                 "refine_relaxation" => c.refine_relaxation = real()?,
-                "guided_upsample" => c.guided_upsample = flag()?,
                 "full_refine_iterations" => c.full_refine_iterations = int()?,
                 "delta" => c.delta = real()?,
                 "gamma" => c.gamma = real()?,
@@ -389,11 +371,7 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
     if config.finest_level == 0 {
         return Ok(flow);
     }
-    let mut flow = if config.guided_upsample {
-        cpu::flow_guided_upsample(&flow, &f0.levels[0], &f1.levels[0])?
-    } else {
-        cpu::flow_upsample(&flow, h, w, (1u32 << config.finest_level) as f32)?
-    };
+    let mut flow = cpu::flow_upsample(&flow, h, w, (1u32 << config.finest_level) as f32)?;
     if config.full_refine_iterations > 0 {
         let (g0, g1) = (gradient(f0, 0)?, gradient(f1, 0)?);
         for _ in 0..config.full_refine_iterations {

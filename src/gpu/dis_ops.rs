@@ -7,7 +7,7 @@ use super::ops::{u, Ops};
 use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::View;
-use crate::cpu::{self, PatchGrid, RefineSweeps, RefineWeights, PATCH_SIZES};
+use crate::cpu::{PatchGrid, RefineSweeps, RefineWeights, PATCH_SIZES};
 use crate::error::{Error, Result};
 
 /// Most sweeps one `dis_refine` dispatch runs (its tile grows by that much).
@@ -83,19 +83,6 @@ struct UpsampleParams {
     out_width: u32,
     factor: f32,
     _pad: u32,
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
-struct GuidedUpsampleParams {
-    height: u32,
-    width: u32,
-    i0_offset: u32,
-    i1_offset: u32,
-    flow_offset: u32,
-    out_offset: u32,
-    radius: u32,
-    margin: f32,
 }
 
 /// The start of a patch search on the GPU: a flow of `height` x `width` read at the patch
@@ -302,43 +289,6 @@ impl Ops<'_> {
             self.kernels.cover(Shader::FlowUpsample, [out_w, out_h, 2]),
         )
     }
-
-    /// `cpu::flow_guided_upsample`: the level-1 flow (2 x ceil(h/2) x ceil(w/2)) to the
-    /// frames' full resolution h x w, each pixel's vector chosen by `i0` and `i1`.
-    pub fn flow_guided_upsample(
-        &self,
-        label: &str,
-        (h, w): (usize, usize),
-        i0: View,
-        i1: View,
-        flow: View,
-        output: View,
-    ) -> Result<Dispatch> {
-        if h == 0 || w == 0 {
-            return Err(Error::shape(format!("{label}: guided upsampling to {w}x{h}")));
-        }
-        i0.require(h * w, label)?;
-        i1.require(h * w, label)?;
-        flow.require(2 * h.div_ceil(2) * w.div_ceil(2), label)?;
-        output.require(2 * h * w, label)?;
-        let params = GuidedUpsampleParams {
-            height: u(h),
-            width: u(w),
-            i0_offset: u(i0.offset),
-            i1_offset: u(i1.offset),
-            flow_offset: u(flow.offset),
-            out_offset: u(output.offset),
-            radius: u(cpu::GUIDED_RADIUS),
-            margin: cpu::GUIDED_MARGIN,
-        };
-        self.record(
-            Shader::FlowGuidedUpsample,
-            label,
-            &params,
-            &[&i0.tensor.buffer, &i1.tensor.buffer, &flow.tensor.buffer, &output.tensor.buffer],
-            self.kernels.cover(Shader::FlowGuidedUpsample, [w, h, 1]),
-        )
-    }
 }
 
 /// The Rust side of every `Params` uniform of this file's shaders, for the contract test.
@@ -414,19 +364,6 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
                 out_width,
                 factor,
                 _pad
-            }),
-        ),
-        (
-            Shader::FlowGuidedUpsample,
-            params_layout!(GuidedUpsampleParams {
-                height,
-                width,
-                i0_offset,
-                i1_offset,
-                flow_offset,
-                out_offset,
-                radius,
-                margin
             }),
         ),
     ]

@@ -45,7 +45,6 @@ pub enum Shader {
     DisDensify,
     DisRefine,
     FlowUpsample,
-    FlowGuidedUpsample,
 }
 
 pub struct ShaderSpec {
@@ -121,7 +120,6 @@ pub const SHADERS: &[ShaderSpec] = &[
     spec!(DisDensify, "dis_densify.wgsl"),
     spec!(DisRefine, "dis_refine.wgsl"),
     spec!(FlowUpsample, "flow_upsample.wgsl"),
-    spec!(FlowGuidedUpsample, "flow_guided_upsample.wgsl"),
 ];
 
 impl Shader {

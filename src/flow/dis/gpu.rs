@@ -153,18 +153,14 @@ impl GpuFlowStage<DisConfig> {
                 let targets = [&output, &full_scratch];
                 let mut target = steps % 2;
                 let factor = (1u32 << config.finest_level) as f32;
-                sched.push(if config.guided_upsample {
-                    ops.flow_guided_upsample(
-                        "dis.output",
-                        sizes[0],
-                        f0.levels[0].view(),
-                        f1.levels[0].view(),
-                        finest,
-                        targets[target].view(),
-                    )?
-                } else {
-                    ops.flow_upsample("dis.output", finest, sizes[l], sizes[0], factor, targets[target].view())?
-                });
+                sched.push(ops.flow_upsample(
+                    "dis.output",
+                    finest,
+                    sizes[l],
+                    sizes[0],
+                    factor,
+                    targets[target].view(),
+                )?);
                 for k in 0..steps {
                     sched.push(ops.dis_refine(
                         &format!("dis.l0.refine{k}"),
