@@ -1,8 +1,8 @@
 """Probe of a guided last upsampling for the weight-free flow: what the flow's error would
 be if the step from level 1 (half resolution) to full resolution chose each pixel's vector
 by the images instead of interpolating it bilinearly. An accuracy probe in NumPy, not an
-implementation: it measures whether the idea is worth a stage (`docs/flow.md`, "What is
-left"), not what the stage would cost.
+implementation: it measures what the idea gives, not what it costs (a stage built on it
+was timed and not kept: `docs/flow.md`, "What is left").
 
 `deepavo flow` (the default dense inverse search) gives the full-resolution flow; its even
 pixels hold twice the level-1 flow exactly (`cpu::flow_upsample` samples level 1 at half
@@ -19,7 +19,8 @@ such score wins. `--cost ssd` scores by the root of the window's sum of squared 
 differences times the window's size instead, which keeps the margin's units and can be
 taken from box sums of the differences and their squares; `--warped-bilinear` scores the
 bilinear vector on the residual warped by each window pixel's own bilinear vector (one
-sample a pixel) instead of by the centre pixel's vector.
+sample a pixel) instead of by the centre pixel's vector; `--min-difference D` leaves out
+the level-1 vectors within D px (either component) of the pixel's bilinear one.
 
 Reports the mean end-point error on Middlebury RubberWhale and, per speed bucket, on the
 synthetic driving pairs of `synth_flow_eval.py` (the same render, every `--every`th pair),
@@ -29,7 +30,8 @@ The frames are taken as OpenCV's grey, which rounds differently from deepavo's.
 OpenCV is a benchmark-only dependency (never a dependency of the project):
     pip install opencv-python-headless
     python3 benches/scripts/guided_upsample_probe.py [--radius 2] [--margin 0.25] [--candidates 4]
-        [--no-zero-mean] [--cost sad|ssd] [--warped-bilinear] [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
+        [--no-zero-mean] [--cost sad|ssd] [--warped-bilinear] [--min-difference 0]
+        [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
 Run from the repository root after `cargo build --release`.
 """
 
@@ -65,7 +67,7 @@ def deepavo_flow(a, b, out, env):
     return read_flo(out)
 
 
-def guided(flow, i0, i1, radius, margin, candidates, zero_mean, cost, warped_bilinear):
+def guided(flow, i0, i1, radius, margin, candidates, zero_mean, cost, warped_bilinear, min_difference):
     """The full-resolution flow with each pixel's vector chosen as the module describes."""
     H, W = i0.shape
     level1 = flow[::2, ::2] / 2
@@ -104,6 +106,8 @@ def guided(flow, i0, i1, radius, margin, candidates, zero_mean, cost, warped_bil
             vec = 2 * level1[np.clip(cy + dy, 0, h - 1), np.clip(cx + dx, 0, w - 1)]
             s = score(vec)
             better = s < best_score
+            if min_difference > 0:
+                better &= np.abs(vec - flow).max(-1) >= min_difference
             best[better] = vec[better]
             best_score[better] = s[better]
     return best
@@ -117,6 +121,8 @@ def main():
     ap.add_argument("--no-zero-mean", action="store_true", help="score raw differences")
     ap.add_argument("--warped-bilinear", action="store_true",
                     help="score the bilinear vector on the residual warped by each window pixel's own vector")
+    ap.add_argument("--min-difference", type=float, default=0.0,
+                    help="a level-1 vector nearer the bilinear one than this (px, either component) is no candidate")
     ap.add_argument("--cost", choices=("sad", "ssd"), default="sad",
                     help="sum of absolute differences, or the root of the sum of squares times the window's size")
     ap.add_argument("--frames", type=int, default=400)
@@ -127,7 +133,8 @@ def main():
     if not os.path.exists(EXE):
         raise SystemExit(f"{EXE}: not built; run `cargo build --release` first")
     probe = dict(radius=args.radius, margin=args.margin, candidates=args.candidates, zero_mean=not args.no_zero_mean,
-                 cost=args.cost, warped_bilinear=args.warped_bilinear)
+                 cost=args.cost, warped_bilinear=args.warped_bilinear,
+                 min_difference=args.min_difference)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
     width, height = (int(v) for v in args.size.split("x"))
