@@ -44,15 +44,7 @@ import tempfile
 import cv2
 import numpy as np
 
-ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
-EXE = os.path.join(ROOT, "target", "release", "deepavo")
-RW = os.path.join(ROOT, "..", "shared", "data", "middlebury", "RubberWhale")
-
-
-def read_flo(path):
-    b = open(path, "rb").read()
-    w, h = np.frombuffer(b[4:12], np.int32)
-    return np.frombuffer(b[12:], np.float32).reshape(h, w, 2).copy()
+from flow_vs_dis import EXE, RW, read_flo
 
 
 def grey(path):

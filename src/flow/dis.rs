@@ -109,7 +109,7 @@ impl Default for DisConfig {
             refine_sweeps: 8,
             refine_relaxation: 1.6,
             full_refine_iterations: 0,
-            delta: 5.0,
+            delta: 2.0,
             gamma: 10.0,
             alpha: 10.0,
         }
