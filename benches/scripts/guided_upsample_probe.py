@@ -20,7 +20,8 @@ differences times the window's size instead, which keeps the margin's units and 
 taken from box sums of the differences and their squares; `--warped-bilinear` scores the
 bilinear vector on the residual warped by each window pixel's own bilinear vector (one
 sample a pixel) instead of by the centre pixel's vector; `--min-difference D` leaves out
-the level-1 vectors within D px (either component) of the pixel's bilinear one.
+the level-1 vectors within D px (either component) of the pixel's bilinear one; `--set
+KEY=VALUE` changes the flow it starts from as `deepavo flow --set` does.
 
 Reports the mean end-point error on Middlebury RubberWhale and, per speed bucket, on the
 synthetic driving pairs of `synth_flow_eval.py` (the same render, every `--every`th pair),
@@ -31,7 +32,7 @@ OpenCV is a benchmark-only dependency (never a dependency of the project):
     pip install opencv-python-headless
     python3 benches/scripts/guided_upsample_probe.py [--radius 2] [--margin 0.25] [--candidates 4]
         [--no-zero-mean] [--cost sad|ssd] [--warped-bilinear] [--min-difference 0]
-        [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
+        [--set KEY=VALUE ...] [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
 Run from the repository root after `cargo build --release`.
 """
 
@@ -54,8 +55,10 @@ def grey(path):
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
 
 
-def deepavo_flow(a, b, out, env):
-    subprocess.run([EXE, "flow", a, b, "--out", out, "--backend", "cpu"], check=True, capture_output=True, env=env)
+def deepavo_flow(a, b, out, env, settings):
+    flags = [f for kv in settings for f in ("--set", kv)]
+    subprocess.run([EXE, "flow", a, b, "--out", out, "--backend", "cpu", *flags], check=True, capture_output=True,
+                   env=env)
     return read_flo(out)
 
 
@@ -73,23 +76,24 @@ def guided(flow, i0, i1, radius, margin, candidates, zero_mean, cost, warped_bil
     frame0 = [cv2.remap(i0, xx + ox, yy + oy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
               for ox, oy in offsets]
 
-    def score(vec):
-        d = np.stack([cv2.remap(i1, xx + ox + vec[..., 0], yy + oy + vec[..., 1], cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE) - f0 for (ox, oy), f0 in zip(offsets, frame0)])
+    def window_score(d):
+        """The score of the window's differences `d` (one plane per window offset)."""
         if zero_mean:
-            d -= d.mean(0)
+            d = d - d.mean(0)
         return np.abs(d).sum(0) if cost == "sad" else np.sqrt((d * d).sum(0) * len(offsets))
+
+    def score(vec):
+        return window_score(np.stack([cv2.remap(i1, xx + ox + vec[..., 0], yy + oy + vec[..., 1], cv2.INTER_LINEAR,
+                                                borderMode=cv2.BORDER_REPLICATE) - f0
+                                      for (ox, oy), f0 in zip(offsets, frame0)]))
 
     best = flow.copy()
     if warped_bilinear:
         # Each window pixel warped by its own bilinear vector: one sample a pixel.
         residual = cv2.remap(i1, xx + flow[..., 0], yy + flow[..., 1], cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_REPLICATE) - i0
-        d = np.stack([cv2.remap(residual, xx + ox, yy + oy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
-                      for ox, oy in offsets])
-        if zero_mean:
-            d -= d.mean(0)
-        own = np.abs(d).sum(0) if cost == "sad" else np.sqrt((d * d).sum(0) * len(offsets))
+        own = window_score(np.stack([cv2.remap(residual, xx + ox, yy + oy, cv2.INTER_NEAREST,
+                                               borderMode=cv2.BORDER_REPLICATE) for ox, oy in offsets]))
     else:
         own = score(flow)
     best_score = own - margin * len(offsets)
@@ -117,6 +121,8 @@ def main():
                     help="a level-1 vector nearer the bilinear one than this (px, either component) is no candidate")
     ap.add_argument("--cost", choices=("sad", "ssd"), default="sad",
                     help="sum of absolute differences, or the root of the sum of squares times the window's size")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a `deepavo flow --set` of the flow the probe starts from (repeatable)")
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--seed", type=int, default=9100)
@@ -132,14 +138,15 @@ def main():
     width, height = (int(v) for v in args.size.split("x"))
     names = ["default", "guided", "OpenCV DIS MEDIUM"]
     print(f"guided last upsampling: radius {args.radius}, margin {args.margin}, {args.candidates}x{args.candidates} "
-          f"candidates, {'raw' if args.no_zero_mean else 'zero-mean'} differences")
+          f"candidates, {'raw' if args.no_zero_mean else 'zero-mean'} {args.cost.upper()}"
+          f"{', bilinear scored warped' if args.warped_bilinear else ''}; flow {' '.join(args.set) or 'default'}")
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "est.flo")
         a, b = os.path.join(RW, "frame10.png"), os.path.join(RW, "frame11.png")
         if os.path.exists(a):
             gt = read_flo(os.path.join(RW, "flow10.flo"))
             valid = (np.abs(gt) < 1e9).all(-1)
-            flow = deepavo_flow(a, b, out, env)
+            flow = deepavo_flow(a, b, out, env, args.set)
             i0, i1 = grey(a), grey(b)
             flows = [flow, guided(flow, i0, i1, **probe), dis.calc(i0.astype(np.uint8), i1.astype(np.uint8), None)]
             print("RubberWhale mean EPE px: " + ", ".join(
@@ -157,7 +164,7 @@ def main():
             a, b = (os.path.join(data, "sequences", "00", "image_2", f"{k:06d}.png") for k in (f, f + 1))
             gt = read_flo(os.path.join(data, "flow", "00", f"{f:06d}.flo"))
             valid = (np.abs(gt) < 1e9).all(-1)
-            flow = deepavo_flow(a, b, out, env)
+            flow = deepavo_flow(a, b, out, env, args.set)
             i0, i1 = grey(a), grey(b)
             flows = [flow, guided(flow, i0, i1, **probe), dis.calc(i0.astype(np.uint8), i1.astype(np.uint8), None)]
             bucket = min(int(speed[f] // 5), 3)
