@@ -183,23 +183,30 @@ def test_bad_arrays_raise_value_errors_that_say_what_was_expected(deepavo):
 
 
 def test_the_engine_releases_the_gil(deepavo):
-    a, b = drive(2, width=614, height=186)
+    a, b = drive(2, width=1226, height=370)
     started = threading.Event()
+    call = []
 
     def work():
         started.set()
-        deepavo.flow(a, b, backend="cpu", preset="accurate")  # about half a second
+        begin = time.perf_counter()
+        deepavo.flow(a, b, backend="cpu", preset="accurate")
+        call.append((begin, time.perf_counter()))
 
     worker = threading.Thread(target=work)
     worker.start()
     started.wait()
-    time.sleep(0.05)  # the worker is inside the engine now
-    spins = 0
+    ticks = []
     while worker.is_alive():
-        spins += 1
+        ticks.append(time.perf_counter())
     worker.join()
-    # With the GIL held for the whole call this thread could not run until the call ended.
-    assert spins > 1000, f"the main thread ran {spins} loop iterations while the flow was computed"
+    (begin, end), length = call[0], call[0][1] - call[0][0]
+    # With the GIL held inside the engine this thread could run only around the native call,
+    # never in the middle half of it, however fast the machine is.
+    middle = [t for t in ticks if begin + 0.25 * length < t < end - 0.25 * length]
+    assert len(middle) > 100, (
+        f"the main thread ran {len(middle)} loop iterations in the middle of a {length * 1e3:.0f} ms flow"
+    )
 
 
 def readme_block(heading: str, lang: str) -> str:
