@@ -100,16 +100,27 @@ fn main() {
         }
         let (h, w) = (f0.levels[0].shape.h, f0.levels[0].shape.w);
         let flow = flow.unwrap();
-        let factor = (1u32 << c.finest_level) as f32;
-        let (t, mut staged) = time(runs, || cpu::flow_upsample(&flow, h, w, factor).unwrap());
-        rows.push(("upsample to full resolution".into(), t));
+        let mut factor = (1u32 << c.finest_level) as f32;
+        let mut staged = flow.clone();
         if c.finest_level > 0 {
+            let (i0, i1) = (&f0.levels[0], &f1.levels[0]);
+            if c.full_refine_iterations > 0 || c.lk_steps == 0 {
+                let (t, up) = time(runs, || cpu::flow_upsample(&flow, h, w, factor).unwrap());
+                rows.push(("upsample to full resolution".into(), t));
+                (staged, factor) = (up, 1.0);
+            }
             for k in 0..c.full_refine_iterations {
-                let (i0, i1) = (&f0.levels[0], &f1.levels[0]);
                 let (d0, d1) = (f0.gradients[0].as_ref().unwrap(), f1.gradients[0].as_ref().unwrap());
                 let (t, next) = time(runs, || cpu::dis_refine(i0, d0, i1, d1, &staged, w8, c.refine_solver()).unwrap());
                 rows.push((format!("full resolution ({w}x{h}) refine {k}"), t));
                 staged = next;
+            }
+            for k in 0..c.lk_steps {
+                let lk = c.lucas_kanade();
+                let (t, next) = time(runs, || cpu::dis_lucas_kanade(i0, i1, &staged, factor, lk).unwrap());
+                let upsampled = if factor != 1.0 { ", upsampling as it reads" } else { "" };
+                rows.push((format!("full resolution ({w}x{h}) Lucas-Kanade step {k}{upsampled}"), t));
+                (staged, factor) = (next, 1.0);
             }
         }
         // The stages timed here are the flow's own: the same result, bit for bit.

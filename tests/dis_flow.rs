@@ -7,7 +7,7 @@
 mod common;
 
 use common::{assert_close, engine, run, upload, Rng};
-use deepavo::cpu::{self, PatchGrid, PatchInit, RefineSweeps, RefineWeights, Tensor};
+use deepavo::cpu::{self, LucasKanadeStep, PatchGrid, PatchInit, RefineSweeps, RefineWeights, Tensor};
 use deepavo::flow::dis::{DisConfig, DisFlowGpu};
 use deepavo::flow::{flow_pair, FlowConfig, FlowStage};
 use deepavo::gpu::{GpuPatchInit, GpuTensor};
@@ -189,6 +189,93 @@ fn dis_refine_matches_cpu_for_every_sweep_count() {
 }
 
 #[test]
+fn dis_lucas_kanade_matches_cpu() {
+    let e = engine();
+    let mut rng = Rng::new(47);
+    // Read from a half-size flow (upsampled as it is read) and from a full-size one; every
+    // radius; frames smaller than the two-pixel border, tiles cut by the sides, vectors
+    // that take footprints out of frame 1.
+    for ((h, w), factor, radius) in [
+        ((3, 4), 1.0, 2),
+        ((5, 5), 2.0, 0),
+        ((13, 29), 2.0, 2),
+        ((37, 61), 1.0, 3),
+        ((47, 154), 2.0, 1),
+        ((20, 9), 2.0, 3),
+    ] {
+        let step = LucasKanadeStep { radius, damping: 1000.0, gamma: 10.0 };
+        let i0 = texture(&mut rng, h, w);
+        let i1 = texture(&mut rng, h, w);
+        let (fh, fw) = if factor == 2.0 { (h.div_ceil(2), w.div_ceil(2)) } else { (h, w) };
+        let flow = smooth_flow(&mut rng, fh, fw, 3.0);
+        let want = cpu::dis_lucas_kanade(&i0, &i1, &flow, factor, step).unwrap();
+        let out = GpuTensor::zeros(&e.ctx, &[2, h, w], "o").unwrap();
+        let bufs = [upload(&i0), upload(&i1), upload(&flow)];
+        run(e
+            .ops()
+            .dis_lucas_kanade(
+                "lucas_kanade",
+                (h, w),
+                bufs[0].view(),
+                bufs[1].view(),
+                (bufs[2].view(), (fh, fw)),
+                factor,
+                step,
+                out.view(),
+            )
+            .unwrap());
+        assert_close(
+            &format!("dis_lucas_kanade {h}x{w}, factor {factor}, radius {radius}"),
+            &out.download(&e.ctx).unwrap(),
+            &want.data,
+            1e-3,
+            1e-4,
+        );
+    }
+}
+
+#[test]
+fn the_lucas_kanade_step_finds_a_subpixel_shift_and_reads_as_the_upsampling_does() {
+    let mut rng = Rng::new(48);
+    let (h, w) = (56, 88);
+    let i0 = texture(&mut rng, h, w);
+    // A whole-pixel shift, which the bilinear warp reproduces exactly at the right vector.
+    let i1 = shifted(&i0, 2.0, -1.0);
+    let step = LucasKanadeStep { radius: 2, damping: 1.0, gamma: 10.0 };
+    // From (1.7, -1.4), 0.5 px away: one step brings the interior within 0.1 px of the
+    // shift (the pixels near the sides see the clamped edge of the shifted frame).
+    let mut flow = Tensor::zeros(Shape3::new(2, h, w));
+    flow.data[..h * w].fill(1.7);
+    flow.data[h * w..].fill(-1.4);
+    let stepped = cpu::dis_lucas_kanade(&i0, &i1, &flow, 1.0, step).unwrap();
+    let (mut err, mut n) = (0.0f64, 0usize);
+    for y in 8..h - 8 {
+        for x in 8..w - 8 {
+            let i = y * w + x;
+            err += ((stepped.data[i] - 2.0).hypot(stepped.data[h * w + i] + 1.0)) as f64;
+            n += 1;
+        }
+    }
+    assert!(err / (n as f64) < 0.1, "interior EPE {} px after a step", err / n as f64);
+    // One step moves no component by more than the limit.
+    let once = cpu::dis_lucas_kanade(&i0, &i1, &flow, 1.0, step).unwrap();
+    assert!(once.data.iter().zip(&flow.data).all(|(a, b)| (a - b).abs() <= LucasKanadeStep::LIMIT));
+    // A half-size flow read by factor 2 steps exactly as its upsampling read by factor 1.
+    let half = smooth_flow(&mut rng, h / 2, w / 2, 2.0);
+    let up = cpu::flow_upsample(&half, h, w, 2.0).unwrap();
+    let fused = cpu::dis_lucas_kanade(&i0, &i1, &half, 2.0, step).unwrap();
+    assert!(fused.data == cpu::dis_lucas_kanade(&i0, &i1, &up, 1.0, step).unwrap().data);
+    // Bad input names the op and what it expected.
+    let err = cpu::dis_lucas_kanade(&i0, &i1, &half, 0.0, step).unwrap_err().to_string();
+    assert!(err.contains("dis_lucas_kanade") && err.contains("factor"), "{err}");
+    let wide = LucasKanadeStep { radius: LucasKanadeStep::MAX_RADIUS + 1, ..step };
+    let err = cpu::dis_lucas_kanade(&i0, &i1, &flow, 1.0, wide).unwrap_err().to_string();
+    assert!(err.contains("radius 4 (at most 3)"), "{err}");
+    let err = cpu::dis_lucas_kanade(&i0, &i0, &Tensor::zeros(Shape3::new(1, h, w)), 1.0, step).unwrap_err();
+    assert!(err.to_string().contains("expected 2 x H x W"), "{err}");
+}
+
+#[test]
 fn dis_patch_search_matches_cpu_and_finds_the_shift() {
     let e = engine();
     let mut rng = Rng::new(44);
@@ -261,7 +348,8 @@ fn dis_stage_matches_the_cpu_flow() {
         let (a, b) = (to_u8(&i0), to_u8(&i1));
         let base = DisConfig { min_size: 8, ..DisConfig::default() };
         // The default, and the variants that take other paths through the stage: solved at
-        // full resolution (the level-0 copy), refined at full resolution, no search, no
+        // full resolution (the level-0 copy), refined or stepped (Lucas-Kanade: upsampling
+        // as it reads, and after a refinement) at full resolution, no search, no
         // refinement, odd refinement counts, the search on the coarsest level, one grid and
         // one refinement count on every level.
         let variants = [
@@ -270,6 +358,9 @@ fn dis_stage_matches_the_cpu_flow() {
             DisConfig { finest_level: 0, ..base.clone() },
             DisConfig { full_refine_iterations: 2, ..base.clone() },
             DisConfig { full_refine_iterations: 1, refine_iterations: 1, ..base.clone() },
+            DisConfig { lk_steps: 1, ..base.clone() },
+            DisConfig { lk_steps: 2, lk_radius: 3, ..base.clone() },
+            DisConfig { full_refine_iterations: 1, lk_steps: 1, ..base.clone() },
             DisConfig { search_radius: 0, refine_iterations: 0, ..base.clone() },
             DisConfig { fine_search_radius: 2, search_min_level: 1, ..base.clone() },
             DisConfig { median_radius: 0, patch_size: 6, patch_stride: 2, refine_sweeps: 3, ..base.clone() },
@@ -329,6 +420,12 @@ fn default_flow_records_at_most_40_dispatches_per_pair_at_614x186() {
     let (frame, pair) = stage.schedules();
     let total = frame.len() + pair.len();
     assert!(total <= 40, "{} frame + {} pair dispatches", frame.len(), pair.len());
+    // The Lucas-Kanade step replaces the last upsampling (it upsamples as it reads) and
+    // needs no full-resolution gradient: the same count.
+    let stepped = DisConfig { lk_steps: 1, ..DisConfig::default() };
+    let stage = DisFlowGpu::new(engine(), &stepped, 614, 186, 3).unwrap();
+    let (frame, pair) = stage.schedules();
+    assert_eq!(frame.len() + pair.len(), total, "with lk_steps=1");
 }
 
 /// What each solved level does, finest first: (starts with the search, patch stride,

@@ -338,4 +338,18 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
     assert!(3 * 4 * const_u32(refine, "MAX_CELLS") <= 16384);
     assert_eq!(const_f32(refine, "ZETA2"), deepavo::cpu::REFINE_ZETA2);
     assert_eq!(const_f32(refine, "EPS2"), deepavo::cpu::REFINE_EPS2);
+    // The Lucas-Kanade step: its tile is its workgroup, grown by the largest radius the
+    // Rust side accepts; its five product planes fit the default workgroup memory.
+    use deepavo::cpu::LucasKanadeStep;
+    let lk = Shader::DisLucasKanade;
+    let tile = const_u32(lk, "TILE");
+    assert_eq!(workgroup_size(lk), [tile, tile, 1]);
+    assert_eq!(const_u32(lk, "INVOCATIONS"), tile * tile);
+    let radius = LucasKanadeStep::MAX_RADIUS as u32;
+    assert_eq!(const_u32(lk, "MAX_RADIUS"), radius);
+    assert_eq!(const_u32(lk, "MAX_SIDE"), tile + 2 * radius);
+    assert_eq!(const_u32(lk, "MAX_CELLS"), (tile + 2 * radius) * (tile + 2 * radius));
+    assert!(const_u32(lk, "CELLS_PER_INVOCATION") * tile * tile >= const_u32(lk, "MAX_CELLS"));
+    assert!(5 * 4 * const_u32(lk, "MAX_CELLS") <= 16384);
+    assert_eq!(const_f32(lk, "LIMIT"), LucasKanadeStep::LIMIT);
 }

@@ -1132,6 +1132,493 @@ pub(crate) fn solve2(m11: f32, m12: f32, m22: f32, r1: f32, r2: f32) -> (f32, f3
     ((m22 * r1 - m12 * r2) * inv, (m11 * r2 - m12 * r1) * inv)
 }
 
+/// The windowed Gauss-Newton step at full resolution (`cpu::dis_lucas_kanade`): the
+/// window's radius, the damping added to the window's Hessian, the weight of the gradient
+/// channels against the brightness channel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LucasKanadeStep {
+    pub radius: usize,
+    pub damping: f32,
+    pub gamma: f32,
+}
+
+impl LucasKanadeStep {
+    /// Largest window radius (the GPU tile holds the window's halo).
+    pub const MAX_RADIUS: usize = 3;
+    /// Most a step moves either component of a vector, in pixels: the step corrects
+    /// sub-pixel error, and a window across a motion boundary must not throw it far.
+    pub const LIMIT: f32 = 0.5;
+
+    pub fn check(&self, op: &str) -> Result<()> {
+        if self.radius > Self::MAX_RADIUS
+            || !(self.damping > 0.0 && self.damping.is_finite())
+            || !self.gamma.is_finite()
+        {
+            return Err(Error::shape(format!(
+                "{op}: radius {} (at most {}), damping {} (above 0), gamma {}",
+                self.radius,
+                Self::MAX_RADIUS,
+                self.damping,
+                self.gamma
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// One row of `dis_lucas_kanade`'s input: both frames' grey planes (h x w) and the flow's
+/// row `y` (`u`, `v`: w values each).
+struct LucasKanadeRow<'a> {
+    i0: &'a [f32],
+    i1: &'a [f32],
+    u: &'a [f32],
+    v: &'a [f32],
+    h: usize,
+    w: usize,
+    y: usize,
+}
+
+/// Whether a footprint at column `sx`, row `sy` (its top-left pixel) has the central
+/// differences of its four pixels inside an h x w frame: columns sx - 1 to sx + 2 and rows
+/// sy - 1 to sy + 2.
+#[inline(always)]
+fn footprint_inside(sx: isize, sy: isize, (h, w): (usize, usize)) -> bool {
+    sx >= 1 && sy >= 1 && sx + 3 <= w as isize && sy + 3 <= h as isize
+}
+
+/// Frame 1 and its gradient (central differences halved, `image_gradient`'s inside the
+/// frame) sampled bilinearly at pixel (x, row.y) + its vector, or None where the
+/// footprint is not `footprint_inside` (there frame 1 says nothing of the vector).
+#[inline(always)]
+fn lucas_kanade_warped(row: &LucasKanadeRow<'_>, x: usize) -> Option<[f32; 3]> {
+    let LucasKanadeRow { i1, u, v, h, w, y, .. } = *row;
+    if !(u[x].is_finite() && v[x].is_finite()) {
+        return None;
+    }
+    let (iu, ax) = split(u[x]);
+    let (iv, ay) = split(v[x]);
+    let (sx, sy) = (x as isize + iu, y as isize + iv);
+    if !footprint_inside(sx, sy, (h, w)) {
+        return None;
+    }
+    let at = sy as usize * w + sx as usize;
+    let corners = [at, at + 1, at + w, at + w + 1];
+    let lerp = |c: [f32; 4]| lerp2(c[0], c[1], c[2], c[3], ax, ay);
+    Some([
+        lerp(corners.map(|q| i1[q])),
+        lerp(corners.map(|q| (i1[q + 1] - i1[q - 1]) * 0.5)),
+        lerp(corners.map(|q| (i1[q + w] - i1[q - w]) * 0.5)),
+    ])
+}
+
+/// `lucas_kanade_warped` of the 8 pixels from (x, row.y) into lanes 0..8 of `out`, and 1 in
+/// `valid` where it is Some (0 and zeros elsewhere): each lane's 12 samples of frame 1 (its
+/// 2x2 footprint and the neighbours the central differences read) are gathered, masked to
+/// the lanes whose footprint is inside; the differences and `lerp2_avx2` are the scalar
+/// code's operations in its order, so the same results.
+///
+/// # Safety
+/// The CPU must support AVX2, and x + 8 <= the row's width.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lucas_kanade_warped8_avx2(row: &LucasKanadeRow<'_>, x: usize, out: &mut [[f32; 8]; 3], valid: &mut [f32; 8]) {
+    use std::arch::x86_64::*;
+    let LucasKanadeRow { i1, u, v, h, w, y, .. } = *row;
+    assert!(x + 8 <= w && i1.len() == h * w && u.len() == w && v.len() == w && h * w < i32::MAX as usize);
+    let load = |s: &[f32], at: usize| _mm256_loadu_ps(s[at..at + 8].as_ptr());
+    let (uf, vf) = (load(u, x), load(v, x));
+    let (fu, fv) = (_mm256_floor_ps(uf), _mm256_floor_ps(vf));
+    let (ax, ay) = (_mm256_sub_ps(uf, fu), _mm256_sub_ps(vf, fv));
+    let one = _mm256_set1_ps(1.0);
+    let half = _mm256_set1_ps(0.5);
+    let (bx, by) = (_mm256_sub_ps(one, ax), _mm256_sub_ps(one, ay));
+    // The footprint's column and row (exact in f32: a frame has fewer than 2^24 columns and
+    // rows), inside when 1 <= sx <= w - 3 and 1 <= sy <= h - 3 (false for NaN).
+    let columns = _mm256_add_ps(_mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0), _mm256_set1_ps(x as f32));
+    let sx = _mm256_add_ps(columns, fu);
+    let sy = _mm256_add_ps(_mm256_set1_ps(y as f32), fv);
+    let inside = _mm256_and_ps(
+        _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GE_OQ>(sx, one),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(sx, _mm256_set1_ps(w as f32 - 3.0)),
+        ),
+        _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GE_OQ>(sy, one),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(sy, _mm256_set1_ps(h as f32 - 3.0)),
+        ),
+    );
+    let zero = _mm256_setzero_ps();
+    let at = _mm256_add_epi32(
+        _mm256_mullo_epi32(_mm256_cvttps_epi32(_mm256_and_ps(sy, inside)), _mm256_set1_epi32(w as i32)),
+        _mm256_cvttps_epi32(_mm256_and_ps(sx, inside)),
+    );
+    let base = i1.as_ptr();
+    // Frame row sy - 1 + k at column sx - 1 + j; only the 12 the footprint and its
+    // differences read.
+    let sample = |k: i32, j: i32| {
+        let offset = _mm256_add_epi32(at, _mm256_set1_epi32((k - 1) * w as i32 + j - 1));
+        _mm256_mask_i32gather_ps::<4>(zero, base, offset, inside)
+    };
+    let (r01, r02) = (sample(0, 1), sample(0, 2));
+    let (r10, r11, r12, r13) = (sample(1, 0), sample(1, 1), sample(1, 2), sample(1, 3));
+    let (r20, r21, r22, r23) = (sample(2, 0), sample(2, 1), sample(2, 2), sample(2, 3));
+    let (r31, r32) = (sample(3, 1), sample(3, 2));
+    let diff = |a: __m256, b: __m256| _mm256_mul_ps(_mm256_sub_ps(a, b), half);
+    let lerp = |corners: [__m256; 4]| super::lerp2_avx2(corners, [bx, ax], [by, ay]);
+    let warped = [
+        lerp([r11, r12, r21, r22]),
+        lerp([diff(r12, r10), diff(r13, r11), diff(r22, r20), diff(r23, r21)]),
+        lerp([diff(r21, r01), diff(r22, r02), diff(r31, r11), diff(r32, r12)]),
+    ];
+    for (plane, value) in out.iter_mut().zip(warped) {
+        _mm256_storeu_ps(plane.as_mut_ptr(), _mm256_and_ps(value, inside));
+    }
+    _mm256_storeu_ps(valid.as_mut_ptr(), _mm256_and_ps(one, inside));
+}
+
+/// One pixel's share of the window sums: [A11, A12, A22, b1, b2] of the brightness channel
+/// (gradient gx, gy) and, weighted by `gamma`, the two gradient channels (gradients (gxx,
+/// gxy) and (gyx, gyy)), from the residuals r.
+#[inline(always)]
+fn lucas_kanade_products([gx, gy, gxx, gxy, gyx, gyy]: [f32; 6], [r0, r1, r2]: [f32; 3], gamma: f32) -> [f32; 5] {
+    [
+        gx * gx + gamma * (gxx * gxx + gyx * gyx),
+        gx * gy + gamma * (gxx * gxy + gyx * gyy),
+        gy * gy + gamma * (gxy * gxy + gyy * gyy),
+        gx * r0 + gamma * (gxx * r1 + gyx * r2),
+        gy * r0 + gamma * (gxy * r1 + gyy * r2),
+    ]
+}
+
+/// The five product planes' row `row.y`: frame 1 warped (8 pixels at a time with AVX2 when
+/// `AVX2`), then frame 0's gradient and its derivatives (`image_gradient`'s central
+/// differences, of the frame and again of the gradient planes) and the products, a loop over
+/// slices that vectorises. Frame 0's second derivatives need two pixels on every side: the
+/// two-pixel border gives no terms (zeros), nor does a pixel whose footprint in frame 1 is
+/// not `footprint_inside` (its residuals are zero; its Hessian terms count).
+#[inline(always)]
+fn lucas_kanade_row<const AVX2: bool>(row: &LucasKanadeRow<'_>, gamma: f32, out: [&mut [f32]; 5]) {
+    let LucasKanadeRow { i0, h, w, y, .. } = *row;
+    for o in out.iter() {
+        debug_assert_eq!(o.len(), w);
+    }
+    let [o0, o1, o2, o3, o4] = out;
+    if y < 2 || y + 2 >= h || w < 5 {
+        for o in [o0, o1, o2, o3, o4] {
+            o.fill(0.0);
+        }
+        return;
+    }
+    for o in [&mut *o0, &mut *o1, &mut *o2, &mut *o3, &mut *o4] {
+        o[..2].fill(0.0);
+        o[w - 2..].fill(0.0);
+    }
+    const CHUNK: usize = 64;
+    let mut warped = [[0.0f32; CHUNK]; 3];
+    let mut valid = [0.0f32; CHUNK];
+    // Columns 2..w - 2, in chunks.
+    for x0 in (2..w - 2).step_by(CHUNK) {
+        let n = CHUNK.min(w - 2 - x0);
+        let mut k = 0;
+        while k < n {
+            #[cfg(target_arch = "x86_64")]
+            if AVX2 && k + 8 <= n {
+                let (mut lanes, mut ok) = ([[0.0f32; 8]; 3], [0.0f32; 8]);
+                // SAFETY: AVX2 is only set by `lucas_kanade_band_avx2`, which runs where it
+                // was detected; the 8 pixels lie in the row.
+                unsafe { lucas_kanade_warped8_avx2(row, x0 + k, &mut lanes, &mut ok) };
+                for (plane, lane) in warped.iter_mut().zip(&lanes) {
+                    plane[k..k + 8].copy_from_slice(lane);
+                }
+                valid[k..k + 8].copy_from_slice(&ok);
+                k += 8;
+                continue;
+            }
+            let sampled = lucas_kanade_warped(row, x0 + k);
+            for (j, plane) in warped.iter_mut().enumerate() {
+                plane[k] = sampled.map_or(0.0, |r| r[j]);
+            }
+            valid[k] = if sampled.is_some() { 1.0 } else { 0.0 };
+            k += 1;
+        }
+        let first = y * w + x0;
+        let iw = w as isize;
+        let at = |dx: isize, dy: isize| {
+            let start = (first as isize + dy * iw + dx) as usize;
+            &i0[start..start + n]
+        };
+        let (c, l, r, u, d) = (at(0, 0), at(-1, 0), at(1, 0), at(0, -1), at(0, 1));
+        let (ll, rr, uu, dd) = (at(-2, 0), at(2, 0), at(0, -2), at(0, 2));
+        let (ul, ur, dl, dr) = (at(-1, -1), at(1, -1), at(-1, 1), at(1, 1));
+        let (w0, w1, w2, ok) = (&warped[0][..n], &warped[1][..n], &warped[2][..n], &valid[..n]);
+        let span = x0..x0 + n;
+        let (p0, p1, p2) = (&mut o0[span.clone()], &mut o1[span.clone()], &mut o2[span.clone()]);
+        let (p3, p4) = (&mut o3[span.clone()], &mut o4[span]);
+        for j in 0..n {
+            let gx = (r[j] - l[j]) * 0.5;
+            let gy = (d[j] - u[j]) * 0.5;
+            let gxx = ((rr[j] - c[j]) * 0.5 - (c[j] - ll[j]) * 0.5) * 0.5;
+            let gxy = ((dr[j] - dl[j]) * 0.5 - (ur[j] - ul[j]) * 0.5) * 0.5;
+            let gyx = ((dr[j] - ur[j]) * 0.5 - (dl[j] - ul[j]) * 0.5) * 0.5;
+            let gyy = ((dd[j] - c[j]) * 0.5 - (c[j] - uu[j]) * 0.5) * 0.5;
+            let residuals = [(w0[j] - c[j]) * ok[j], (w1[j] - gx) * ok[j], (w2[j] - gy) * ok[j]];
+            let t = lucas_kanade_products([gx, gy, gxx, gxy, gyx, gyy], residuals, gamma);
+            (p0[j], p1[j], p2[j], p3[j], p4[j]) = (t[0], t[1], t[2], t[3], t[4]);
+        }
+    }
+}
+
+/// The damped window solve of `dis_lucas_kanade`: the increment -(A + damping I)^-1 b,
+/// each component limited to `LucasKanadeStep::LIMIT`.
+#[inline(always)]
+fn lucas_kanade_increment([a11, a12, a22, b1, b2]: [f32; 5], damping: f32) -> (f32, f32) {
+    let (m11, m22) = (a11 + damping, a22 + damping);
+    // A is a sum of outer products (positive semi-definite), so det >= damping^2 > 0.
+    let inv = 1.0 / (m11 * m22 - a12 * a12);
+    let limit = LucasKanadeStep::LIMIT;
+    let du = -(m22 * b1 - a12 * b2) * inv;
+    let dv = -(m11 * b2 - a12 * b1) * inv;
+    (du.clamp(-limit, limit), dv.clamp(-limit, limit))
+}
+
+/// Pixel (x, y)'s window sums of the product rows in `ring` (row yy of the image in slot
+/// yy mod `slots`, five planes of w each), down the columns first over the window's rows
+/// inside the image in index order, then across its columns inside the image in index
+/// order; solved and added to the flow's row `y` (`urow`, `vrow`, updated in place).
+/// `scratch` holds 10 rows.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn lucas_kanade_solve_row(
+    ring: &[f32],
+    slots: usize,
+    (h, w): (usize, usize),
+    y: usize,
+    step: LucasKanadeStep,
+    scratch: &mut [f32],
+    urow: &mut [f32],
+    vrow: &mut [f32],
+) {
+    let r = step.radius;
+    let (columns, sums) = scratch.split_at_mut(5 * w);
+    columns.fill(0.0);
+    sums.fill(0.0);
+    for (k, col) in columns.chunks_mut(w).enumerate() {
+        for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+            for (c, &t) in col.iter_mut().zip(&ring[((yy % slots) * 5 + k) * w..][..w]) {
+                *c += t;
+            }
+        }
+    }
+    for (col, sum) in columns.chunks(w).zip(sums.chunks_mut(w)) {
+        // Offset d adds column x + d to pixel x, for d from -r to r: each pixel's terms in
+        // index order.
+        for d in -(r as isize)..=r as isize {
+            let lo = ((-d).max(0) as usize).min(w);
+            let hi = ((w as isize - d.max(0)).max(0) as usize).max(lo);
+            let from = (lo as isize + d) as usize;
+            for (s, &c) in sum[lo..hi].iter_mut().zip(&col[from..from + (hi - lo)]) {
+                *s += c;
+            }
+        }
+    }
+    let plane_of = |k: usize| &sums[k * w..][..w];
+    let (s0, s1, s2, s3, s4) = (plane_of(0), plane_of(1), plane_of(2), plane_of(3), plane_of(4));
+    for x in 0..w {
+        let (du, dv) = lucas_kanade_increment([s0[x], s1[x], s2[x], s3[x], s4[x]], step.damping);
+        urow[x] += du;
+        vrow[x] += dv;
+    }
+}
+
+/// The inputs of one `dis_lucas_kanade`.
+struct LucasKanadeInput<'a> {
+    i0: &'a [f32],
+    i1: &'a [f32],
+    flow: &'a Tensor,
+    factor: f32,
+    columns: &'a [UpsampleTap],
+    h: usize,
+    w: usize,
+    step: LucasKanadeStep,
+}
+
+/// Output rows `rows` of `dis_lucas_kanade` (their u and v rows, `out_u`, `out_v`): each
+/// product row the band's windows reach is made once, into a ring of 2 radius + 1 rows,
+/// and each output row is solved once the last row of its window is in.
+#[inline(always)]
+fn lucas_kanade_band<const AVX2: bool>(
+    input: &LucasKanadeInput<'_>,
+    rows: std::ops::Range<usize>,
+    out_u: &mut [f32],
+    out_v: &mut [f32],
+) {
+    let LucasKanadeInput { i0, i1, flow, factor, columns, h, w, step } = *input;
+    let r = step.radius;
+    let slots = 2 * r + 1;
+    let mut ring = vec![0.0f32; slots * 5 * w];
+    let mut flow_ring = vec![0.0f32; slots * 2 * w];
+    let mut scratch = vec![0.0f32; 10 * w];
+    let first = rows.start.saturating_sub(r);
+    let last = (rows.end + r).min(h);
+    for yy in first..last {
+        let slot = yy % slots;
+        let (fu, fv) = flow_ring[slot * 2 * w..][..2 * w].split_at_mut(w);
+        upsample_row(flow, 0, yy, factor, columns, fu);
+        upsample_row(flow, 1, yy, factor, columns, fv);
+        let row = LucasKanadeRow { i0, i1, u: fu, v: fv, h, w, y: yy };
+        let (t0, rest) = ring[slot * 5 * w..][..5 * w].split_at_mut(w);
+        let (t1, rest) = rest.split_at_mut(w);
+        let (t2, rest) = rest.split_at_mut(w);
+        let (t3, t4) = rest.split_at_mut(w);
+        lucas_kanade_row::<AVX2>(&row, step.gamma, [t0, t1, t2, t3, t4]);
+        // The output rows whose windows end with this product row: y + r == yy, and at the
+        // image's last row every row whose window the bottom cuts.
+        let ready = match yy {
+            _ if yy + 1 == h => yy.saturating_sub(r)..h,
+            _ if yy >= r => yy - r..yy - r + 1,
+            _ => 0..0,
+        };
+        for y in ready.filter(|y| rows.contains(y)) {
+            let at = (y - rows.start) * w;
+            let (urow, vrow) = (&mut out_u[at..at + w], &mut out_v[at..at + w]);
+            let own = &flow_ring[(y % slots) * 2 * w..][..2 * w];
+            urow.copy_from_slice(&own[..w]);
+            vrow.copy_from_slice(&own[w..]);
+            lucas_kanade_solve_row(&ring, slots, (h, w), y, step, &mut scratch, urow, vrow);
+        }
+    }
+}
+
+/// `lucas_kanade_band` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lucas_kanade_band_avx2(
+    input: &LucasKanadeInput<'_>,
+    rows: std::ops::Range<usize>,
+    out_u: &mut [f32],
+    out_v: &mut [f32],
+) {
+    lucas_kanade_band::<true>(input, rows, out_u, out_v)
+}
+
+/// A windowed Gauss-Newton (Lucas-Kanade) step of every vector of a full-resolution flow,
+/// the flow taken from `flow` (2 x hf x wf) brought to the frames' size as
+/// `flow_upsample(flow, h, w, factor)` does (factor 1: a flow of the frames' size): each
+/// pixel's increment minimises the squared differences of brightness and, weighted by
+/// `step.gamma`, of both gradient components between frame 0 and frame 1 warped by the
+/// flow, summed over the (2 radius + 1)^2 window around it (the part inside the image),
+/// with `step.damping` added to the window's Hessian so that a textureless window hardly
+/// moves; frame 0's derivatives make the Hessian (inverse compositional), and each
+/// component of the increment is limited to `LucasKanadeStep::LIMIT`. The gradients are
+/// central differences halved (`image_gradient`'s inside the frame), of the frames and,
+/// for frame 0's second derivatives, of its gradient; they are taken from the grey planes
+/// as they are needed, so the frame part makes no full-resolution gradient. Frame 0's
+/// two-pixel border gives no terms, nor does a pixel whose footprint in frame 1 (with the
+/// neighbours its gradient reads) leaves the frame: frame 1 says nothing there. The
+/// sub-pixel accuracy of the full-resolution frames for a fraction of a refinement's cost:
+/// one pass over the frames, one bilinear footprint a pixel, no sweeps, and the upsampling
+/// in the same pass.
+pub fn dis_lucas_kanade(i0: &Tensor, i1: &Tensor, flow: &Tensor, factor: f32, step: LucasKanadeStep) -> Result<Tensor> {
+    let Shape3 { h, w, .. } = i0.shape;
+    let op = "dis_lucas_kanade";
+    step.check(op)?;
+    check("i0", i0, 1, h, w, op)?;
+    check("i1", i1, 1, h, w, op)?;
+    if flow.shape.c != 2 || flow.shape.h == 0 || flow.shape.w == 0 || factor.is_nan() || factor <= 0.0 {
+        return Err(Error::shape(format!(
+            "{op}: flow is {} at factor {factor}, expected 2 x H x W and a factor above 0",
+            flow.shape
+        )));
+    }
+    let columns = upsample_taps(w, flow.shape.w, factor);
+    let input = LucasKanadeInput { i0: &i0.data, i1: &i1.data, flow, factor, columns: &columns, h, w, step };
+    // Bands of rows, each making the product rows its windows reach: 2 radius rows of
+    // every band are made twice, so bands are long, but enough for both workers.
+    let band = h.div_ceil(8).max(4 * step.radius).max(1);
+    let mut out = Tensor::zeros(Shape3::new(2, h, w));
+    let (ou, ov) = out.data.split_at_mut(h * w);
+    ou.par_chunks_mut(band * w).zip(ov.par_chunks_mut(band * w)).enumerate().for_each(|(b, (bu, bv))| {
+        let rows = b * band..(b * band + band).min(h);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 was detected at run time.
+            return unsafe { lucas_kanade_band_avx2(&input, rows, bu, bv) };
+        }
+        lucas_kanade_band::<false>(&input, rows, bu, bv)
+    });
+    Ok(out)
+}
+
+/// One output pixel's bilinear taps along an axis of `flow_upsample`: the two source
+/// indices and the weight of the second.
+pub(crate) type UpsampleTap = (usize, usize, f32);
+
+/// `flow_upsample`'s taps of the `out` output pixels of an axis of `n` source pixels.
+pub(crate) fn upsample_taps(out: usize, n: usize, factor: f32) -> Vec<UpsampleTap> {
+    (0..out).map(|x| upsample_tap(x as f32 / factor, n)).collect()
+}
+
+#[inline(always)]
+fn upsample_tap(s: f32, n: usize) -> UpsampleTap {
+    let (i, a) = split(s.clamp(0.0, (n - 1) as f32));
+    (clampi(i, n), clampi(i + 1, n), a)
+}
+
+/// Row `y` of channel `ch` of `flow_upsample(flow, .., factor)` into `dst`, the columns'
+/// taps given.
+#[inline(always)]
+fn upsample_row(flow: &Tensor, ch: usize, y: usize, factor: f32, columns: &[UpsampleTap], dst: &mut [f32]) {
+    let Shape3 { h, w, .. } = flow.shape;
+    let src = &flow.data[ch * h * w..(ch + 1) * h * w];
+    let (y0, y1, ay) = upsample_tap(y as f32 / factor, h);
+    let (r0, r1) = (&src[y0 * w..][..w], &src[y1 * w..][..w]);
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if factor == 2.0 && std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        done = unsafe { upsample_row2_avx2(r0, r1, ay, dst) };
+    }
+    for (d, &(x0, x1, ax)) in dst[done..].iter_mut().zip(&columns[done..]) {
+        *d = lerp2(r0[x0], r0[x1], r1[x0], r1[x1], ax, ay) * factor;
+    }
+}
+
+/// The first pixels of an `upsample_row` by 2 from source rows `r0`, `r1` (weight `ay` on
+/// the second): output pixel x has the taps (x / 2, x / 2 + 1) at weight 0 (x even) or 0.5
+/// (odd) while x / 2 + 1 is inside, so 8 outputs are `lerp2` of 4 + 1 sources spread by a
+/// permutation, the scalar operations in their order. Returns how many it wrote (a
+/// multiple of 8).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn upsample_row2_avx2(r0: &[f32], r1: &[f32], ay: f32, dst: &mut [f32]) -> usize {
+    use std::arch::x86_64::*;
+    let w = r0.len();
+    assert!(r1.len() == w);
+    let spread = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
+    let ax = _mm256_setr_ps(0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.0, 0.5);
+    let one = _mm256_set1_ps(1.0);
+    let bx = _mm256_sub_ps(one, ax);
+    let (ayv, by) = (_mm256_set1_ps(ay), _mm256_set1_ps(1.0 - ay));
+    let two = _mm256_set1_ps(2.0);
+    let mut x = 0;
+    // Sources i..i + 4 and their right neighbours i + 1..i + 5 are read 8 at a time.
+    while x + 8 <= dst.len() && x / 2 + 9 <= w {
+        let i = x / 2;
+        let load = |r: &[f32], at: usize| _mm256_permutevar8x32_ps(_mm256_loadu_ps(r[at..at + 8].as_ptr()), spread);
+        let corners = [load(r0, i), load(r0, i + 1), load(r1, i), load(r1, i + 1)];
+        let value = _mm256_mul_ps(super::lerp2_avx2(corners, [bx, ax], [by, ayv]), two);
+        _mm256_storeu_ps(dst[x..x + 8].as_mut_ptr(), value);
+        x += 8;
+    }
+    x
+}
+
 /// A flow at level k of the pyramid brought to a finer level: output pixel x reads the
 /// input at x / factor (the pyramid keeps the even pixels, so pixel x of a level is pixel
 /// 2x of the one below), bilinear with the coordinate clamped, values times `factor`.
@@ -1142,23 +1629,13 @@ pub fn flow_upsample(flow: &Tensor, out_h: usize, out_w: usize, factor: f32) -> 
     }
     // `sample_at`'s taps, worked out once per column and once per row: the same values in
     // the same expression, so the same results as sampling pixel by pixel.
-    let tap = |s: f32, n: usize| {
-        let (i, a) = split(s.clamp(0.0, (n - 1) as f32));
-        (clampi(i, n), clampi(i + 1, n), a)
-    };
-    let columns: Vec<(usize, usize, f32)> = (0..out_w).map(|x| tap(x as f32 / factor, w)).collect();
+    let columns = upsample_taps(out_w, w, factor);
     let mut out = Tensor::zeros(Shape3::new(2, out_h, out_w));
-    out.data.par_chunks_mut(out_w).with_min_len(super::flow_ops::rows_per_task(out_w)).enumerate().for_each(
-        |(row, dst)| {
-            let (ch, y) = (row / out_h, row % out_h);
-            let src = &flow.data[ch * h * w..(ch + 1) * h * w];
-            let (y0, y1, ay) = tap(y as f32 / factor, h);
-            let (r0, r1) = (&src[y0 * w..][..w], &src[y1 * w..][..w]);
-            for (d, &(x0, x1, ax)) in dst.iter_mut().zip(&columns) {
-                *d = lerp2(r0[x0], r0[x1], r1[x0], r1[x1], ax, ay) * factor;
-            }
-        },
-    );
+    out.data
+        .par_chunks_mut(out_w)
+        .with_min_len(super::flow_ops::rows_per_task(out_w))
+        .enumerate()
+        .for_each(|(row, dst)| upsample_row(flow, row / out_h, row % out_h, factor, &columns, dst));
     Ok(out)
 }
 

@@ -21,11 +21,14 @@
 //!    gradient constancy, smoothness, robust penalties, each linearised once and solved by
 //!    `refine_sweeps` sweeps, red-black over-relaxed by `refine_relaxation`).
 //!
-//! The flow of `finest_level` is then brought to full resolution (`flow_upsample`).
+//! The flow of `finest_level` is then brought to full resolution (`flow_upsample`),
+//! refined there `full_refine_iterations` times (none by default) and corrected by
+//! `lk_steps` windowed Gauss-Newton steps (none by default; `dis_lucas_kanade`: the sub-pixel accuracy of
+//! the full-resolution frames at a fraction of a refinement's cost).
 //! Every stage is one dispatch on the GPU (`DisFlowGpu`) and one function of `cpu::dis_ops`
 //! on the CPU, which is also the CPU backend.
 
-use crate::cpu::{self, PatchGrid, PatchInit, RefineSweeps, RefineWeights, Tensor};
+use crate::cpu::{self, LucasKanadeStep, PatchGrid, PatchInit, RefineSweeps, RefineWeights, Tensor};
 use crate::error::{Error, Result};
 use crate::flow::pyramid::{pyramid_sizes, FramePyramid};
 use crate::layers::Shape3;
@@ -79,6 +82,15 @@ pub struct DisConfig {
     /// Linearisations of the refinement at full resolution, after the flow of
     /// `finest_level` is upsampled (0 = none).
     pub full_refine_iterations: usize,
+    /// Windowed Gauss-Newton (Lucas-Kanade) steps at full resolution, last (0 = none;
+    /// `cpu::dis_lucas_kanade`).
+    pub lk_steps: usize,
+    /// Radius of their window.
+    pub lk_radius: usize,
+    /// Damping added to their window's Hessian (grey levels squared per pixel, summed).
+    pub lk_damping: f32,
+    /// Weight of their gradient channels against the brightness channel.
+    pub lk_gamma: f32,
     /// Brightness-constancy weight.
     pub delta: f32,
     /// Gradient-constancy weight.
@@ -109,6 +121,10 @@ impl Default for DisConfig {
             refine_sweeps: 8,
             refine_relaxation: 1.6,
             full_refine_iterations: 0,
+            lk_steps: 0,
+            lk_radius: 2,
+            lk_damping: 1000.0,
+            lk_gamma: 10.0,
             delta: 2.0,
             gamma: 10.0,
             alpha: 10.0,
@@ -148,6 +164,8 @@ impl DisConfig {
             ("coarse_refine_iterations", self.coarse_refine_iterations, 0, Self::MAX_REFINE),
             ("refine_sweeps", self.refine_sweeps, 1, Self::MAX_SWEEPS),
             ("full_refine_iterations", self.full_refine_iterations, 0, Self::MAX_REFINE),
+            ("lk_steps", self.lk_steps, 0, Self::MAX_REFINE),
+            ("lk_radius", self.lk_radius, 0, LucasKanadeStep::MAX_RADIUS),
         ] {
             if !(lo..=hi).contains(&v) {
                 return bad(name, v.to_string(), format!("{lo} to {hi}"));
@@ -160,10 +178,15 @@ impl DisConfig {
                 "0 (Jacobi sweeps) or a number between 0 and 2 (red-black sweeps)".to_string(),
             );
         }
-        for (name, v) in [("delta", self.delta), ("gamma", self.gamma), ("alpha", self.alpha)] {
+        for (name, v) in
+            [("delta", self.delta), ("gamma", self.gamma), ("alpha", self.alpha), ("lk_gamma", self.lk_gamma)]
+        {
             if !(0.0..=1e4).contains(&v) {
                 return bad(name, v.to_string(), "a number in [0, 10000]".to_string());
             }
+        }
+        if !(self.lk_damping > 0.0 && self.lk_damping <= 1e9) {
+            return bad("lk_damping", self.lk_damping.to_string(), "a number above 0, at most 1e9".to_string());
         }
         Ok(())
     }
@@ -176,9 +199,20 @@ impl DisConfig {
     }
 
     /// Whether the solver reads the gradient of pyramid level `l`: the solved levels, and
-    /// level 0 when the flow is refined at full resolution.
+    /// level 0 when the flow is refined at full resolution (the Lucas-Kanade step takes
+    /// its gradients from the grey planes).
     pub fn reads_gradient(&self, l: usize) -> bool {
-        l >= self.finest_level || (l == 0 && self.full_refine_iterations > 0)
+        l >= self.finest_level || (l == 0 && self.finest_level > 0 && self.full_refine_iterations > 0)
+    }
+
+    /// Whether anything runs at full resolution after the upsampling of `finest_level`.
+    pub fn works_at_full_resolution(&self) -> bool {
+        self.finest_level > 0 && (self.full_refine_iterations > 0 || self.lk_steps > 0)
+    }
+
+    /// The full-resolution Lucas-Kanade step.
+    pub fn lucas_kanade(&self) -> LucasKanadeStep {
+        LucasKanadeStep { radius: self.lk_radius, damping: self.lk_damping, gamma: self.lk_gamma }
     }
 
     /// Whether level `level` of `levels` starts with the discrete search.
@@ -228,7 +262,7 @@ impl DisConfig {
             "dis patch_size={} patch_stride={} coarse_patch_stride={} iterations={} finest_level={} min_size={} \
              max_levels={} search_radius={} fine_search_radius={} search_patch={} search_min_level={} search_coarsest={} \
              median_radius={} refine_iterations={} coarse_refine_iterations={} refine_sweeps={} refine_relaxation={} \
-             full_refine_iterations={} delta={} gamma={} alpha={}",
+             full_refine_iterations={} lk_steps={} lk_radius={} lk_damping={} lk_gamma={} delta={} gamma={} alpha={}",
             self.patch_size,
             self.patch_stride,
             self.coarse_patch_stride,
@@ -247,6 +281,10 @@ impl DisConfig {
             self.refine_sweeps,
             self.refine_relaxation,
             self.full_refine_iterations,
+            self.lk_steps,
+            self.lk_radius,
+            self.lk_damping,
+            self.lk_gamma,
             self.delta,
             self.gamma,
             self.alpha
@@ -301,6 +339,10 @@ impl DisConfig {
                 "refine_sweeps" => c.refine_sweeps = int()?,
                 "refine_relaxation" => c.refine_relaxation = real()?,
                 "full_refine_iterations" => c.full_refine_iterations = int()?,
+                "lk_steps" => c.lk_steps = int()?,
+                "lk_radius" => c.lk_radius = int()?,
+                "lk_damping" => c.lk_damping = real()?,
+                "lk_gamma" => c.lk_gamma = real()?,
                 "delta" => c.delta = real()?,
                 "gamma" => c.gamma = real()?,
                 "alpha" => c.alpha = real()?,
@@ -371,12 +413,26 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
     if config.finest_level == 0 {
         return Ok(flow);
     }
-    let mut flow = cpu::flow_upsample(&flow, h, w, (1u32 << config.finest_level) as f32)?;
-    if config.full_refine_iterations > 0 {
-        let (g0, g1) = (gradient(f0, 0)?, gradient(f1, 0)?);
-        for _ in 0..config.full_refine_iterations {
-            flow = cpu::dis_refine(&f0.levels[0], g0, &f1.levels[0], g1, &flow, weights, config.refine_solver())?;
+    // The Lucas-Kanade step upsamples as it reads: the first one that runs straight on the
+    // finest level's flow takes it with its factor.
+    let (mut flow, mut factor) = (flow, (1u32 << config.finest_level) as f32);
+    if config.works_at_full_resolution() {
+        let (i0, i1) = (&f0.levels[0], &f1.levels[0]);
+        if config.full_refine_iterations > 0 {
+            flow = cpu::flow_upsample(&flow, h, w, factor)?;
+            factor = 1.0;
+            let (g0, g1) = (gradient(f0, 0)?, gradient(f1, 0)?);
+            for _ in 0..config.full_refine_iterations {
+                flow = cpu::dis_refine(i0, g0, i1, g1, &flow, weights, config.refine_solver())?;
+            }
         }
+        for _ in 0..config.lk_steps {
+            flow = cpu::dis_lucas_kanade(i0, i1, &flow, factor, config.lucas_kanade())?;
+            factor = 1.0;
+        }
+    }
+    if factor != 1.0 {
+        flow = cpu::flow_upsample(&flow, h, w, factor)?;
     }
     Ok(flow)
 }

@@ -7,7 +7,7 @@ use super::ops::{u, Ops};
 use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::View;
-use crate::cpu::{PatchGrid, RefineSweeps, RefineWeights, PATCH_SIZES};
+use crate::cpu::{LucasKanadeStep, PatchGrid, RefineSweeps, RefineWeights, PATCH_SIZES};
 use crate::error::{Error, Result};
 
 /// Most sweeps one `dis_refine` dispatch runs (its tile grows by that much).
@@ -83,6 +83,23 @@ struct UpsampleParams {
     out_width: u32,
     factor: f32,
     _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct LucasKanadeParams {
+    height: u32,
+    width: u32,
+    radius: u32,
+    flow_offset: u32,
+    flow_height: u32,
+    flow_width: u32,
+    factor: f32,
+    i0_offset: u32,
+    i1_offset: u32,
+    out_offset: u32,
+    damping: f32,
+    gamma: f32,
 }
 
 /// The start of a patch search on the GPU: a flow of `height` x `width` read at the patch
@@ -256,6 +273,53 @@ impl Ops<'_> {
         )
     }
 
+    /// `cpu::dis_lucas_kanade`: the windowed Gauss-Newton step of the frames' (height x
+    /// width) flow, read from `flow` (2 x fh x fw) upsampled by `factor` as it is read;
+    /// the stepped flow to `output` (which must not be `flow`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn dis_lucas_kanade(
+        &self,
+        label: &str,
+        (height, width): (usize, usize),
+        i0: View,
+        i1: View,
+        (flow, (fh, fw)): (View, (usize, usize)),
+        factor: f32,
+        step: LucasKanadeStep,
+        output: View,
+    ) -> Result<Dispatch> {
+        step.check(label)?;
+        let plane = height * width;
+        i0.require(plane, label)?;
+        i1.require(plane, label)?;
+        flow.require(2 * fh * fw, label)?;
+        output.require(2 * plane, label)?;
+        if fh == 0 || fw == 0 || factor.is_nan() || factor <= 0.0 {
+            return Err(Error::shape(format!("{label}: a 2x{fh}x{fw} flow at factor {factor}")));
+        }
+        let params = LucasKanadeParams {
+            height: u(height),
+            width: u(width),
+            radius: u(step.radius),
+            flow_offset: u(flow.offset),
+            flow_height: u(fh),
+            flow_width: u(fw),
+            factor,
+            i0_offset: u(i0.offset),
+            i1_offset: u(i1.offset),
+            out_offset: u(output.offset),
+            damping: step.damping,
+            gamma: step.gamma,
+        };
+        self.record(
+            Shader::DisLucasKanade,
+            label,
+            &params,
+            &[&i0.tensor.buffer, &i1.tensor.buffer, &flow.tensor.buffer, &output.tensor.buffer],
+            self.kernels.cover(Shader::DisLucasKanade, [width, height, 1]),
+        )
+    }
+
     /// `cpu::flow_upsample`: a 2 x h x w flow to 2 x out_h x out_w, read at x / factor.
     pub fn flow_upsample(
         &self,
@@ -351,6 +415,23 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
                 _pad0,
                 _pad1,
                 _pad2
+            }),
+        ),
+        (
+            Shader::DisLucasKanade,
+            params_layout!(LucasKanadeParams {
+                height,
+                width,
+                radius,
+                flow_offset,
+                flow_height,
+                flow_width,
+                factor,
+                i0_offset,
+                i1_offset,
+                out_offset,
+                damping,
+                gamma
             }),
         ),
         (

@@ -44,6 +44,7 @@ pub enum Shader {
     DisPatchSearch,
     DisDensify,
     DisRefine,
+    DisLucasKanade,
     FlowUpsample,
 }
 
@@ -119,6 +120,7 @@ pub const SHADERS: &[ShaderSpec] = &[
     spec!(DisPatchSearch, "dis_patch_search.wgsl"),
     spec!(DisDensify, "dis_densify.wgsl"),
     spec!(DisRefine, "dis_refine.wgsl"),
+    spec!(DisLucasKanade, "dis_lucas_kanade.wgsl"),
     spec!(FlowUpsample, "flow_upsample.wgsl"),
 ];
 

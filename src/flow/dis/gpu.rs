@@ -31,9 +31,17 @@ impl GpuFlowStage<DisConfig> {
         let slots = &pyramids.slots;
 
         let output = GpuTensor::zeros(ctx, &[2, height, width], "dis.flow")?;
-        // The second buffer of the full-resolution refinement, only when there is one.
-        let full_refine = config.finest_level > 0 && config.full_refine_iterations > 0;
-        let full_scratch = if full_refine { [2, height, width] } else { [2, 1, 1] };
+        // The full-resolution writes after the finest level: the upsampling (which the first
+        // Lucas-Kanade step does as it reads, when nothing runs before it), the refinements
+        // and the Lucas-Kanade steps, alternating between the output and a second buffer,
+        // which exists only when there are two writes or more.
+        let (refines, steps) = match config.finest_level {
+            0 => (0, 0),
+            _ => (config.full_refine_iterations, config.lk_steps),
+        };
+        let fused = refines == 0 && steps > 0;
+        let writes = usize::from(!fused) + refines + steps;
+        let full_scratch = if writes > 1 { [2, height, width] } else { [2, 1, 1] };
         let full_scratch = GpuTensor::zeros(ctx, &full_scratch, "dis.full_refine")?;
         let mut buffers = Vec::new();
         for (l, &(h, w)) in sizes.iter().enumerate() {
@@ -148,20 +156,17 @@ impl GpuFlowStage<DisConfig> {
                 // The flow of level 0 is the result: copied to the output (factor 1 is exact).
                 sched.push(ops.flow_upsample("dis.output", finest, sizes[0], sizes[0], 1.0, output.view())?);
             } else {
-                // Upsampled, then refined at full resolution; the last step lands in `output`.
-                let steps = if full_refine { config.full_refine_iterations } else { 0 };
+                // Upsampled, refined and stepped at full resolution; write k lands in
+                // `targets[(writes - 1 - k) % 2]`, so the last one in `output`.
                 let targets = [&output, &full_scratch];
-                let mut target = steps % 2;
-                let factor = (1u32 << config.finest_level) as f32;
-                sched.push(ops.flow_upsample(
-                    "dis.output",
-                    finest,
-                    sizes[l],
-                    sizes[0],
-                    factor,
-                    targets[target].view(),
-                )?);
-                for k in 0..steps {
+                let target = |k: usize| targets[(writes - 1 - k) % 2].view();
+                let mut factor = (1u32 << config.finest_level) as f32;
+                let (mut written, mut from) = (0, (finest, sizes[l]));
+                if !fused {
+                    sched.push(ops.flow_upsample("dis.output", finest, sizes[l], sizes[0], factor, target(0))?);
+                    (written, from, factor) = (1, (target(0), sizes[0]), 1.0);
+                }
+                for k in 0..refines {
                     sched.push(ops.dis_refine(
                         &format!("dis.l0.refine{k}"),
                         sizes[0],
@@ -169,12 +174,25 @@ impl GpuFlowStage<DisConfig> {
                         f0.gradients[0].view(),
                         f1.levels[0].view(),
                         f1.gradients[0].view(),
-                        targets[target].view(),
+                        from.0,
                         weights,
                         config.refine_solver(),
-                        targets[1 - target].view(),
+                        target(written),
                     )?);
-                    target = 1 - target;
+                    (from, written) = ((target(written), sizes[0]), written + 1);
+                }
+                for k in 0..steps {
+                    sched.push(ops.dis_lucas_kanade(
+                        &format!("dis.l0.lucas_kanade{k}"),
+                        sizes[0],
+                        f0.levels[0].view(),
+                        f1.levels[0].view(),
+                        from,
+                        factor,
+                        config.lucas_kanade(),
+                        target(written),
+                    )?);
+                    (from, written, factor) = ((target(written), sizes[0]), written + 1, 1.0);
                 }
             }
         }

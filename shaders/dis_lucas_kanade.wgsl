@@ -1,0 +1,150 @@
+// Dense inverse search, optional last stage: a windowed Gauss-Newton (Lucas-Kanade) step of
+// every vector at full resolution (CPU twin `cpu::dis_lucas_kanade`, the same terms in the
+// same order). The flow is read from the finest solved level and upsampled as it is read
+// (`flow_upsample`'s taps; factor 1 reads a full-resolution flow). Each pixel's increment
+// minimises the squared brightness and (weighted by gamma) gradient differences between
+// frame 0 and frame 1 warped by the flow over the (2 radius + 1)^2 window around it, with
+// `damping` added to the window's Hessian, each component limited to LIMIT. A workgroup
+// owns a 16x16 tile and makes the products of the tile grown by the radius on every side
+// (zeros outside the frame, in frame 0's two-pixel border, and for the residuals of a
+// pixel whose footprint in frame 1 leaves the frame), then sums each window from them.
+
+const TILE: u32 = 16u;
+const INVOCATIONS: u32 = 256u;                     // TILE^2
+const MAX_RADIUS: u32 = 3u;                        // cpu::LucasKanadeStep::MAX_RADIUS
+const MAX_SIDE: u32 = 22u;                         // TILE + 2 MAX_RADIUS
+const MAX_CELLS: u32 = 484u;                       // MAX_SIDE^2
+const CELLS_PER_INVOCATION: u32 = 2u;              // ceil(MAX_CELLS / INVOCATIONS)
+const LIMIT: f32 = 0.5;                            // cpu::LucasKanadeStep::LIMIT
+
+#params height, width, radius, flow_offset, flow_height, flow_width, factor: f32, i0_offset, i1_offset, out_offset, damping: f32, gamma: f32
+
+// Bindings, in order: flow: 2 x Hf x Wf; result: 2 x H x W.
+#bindings uniform p: Params; read i0: array<f32>; read i1: array<f32>; read flow: array<f32>; read_write result: array<f32>
+
+var<workgroup> t11: array<f32, MAX_CELLS>;
+var<workgroup> t12: array<f32, MAX_CELLS>;
+var<workgroup> t22: array<f32, MAX_CELLS>;
+var<workgroup> tb1: array<f32, MAX_CELLS>;
+var<workgroup> tb2: array<f32, MAX_CELLS>;
+
+#import plane
+
+// Channel `ch` of the flow at pixel (x, y), upsampled (`cpu::flow_upsample`'s rule).
+fn flow_at(ch: u32, x: u32, y: u32) -> f32 {
+    let w = p.flow_width;
+    let h = p.flow_height;
+    let sx = clamp(f32(x) / p.factor, 0.0, f32(w - 1u));
+    let sy = clamp(f32(y) / p.factor, 0.0, f32(h - 1u));
+    let fx = floor(sx);
+    let fy = floor(sy);
+    let k = clamped_corners(i32(fx), i32(fy), w, h) + (p.flow_offset + ch * w * h);
+    return lerp2(flow[k.x], flow[k.y], flow[k.z], flow[k.w], sx - fx, sy - fy) * p.factor;
+}
+
+fn f0(x: u32, y: u32) -> f32 { return i0[p.i0_offset + y * p.width + x]; }
+fn f1(k: u32) -> f32 { return i1[p.i1_offset + k]; }
+
+// Pixel (x, y)'s products [A11, A12, A22, b1, b2] (`lucas_kanade_row` in cpu::dis_ops).
+fn products(x: u32, y: u32) -> array<f32, 5> {
+    if x < 2u || y < 2u || x + 2u >= p.width || y + 2u >= p.height {
+        return array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
+    }
+    let c = f0(x, y);
+    let gx = (f0(x + 1u, y) - f0(x - 1u, y)) * 0.5;
+    let gy = (f0(x, y + 1u) - f0(x, y - 1u)) * 0.5;
+    let gxx = ((f0(x + 2u, y) - c) * 0.5 - (c - f0(x - 2u, y)) * 0.5) * 0.5;
+    let gxy = ((f0(x + 1u, y + 1u) - f0(x - 1u, y + 1u)) * 0.5 - (f0(x + 1u, y - 1u) - f0(x - 1u, y - 1u)) * 0.5) * 0.5;
+    let gyx = ((f0(x + 1u, y + 1u) - f0(x + 1u, y - 1u)) * 0.5 - (f0(x - 1u, y + 1u) - f0(x - 1u, y - 1u)) * 0.5) * 0.5;
+    let gyy = ((f0(x, y + 2u) - c) * 0.5 - (c - f0(x, y - 2u)) * 0.5) * 0.5;
+    // Frame 1 at the vector: the 2x2 footprint and the neighbours its central differences
+    // read, or no residual where they leave the frame (false for NaN too).
+    let u = flow_at(0u, x, y);
+    let v = flow_at(1u, x, y);
+    let fu = floor(u);
+    let fv = floor(v);
+    let sxf = f32(x) + fu;
+    let syf = f32(y) + fv;
+    var r0 = 0.0;
+    var r1 = 0.0;
+    var r2 = 0.0;
+    if sxf >= 1.0 && sxf <= f32(p.width) - 3.0 && syf >= 1.0 && syf <= f32(p.height) - 3.0 {
+        let ax = u - fu;
+        let ay = v - fv;
+        let w = p.width;
+        let at = u32(syf) * w + u32(sxf);
+        let b = f1(at);
+        let b1 = f1(at + 1u);
+        let b2 = f1(at + w);
+        let b3 = f1(at + w + 1u);
+        let warped = lerp2(b, b1, b2, b3, ax, ay);
+        let wx = lerp2((b1 - f1(at - 1u)) * 0.5, (f1(at + 2u) - b) * 0.5,
+                       (b3 - f1(at + w - 1u)) * 0.5, (f1(at + w + 2u) - b2) * 0.5, ax, ay);
+        let wy = lerp2((b2 - f1(at - w)) * 0.5, (b3 - f1(at - w + 1u)) * 0.5,
+                       (f1(at + 2u * w) - b) * 0.5, (f1(at + 2u * w + 1u) - b1) * 0.5, ax, ay);
+        r0 = warped - c;
+        r1 = wx - gx;
+        r2 = wy - gy;
+    }
+    let g = p.gamma;
+    return array<f32, 5>(
+        gx * gx + g * (gxx * gxx + gyx * gyx),
+        gx * gy + g * (gxx * gxy + gyx * gyy),
+        gy * gy + g * (gxy * gxy + gyy * gyy),
+        gx * r0 + g * (gxx * r1 + gyx * r2),
+        gy * r0 + g * (gxy * r1 + gyy * r2));
+}
+
+@compute @workgroup_size(16, 16, 1)
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>,
+        @builtin(local_invocation_index) tid: u32) {
+    let r = p.radius;
+    let side = TILE + 2u * r;
+    let cells = side * side;
+    let x0 = i32(wg.x * TILE) - i32(r);
+    let y0 = i32(wg.y * TILE) - i32(r);
+    for (var j = 0u; j < CELLS_PER_INVOCATION; j++) {
+        let cell = tid + INVOCATIONS * j;
+        if cell >= cells { break; }
+        let gx = x0 + i32(cell % side);
+        let gy = y0 + i32(cell / side);
+        var t = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
+        if gx >= 0 && gy >= 0 && gx < i32(p.width) && gy < i32(p.height) {
+            t = products(u32(gx), u32(gy));
+        }
+        t11[cell] = t[0];
+        t12[cell] = t[1];
+        t22[cell] = t[2];
+        tb1[cell] = t[3];
+        tb2[cell] = t[4];
+    }
+    workgroupBarrier();
+
+    let x = wg.x * TILE + lid.x;
+    let y = wg.y * TILE + lid.y;
+    if x >= p.width || y >= p.height { return; }
+    // Down each column of the window, then across (cells outside the frame hold zeros,
+    // which add nothing): the CPU's order.
+    var s = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
+    for (var dx = 0u; dx <= 2u * r; dx++) {
+        var col = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
+        for (var dy = 0u; dy <= 2u * r; dy++) {
+            let cell = (lid.y + dy) * side + lid.x + dx;
+            col[0] += t11[cell];
+            col[1] += t12[cell];
+            col[2] += t22[cell];
+            col[3] += tb1[cell];
+            col[4] += tb2[cell];
+        }
+        for (var k = 0u; k < 5u; k++) { s[k] += col[k]; }
+    }
+    let m11 = s[0] + p.damping;
+    let m22 = s[2] + p.damping;
+    let inv = 1.0 / (m11 * m22 - s[1] * s[1]);
+    let du = clamp(-(m22 * s[3] - s[1] * s[4]) * inv, -LIMIT, LIMIT);
+    let dv = clamp(-(m11 * s[4] - s[1] * s[3]) * inv, -LIMIT, LIMIT);
+    let plane = p.width * p.height;
+    let at = p.out_offset + y * p.width + x;
+    result[at] = flow_at(0u, x, y) + du;
+    result[at + plane] = flow_at(1u, x, y) + dv;
+}
