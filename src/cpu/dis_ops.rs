@@ -1536,8 +1536,9 @@ pub fn dis_lucas_kanade(i0: &Tensor, i1: &Tensor, flow: &Tensor, factor: f32, st
     let columns = upsample_taps(w, flow.shape.w, factor);
     let input = LucasKanadeInput { i0: &i0.data, i1: &i1.data, flow, factor, columns: &columns, h, w, step };
     // Bands of rows, each making the product rows its windows reach: 2 radius rows of
-    // every band are made twice, so bands are long, but enough for both workers.
-    let band = h.div_ceil(8).max(4 * step.radius).max(1);
+    // every band are made twice, so one band a worker (the results do not depend on the
+    // bands: every row is made and summed alike).
+    let band = h.div_ceil(rayon::current_num_threads().max(1)).max(4 * step.radius).max(1);
     let mut out = Tensor::zeros(Shape3::new(2, h, w));
     let (ou, ov) = out.data.split_at_mut(h * w);
     ou.par_chunks_mut(band * w).zip(ov.par_chunks_mut(band * w)).enumerate().for_each(|(b, (bu, bv))| {
@@ -1654,6 +1655,36 @@ mod tests {
             })
             .collect();
         Tensor::from_vec(Shape3::new(1, h, w), data)
+    }
+
+    #[test]
+    fn flow_upsample_is_sample_at_pixel_by_pixel() {
+        // Every factor (by 2 the rows take the vector path inside and the scalar taps at
+        // the end), odd and even sizes: bit for bit `sample_at` at x / factor, times factor.
+        let mut rng = Rng::new(31);
+        for ((h, w), (out_h, out_w), factor) in [
+            ((1, 1), (2, 2), 2.0),
+            ((3, 5), (5, 9), 2.0),
+            ((24, 77), (47, 154), 2.0),
+            ((93, 307), (186, 614), 2.0),
+            ((9, 13), (9, 13), 1.0),
+            ((12, 39), (47, 154), 4.0),
+            ((7, 11), (20, 31), 3.0),
+        ] {
+            let flow =
+                Tensor::from_vec(Shape3::new(2, h, w), (0..2 * h * w).map(|_| rng.range(-40.0, 40.0) as f32).collect());
+            let out = flow_upsample(&flow, out_h, out_w, factor).unwrap();
+            for ch in 0..2 {
+                let plane = &flow.data[ch * h * w..(ch + 1) * h * w];
+                for y in 0..out_h {
+                    for x in 0..out_w {
+                        let want = sample_at(plane, h, w, x as f32 / factor, y as f32 / factor) * factor;
+                        let got = out.data[ch * out_h * out_w + y * out_w + x];
+                        assert_eq!(got.to_bits(), want.to_bits(), "{h}x{w} by {factor}: ({ch}, {y}, {x})");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
