@@ -4,10 +4,11 @@
 // (`flow_upsample`'s taps; factor 1 reads a full-resolution flow). Each pixel's increment
 // minimises the squared brightness and (weighted by gamma) gradient differences between
 // frame 0 and frame 1 warped by the flow over the (2 radius + 1)^2 window around it, with
-// `damping` added to the window's Hessian, each component limited to LIMIT. A workgroup
-// owns a 16x16 tile and makes the products of the tile grown by the radius on every side
-// (zeros outside the frame, in frame 0's two-pixel border, and for the residuals of a
-// pixel whose footprint in frame 1 leaves the frame), then sums each window from them.
+// `damping` added to the window's Hessian, each component limited to LIMIT; frame 1 is
+// warped first and then differenced. A workgroup owns a 16x16 tile and makes the products
+// of the tile grown by the radius on every side (zeros outside the frame, in frame 0's
+// two-pixel border, and for the residuals of a pixel whose footprint in frame 1 leaves the
+// frame), then sums each window from them.
 
 const TILE: u32 = 16u;
 const INVOCATIONS: u32 = 256u;                     // TILE^2
@@ -43,7 +44,16 @@ fn flow_at(ch: u32, x: u32, y: u32) -> f32 {
 }
 
 fn f0(x: u32, y: u32) -> f32 { return i0[p.i0_offset + y * p.width + x]; }
-fn f1(k: u32) -> f32 { return i1[p.i1_offset + k]; }
+
+// Frame 1 sampled bilinearly at pixel (x, y) + (u, v), indices clamped (`cpu::sample`).
+fn warped_with(x: u32, y: u32, u: f32, v: f32) -> f32 {
+    let fu = floor(u);
+    let fv = floor(v);
+    let k = clamped_corners(i32(x) + i32(fu), i32(y) + i32(fv), p.width, p.height) + p.i1_offset;
+    return lerp2(i1[k.x], i1[k.y], i1[k.z], i1[k.w], u - fu, v - fv);
+}
+
+fn warped(x: u32, y: u32) -> f32 { return warped_with(x, y, flow_at(0u, x, y), flow_at(1u, x, y)); }
 
 // Pixel (x, y)'s products [A11, A12, A22, b1, b2] (`lucas_kanade_row` in cpu::dis_ops).
 fn products(x: u32, y: u32) -> array<f32, 5> {
@@ -57,34 +67,22 @@ fn products(x: u32, y: u32) -> array<f32, 5> {
     let gxy = ((f0(x + 1u, y + 1u) - f0(x - 1u, y + 1u)) * 0.5 - (f0(x + 1u, y - 1u) - f0(x - 1u, y - 1u)) * 0.5) * 0.5;
     let gyx = ((f0(x + 1u, y + 1u) - f0(x + 1u, y - 1u)) * 0.5 - (f0(x - 1u, y + 1u) - f0(x - 1u, y - 1u)) * 0.5) * 0.5;
     let gyy = ((f0(x, y + 2u) - c) * 0.5 - (c - f0(x, y - 2u)) * 0.5) * 0.5;
-    // Frame 1 at the vector: the 2x2 footprint and the neighbours its central differences
-    // read, or no residual where they leave the frame (false for NaN too).
+    // Frame 1 warped at this pixel and its four neighbours (each by its own vector), the
+    // warped frame's central differences; no residual where this pixel's footprint leaves
+    // the frame (false for a vector that is not finite too).
     let u = flow_at(0u, x, y);
     let v = flow_at(1u, x, y);
-    let fu = floor(u);
-    let fv = floor(v);
-    let sxf = f32(x) + fu;
-    let syf = f32(y) + fv;
+    let sxf = f32(x) + floor(u);
+    let syf = f32(y) + floor(v);
     var r0 = 0.0;
     var r1 = 0.0;
     var r2 = 0.0;
-    if sxf >= 1.0 && sxf <= f32(p.width) - 3.0 && syf >= 1.0 && syf <= f32(p.height) - 3.0 {
-        let ax = u - fu;
-        let ay = v - fv;
-        let w = p.width;
-        let at = u32(syf) * w + u32(sxf);
-        let b = f1(at);
-        let b1 = f1(at + 1u);
-        let b2 = f1(at + w);
-        let b3 = f1(at + w + 1u);
-        let warped = lerp2(b, b1, b2, b3, ax, ay);
-        let wx = lerp2((b1 - f1(at - 1u)) * 0.5, (f1(at + 2u) - b) * 0.5,
-                       (b3 - f1(at + w - 1u)) * 0.5, (f1(at + w + 2u) - b2) * 0.5, ax, ay);
-        let wy = lerp2((b2 - f1(at - w)) * 0.5, (b3 - f1(at - w + 1u)) * 0.5,
-                       (f1(at + 2u * w) - b) * 0.5, (f1(at + 2u * w + 1u) - b1) * 0.5, ax, ay);
-        r0 = warped - c;
-        r1 = wx - gx;
-        r2 = wy - gy;
+    if sxf >= 0.0 && sxf <= f32(p.width) - 2.0 && syf >= 0.0 && syf <= f32(p.height) - 2.0 {
+        let wgx = (warped(x + 1u, y) - warped(x - 1u, y)) * 0.5;
+        let wgy = (warped(x, y + 1u) - warped(x, y - 1u)) * 0.5;
+        r0 = warped_with(x, y, u, v) - c;
+        r1 = wgx - gx;
+        r2 = wgy - gy;
     }
     let g = p.gamma;
     return array<f32, 5>(

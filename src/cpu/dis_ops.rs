@@ -1166,114 +1166,100 @@ impl LucasKanadeStep {
     }
 }
 
-/// One row of `dis_lucas_kanade`'s input: both frames' grey planes (h x w) and the flow's
-/// row `y` (`u`, `v`: w values each).
-struct LucasKanadeRow<'a> {
-    i0: &'a [f32],
-    i1: &'a [f32],
-    u: &'a [f32],
-    v: &'a [f32],
-    h: usize,
-    w: usize,
+/// Frame 1 warped by one row of the flow (`u`, `v`: w values each, row `y`): `warped[x]` is
+/// `sample` of frame 1 (h x w) at pixel (x, y) + its vector, and `valid[x]` is 1 where that
+/// footprint lies in the frame (columns 0..w - 1 and rows 0..h - 1 hold both of its
+/// columns and rows; a vector that is not finite is not valid), 0 elsewhere. With AVX2
+/// (`AVX2`) 8 pixels at a time, the footprint's four corners gathered at clamped indices:
+/// the scalar code's values bit for bit.
+#[inline(always)]
+fn warp_row<const AVX2: bool>(
+    i1: &[f32],
+    (h, w): (usize, usize),
     y: usize,
-}
-
-/// Whether a footprint at column `sx`, row `sy` (its top-left pixel) has the central
-/// differences of its four pixels inside an h x w frame: columns sx - 1 to sx + 2 and rows
-/// sy - 1 to sy + 2.
-#[inline(always)]
-fn footprint_inside(sx: isize, sy: isize, (h, w): (usize, usize)) -> bool {
-    sx >= 1 && sy >= 1 && sx + 3 <= w as isize && sy + 3 <= h as isize
-}
-
-/// Frame 1 and its gradient (central differences halved, `image_gradient`'s inside the
-/// frame) sampled bilinearly at pixel (x, row.y) + its vector, or None where the
-/// footprint is not `footprint_inside` (there frame 1 says nothing of the vector).
-#[inline(always)]
-fn lucas_kanade_warped(row: &LucasKanadeRow<'_>, x: usize) -> Option<[f32; 3]> {
-    let LucasKanadeRow { i1, u, v, h, w, y, .. } = *row;
-    if !(u[x].is_finite() && v[x].is_finite()) {
-        return None;
+    (u, v): (&[f32], &[f32]),
+    warped: &mut [f32],
+    valid: &mut [f32],
+) {
+    let mut x = 0;
+    #[cfg(target_arch = "x86_64")]
+    if AVX2 {
+        while x + 8 <= w {
+            // SAFETY: AVX2 is only set by `lucas_kanade_band_avx2`, which runs where it was
+            // detected; the 8 pixels lie in the row.
+            unsafe { warp8_avx2(i1, (h, w), y, x, (u, v), warped, valid) };
+            x += 8;
+        }
     }
-    let (iu, ax) = split(u[x]);
-    let (iv, ay) = split(v[x]);
-    let (sx, sy) = (x as isize + iu, y as isize + iv);
-    if !footprint_inside(sx, sy, (h, w)) {
-        return None;
+    for x in x..w {
+        let (iu, ax) = split(u[x]);
+        let (iv, ay) = split(v[x]);
+        let (sx, sy) = (x as isize + iu, y as isize + iv);
+        warped[x] = sample(i1, h, w, sx, sy, ax, ay);
+        let inside =
+            u[x].is_finite() && v[x].is_finite() && sx >= 0 && sy >= 0 && sx + 2 <= w as isize && sy + 2 <= h as isize;
+        valid[x] = if inside { 1.0 } else { 0.0 };
     }
-    let at = sy as usize * w + sx as usize;
-    let corners = [at, at + 1, at + w, at + w + 1];
-    let lerp = |c: [f32; 4]| lerp2(c[0], c[1], c[2], c[3], ax, ay);
-    Some([
-        lerp(corners.map(|q| i1[q])),
-        lerp(corners.map(|q| (i1[q + 1] - i1[q - 1]) * 0.5)),
-        lerp(corners.map(|q| (i1[q + w] - i1[q - w]) * 0.5)),
-    ])
 }
 
-/// `lucas_kanade_warped` of the 8 pixels from (x, row.y) into lanes 0..8 of `out`, and 1 in
-/// `valid` where it is Some (0 and zeros elsewhere): each lane's 12 samples of frame 1 (its
-/// 2x2 footprint and the neighbours the central differences read) are gathered, masked to
-/// the lanes whose footprint is inside; the differences and `lerp2_avx2` are the scalar
-/// code's operations in its order, so the same results.
+/// `warp_row` of pixels x..x + 8.
 ///
 /// # Safety
-/// The CPU must support AVX2, and x + 8 <= the row's width.
+/// The CPU must support AVX2, and x + 8 <= w.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn lucas_kanade_warped8_avx2(row: &LucasKanadeRow<'_>, x: usize, out: &mut [[f32; 8]; 3], valid: &mut [f32; 8]) {
+unsafe fn warp8_avx2(
+    i1: &[f32],
+    (h, w): (usize, usize),
+    y: usize,
+    x: usize,
+    (u, v): (&[f32], &[f32]),
+    warped: &mut [f32],
+    valid: &mut [f32],
+) {
     use std::arch::x86_64::*;
-    let LucasKanadeRow { i1, u, v, h, w, y, .. } = *row;
-    assert!(x + 8 <= w && i1.len() == h * w && u.len() == w && v.len() == w && h * w < i32::MAX as usize);
-    let load = |s: &[f32], at: usize| _mm256_loadu_ps(s[at..at + 8].as_ptr());
-    let (uf, vf) = (load(u, x), load(v, x));
+    assert!(x + 8 <= w && u.len() == w && v.len() == w && warped.len() == w && valid.len() == w);
+    assert!(i1.len() == h * w && h * w < i32::MAX as usize);
+    let (uf, vf) = (_mm256_loadu_ps(u[x..].as_ptr()), _mm256_loadu_ps(v[x..].as_ptr()));
     let (fu, fv) = (_mm256_floor_ps(uf), _mm256_floor_ps(vf));
     let (ax, ay) = (_mm256_sub_ps(uf, fu), _mm256_sub_ps(vf, fv));
     let one = _mm256_set1_ps(1.0);
-    let half = _mm256_set1_ps(0.5);
     let (bx, by) = (_mm256_sub_ps(one, ax), _mm256_sub_ps(one, ay));
-    // The footprint's column and row (exact in f32: a frame has fewer than 2^24 columns and
-    // rows), inside when 1 <= sx <= w - 3 and 1 <= sy <= h - 3 (false for NaN).
+    // The footprint's column and row as floats (exact: fewer than 2^24 of each), kept to
+    // -1..=w and -1..=h before the conversion, so the clamped indices are `sample`'s for
+    // every finite vector.
     let columns = _mm256_add_ps(_mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0), _mm256_set1_ps(x as f32));
     let sx = _mm256_add_ps(columns, fu);
     let sy = _mm256_add_ps(_mm256_set1_ps(y as f32), fv);
+    let (wf, hf) = (w as f32, h as f32);
     let inside = _mm256_and_ps(
         _mm256_and_ps(
-            _mm256_cmp_ps::<_CMP_GE_OQ>(sx, one),
-            _mm256_cmp_ps::<_CMP_LE_OQ>(sx, _mm256_set1_ps(w as f32 - 3.0)),
+            _mm256_cmp_ps::<_CMP_GE_OQ>(sx, _mm256_setzero_ps()),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(sx, _mm256_set1_ps(wf - 2.0)),
         ),
         _mm256_and_ps(
-            _mm256_cmp_ps::<_CMP_GE_OQ>(sy, one),
-            _mm256_cmp_ps::<_CMP_LE_OQ>(sy, _mm256_set1_ps(h as f32 - 3.0)),
+            _mm256_cmp_ps::<_CMP_GE_OQ>(sy, _mm256_setzero_ps()),
+            _mm256_cmp_ps::<_CMP_LE_OQ>(sy, _mm256_set1_ps(hf - 2.0)),
         ),
     );
-    let zero = _mm256_setzero_ps();
-    let at = _mm256_add_epi32(
-        _mm256_mullo_epi32(_mm256_cvttps_epi32(_mm256_and_ps(sy, inside)), _mm256_set1_epi32(w as i32)),
-        _mm256_cvttps_epi32(_mm256_and_ps(sx, inside)),
-    );
-    let base = i1.as_ptr();
-    // Frame row sy - 1 + k at column sx - 1 + j; only the 12 the footprint and its
-    // differences read.
-    let sample = |k: i32, j: i32| {
-        let offset = _mm256_add_epi32(at, _mm256_set1_epi32((k - 1) * w as i32 + j - 1));
-        _mm256_mask_i32gather_ps::<4>(zero, base, offset, inside)
+    let to_index = |s: __m256, n: f32| {
+        _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(s, _mm256_set1_ps(-1.0)), _mm256_set1_ps(n)))
     };
-    let (r01, r02) = (sample(0, 1), sample(0, 2));
-    let (r10, r11, r12, r13) = (sample(1, 0), sample(1, 1), sample(1, 2), sample(1, 3));
-    let (r20, r21, r22, r23) = (sample(2, 0), sample(2, 1), sample(2, 2), sample(2, 3));
-    let (r31, r32) = (sample(3, 1), sample(3, 2));
-    let diff = |a: __m256, b: __m256| _mm256_mul_ps(_mm256_sub_ps(a, b), half);
-    let lerp = |corners: [__m256; 4]| super::lerp2_avx2(corners, [bx, ax], [by, ay]);
-    let warped = [
-        lerp([r11, r12, r21, r22]),
-        lerp([diff(r12, r10), diff(r13, r11), diff(r22, r20), diff(r23, r21)]),
-        lerp([diff(r21, r01), diff(r22, r02), diff(r31, r11), diff(r32, r12)]),
-    ];
-    for (plane, value) in out.iter_mut().zip(warped) {
-        _mm256_storeu_ps(plane.as_mut_ptr(), _mm256_and_ps(value, inside));
-    }
-    _mm256_storeu_ps(valid.as_mut_ptr(), _mm256_and_ps(one, inside));
+    let (cx, cy) = (to_index(sx, wf), to_index(sy, hf));
+    let clamp = |i: __m256i, n: usize| {
+        _mm256_min_epi32(_mm256_max_epi32(i, _mm256_setzero_si256()), _mm256_set1_epi32(n as i32 - 1))
+    };
+    let one_i = _mm256_set1_epi32(1);
+    let (x0, x1) = (clamp(cx, w), clamp(_mm256_add_epi32(cx, one_i), w));
+    let wide = _mm256_set1_epi32(w as i32);
+    let (r0, r1) =
+        (_mm256_mullo_epi32(clamp(cy, h), wide), _mm256_mullo_epi32(clamp(_mm256_add_epi32(cy, one_i), h), wide));
+    let base = i1.as_ptr();
+    let at = |row: __m256i, col: __m256i| _mm256_i32gather_ps::<4>(base, _mm256_add_epi32(row, col));
+    let corners = [at(r0, x0), at(r0, x1), at(r1, x0), at(r1, x1)];
+    _mm256_storeu_ps(warped[x..].as_mut_ptr(), super::lerp2_avx2(corners, [bx, ax], [by, ay]));
+    // A vector that is not finite fails the comparisons: not valid.
+    _mm256_storeu_ps(valid[x..].as_mut_ptr(), _mm256_and_ps(one, inside));
 }
 
 /// One pixel's share of the window sums: [A11, A12, A22, b1, b2] of the brightness channel
@@ -1290,18 +1276,23 @@ fn lucas_kanade_products([gx, gy, gxx, gxy, gyx, gyy]: [f32; 6], [r0, r1, r2]: [
     ]
 }
 
-/// The five product planes' row `row.y`: frame 1 warped (8 pixels at a time with AVX2 when
-/// `AVX2`), then frame 0's gradient and its derivatives (`image_gradient`'s central
-/// differences, of the frame and again of the gradient planes) and the products, a loop over
-/// slices that vectorises. Frame 0's second derivatives need two pixels on every side: the
-/// two-pixel border gives no terms (zeros), nor does a pixel whose footprint in frame 1 is
-/// not `footprint_inside` (its residuals are zero; its Hessian terms count).
+/// The five product planes' row `y` from frame 0 (h x w) and frame 1 warped (`warped`: its
+/// rows y - 1, y, y + 1; `valid`: row y's): frame 0's gradient and its derivatives
+/// (`image_gradient`'s central differences, of the frame and again of the gradient
+/// planes), the warped frame's gradient (central differences of the warped rows), the
+/// residuals and the products, a loop over slices that vectorises. Frame 0's second
+/// derivatives need two pixels on every side: the two-pixel border gives no terms (zeros),
+/// and a pixel whose footprint is not valid gives no residual (its Hessian terms count).
 #[inline(always)]
-fn lucas_kanade_row<const AVX2: bool>(row: &LucasKanadeRow<'_>, gamma: f32, out: [&mut [f32]; 5]) {
-    let LucasKanadeRow { i0, h, w, y, .. } = *row;
-    for o in out.iter() {
-        debug_assert_eq!(o.len(), w);
-    }
+fn lucas_kanade_row(
+    i0: &[f32],
+    (h, w): (usize, usize),
+    y: usize,
+    [up, here, down]: [&[f32]; 3],
+    valid: &[f32],
+    gamma: f32,
+    out: [&mut [f32]; 5],
+) {
     let [o0, o1, o2, o3, o4] = out;
     if y < 2 || y + 2 >= h || w < 5 {
         for o in [o0, o1, o2, o3, o4] {
@@ -1313,58 +1304,38 @@ fn lucas_kanade_row<const AVX2: bool>(row: &LucasKanadeRow<'_>, gamma: f32, out:
         o[..2].fill(0.0);
         o[w - 2..].fill(0.0);
     }
-    const CHUNK: usize = 64;
-    let mut warped = [[0.0f32; CHUNK]; 3];
-    let mut valid = [0.0f32; CHUNK];
-    // Columns 2..w - 2, in chunks.
-    for x0 in (2..w - 2).step_by(CHUNK) {
-        let n = CHUNK.min(w - 2 - x0);
-        let mut k = 0;
-        while k < n {
-            #[cfg(target_arch = "x86_64")]
-            if AVX2 && k + 8 <= n {
-                let (mut lanes, mut ok) = ([[0.0f32; 8]; 3], [0.0f32; 8]);
-                // SAFETY: AVX2 is only set by `lucas_kanade_band_avx2`, which runs where it
-                // was detected; the 8 pixels lie in the row.
-                unsafe { lucas_kanade_warped8_avx2(row, x0 + k, &mut lanes, &mut ok) };
-                for (plane, lane) in warped.iter_mut().zip(&lanes) {
-                    plane[k..k + 8].copy_from_slice(lane);
-                }
-                valid[k..k + 8].copy_from_slice(&ok);
-                k += 8;
-                continue;
-            }
-            let sampled = lucas_kanade_warped(row, x0 + k);
-            for (j, plane) in warped.iter_mut().enumerate() {
-                plane[k] = sampled.map_or(0.0, |r| r[j]);
-            }
-            valid[k] = if sampled.is_some() { 1.0 } else { 0.0 };
-            k += 1;
-        }
-        let first = y * w + x0;
-        let iw = w as isize;
-        let at = |dx: isize, dy: isize| {
-            let start = (first as isize + dy * iw + dx) as usize;
-            &i0[start..start + n]
-        };
-        let (c, l, r, u, d) = (at(0, 0), at(-1, 0), at(1, 0), at(0, -1), at(0, 1));
-        let (ll, rr, uu, dd) = (at(-2, 0), at(2, 0), at(0, -2), at(0, 2));
-        let (ul, ur, dl, dr) = (at(-1, -1), at(1, -1), at(-1, 1), at(1, 1));
-        let (w0, w1, w2, ok) = (&warped[0][..n], &warped[1][..n], &warped[2][..n], &valid[..n]);
-        let span = x0..x0 + n;
-        let (p0, p1, p2) = (&mut o0[span.clone()], &mut o1[span.clone()], &mut o2[span.clone()]);
-        let (p3, p4) = (&mut o3[span.clone()], &mut o4[span]);
-        for j in 0..n {
-            let gx = (r[j] - l[j]) * 0.5;
-            let gy = (d[j] - u[j]) * 0.5;
-            let gxx = ((rr[j] - c[j]) * 0.5 - (c[j] - ll[j]) * 0.5) * 0.5;
-            let gxy = ((dr[j] - dl[j]) * 0.5 - (ur[j] - ul[j]) * 0.5) * 0.5;
-            let gyx = ((dr[j] - ur[j]) * 0.5 - (dl[j] - ul[j]) * 0.5) * 0.5;
-            let gyy = ((dd[j] - c[j]) * 0.5 - (c[j] - uu[j]) * 0.5) * 0.5;
-            let residuals = [(w0[j] - c[j]) * ok[j], (w1[j] - gx) * ok[j], (w2[j] - gy) * ok[j]];
-            let t = lucas_kanade_products([gx, gy, gxx, gxy, gyx, gyy], residuals, gamma);
-            (p0[j], p1[j], p2[j], p3[j], p4[j]) = (t[0], t[1], t[2], t[3], t[4]);
-        }
+    // Columns 2..w - 2.
+    let n = w - 4;
+    let first = y * w + 2;
+    let iw = w as isize;
+    let at = |dx: isize, dy: isize| {
+        let start = (first as isize + dy * iw + dx) as usize;
+        &i0[start..start + n]
+    };
+    let (c, l, r, u, d) = (at(0, 0), at(-1, 0), at(1, 0), at(0, -1), at(0, 1));
+    let (ll, rr, uu, dd) = (at(-2, 0), at(2, 0), at(0, -2), at(0, 2));
+    let (ul, ur, dl, dr) = (at(-1, -1), at(1, -1), at(-1, 1), at(1, 1));
+    let (wc, wl, wr) = (&here[2..2 + n], &here[1..1 + n], &here[3..3 + n]);
+    let (wu, wd, ok) = (&up[2..2 + n], &down[2..2 + n], &valid[2..2 + n]);
+    let (p0, p1, p2) = (&mut o0[2..2 + n], &mut o1[2..2 + n], &mut o2[2..2 + n]);
+    let (p3, p4) = (&mut o3[2..2 + n], &mut o4[2..2 + n]);
+    for j in 0..n {
+        let gx = (r[j] - l[j]) * 0.5;
+        let gy = (d[j] - u[j]) * 0.5;
+        let gxx = ((rr[j] - c[j]) * 0.5 - (c[j] - ll[j]) * 0.5) * 0.5;
+        let gxy = ((dr[j] - dl[j]) * 0.5 - (ur[j] - ul[j]) * 0.5) * 0.5;
+        let gyx = ((dr[j] - ur[j]) * 0.5 - (dl[j] - ul[j]) * 0.5) * 0.5;
+        let gyy = ((dd[j] - c[j]) * 0.5 - (c[j] - uu[j]) * 0.5) * 0.5;
+        let wgx = (wr[j] - wl[j]) * 0.5;
+        let wgy = (wd[j] - wu[j]) * 0.5;
+        let take = ok[j] != 0.0;
+        let residuals = [
+            if take { wc[j] - c[j] } else { 0.0 },
+            if take { wgx - gx } else { 0.0 },
+            if take { wgy - gy } else { 0.0 },
+        ];
+        let t = lucas_kanade_products([gx, gy, gxx, gxy, gyx, gyy], residuals, gamma);
+        (p0[j], p1[j], p2[j], p3[j], p4[j]) = (t[0], t[1], t[2], t[3], t[4]);
     }
 }
 
@@ -1442,9 +1413,11 @@ struct LucasKanadeInput<'a> {
     step: LucasKanadeStep,
 }
 
-/// Output rows `rows` of `dis_lucas_kanade` (their u and v rows, `out_u`, `out_v`): each
-/// product row the band's windows reach is made once, into a ring of 2 radius + 1 rows,
-/// and each output row is solved once the last row of its window is in.
+/// Output rows `rows` of `dis_lucas_kanade` (their u and v rows, `out_u`, `out_v`). Each row
+/// of the flow the band reaches is upsampled and frame 1 warped by it once, a row ahead of
+/// the product rows (which read the warped rows above and below); each product row the
+/// band's windows reach is made once, into a ring of 2 radius + 1 rows; each output row is
+/// solved once the last row of its window is in.
 #[inline(always)]
 fn lucas_kanade_band<const AVX2: bool>(
     input: &LucasKanadeInput<'_>,
@@ -1454,23 +1427,31 @@ fn lucas_kanade_band<const AVX2: bool>(
 ) {
     let LucasKanadeInput { i0, i1, flow, factor, columns, h, w, step } = *input;
     let r = step.radius;
-    let slots = 2 * r + 1;
+    // Product rows yy - 2 r..=yy; flow rows from the oldest output row (yy - r) to the
+    // newest warped row (yy + 1); warped rows yy - 1..=yy + 1.
+    let (slots, flow_slots, warp_slots) = (2 * r + 1, r + 2, 3);
     let mut ring = vec![0.0f32; slots * 5 * w];
-    let mut flow_ring = vec![0.0f32; slots * 2 * w];
+    let mut flow_ring = vec![0.0f32; flow_slots * 2 * w];
+    let mut warp_ring = vec![0.0f32; warp_slots * 2 * w];
     let mut scratch = vec![0.0f32; 10 * w];
     let first = rows.start.saturating_sub(r);
     let last = (rows.end + r).min(h);
+    let mut next_warp = first.saturating_sub(1);
     for yy in first..last {
-        let slot = yy % slots;
-        let (fu, fv) = flow_ring[slot * 2 * w..][..2 * w].split_at_mut(w);
-        upsample_row(flow, 0, yy, factor, columns, fu);
-        upsample_row(flow, 1, yy, factor, columns, fv);
-        let row = LucasKanadeRow { i0, i1, u: fu, v: fv, h, w, y: yy };
-        let (t0, rest) = ring[slot * 5 * w..][..5 * w].split_at_mut(w);
-        let (t1, rest) = rest.split_at_mut(w);
-        let (t2, rest) = rest.split_at_mut(w);
-        let (t3, t4) = rest.split_at_mut(w);
-        lucas_kanade_row::<AVX2>(&row, step.gamma, [t0, t1, t2, t3, t4]);
+        while next_warp <= (yy + 1).min(h - 1) {
+            let (fu, fv) = flow_ring[(next_warp % flow_slots) * 2 * w..][..2 * w].split_at_mut(w);
+            upsample_row(flow, 0, next_warp, factor, columns, fu);
+            upsample_row(flow, 1, next_warp, factor, columns, fv);
+            let (warped, valid) = warp_ring[(next_warp % warp_slots) * 2 * w..][..2 * w].split_at_mut(w);
+            warp_row::<AVX2>(i1, (h, w), next_warp, (fu, fv), warped, valid);
+            next_warp += 1;
+        }
+        let warped = |row: usize| &warp_ring[(row % warp_slots) * 2 * w..][..w];
+        let (up, down) = (warped(yy.saturating_sub(1)), warped((yy + 1).min(h - 1)));
+        let valid = &warp_ring[(yy % warp_slots) * 2 * w + w..][..w];
+        let mut products = ring[(yy % slots) * 5 * w..][..5 * w].chunks_mut(w);
+        let out: [&mut [f32]; 5] = std::array::from_fn(|_| products.next().expect("five rows"));
+        lucas_kanade_row(i0, (h, w), yy, [up, warped(yy), down], valid, step.gamma, out);
         // The output rows whose windows end with this product row: y + r == yy, and at the
         // image's last row every row whose window the bottom cuts.
         let ready = match yy {
@@ -1481,7 +1462,7 @@ fn lucas_kanade_band<const AVX2: bool>(
         for y in ready.filter(|y| rows.contains(y)) {
             let at = (y - rows.start) * w;
             let (urow, vrow) = (&mut out_u[at..at + w], &mut out_v[at..at + w]);
-            let own = &flow_ring[(y % slots) * 2 * w..][..2 * w];
+            let own = &flow_ring[(y % flow_slots) * 2 * w..][..2 * w];
             urow.copy_from_slice(&own[..w]);
             vrow.copy_from_slice(&own[w..]);
             lucas_kanade_solve_row(&ring, slots, (h, w), y, step, &mut scratch, urow, vrow);
@@ -1513,14 +1494,14 @@ unsafe fn lucas_kanade_band_avx2(
 /// with `step.damping` added to the window's Hessian so that a textureless window hardly
 /// moves; frame 0's derivatives make the Hessian (inverse compositional), and each
 /// component of the increment is limited to `LucasKanadeStep::LIMIT`. The gradients are
-/// central differences halved (`image_gradient`'s inside the frame), of the frames and,
-/// for frame 0's second derivatives, of its gradient; they are taken from the grey planes
-/// as they are needed, so the frame part makes no full-resolution gradient. Frame 0's
-/// two-pixel border gives no terms, nor does a pixel whose footprint in frame 1 (with the
-/// neighbours its gradient reads) leaves the frame: frame 1 says nothing there. The
-/// sub-pixel accuracy of the full-resolution frames for a fraction of a refinement's cost:
-/// one pass over the frames, one bilinear footprint a pixel, no sweeps, and the upsampling
-/// in the same pass.
+/// central differences halved (`image_gradient`'s inside the frame): of frame 0 and, for
+/// its second derivatives, of its gradient, and of frame 1 warped by the flow (warped
+/// first, then differenced, so one bilinear sample a pixel). They are taken from the grey
+/// planes as they are needed, so the frame part makes no full-resolution gradient. Frame
+/// 0's two-pixel border gives no terms, nor does a pixel whose footprint in frame 1 leaves
+/// the frame: frame 1 says nothing there. The sub-pixel accuracy of the full-resolution
+/// frames for a fraction of a refinement's cost: one pass over the frames, no sweeps, and
+/// the upsampling in the same pass.
 pub fn dis_lucas_kanade(i0: &Tensor, i1: &Tensor, flow: &Tensor, factor: f32, step: LucasKanadeStep) -> Result<Tensor> {
     let Shape3 { h, w, .. } = i0.shape;
     let op = "dis_lucas_kanade";
