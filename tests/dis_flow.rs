@@ -553,7 +553,7 @@ fn the_cli_prints_the_flow_it_ran_and_bench_marks_the_default() {
     for (extra, needle) in [
         (vec!["--method", "dis", "--preset", "accurate"], "--preset is a TV-L1 setting"),
         (vec!["--warps", "2"], "--warps is a TV-L1 parameter"),
-        (vec!["--set", "patch_size"], "--set 'patch_size': expected KEY=VALUE"),
+        (vec!["--set", "patch_size"], "--set: flow setting 'patch_size': expected KEY=VALUE"),
         (vec!["--set", "stride=2"], "unknown key 'stride'"),
         (vec!["--repeat", "1001"], "--repeat"),
     ] {

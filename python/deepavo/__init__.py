@@ -145,17 +145,21 @@ def trajectory(path: str | os.PathLike, topic: Optional[str] = None, weights: Op
         yield time, odometer.pose
 
 
-def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto", preset: str = "dis") -> np.ndarray:
+def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto", preset: str = "dis",
+         settings: dict | None = None) -> np.ndarray:
     """Dense optical flow from img1 to img2 (same shape, (H, W, 3) RGB or (H, W) grey uint8)
     with a weight-free flow: ``preset`` "dis" (dense inverse search, the default, as
     ``deepavo flow``) or the TV-L1 presets "odometry" and "accurate" (``deepavo flow
-    --method tvl1 --preset``). Returns (H, W, 2)
+    --method tvl1 --preset``), with ``settings`` changing its parameters as ``deepavo flow
+    --set KEY=VALUE`` does (e.g. ``{"lk_steps": 1}``: the full-resolution Lucas-Kanade
+    step, for Middlebury's sub-pixel accuracy). Returns (H, W, 2)
     float32: [..., 0] = u (pixels, +x right), [..., 1] = v (+y down)."""
     a, width, height, channels = _frame("img1", img1)
     b, *other = _frame("img2", img2)
     if tuple(other) != (width, height, channels):
         raise ValueError(f"img2: shape is {img2.shape}, img1's is {img1.shape}; expected the same")
-    planar = np.frombuffer(_native.flow(a, b, (width, height, channels), backend, preset), dtype=np.float32)
+    pairs = [f"{key}={value}" for key, value in (settings or {}).items()]
+    planar = np.frombuffer(_native.flow(a, b, (width, height, channels), backend, preset, pairs), dtype=np.float32)
     return np.ascontiguousarray(planar.reshape(2, height, width).transpose(1, 2, 0))
 
 

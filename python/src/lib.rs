@@ -211,8 +211,8 @@ fn shared_engine(backend: Backend) -> engine::Result<Option<Arc<Engine>>> {
 }
 
 /// The weight-free flow from `first` to `second` (packed uint8 frames of (width, height,
-/// channels)) with the setting `preset` names (dis, odometry or accurate): float32 bytes,
-/// 2 x H x W.
+/// channels)) with the setting `preset` names (dis, odometry or accurate) changed by
+/// `settings` (`KEY=VALUE` each, as `deepavo flow --set`): float32 bytes, 2 x H x W.
 #[pyfunction]
 fn flow<'py>(
     py: Python<'py>,
@@ -221,11 +221,12 @@ fn flow<'py>(
     shape: (usize, usize, usize),
     backend: &str,
     preset: &str,
+    settings: Vec<String>,
 ) -> PyResult<Bound<'py, PyBytes>> {
     let (width, height, channels) = shape;
     let format = pixel_format(channels)?;
     let backend = Backend::parse(backend).map_err(to_py)?;
-    let config = FlowSetting::parse(preset).map_err(to_py)?.config();
+    let config = FlowSetting::parse(preset).map_err(to_py)?.config().with_settings(&settings).map_err(to_py)?;
     let (a, b) = (first.as_bytes(), second.as_bytes());
     for (name, data) in [("img1", a), ("img2", b)] {
         Frame { pixels: data, width, height, stride: width * channels, format }

@@ -274,13 +274,8 @@ fn flow_config(args: &FlowArgs, method: Method) -> Result<FlowConfig> {
         }
     }
     config.validate()?;
-    if args.set.is_empty() {
-        return Ok(config);
-    }
-    for kv in &args.set {
-        if !kv.contains('=') {
-            return Err(Error::Invalid(format!("--set '{kv}': expected KEY=VALUE")));
-        }
-    }
-    FlowConfig::from_spec(&format!("{} {}", config.to_spec(), args.set.join(" ")))
+    config.with_settings(&args.set).map_err(|e| match e {
+        Error::Invalid(m) => Error::Invalid(format!("--set: {m}")),
+        other => other,
+    })
 }

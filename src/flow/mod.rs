@@ -119,6 +119,23 @@ impl FlowConfig {
         }
     }
 
+    /// This configuration with `settings` (`KEY=VALUE` each, a key of its `to_spec` line)
+    /// applied through the spec, so the keys and their checks are the spec's; the error
+    /// names a bad one.
+    pub fn with_settings<S: AsRef<str>>(&self, settings: &[S]) -> Result<Self> {
+        if settings.is_empty() {
+            return Ok(self.clone());
+        }
+        for kv in settings.iter().map(AsRef::as_ref) {
+            let one_pair = kv.split_whitespace().count() == 1 && kv.split_once('=').is_some_and(|(k, _)| !k.is_empty());
+            if !one_pair {
+                return Err(Error::Invalid(format!("flow setting '{kv}': expected KEY=VALUE")));
+            }
+        }
+        let settings: Vec<&str> = settings.iter().map(AsRef::as_ref).collect();
+        Self::from_spec(&format!("{} {}", self.to_spec(), settings.join(" ")))
+    }
+
     /// The per-frame part on the CPU.
     pub fn frame_pyramid_cpu(&self, grey: &Tensor) -> Result<FramePyramid> {
         let levels = self.level_sizes(grey.shape.h, grey.shape.w)?.len();
