@@ -35,12 +35,9 @@ var<workgroup> tb2: array<f32, MAX_CELLS>;
 fn flow_at(ch: u32, x: u32, y: u32) -> f32 {
     let w = p.flow_width;
     let h = p.flow_height;
-    let sx = clamp(f32(x) / p.factor, 0.0, f32(w - 1u));
-    let sy = clamp(f32(y) / p.factor, 0.0, f32(h - 1u));
-    let fx = floor(sx);
-    let fy = floor(sy);
-    let k = clamped_corners(i32(fx), i32(fy), w, h) + (p.flow_offset + ch * w * h);
-    return lerp2(flow[k.x], flow[k.y], flow[k.z], flow[k.w], sx - fx, sy - fy) * p.factor;
+    let t = upsample_taps(x, y, p.factor, w, h);
+    let k = t.corners + (p.flow_offset + ch * w * h);
+    return lerp2(flow[k.x], flow[k.y], flow[k.z], flow[k.w], t.fraction.x, t.fraction.y) * p.factor;
 }
 
 fn f0(x: u32, y: u32) -> f32 { return i0[p.i0_offset + y * p.width + x]; }

@@ -17,11 +17,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if x >= p.out_width || y >= p.out_height || ch >= 2u { return; }
     let w = p.in_width;
     let h = p.in_height;
-    let sx = clamp(f32(x) / p.factor, 0.0, f32(w - 1u));
-    let sy = clamp(f32(y) / p.factor, 0.0, f32(h - 1u));
-    let fx = floor(sx);
-    let fy = floor(sy);
-    let k = clamped_corners(i32(fx), i32(fy), w, h) + (p.in_offset + ch * w * h);
-    let value = lerp2(flow[k.x], flow[k.y], flow[k.z], flow[k.w], sx - fx, sy - fy);
+    let t = upsample_taps(x, y, p.factor, w, h);
+    let k = t.corners + (p.in_offset + ch * w * h);
+    let value = lerp2(flow[k.x], flow[k.y], flow[k.z], flow[k.w], t.fraction.x, t.fraction.y);
     result[p.out_offset + ch * p.out_width * p.out_height + y * p.out_width + x] = value * p.factor;
 }

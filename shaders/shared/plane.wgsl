@@ -37,3 +37,19 @@ fn clamped_corners(x: i32, y: i32, width: u32, height: u32) -> vec4<u32> {
 fn lerp2(a: f32, b: f32, c: f32, d: f32, ax: f32, ay: f32) -> f32 {
     return (1.0 - ay) * ((1.0 - ax) * a + ax * b) + ay * ((1.0 - ax) * c + ax * d);
 }
+
+// The bilinear taps of pixel (x, y) of a flow upsampled by `factor` from a width x height
+// one (`cpu::flow_upsample`'s rule: read at (x, y) / factor, the coordinate clamped): the
+// four corners' indices and the fractions.
+struct UpsampleTaps {
+    corners: vec4<u32>,
+    fraction: vec2<f32>,
+}
+
+fn upsample_taps(x: u32, y: u32, factor: f32, width: u32, height: u32) -> UpsampleTaps {
+    let sx = clamp(f32(x) / factor, 0.0, f32(width - 1u));
+    let sy = clamp(f32(y) / factor, 0.0, f32(height - 1u));
+    let fx = floor(sx);
+    let fy = floor(sy);
+    return UpsampleTaps(clamped_corners(i32(fx), i32(fy), width, height), vec2<f32>(sx - fx, sy - fy));
+}
