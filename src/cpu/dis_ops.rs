@@ -1639,6 +1639,38 @@ mod tests {
     }
 
     #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_vector_warp_is_the_scalar_one() {
+        // Vectors inside the frame, reaching past every side, huge and not finite: the
+        // gathered warp and its validity equal the scalar code's bit for bit.
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let mut rng = Rng::new(37);
+        for (h, w) in [(1, 8), (5, 9), (13, 29), (20, 64)] {
+            let i1: Vec<f32> = (0..h * w).map(|_| rng.range(0.0, 255.0) as f32).collect();
+            for y in 0..h {
+                let mut vector = |reach: f64| -> Vec<f32> { (0..w).map(|_| rng.range(-reach, reach) as f32).collect() };
+                let (mut u, mut v) = (vector(2.0 * w as f64), vector(2.0 * h as f64));
+                u[0] = f32::NAN;
+                v[w / 2] = f32::INFINITY;
+                u[w - 1] = 3.0e9;
+                v[w - 1] = -3.0e9;
+                let run = |avx2: bool| {
+                    let (mut warped, mut valid) = (vec![0.0f32; w], vec![0.0f32; w]);
+                    if avx2 {
+                        warp_row::<true>(&i1, (h, w), y, (&u, &v), &mut warped, &mut valid);
+                    } else {
+                        warp_row::<false>(&i1, (h, w), y, (&u, &v), &mut warped, &mut valid);
+                    }
+                    (warped.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), valid)
+                };
+                assert_eq!(run(true), run(false), "{h}x{w}, row {y}");
+            }
+        }
+    }
+
+    #[test]
     fn flow_upsample_is_sample_at_pixel_by_pixel() {
         // Every factor (by 2 the rows take the vector path inside and the scalar taps at
         // the end), odd and even sizes: bit for bit `sample_at` at x / factor, times factor.
