@@ -22,9 +22,9 @@
 //!    `refine_sweeps` sweeps, red-black over-relaxed by `refine_relaxation`).
 //!
 //! The flow of `finest_level` is then brought to full resolution (`flow_upsample`),
-//! refined there `full_refine_iterations` times (none by default) and corrected by
-//! `lk_steps` windowed Gauss-Newton steps (none by default; `dis_lucas_kanade`: the sub-pixel accuracy of
-//! the full-resolution frames at a fraction of a refinement's cost).
+//! refined there `full_refine_iterations` times and corrected by `lk_steps` windowed
+//! Gauss-Newton steps (`dis_lucas_kanade`: the sub-pixel accuracy of the full-resolution
+//! frames at a fraction of a refinement's cost); none of either by default.
 //! Every stage is one dispatch on the GPU (`DisFlowGpu`) and one function of `cpu::dis_ops`
 //! on the CPU, which is also the CPU backend.
 
@@ -203,11 +203,6 @@ impl DisConfig {
     /// its gradients from the grey planes).
     pub fn reads_gradient(&self, l: usize) -> bool {
         l >= self.finest_level || (l == 0 && self.finest_level > 0 && self.full_refine_iterations > 0)
-    }
-
-    /// Whether anything runs at full resolution after the upsampling of `finest_level`.
-    pub fn works_at_full_resolution(&self) -> bool {
-        self.finest_level > 0 && (self.full_refine_iterations > 0 || self.lk_steps > 0)
     }
 
     /// The full-resolution Lucas-Kanade step.
@@ -416,20 +411,18 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
     // The Lucas-Kanade step upsamples as it reads: the first one that runs straight on the
     // finest level's flow takes it with its factor.
     let (mut flow, mut factor) = (flow, (1u32 << config.finest_level) as f32);
-    if config.works_at_full_resolution() {
-        let (i0, i1) = (&f0.levels[0], &f1.levels[0]);
-        if config.full_refine_iterations > 0 {
-            flow = cpu::flow_upsample(&flow, h, w, factor)?;
-            factor = 1.0;
-            let (g0, g1) = (gradient(f0, 0)?, gradient(f1, 0)?);
-            for _ in 0..config.full_refine_iterations {
-                flow = cpu::dis_refine(i0, g0, i1, g1, &flow, weights, config.refine_solver())?;
-            }
+    let (i0, i1) = (&f0.levels[0], &f1.levels[0]);
+    if config.full_refine_iterations > 0 {
+        flow = cpu::flow_upsample(&flow, h, w, factor)?;
+        factor = 1.0;
+        let (g0, g1) = (gradient(f0, 0)?, gradient(f1, 0)?);
+        for _ in 0..config.full_refine_iterations {
+            flow = cpu::dis_refine(i0, g0, i1, g1, &flow, weights, config.refine_solver())?;
         }
-        for _ in 0..config.lk_steps {
-            flow = cpu::dis_lucas_kanade(i0, i1, &flow, factor, config.lucas_kanade())?;
-            factor = 1.0;
-        }
+    }
+    for _ in 0..config.lk_steps {
+        flow = cpu::dis_lucas_kanade(i0, i1, &flow, factor, config.lucas_kanade())?;
+        factor = 1.0;
     }
     if factor != 1.0 {
         flow = cpu::flow_upsample(&flow, h, w, factor)?;

@@ -42,7 +42,7 @@ impl GpuFlowStage<DisConfig> {
         let fused = refines == 0 && steps > 0;
         let writes = usize::from(!fused) + refines + steps;
         let full_scratch = if writes > 1 { [2, height, width] } else { [2, 1, 1] };
-        let full_scratch = GpuTensor::zeros(ctx, &full_scratch, "dis.full_refine")?;
+        let full_scratch = GpuTensor::zeros(ctx, &full_scratch, "dis.full_resolution")?;
         let mut buffers = Vec::new();
         for (l, &(h, w)) in sizes.iter().enumerate() {
             let solved = l >= config.finest_level;
