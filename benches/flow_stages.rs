@@ -84,11 +84,17 @@ fn main() {
                 PatchInit { flow: flow.as_ref(), factor: 2.0 }
             };
             let grid = c.patch_grid(l, h, w).unwrap();
-            let (t, patches) = time(runs, || {
+            let (t, mut patches) = time(runs, || {
                 let init = PatchInit { ..init };
                 cpu::dis_patch_search(i0, d0, i1, init, grid, c.iterations).unwrap()
             });
             rows.push((tag("patch search"), t));
+            if c.propagates_level(l) {
+                let (t, next) =
+                    time(runs, || cpu::dis_propagate(i0, i1, &patches, grid, c.propagation_margin).unwrap());
+                rows.push((tag("propagation"), t));
+                patches = next;
+            }
             let (t, mut dense) = time(runs, || cpu::dis_densify(i0, i1, &patches, grid).unwrap());
             rows.push((tag("densify"), t));
             for k in 0..c.refine_iterations_at(l) {

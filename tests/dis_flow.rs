@@ -335,6 +335,88 @@ fn dis_patch_search_matches_cpu_and_finds_the_shift() {
     assert!(same.data.iter().all(|v| v.abs() < 1e-3), "identical frames give zero vectors: {:?}", same.data);
 }
 
+#[test]
+fn dis_propagate_matches_cpu() {
+    let e = engine();
+    let mut rng = Rng::new(48);
+    // Rows of one patch and of many, grids whose last patch is pulled flush with the
+    // side, every margin kind; vectors that take patches out of the frame.
+    for ((h, w), size, stride, margin) in [
+        ((8, 8), 8, 3, 0.8),
+        ((13, 29), 6, 4, 1.0),
+        ((29, 43), 4, 2, 0.5),
+        ((47, 154), 8, 3, 0.8),
+        ((40, 50), 12, 5, 0.9),
+    ] {
+        let i0 = texture(&mut rng, h, w);
+        let i1 = shifted(&i0, 1.5, -0.75);
+        let grid = PatchGrid::new(h, w, size, stride).unwrap();
+        // Half the vectors near the shift, half anywhere within 4 px.
+        let mut patches = smooth_flow(&mut rng, grid.ny, grid.nx, 4.0);
+        let n = grid.nx * grid.ny;
+        for i in (0..n).filter(|i| i % 2 == 0) {
+            patches.data[i] = 1.5 + rng.uniform(-0.2, 0.2);
+            patches.data[n + i] = -0.75 + rng.uniform(-0.2, 0.2);
+        }
+        let want = cpu::dis_propagate(&i0, &i1, &patches, grid, margin).unwrap();
+        assert!(want != patches || n == 1, "{h}x{w}: some vector moves");
+        let (b0, b1, bp) = (upload(&i0), upload(&i1), upload(&patches));
+        run(e.ops().dis_propagate("propagate", grid, b0.view(), b1.view(), margin, bp.view()).unwrap());
+        let label = format!("dis_propagate {h}x{w} patch {size}/{stride}, margin {margin}");
+        assert_close(&label, &bp.download(&e.ctx).unwrap(), &want.data, 1e-6, 1e-6);
+    }
+}
+
+#[test]
+fn propagation_carries_a_vector_along_its_row_and_keeps_better_ones() {
+    let mut rng = Rng::new(49);
+    let (h, w, shift) = (40, 64, (2.0f32, -1.0f32));
+    let i0 = texture(&mut rng, h, w);
+    let i1 = shifted(&i0, shift.0, shift.1);
+    let grid = PatchGrid::new(h, w, 8, 3).unwrap();
+    let n = grid.nx * grid.ny;
+    // Only the middle patch of each row has the shift; the rest start at zero.
+    let mid = grid.nx / 2;
+    let mut patches = Tensor::zeros(Shape3::new(2, grid.ny, grid.nx));
+    for py in 0..grid.ny {
+        patches.data[py * grid.nx + mid] = shift.0;
+        patches.data[n + py * grid.nx + mid] = shift.1;
+    }
+    for margin in [1.0, 0.8] {
+        let out = cpu::dis_propagate(&i0, &i1, &patches, grid, margin).unwrap();
+        // Both ways along the row, away from the sides (where the shifted image repeats its
+        // edge): every patch there takes the shift.
+        for py in 0..grid.ny {
+            for px in 0..grid.nx {
+                let (ox, oy) = (grid.origin(px, w), grid.origin(py, h));
+                if ox < 3 || oy < 3 || ox + 8 + 3 > w || oy + 8 + 3 > h {
+                    continue;
+                }
+                let i = py * grid.nx + px;
+                assert_eq!((out.data[i], out.data[n + i]), shift, "patch ({px}, {py}), margin {margin}");
+            }
+        }
+    }
+    // A patch whose own vector fits better keeps it: with the shift everywhere, a wrong
+    // vector in the middle is not carried on, and is itself replaced.
+    let mut right = Tensor::zeros(Shape3::new(2, grid.ny, grid.nx));
+    right.data[..n].fill(shift.0);
+    right.data[n..].fill(shift.1);
+    let at = 2 * grid.nx + mid;
+    right.data[at] = -3.0;
+    right.data[n + at] = 2.0;
+    let out = cpu::dis_propagate(&i0, &i1, &right, grid, 0.8).unwrap();
+    assert!(out.data.iter().take(n).all(|&u| u == shift.0), "u: {:?}", &out.data[..n]);
+    assert!(out.data.iter().skip(n).all(|&v| v == shift.1), "v: {:?}", &out.data[n..]);
+    // Bad input: the margin's range, the patch vectors' shape.
+    for margin in [0.0, -0.5, 1.5, f32::NAN] {
+        let err = cpu::dis_propagate(&i0, &i1, &patches, grid, margin).unwrap_err().to_string();
+        assert!(err.contains("dis_propagate") && err.contains("margin"), "{err}");
+    }
+    let err = cpu::dis_propagate(&i0, &i1, &Tensor::zeros(Shape3::new(2, 3, 3)), grid, 0.8).unwrap_err();
+    assert!(err.to_string().contains("patches"), "{err}");
+}
+
 /// The whole stage (pyramids, search, patches, densification, refinement, upsampling)
 /// against the CPU flow on a textured pair moved by a smooth field; both recover it.
 #[test]
@@ -358,6 +440,8 @@ fn dis_stage_matches_the_cpu_flow() {
             DisConfig { finest_level: 0, ..base.clone() },
             DisConfig { full_refine_iterations: 2, ..base.clone() },
             DisConfig { full_refine_iterations: 1, refine_iterations: 1, ..base.clone() },
+            DisConfig { propagation_levels: 0, ..base.clone() },
+            DisConfig { propagation_levels: 3, propagation_margin: 1.0, ..base.clone() },
             DisConfig { lk_steps: 1, ..base.clone() },
             DisConfig { lk_steps: 2, lk_radius: 3, ..base.clone() },
             DisConfig { full_refine_iterations: 1, lk_steps: 1, ..base.clone() },
@@ -465,18 +549,21 @@ fn flow_specs_name_the_method_and_round_trip() {
     assert_eq!(FlowConfig::from_spec(&tvl1.to_spec()).unwrap(), tvl1);
     // Keys left out keep their defaults, except those a spec from before them did not have:
     // one search radius and one patch grid and refinement count on every level, the
-    // search on the coarsest level too, Jacobi sweeps; unknown keys, bad values and ranges
-    // are named.
+    // search on the coarsest level too, Jacobi sweeps, no propagation, no Lucas-Kanade
+    // step; unknown keys, bad values and ranges are named.
     let FlowConfig::Dis(default) = &dis else { unreachable!() };
     assert!(default.fine_search_radius > 0 && default.coarse_patch_stride > 0 && !default.search_coarsest);
     assert!(default.refine_relaxation > 0.0, "the default sweeps are red-black");
     assert_ne!(default.coarse_refine_iterations, default.refine_iterations);
+    assert!(default.propagation_levels > 0, "the default propagates");
     let older = FlowConfig::Dis(DisConfig {
         fine_search_radius: 0,
         coarse_patch_stride: 0,
         search_coarsest: true,
         coarse_refine_iterations: default.refine_iterations,
         refine_relaxation: 0.0,
+        propagation_levels: 0,
+        lk_steps: 0,
         ..default.clone()
     });
     assert_eq!(FlowConfig::from_spec("dis").unwrap(), older);
@@ -487,6 +574,8 @@ fn flow_specs_name_the_method_and_round_trip() {
         "search_coarsest",
         "coarse_refine_iterations",
         "refine_relaxation",
+        "propagation_levels",
+        "lk_steps",
     ] {
         let at = old_spec.find(&format!(" {key}=")).unwrap();
         let end = old_spec[at + 1..].find(' ').map_or(old_spec.len(), |e| at + 1 + e);
@@ -512,6 +601,9 @@ fn flow_specs_name_the_method_and_round_trip() {
         ),
         ("dis refine_relaxation=-0.5", "'refine_relaxation' = -0.5"),
         ("dis alpha=-1", "'alpha' = -1"),
+        ("dis propagation_margin=0", "'propagation_margin' = 0: expected a number above 0, at most 1"),
+        ("dis propagation_margin=1.5", "'propagation_margin' = 1.5"),
+        ("dis propagation_levels=17", "'propagation_levels' = 17: expected 0 to 16"),
         ("dis iterations=x", "bad value 'x' for 'iterations'"),
         ("farneback x=1", "starts with neither 'dis' nor 'classical'"),
     ] {

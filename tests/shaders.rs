@@ -328,6 +328,8 @@ fn workgroup_sizes_and_blocks_match_the_dispatch_arithmetic() {
     let max_patch = deepavo::cpu::MAX_PATCH_SIZE as u32;
     assert_eq!(const_u32(Shader::DisPatchSearch, "MAX_PATCH_SIDE"), max_patch);
     assert_eq!(const_u32(Shader::DisPatchSearch, "MAX_PATCH_PIXELS"), max_patch * max_patch);
+    assert_eq!(const_u32(Shader::DisPropagate, "MAX_PATCH_SIDE"), max_patch);
+    assert_eq!(const_u32(Shader::DisPropagate, "MAX_PATCH_PIXELS"), max_patch * max_patch);
     let sweeps = deepavo::gpu::MAX_REFINE_SWEEPS as u32;
     assert_eq!(const_u32(refine, "MAX_SWEEPS"), sweeps);
     assert_eq!(const_u32(refine, "MAX_SIDE"), tile + 2 * sweeps);

@@ -328,6 +328,113 @@ fn search_one<const P: usize, const AVX2: bool>(
     (best_u, best_v)
 }
 
+/// Spatial propagation along the rows of the patch grid (the raster passes of Kroeger et
+/// al. 2016, in parallel over the rows): in each row, first from left to right, then from
+/// right to left, a patch takes its predecessor's vector where that vector's
+/// mean-normalised SSD on the patch is below `margin` times the SSD of the vector it holds.
+/// So a vector found on texture is carried along a row into the textureless patches beside
+/// it, which the patch search cannot anchor. Each row is sequential, so the result is the
+/// same for any split of the rows; the SSD is `dis_patch_search`'s, taken the same way.
+/// Returns the patch vectors, 2 x ny x nx like `patches`.
+pub fn dis_propagate(i0: &Tensor, i1: &Tensor, patches: &Tensor, grid: PatchGrid, margin: f32) -> Result<Tensor> {
+    let (h, w) = (grid.height, grid.width);
+    let op = "dis_propagate";
+    check("i0", i0, 1, h, w, op)?;
+    check("i1", i1, 1, h, w, op)?;
+    check("patches", patches, 2, grid.ny, grid.nx, op)?;
+    check_margin(margin, op)?;
+    if !PATCH_SIZES.contains(&grid.size) {
+        return Err(Error::shape(format!("{op}: patch size {} is not one of {PATCH_SIZES:?}", grid.size)));
+    }
+    let n = grid.nx * grid.ny;
+    let mut out = patches.clone();
+    let (us, vs) = out.data.split_at_mut(n);
+    let rows = us.par_chunks_mut(grid.nx).zip(vs.par_chunks_mut(grid.nx)).enumerate();
+    rows.for_each(|(py, (urow, vrow))| {
+        let row = PropagationRow { i0: &i0.data, i1: &i1.data, grid: &grid, py, margin };
+        match grid.size {
+            4 => propagate_row::<4>(&row, urow, vrow),
+            6 => propagate_row::<6>(&row, urow, vrow),
+            8 => propagate_row::<8>(&row, urow, vrow),
+            10 => propagate_row::<10>(&row, urow, vrow),
+            12 => propagate_row::<12>(&row, urow, vrow),
+            _ => unreachable!("checked against PATCH_SIZES above"),
+        }
+    });
+    Ok(out)
+}
+
+/// The range of `dis_propagate`'s margin: (0, 1] (1: any lower SSD wins).
+pub(crate) fn check_margin(margin: f32, op: &str) -> Result<()> {
+    if !(margin > 0.0 && margin <= 1.0) {
+        return Err(Error::shape(format!("{op}: margin {margin}, expected a number above 0, at most 1")));
+    }
+    Ok(())
+}
+
+/// What one patch row of `dis_propagate` reads.
+struct PropagationRow<'a> {
+    i0: &'a [f32],
+    i1: &'a [f32],
+    grid: &'a PatchGrid,
+    py: usize,
+    margin: f32,
+}
+
+fn propagate_row<const P: usize>(row: &PropagationRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        return unsafe { propagate_row_avx2::<P>(row, urow, vrow) };
+    }
+    propagate_row_any::<P, false>(row, urow, vrow)
+}
+
+/// `propagate_row_any` compiled for AVX2 (the 8x8 patch's SSD in intrinsics).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn propagate_row_avx2<const P: usize>(row: &PropagationRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+    propagate_row_any::<P, true>(row, urow, vrow)
+}
+
+#[inline(always)]
+fn propagate_row_any<const P: usize, const AVX2: bool>(row: &PropagationRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+    let PropagationRow { i0, i1, grid, py, margin } = *row;
+    let (h, w, nx) = (grid.height, grid.width, grid.nx);
+    let oy = grid.origin(py, h);
+    // The SSD needs no gradients: `evaluate_patch` takes zeros for them.
+    let zeros = [[0.0f32; P]; P];
+    let ssd = |px: usize, (u, v): (f32, f32)| {
+        let ox = grid.origin(px, w);
+        let mut t = [[0.0f32; P]; P];
+        for (r, line) in t.iter_mut().enumerate() {
+            line.copy_from_slice(&i0[(oy + r) * w + ox..][..P]);
+        }
+        let patch = Template { t: &t, gx: &zeros, gy: &zeros, i1, h, w, ox, oy };
+        evaluate_patch::<P, AVX2>(&patch, u, v).0
+    };
+    let mut cost: Vec<f32> = (0..nx).map(|px| ssd(px, (urow[px], vrow[px]))).collect();
+    let mut visit = |px: usize, from: usize| {
+        // The same vector would give the same SSD, which is not below the margin's share.
+        if (urow[from], vrow[from]) == (urow[px], vrow[px]) {
+            return;
+        }
+        let c = ssd(px, (urow[from], vrow[from]));
+        if c < margin * cost[px] {
+            (urow[px], vrow[px], cost[px]) = (urow[from], vrow[from], c);
+        }
+    };
+    for px in 1..nx {
+        visit(px, px - 1);
+    }
+    for px in (0..nx.saturating_sub(1)).rev() {
+        visit(px, px + 1);
+    }
+}
+
 /// A patch's template (mean not yet removed), its mean-free gradients, and where it lies.
 struct Template<'a, const P: usize> {
     t: &'a [[f32; P]; P],
@@ -355,7 +462,8 @@ fn evaluate_patch<const P: usize, const AVX2: bool>(p: &Template<'_, P>, u: f32,
     let inside = columns_inside && y >= 0 && y + (P as isize) < h as isize;
     #[cfg(target_arch = "x86_64")]
     if AVX2 && P == 8 {
-        // SAFETY: AVX2 is only set by `search_row_avx2`, which runs where it was detected.
+        // SAFETY: AVX2 is only set by `search_row_avx2` and `propagate_row_avx2`, which run
+        // where it was detected.
         return unsafe { evaluate_patch8_avx2(p, x, y, ax, ay) };
     }
     for r in 0..P {

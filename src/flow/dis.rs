@@ -14,9 +14,14 @@
 //!    from its start value by inverse-compositional Gauss-Newton on mean-normalised
 //!    patches (robust to exposure changes; the template's Hessian once per patch), keeping
 //!    the vector of lowest error seen;
-//! 3. `dis_densify`: every pixel averages the vectors of the patches covering it, weighted
+//! 3. on the `propagation_levels` finest solved levels, `dis_propagate`: along each row of
+//!    the grid, left to right and back, a patch takes its neighbour's vector where that
+//!    vector's SSD on it is below `propagation_margin` times its own (DIS's spatial
+//!    propagation, which carries vectors found on texture into the textureless patches
+//!    beside them);
+//! 4. `dis_densify`: every pixel averages the vectors of the patches covering it, weighted
 //!    by 1 / max(1, |I1(x + u) - I0(x)|);
-//! 4. `refine_iterations` x `dis_refine` (`coarse_refine_iterations` above the finest
+//! 5. `refine_iterations` x `dis_refine` (`coarse_refine_iterations` above the finest
 //!    level): the variational refinement (brightness and
 //!    gradient constancy, smoothness, robust penalties, each linearised once and solved by
 //!    `refine_sweeps` sweeps, red-black over-relaxed by `refine_relaxation`).
@@ -48,6 +53,12 @@ pub struct DisConfig {
     pub coarse_patch_stride: usize,
     /// Gauss-Newton iterations per patch.
     pub iterations: usize,
+    /// The spatial propagation runs on this many solved levels, from the finest up (0 =
+    /// none).
+    pub propagation_levels: usize,
+    /// A patch takes its neighbour's vector where that vector's SSD is below this times
+    /// its own (0 to 1; 1: any lower SSD).
+    pub propagation_margin: f32,
     /// The solver stops this many levels above full resolution, then upsamples.
     pub finest_level: usize,
     /// Pyramid levels stop before the short side gets below this (and below a patch).
@@ -107,6 +118,8 @@ impl Default for DisConfig {
             patch_stride: 3,
             coarse_patch_stride: 2,
             iterations: 4,
+            propagation_levels: 1,
+            propagation_margin: 0.8,
             finest_level: 1,
             min_size: 12,
             max_levels: 8,
@@ -152,6 +165,7 @@ impl DisConfig {
             ("patch_stride", self.patch_stride, 1, self.patch_size),
             ("coarse_patch_stride", self.coarse_patch_stride, 0, self.patch_size),
             ("iterations", self.iterations, 1, Self::MAX_ITERATIONS),
+            ("propagation_levels", self.propagation_levels, 0, Self::MAX_LEVELS),
             ("finest_level", self.finest_level, 0, Self::MAX_LEVELS - 1),
             ("min_size", self.min_size, 2, 4096),
             ("max_levels", self.max_levels, self.finest_level + 1, Self::MAX_LEVELS),
@@ -185,6 +199,13 @@ impl DisConfig {
                 return bad(name, v.to_string(), "a number in [0, 10000]".to_string());
             }
         }
+        if !(self.propagation_margin > 0.0 && self.propagation_margin <= 1.0) {
+            return bad(
+                "propagation_margin",
+                self.propagation_margin.to_string(),
+                "a number above 0, at most 1".to_string(),
+            );
+        }
         if !(self.lk_damping > 0.0 && self.lk_damping <= 1e9) {
             return bad("lk_damping", self.lk_damping.to_string(), "a number above 0, at most 1e9".to_string());
         }
@@ -208,6 +229,11 @@ impl DisConfig {
     /// The full-resolution Lucas-Kanade step.
     pub fn lucas_kanade(&self) -> LucasKanadeStep {
         LucasKanadeStep { radius: self.lk_radius, damping: self.lk_damping, gamma: self.lk_gamma }
+    }
+
+    /// Whether the patch vectors of solved level `level` are propagated.
+    pub fn propagates_level(&self, level: usize) -> bool {
+        level >= self.finest_level && level < self.finest_level + self.propagation_levels
     }
 
     /// Whether level `level` of `levels` starts with the discrete search.
@@ -254,7 +280,8 @@ impl DisConfig {
     /// A one-line description (`key=value` pairs), stored in trained weights' metadata.
     pub fn to_spec(&self) -> String {
         format!(
-            "dis patch_size={} patch_stride={} coarse_patch_stride={} iterations={} finest_level={} min_size={} \
+            "dis patch_size={} patch_stride={} coarse_patch_stride={} iterations={} propagation_levels={} \
+             propagation_margin={} finest_level={} min_size={} \
              max_levels={} search_radius={} fine_search_radius={} search_patch={} search_min_level={} search_coarsest={} \
              median_radius={} refine_iterations={} coarse_refine_iterations={} refine_sweeps={} refine_relaxation={} \
              full_refine_iterations={} lk_steps={} lk_radius={} lk_damping={} lk_gamma={} delta={} gamma={} alpha={}",
@@ -262,6 +289,8 @@ impl DisConfig {
             self.patch_stride,
             self.coarse_patch_stride,
             self.iterations,
+            self.propagation_levels,
+            self.propagation_margin,
             self.finest_level,
             self.min_size,
             self.max_levels,
@@ -290,7 +319,8 @@ impl DisConfig {
     /// that came later, which take the one value of the specs written before them, so a
     /// model trained then runs the flow it was trained on: `fine_search_radius` 0,
     /// `coarse_patch_stride` 0, `search_coarsest` 1, `coarse_refine_iterations` =
-    /// `refine_iterations`, `refine_relaxation` 0); unknown keys or bad values are errors naming them.
+    /// `refine_iterations`, `refine_relaxation` 0, `propagation_levels` 0, `lk_steps` 0);
+    /// unknown keys or bad values are errors naming them.
     pub fn from_spec(spec: &str) -> Result<Self> {
         let mut parts = spec.split_whitespace();
         if parts.next() != Some("dis") {
@@ -301,6 +331,8 @@ impl DisConfig {
             coarse_patch_stride: 0,
             search_coarsest: true,
             refine_relaxation: 0.0,
+            propagation_levels: 0,
+            lk_steps: 0,
             ..DisConfig::default()
         };
         let mut coarse_refine = None;
@@ -320,6 +352,8 @@ impl DisConfig {
                 "patch_stride" => c.patch_stride = int()?,
                 "coarse_patch_stride" => c.coarse_patch_stride = int()?,
                 "iterations" => c.iterations = int()?,
+                "propagation_levels" => c.propagation_levels = int()?,
+                "propagation_margin" => c.propagation_margin = real()?,
                 "finest_level" => c.finest_level = int()?,
                 "min_size" => c.min_size = int()?,
                 "max_levels" => c.max_levels = int()?,
@@ -396,7 +430,10 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
             PatchInit { flow: flow.as_ref(), factor: 2.0 }
         };
         let grid = config.patch_grid(l, h, w)?;
-        let patches = cpu::dis_patch_search(i0, g0, i1, init, grid, config.iterations)?;
+        let mut patches = cpu::dis_patch_search(i0, g0, i1, init, grid, config.iterations)?;
+        if config.propagates_level(l) {
+            patches = cpu::dis_propagate(i0, i1, &patches, grid, config.propagation_margin)?;
+        }
         let mut dense = cpu::dis_densify(i0, i1, &patches, grid)?;
         for _ in 0..config.refine_iterations_at(l) {
             dense = cpu::dis_refine(i0, g0, i1, g1, &dense, weights, config.refine_solver())?;

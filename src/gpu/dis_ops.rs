@@ -1,5 +1,5 @@
-//! Rust-side entries of the dense-inverse-search shaders (patch search, densification,
-//! refinement, flow upsampling), in the style of `ops.rs`.
+//! Rust-side entries of the dense-inverse-search shaders (patch search, propagation,
+//! densification, refinement, flow upsampling), in the style of `ops.rs`.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -32,6 +32,23 @@ struct PatchSearchParams {
     has_init: u32,
     out_offset: u32,
     _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct PropagateParams {
+    height: u32,
+    width: u32,
+    nx: u32,
+    ny: u32,
+    stride: u32,
+    i0_offset: u32,
+    i1_offset: u32,
+    patch_offset: u32,
+    margin: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 #[repr(C)]
@@ -170,6 +187,48 @@ impl Ops<'_> {
                 &output.tensor.buffer,
             ],
             self.kernels.cover(Shader::DisPatchSearch, [grid.nx, grid.ny, 1]),
+        )
+    }
+
+    /// `cpu::dis_propagate` of the patch vectors (2 x ny x nx) in `patches`, in place.
+    pub fn dis_propagate(
+        &self,
+        label: &str,
+        grid: PatchGrid,
+        i0: View,
+        i1: View,
+        margin: f32,
+        patches: View,
+    ) -> Result<Dispatch> {
+        if !PATCH_SIZES.contains(&grid.size) {
+            return Err(Error::shape(format!("{label}: patch size {} is not one of {PATCH_SIZES:?}", grid.size)));
+        }
+        crate::cpu::check_margin(margin, label)?;
+        let plane = grid.height * grid.width;
+        i0.require(plane, label)?;
+        i1.require(plane, label)?;
+        patches.require(2 * grid.nx * grid.ny, label)?;
+        let params = PropagateParams {
+            height: u(grid.height),
+            width: u(grid.width),
+            nx: u(grid.nx),
+            ny: u(grid.ny),
+            stride: u(grid.stride),
+            i0_offset: u(i0.offset),
+            i1_offset: u(i1.offset),
+            patch_offset: u(patches.offset),
+            margin,
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
+        };
+        self.record_specialised(
+            Shader::DisPropagate,
+            &[("PATCH", grid.size as f64)],
+            label,
+            &params,
+            &[&i0.tensor.buffer, &i1.tensor.buffer, &patches.tensor.buffer],
+            self.kernels.cover(Shader::DisPropagate, [grid.ny, 1, 1]),
         )
     }
 
@@ -377,6 +436,23 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
                 has_init,
                 out_offset,
                 _pad
+            }),
+        ),
+        (
+            Shader::DisPropagate,
+            params_layout!(PropagateParams {
+                height,
+                width,
+                nx,
+                ny,
+                stride,
+                i0_offset,
+                i1_offset,
+                patch_offset,
+                margin,
+                _pad0,
+                _pad1,
+                _pad2
             }),
         ),
         (

@@ -123,6 +123,16 @@ impl GpuFlowStage<DisConfig> {
                     config.iterations,
                     b.patches.view(),
                 )?);
+                if config.propagates_level(l) {
+                    sched.push(ops.dis_propagate(
+                        &format!("dis.l{l}.propagate"),
+                        b.grid,
+                        i0,
+                        i1,
+                        config.propagation_margin,
+                        b.patches.view(),
+                    )?);
+                }
                 // The densified flow goes to the buffer the refinement reads first.
                 let mut current = 0;
                 sched.push(ops.dis_densify(

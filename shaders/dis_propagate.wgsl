@@ -1,0 +1,102 @@
+// Dense inverse search, stage 2: spatial propagation along the rows of the patch grid, in
+// place (one invocation per patch row; CPU twin `cpu::dis_propagate`, same sums in the same
+// order). In each row, first from left to right, then from right to left, a patch takes its
+// predecessor's vector where that vector's mean-normalised SSD on the patch is below
+// `margin` times the SSD of the vector it holds. A row is sequential: each step reads the
+// vector its predecessor holds after its own step.
+
+override PATCH: u32 = 8u;                 // patch side, one of cpu::PATCH_SIZES
+const MAX_PATCH_SIDE: u32 = 12u;          // cpu::MAX_PATCH_SIZE
+const MAX_PATCH_PIXELS: u32 = 144u;       // its square
+
+#params height, width, nx, ny, stride, i0_offset, i1_offset, patch_offset, margin: f32
+
+// Bindings, in order: i0: first image; i1: second image; patches: the patch vectors,
+// 2 x ny x nx, read and rewritten.
+#bindings uniform p: Params; read i0: array<f32>; read i1: array<f32>; read_write patches: array<f32>
+
+var<private> diff: array<f32, MAX_PATCH_PIXELS>;
+
+// Per-column partial sums of a patch (zero-initialised); a patch sum is the sum of its
+// column sums in column order (`cpu::dis_ops::total`).
+alias Columns = array<f32, MAX_PATCH_SIDE>;
+
+fn total(columns: Columns) -> f32 {
+    var s = 0.0;
+    for (var c = 0u; c < PATCH; c++) {
+        s += columns[c];
+    }
+    return s;
+}
+
+#import plane
+
+fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
+    let k = clamped_corners(x, y, p.width, p.height) + p.i1_offset;
+    return lerp2(i1[k.x], i1[k.y], i1[k.z], i1[k.w], ax, ay);
+}
+
+// The SSD of the mean-normalised difference of patch (ox, oy) moved by (u, v).
+fn patch_ssd(ox: u32, oy: u32, u: f32, v: f32) -> f32 {
+    let fu = floor(u);
+    let fv = floor(v);
+    let ax = u - fu;
+    let ay = v - fv;
+    let x = i32(ox) + i32(fu);
+    let y = i32(oy) + i32(fv);
+    var sd: Columns;
+    for (var r = 0u; r < PATCH; r++) {
+        for (var c = 0u; c < PATCH; c++) {
+            let t = i0[p.i0_offset + (oy + r) * p.width + ox + c];
+            let e = sample_i1(x + i32(c), y + i32(r), ax, ay) - t;
+            diff[r * PATCH + c] = e;
+            sd[c] += e;
+        }
+    }
+    let md = total(sd) * (1.0 / f32(PATCH * PATCH));
+    var ssd: Columns;
+    for (var r = 0u; r < PATCH; r++) {
+        for (var c = 0u; c < PATCH; c++) {
+            let e = diff[r * PATCH + c] - md;
+            ssd[c] += e * e;
+        }
+    }
+    return total(ssd);
+}
+
+fn origin_x(px: u32) -> u32 {
+    return min(px * p.stride, p.width - PATCH);
+}
+
+// Patch `to` of row `py` takes the vector of patch `source` where that vector's SSD is
+// below the margin times the SSD of the vector it holds (computed here: the value the CPU
+// twin keeps from the step before).
+fn visit(py: u32, oy: u32, to: u32, source: u32) {
+    let row = p.patch_offset + py * p.nx;
+    let plane = p.nx * p.ny;
+    let u = patches[row + source];
+    let v = patches[row + source + plane];
+    let own_u = patches[row + to];
+    let own_v = patches[row + to + plane];
+    // The same vector would give the same SSD, which is not below the margin's share.
+    if u == own_u && v == own_v { return; }
+    let ox = origin_x(to);
+    let c = patch_ssd(ox, oy, u, v);
+    if c < p.margin * patch_ssd(ox, oy, own_u, own_v) {
+        patches[row + to] = u;
+        patches[row + to + plane] = v;
+    }
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let py = gid.x;
+    if py >= p.ny { return; }
+    let oy = min(py * p.stride, p.height - PATCH);
+    for (var px = 1u; px < p.nx; px++) {
+        visit(py, oy, px, px - 1u);
+    }
+    for (var px = p.nx - 1u; px > 0u; px--) {
+        visit(py, oy, px - 1u, px);
+    }
+}
