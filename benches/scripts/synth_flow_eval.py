@@ -10,11 +10,12 @@ a benchmark-only dependency) the same pairs also go through OpenCV's DIS optical
 EPE to DIS MEDIUM's in the same bucket.
     python3 benches/scripts/synth_flow_eval.py [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
         [--settings dis (default),tvl1 odometry] [--setting 'NAME=FLAGS' ...] [--by-motion]
-        [--speeds LO-HI]
+        [--speeds LO-HI] [--opencv-without-propagation]
 `--by-motion` adds a second table: the pixels grouped by the length of their true motion,
 each group's share of the pixels and each setting's mean EPE there and its part of the
 mean EPE over all pixels (where the error is). `--speeds 5-15` keeps only the pairs driven
-at 5 to 15 m/s (both tables).
+at 5 to 15 m/s (both tables). `--opencv-without-propagation` adds DIS MEDIUM with its spatial
+propagation turned off (`setUseSpatialPropagation(False)`), to see what the propagation does.
 Run from the repository root after `cargo build --release`.
 """
 
@@ -57,6 +58,8 @@ def main():
     ap.add_argument("--by-motion", action="store_true",
                     help="also tabulate the error by the length of the true motion")
     ap.add_argument("--speeds", metavar="LO-HI", help="only the pairs driven at LO to HI m/s, e.g. 5-15")
+    ap.add_argument("--opencv-without-propagation", action="store_true",
+                    help="also OpenCV DIS MEDIUM without its spatial propagation")
     args = ap.parse_args()
     speed_range = (0.0, np.inf)
     if args.speeds:
@@ -76,6 +79,10 @@ def main():
         import cv2
         opencv = {"OpenCV DIS MEDIUM": cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM),
                   "OpenCV DIS FAST": cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_FAST)}
+        if args.opencv_without_propagation:
+            plain = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+            plain.setUseSpatialPropagation(False)
+            opencv["OpenCV DIS MEDIUM, no propagation"] = plain
         names += list(opencv)
     except ImportError:
         cv2 = None
