@@ -7,8 +7,6 @@
 // SSD, or the start value when that lies farther than the patch size from it.
 
 override PATCH: u32 = 8u;                 // patch side, one of cpu::PATCH_SIZES
-const MAX_PATCH_SIDE: u32 = 12u;          // cpu::MAX_PATCH_SIZE
-const MAX_PATCH_PIXELS: u32 = 144u;       // its square
 
 #params height, width, nx, ny, stride, iterations, i0_offset, g0_offset, i1_offset, init_offset, init_height, init_width, init_factor: f32, has_init, out_offset
 
@@ -18,24 +16,7 @@ const MAX_PATCH_PIXELS: u32 = 144u;       // its square
 
 var<private> diff: array<f32, MAX_PATCH_PIXELS>;
 
-// Per-column partial sums of a patch (zero-initialised); a patch sum is the sum of its
-// column sums in column order (`cpu::dis_ops::total`).
-alias Columns = array<f32, MAX_PATCH_SIDE>;
-
-fn total(columns: Columns) -> f32 {
-    var s = 0.0;
-    for (var c = 0u; c < PATCH; c++) {
-        s += columns[c];
-    }
-    return s;
-}
-
-#import plane
-
-fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
-    let k = clamped_corners(x, y, p.width, p.height) + p.i1_offset;
-    return lerp2(i1[k.x], i1[k.y], i1[k.z], i1[k.w], ax, ay);
-}
+#import patch
 
 // The start flow at a real coordinate, clamped into it first (cpu::sample_at).
 fn sample_init(channel: u32, sx_in: f32, sy_in: f32) -> f32 {

@@ -18,7 +18,10 @@
 use crate::error::{Error, Result};
 
 /// The shared modules, by the name an `#import` gives.
-pub const SHARED_MODULES: &[(&str, &str)] = &[("plane", include_str!("../../shaders/shared/plane.wgsl"))];
+pub const SHARED_MODULES: &[(&str, &str)] = &[
+    ("plane", include_str!("../../shaders/shared/plane.wgsl")),
+    ("patch", include_str!("../../shaders/shared/patch.wgsl")),
+];
 
 /// `source` (the entry file `file`) with its imports pasted and the `#ifdef` blocks of
 /// `defines` kept.
