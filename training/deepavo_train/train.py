@@ -8,7 +8,6 @@ per-pair loss with K x (mean error over K consecutive pairs)^2 per window.
 (run from training/)."""
 
 import argparse
-import json
 import os
 import sys
 import time
