@@ -14,8 +14,6 @@ override PATCH: u32 = 8u;                 // patch side, one of cpu::PATCH_SIZES
 // init: start flow, 2 x Hi x Wi; result: 2 x ny x nx.
 #bindings uniform p: Params; read i0: array<f32>; read grad0: array<f32>; read i1: array<f32>; read init: array<f32>; read_write result: array<f32>
 
-var<private> diff: array<f32, MAX_PATCH_PIXELS>;
-
 #import patch
 
 // The start flow at a real coordinate, clamped into it first (cpu::sample_at).
@@ -32,23 +30,7 @@ fn sample_init(channel: u32, sx_in: f32, sy_in: f32) -> f32 {
 
 // (SSD, sum gx d, sum gy d) of the mean-normalised difference at (u, v).
 fn evaluate(ox: u32, oy: u32, u: f32, v: f32, mgx: f32, mgy: f32) -> vec3<f32> {
-    let fu = floor(u);
-    let fv = floor(v);
-    let ax = u - fu;
-    let ay = v - fv;
-    let x = i32(ox) + i32(fu);
-    let y = i32(oy) + i32(fv);
-    let inv_n = 1.0 / f32(PATCH * PATCH);
-    var sd: Columns;
-    for (var r = 0u; r < PATCH; r++) {
-        for (var c = 0u; c < PATCH; c++) {
-            let t = i0[p.i0_offset + (oy + r) * p.width + ox + c];
-            let e = sample_i1(x + i32(c), y + i32(r), ax, ay) - t;
-            diff[r * PATCH + c] = e;
-            sd[c] += e;
-        }
-    }
-    let md = total(sd) * inv_n;
+    let md = patch_difference(ox, oy, u, v);
     let plane = p.height * p.width;
     var ssd: Columns;
     var bx: Columns;

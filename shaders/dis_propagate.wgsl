@@ -13,28 +13,11 @@ override PATCH: u32 = 8u;                 // patch side, one of cpu::PATCH_SIZES
 // 2 x ny x nx, read and rewritten.
 #bindings uniform p: Params; read i0: array<f32>; read i1: array<f32>; read_write patches: array<f32>
 
-var<private> diff: array<f32, MAX_PATCH_PIXELS>;
-
 #import patch
 
 // The SSD of the mean-normalised difference of patch (ox, oy) moved by (u, v).
 fn patch_ssd(ox: u32, oy: u32, u: f32, v: f32) -> f32 {
-    let fu = floor(u);
-    let fv = floor(v);
-    let ax = u - fu;
-    let ay = v - fv;
-    let x = i32(ox) + i32(fu);
-    let y = i32(oy) + i32(fv);
-    var sd: Columns;
-    for (var r = 0u; r < PATCH; r++) {
-        for (var c = 0u; c < PATCH; c++) {
-            let t = i0[p.i0_offset + (oy + r) * p.width + ox + c];
-            let e = sample_i1(x + i32(c), y + i32(r), ax, ay) - t;
-            diff[r * PATCH + c] = e;
-            sd[c] += e;
-        }
-    }
-    let md = total(sd) * (1.0 / f32(PATCH * PATCH));
+    let md = patch_difference(ox, oy, u, v);
     var ssd: Columns;
     for (var r = 0u; r < PATCH; r++) {
         for (var c = 0u; c < PATCH; c++) {

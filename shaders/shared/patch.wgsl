@@ -1,7 +1,7 @@
 // The patches of the dense inverse search (`dis_patch_search.wgsl`, `dis_propagate.wgsl`):
 // their limits, their sums and the bilinear sample of frame 1 they read. The importer
 // declares `override PATCH` (the side, one of cpu::PATCH_SIZES), a `p` with `width`,
-// `height` and `i1_offset`, and the binding `i1`.
+// `height`, `i0_offset` and `i1_offset`, and the bindings `i0` and `i1`.
 
 #import plane
 
@@ -24,4 +24,28 @@ fn total(columns: Columns) -> f32 {
 fn sample_i1(x: i32, y: i32, ax: f32, ay: f32) -> f32 {
     let k = clamped_corners(x, y, p.width, p.height) + p.i1_offset;
     return lerp2(i1[k.x], i1[k.y], i1[k.z], i1[k.w], ax, ay);
+}
+
+// The difference of frame 1 moved by (u, v) and frame 0 over patch (ox, oy), into `diff`
+// (row-major), and its mean: the first half of every patch evaluation
+// (`cpu::dis_ops::evaluate_patch`).
+var<private> diff: array<f32, MAX_PATCH_PIXELS>;
+
+fn patch_difference(ox: u32, oy: u32, u: f32, v: f32) -> f32 {
+    let fu = floor(u);
+    let fv = floor(v);
+    let ax = u - fu;
+    let ay = v - fv;
+    let x = i32(ox) + i32(fu);
+    let y = i32(oy) + i32(fv);
+    var sd: Columns;
+    for (var r = 0u; r < PATCH; r++) {
+        for (var c = 0u; c < PATCH; c++) {
+            let t = i0[p.i0_offset + (oy + r) * p.width + ox + c];
+            let e = sample_i1(x + i32(c), y + i32(r), ax, ay) - t;
+            diff[r * PATCH + c] = e;
+            sd[c] += e;
+        }
+    }
+    return total(sd) * (1.0 / f32(PATCH * PATCH));
 }
