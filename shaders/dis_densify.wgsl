@@ -1,4 +1,4 @@
-// Dense inverse search, stage 2: every pixel averages the vectors of the patches that
+// Dense inverse search, stage 3: every pixel averages the vectors of the patches that
 // cover it (gathered, not scattered), each weighted by 1 / max(1, |I1(x + u_i) - I0(x)|).
 // CPU twin `cpu::dis_densify`: the same patches in the same order.
 

@@ -52,8 +52,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let px = gid.x;
     let py = gid.y;
     if px >= p.nx || py >= p.ny { return; }
-    let ox = min(px * p.stride, p.width - PATCH);
-    let oy = min(py * p.stride, p.height - PATCH);
+    let ox = patch_origin(px, p.width);
+    let oy = patch_origin(py, p.height);
     let half = (f32(PATCH) - 1.0) * 0.5;
     var u = 0.0;
     var v = 0.0;

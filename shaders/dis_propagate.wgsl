@@ -28,10 +28,6 @@ fn patch_ssd(ox: u32, oy: u32, u: f32, v: f32) -> f32 {
     return total(ssd);
 }
 
-fn origin_x(px: u32) -> u32 {
-    return min(px * p.stride, p.width - PATCH);
-}
-
 // Patch `to` of row `py` takes the vector of patch `source` where that vector's SSD is
 // below the margin times the SSD of the vector it holds (computed here: the value the CPU
 // twin keeps from the step before).
@@ -44,7 +40,7 @@ fn visit(py: u32, oy: u32, to: u32, source: u32) {
     let own_v = patches[row + to + plane];
     // The same vector would give the same SSD, which is not below the margin's share.
     if u == own_u && v == own_v { return; }
-    let ox = origin_x(to);
+    let ox = patch_origin(to, p.width);
     let c = patch_ssd(ox, oy, u, v);
     if c < p.margin * patch_ssd(ox, oy, own_u, own_v) {
         patches[row + to] = u;
@@ -56,7 +52,7 @@ fn visit(py: u32, oy: u32, to: u32, source: u32) {
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let py = gid.x;
     if py >= p.ny { return; }
-    let oy = min(py * p.stride, p.height - PATCH);
+    let oy = patch_origin(py, p.height);
     for (var px = 1u; px < p.nx; px++) {
         visit(py, oy, px, px - 1u);
     }

@@ -1,4 +1,4 @@
-// Dense inverse search, stage 3: one linearisation of the variational refinement and
+// Dense inverse search, stage 4: one linearisation of the variational refinement and
 // `sweeps` sweeps of its increment, Jacobi or (relaxation > 0) red-black over-relaxed, sweep
 // k moving only the pixels with x + y + k even (CPU twin `cpu::dis_refine`, the same terms
 // in the same order). A workgroup owns a 16x16 tile and works on the tile grown by `sweeps`

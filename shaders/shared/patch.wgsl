@@ -1,7 +1,7 @@
 // The patches of the dense inverse search (`dis_patch_search.wgsl`, `dis_propagate.wgsl`):
 // their limits, their sums and the bilinear sample of frame 1 they read. The importer
 // declares `override PATCH` (the side, one of cpu::PATCH_SIZES), a `p` with `width`,
-// `height`, `i0_offset` and `i1_offset`, and the bindings `i0` and `i1`.
+// `height`, `stride`, `i0_offset` and `i1_offset`, and the bindings `i0` and `i1`.
 
 #import plane
 
@@ -18,6 +18,12 @@ fn total(columns: Columns) -> f32 {
         s += columns[c];
     }
     return s;
+}
+
+// First pixel of patch `i` along an axis of `n` pixels: the last patch is flush with the far
+// side (`cpu::PatchGrid::origin`).
+fn patch_origin(i: u32, n: u32) -> u32 {
+    return min(i * p.stride, n - PATCH);
 }
 
 // Frame 1 at pixel (x, y) plus the fraction (ax, ay), indices clamped (`cpu::dis_ops::sample`).

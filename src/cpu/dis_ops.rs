@@ -44,6 +44,16 @@ impl PatchGrid {
         Ok(PatchGrid { size, stride, nx: count(width), ny: count(height), width, height })
     }
 
+    /// The patch search and the propagation are built for the sizes in `PATCH_SIZES`
+    /// (their shaders' arrays and the CPU twins' const generics); other sizes are an error
+    /// naming `op`.
+    pub fn check_size(&self, op: &str) -> Result<()> {
+        if !PATCH_SIZES.contains(&self.size) {
+            return Err(Error::shape(format!("{op}: patch size {} is not one of {PATCH_SIZES:?}", self.size)));
+        }
+        Ok(())
+    }
+
     /// First pixel of patch `i` along an axis of `n` pixels.
     #[inline]
     pub fn origin(&self, i: usize, n: usize) -> usize {
@@ -164,9 +174,7 @@ pub fn dis_patch_search(
             return Err(Error::shape(format!("{op}: initial flow is {}, needs 2 channels", f.shape)));
         }
     }
-    if !PATCH_SIZES.contains(&grid.size) {
-        return Err(Error::shape(format!("{op}: patch size {} is not one of {PATCH_SIZES:?}", grid.size)));
-    }
+    grid.check_size(op)?;
     let n = grid.nx * grid.ny;
     let mut out = Tensor::zeros(Shape3::new(2, grid.ny, grid.nx));
     let (us, vs) = out.data.split_at_mut(n);
@@ -343,9 +351,7 @@ pub fn dis_propagate(i0: &Tensor, i1: &Tensor, patches: &Tensor, grid: PatchGrid
     check("i1", i1, 1, h, w, op)?;
     check("patches", patches, 2, grid.ny, grid.nx, op)?;
     check_margin(margin, op)?;
-    if !PATCH_SIZES.contains(&grid.size) {
-        return Err(Error::shape(format!("{op}: patch size {} is not one of {PATCH_SIZES:?}", grid.size)));
-    }
+    grid.check_size(op)?;
     let n = grid.nx * grid.ny;
     let mut out = patches.clone();
     let (us, vs) = out.data.split_at_mut(n);

@@ -7,7 +7,7 @@ use super::ops::{u, Ops};
 use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::View;
-use crate::cpu::{LucasKanadeStep, PatchGrid, RefineSweeps, RefineWeights, PATCH_SIZES};
+use crate::cpu::{LucasKanadeStep, PatchGrid, RefineSweeps, RefineWeights};
 use crate::error::{Error, Result};
 
 /// Most sweeps one `dis_refine` dispatch runs (its tile grows by that much).
@@ -141,9 +141,7 @@ impl Ops<'_> {
         iterations: usize,
         output: View,
     ) -> Result<Dispatch> {
-        if !PATCH_SIZES.contains(&grid.size) {
-            return Err(Error::shape(format!("{label}: patch size {} is not one of {PATCH_SIZES:?}", grid.size)));
-        }
+        grid.check_size(label)?;
         let plane = grid.height * grid.width;
         i0.require(plane, label)?;
         grad0.require(2 * plane, label)?;
@@ -200,9 +198,7 @@ impl Ops<'_> {
         margin: f32,
         patches: View,
     ) -> Result<Dispatch> {
-        if !PATCH_SIZES.contains(&grid.size) {
-            return Err(Error::shape(format!("{label}: patch size {} is not one of {PATCH_SIZES:?}", grid.size)));
-        }
+        grid.check_size(label)?;
         crate::cpu::check_margin(margin, label)?;
         let plane = grid.height * grid.width;
         i0.require(plane, label)?;
