@@ -4,7 +4,8 @@
 
 #params height, width, nx, ny, size, stride, i0_offset, i1_offset, patch_offset, out_offset
 
-// Bindings, in order: patches: 2 x ny x nx; result: 2 x H x W.
+// Bindings, in order: patches: the patch state, 3 x ny x nx (its SSD plane is not read);
+// result: 2 x H x W.
 #bindings uniform p: Params; read i0: array<f32>; read i1: array<f32>; read patches: array<f32>; read_write result: array<f32>
 
 #import plane

@@ -4,14 +4,15 @@
 // made mean-free and give the 2x2 Hessian once; each step samples the patch of i1 moved by
 // the current vector (one shared bilinear fraction, indices clamped), mean-normalises the
 // difference and moves by -H^-1 sum(g d). The result is the evaluated vector of lowest
-// SSD, or the start value when that lies farther than the patch size from it.
+// SSD, or the start value when that lies farther than the patch size from it, with the SSD
+// of the vector kept (the propagation compares against it and need not evaluate it again).
 
 override PATCH: u32 = 8u;                 // patch side, one of cpu::PATCH_SIZES
 
 #params height, width, nx, ny, stride, iterations, i0_offset, g0_offset, i1_offset, init_offset, init_height, init_width, init_factor: f32, has_init, out_offset
 
 // Bindings, in order: i0: first image; grad0: its gradient, 2 x H x W; i1: second image;
-// init: start flow, 2 x Hi x Wi; result: 2 x ny x nx.
+// init: start flow, 2 x Hi x Wi; result: the patch state, 3 x ny x nx (u, v, SSD).
 #bindings uniform p: Params; read i0: array<f32>; read grad0: array<f32>; read i1: array<f32>; read init: array<f32>; read_write result: array<f32>
 
 #import patch
@@ -125,8 +126,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if moved > f32(PATCH * PATCH) {
         best_u = start_u;
         best_v = start_v;
+        best_ssd = first.x;
     }
     let cell = py * p.nx + px;
+    let cells = p.nx * p.ny;
     result[p.out_offset + cell] = best_u;
-    result[p.out_offset + p.nx * p.ny + cell] = best_v;
+    result[p.out_offset + cells + cell] = best_v;
+    result[p.out_offset + 2u * cells + cell] = best_ssd;
 }

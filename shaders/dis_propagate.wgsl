@@ -3,14 +3,15 @@
 // order). In each row, first from left to right, then from right to left, a patch takes its
 // predecessor's vector where that vector's mean-normalised SSD on the patch is below
 // `margin` times the SSD of the vector it holds. A row is sequential: each step reads the
-// vector its predecessor holds after its own step.
+// vector its predecessor holds after its own step. The SSD of the vector a patch holds
+// comes with it in the patch state (the patch search's, then the one taken here).
 
 override PATCH: u32 = 8u;                 // patch side, one of cpu::PATCH_SIZES
 
 #params height, width, nx, ny, stride, i0_offset, i1_offset, patch_offset, margin: f32
 
-// Bindings, in order: i0: first image; i1: second image; patches: the patch vectors,
-// 2 x ny x nx, read and rewritten.
+// Bindings, in order: i0: first image; i1: second image; patches: the patch state,
+// 3 x ny x nx (u, v, SSD), read and rewritten.
 #bindings uniform p: Params; read i0: array<f32>; read i1: array<f32>; read_write patches: array<f32>
 
 #import patch
@@ -29,8 +30,7 @@ fn patch_ssd(ox: u32, oy: u32, u: f32, v: f32) -> f32 {
 }
 
 // Patch `to` of row `py` takes the vector of patch `source` where that vector's SSD is
-// below the margin times the SSD of the vector it holds (computed here: the value the CPU
-// twin keeps from the step before).
+// below the margin times the SSD of the vector it holds, and that SSD with it.
 fn visit(py: u32, oy: u32, to: u32, source: u32) {
     let row = p.patch_offset + py * p.nx;
     let plane = p.nx * p.ny;
@@ -42,9 +42,10 @@ fn visit(py: u32, oy: u32, to: u32, source: u32) {
     if u == own_u && v == own_v { return; }
     let ox = patch_origin(to, p.width);
     let c = patch_ssd(ox, oy, u, v);
-    if c < p.margin * patch_ssd(ox, oy, own_u, own_v) {
+    if c < p.margin * patches[row + to + 2u * plane] {
         patches[row + to] = u;
         patches[row + to + plane] = v;
+        patches[row + to + 2u * plane] = c;
     }
 }
 

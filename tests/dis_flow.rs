@@ -127,7 +127,8 @@ fn dis_densify_matches_cpu() {
         let i0 = texture(&mut rng, h, w);
         let i1 = texture(&mut rng, h, w);
         let grid = PatchGrid::new(h, w, size, stride).unwrap();
-        let patches = smooth_flow(&mut rng, grid.ny, grid.nx, 6.0);
+        let vectors = smooth_flow(&mut rng, grid.ny, grid.nx, 6.0);
+        let patches = cpu::dis_patch_state(&i0, &i1, &vectors, grid).unwrap();
         let want = cpu::dis_densify(&i0, &i1, &patches, grid).unwrap();
         let out = GpuTensor::zeros(&e.ctx, &[2, h, w], "o").unwrap();
         let (g0, g1, gp) = (upload(&i0), upload(&i1), upload(&patches));
@@ -297,7 +298,12 @@ fn dis_patch_search_matches_cpu_and_finds_the_shift() {
         }
         let init = PatchInit { flow: Some(&coarse), factor: 2.0 };
         let want = cpu::dis_patch_search(&i0, &g0, &i1, init, grid, 25).unwrap();
-        let out = GpuTensor::zeros(&e.ctx, &[2, grid.ny, grid.nx], "o").unwrap();
+        // The SSD plane is the SSD of the vector kept, bit for bit: what the propagation
+        // compares against instead of evaluating it again.
+        let n = grid.nx * grid.ny;
+        let vectors = Tensor::from_vec(Shape3::new(2, grid.ny, grid.nx), want.data[..2 * n].to_vec());
+        assert_eq!(cpu::dis_patch_state(&i0, &i1, &vectors, grid).unwrap(), want, "{h}x{w}: the SSD plane");
+        let out = GpuTensor::zeros(&e.ctx, &[cpu::PATCH_STATE_PLANES, grid.ny, grid.nx], "o").unwrap();
         let (b0, bg, b1, bc) = (upload(&i0), upload(&g0), upload(&i1), upload(&coarse));
         let gpu_init = GpuPatchInit { flow: Some((bc.view(), hc, wc)), factor: 2.0 };
         run(e
@@ -308,7 +314,6 @@ fn dis_patch_search_matches_cpu_and_finds_the_shift() {
         assert_close(&format!("dis_patch_search {h}x{w} patch {size}/{stride}"), &got, &want.data, 2e-3, 1e-3);
         // Away from the sides (where the shifted image repeats its edge) the vectors are
         // the shift: on average to 0.1 px, each to 0.5 px.
-        let n = grid.nx * grid.ny;
         let (mut checked, mut sum) = (0, 0.0f32);
         for j in 0..grid.ny {
             for i in 0..grid.nx {
@@ -352,12 +357,13 @@ fn dis_propagate_matches_cpu() {
         let i1 = shifted(&i0, 1.5, -0.75);
         let grid = PatchGrid::new(h, w, size, stride).unwrap();
         // Half the vectors near the shift, half anywhere within 4 px.
-        let mut patches = smooth_flow(&mut rng, grid.ny, grid.nx, 4.0);
+        let mut vectors = smooth_flow(&mut rng, grid.ny, grid.nx, 4.0);
         let n = grid.nx * grid.ny;
         for i in (0..n).filter(|i| i % 2 == 0) {
-            patches.data[i] = 1.5 + rng.uniform(-0.2, 0.2);
-            patches.data[n + i] = -0.75 + rng.uniform(-0.2, 0.2);
+            vectors.data[i] = 1.5 + rng.uniform(-0.2, 0.2);
+            vectors.data[n + i] = -0.75 + rng.uniform(-0.2, 0.2);
         }
+        let patches = cpu::dis_patch_state(&i0, &i1, &vectors, grid).unwrap();
         let want = cpu::dis_propagate(&i0, &i1, &patches, grid, margin).unwrap();
         assert!(want != patches || n == 1, "{h}x{w}: some vector moves");
         let (b0, b1, bp) = (upload(&i0), upload(&i1), upload(&patches));
@@ -377,13 +383,20 @@ fn propagation_carries_a_vector_along_its_row_and_keeps_better_ones() {
     let n = grid.nx * grid.ny;
     // Only the middle patch of each row has the shift; the rest start at zero.
     let mid = grid.nx / 2;
-    let mut patches = Tensor::zeros(Shape3::new(2, grid.ny, grid.nx));
+    let mut vectors = Tensor::zeros(Shape3::new(2, grid.ny, grid.nx));
     for py in 0..grid.ny {
-        patches.data[py * grid.nx + mid] = shift.0;
-        patches.data[n + py * grid.nx + mid] = shift.1;
+        vectors.data[py * grid.nx + mid] = shift.0;
+        vectors.data[n + py * grid.nx + mid] = shift.1;
     }
+    let patches = cpu::dis_patch_state(&i0, &i1, &vectors, grid).unwrap();
+    // The SSD plane that comes out is that of the vectors that come out.
+    let state_of = |out: &Tensor| {
+        let vectors = Tensor::from_vec(Shape3::new(2, grid.ny, grid.nx), out.data[..2 * n].to_vec());
+        cpu::dis_patch_state(&i0, &i1, &vectors, grid).unwrap()
+    };
     for margin in [1.0, 0.8] {
         let out = cpu::dis_propagate(&i0, &i1, &patches, grid, margin).unwrap();
+        assert_eq!(state_of(&out), out, "margin {margin}: the SSD plane");
         // Both ways along the row, away from the sides (where the shifted image repeats its
         // edge): every patch there takes the shift.
         for py in 0..grid.ny {
@@ -405,16 +418,23 @@ fn propagation_carries_a_vector_along_its_row_and_keeps_better_ones() {
     let at = 2 * grid.nx + mid;
     right.data[at] = -3.0;
     right.data[n + at] = 2.0;
+    let right = cpu::dis_patch_state(&i0, &i1, &right, grid).unwrap();
     let out = cpu::dis_propagate(&i0, &i1, &right, grid, 0.8).unwrap();
-    assert!(out.data.iter().take(n).all(|&u| u == shift.0), "u: {:?}", &out.data[..n]);
-    assert!(out.data.iter().skip(n).all(|&v| v == shift.1), "v: {:?}", &out.data[n..]);
-    // Bad input: the margin's range, the patch vectors' shape.
+    assert!(out.data[..n].iter().all(|&u| u == shift.0), "u: {:?}", &out.data[..n]);
+    assert!(out.data[n..2 * n].iter().all(|&v| v == shift.1), "v: {:?}", &out.data[n..2 * n]);
+    assert_eq!(state_of(&out), out, "the SSD plane");
+    // Bad input: the margin's range, the patch state's shape (the vectors alone are not
+    // enough), the vectors' shape for the state.
     for margin in [0.0, -0.5, 1.5, f32::NAN] {
         let err = cpu::dis_propagate(&i0, &i1, &patches, grid, margin).unwrap_err().to_string();
         assert!(err.contains("dis_propagate") && err.contains("margin"), "{err}");
     }
     let err = cpu::dis_propagate(&i0, &i1, &Tensor::zeros(Shape3::new(2, 3, 3)), grid, 0.8).unwrap_err();
     assert!(err.to_string().contains("patches"), "{err}");
+    let err = cpu::dis_propagate(&i0, &i1, &vectors, grid, 0.8).unwrap_err().to_string();
+    assert!(err.contains("patches") && err.contains(&format!("3x{}x{}", grid.ny, grid.nx)), "{err}");
+    let err = cpu::dis_patch_state(&i0, &i1, &patches, grid).unwrap_err().to_string();
+    assert!(err.contains("dis_patch_state") && err.contains("vectors"), "{err}");
 }
 
 /// The whole stage (pyramids, search, patches, densification, refinement, upsampling)

@@ -155,7 +155,9 @@ pub struct PatchInit<'a> {
 /// taken (fewer when a step is below 1e-2 px); the result is the vector with the lowest
 /// mean-normalised SSD of all those evaluated, so a patch whose error grows keeps its start
 /// value, and so does one whose best vector lies farther than the patch size from the start
-/// (it has locked onto other texture). Returns 2 x ny x nx patch vectors.
+/// (it has locked onto other texture). Returns the patch state, 3 x ny x nx: the vectors'
+/// u and v planes and, third, each kept vector's mean-normalised SSD (`PATCH_SSD_PLANE`,
+/// what `dis_propagate` compares against).
 pub fn dis_patch_search(
     i0: &Tensor,
     grad0: &Tensor,
@@ -176,21 +178,113 @@ pub fn dis_patch_search(
     }
     grid.check_size(op)?;
     let n = grid.nx * grid.ny;
-    let mut out = Tensor::zeros(Shape3::new(2, grid.ny, grid.nx));
-    let (us, vs) = out.data.split_at_mut(n);
-    let rows = us.par_chunks_mut(grid.nx).zip(vs.par_chunks_mut(grid.nx)).enumerate();
-    rows.for_each(|(py, (urow, vrow))| {
+    let mut out = Tensor::zeros(Shape3::new(PATCH_STATE_PLANES, grid.ny, grid.nx));
+    let (us, rest) = out.data.split_at_mut(n);
+    let (vs, ssds) = rest.split_at_mut(n);
+    let rows = us.par_chunks_mut(grid.nx).zip(vs.par_chunks_mut(grid.nx)).zip(ssds.par_chunks_mut(grid.nx));
+    rows.enumerate().for_each(|(py, ((urow, vrow), ssdrow))| {
         let row = SearchRow { i0, grad0, i1, init, grid: &grid, py, iterations };
+        let out = PatchRow { u: urow, v: vrow, ssd: ssdrow };
         match grid.size {
-            4 => search_row::<4>(&row, urow, vrow),
-            6 => search_row::<6>(&row, urow, vrow),
-            8 => search_row::<8>(&row, urow, vrow),
-            10 => search_row::<10>(&row, urow, vrow),
-            12 => search_row::<12>(&row, urow, vrow),
+            4 => search_row::<4>(&row, out),
+            6 => search_row::<6>(&row, out),
+            8 => search_row::<8>(&row, out),
+            10 => search_row::<10>(&row, out),
+            12 => search_row::<12>(&row, out),
             _ => unreachable!("checked against PATCH_SIZES above"),
         }
     });
     Ok(out)
+}
+
+/// Planes of the patch state that `dis_patch_search` writes and `dis_propagate` and
+/// `dis_densify` read: u, v, and the SSD of the vector (plane `PATCH_SSD_PLANE`).
+pub const PATCH_STATE_PLANES: usize = 3;
+/// The plane of the patch state that holds each vector's mean-normalised SSD.
+pub const PATCH_SSD_PLANE: usize = 2;
+
+/// One grid row of the patch state: its u, v and SSD rows.
+struct PatchRow<'a> {
+    u: &'a mut [f32],
+    v: &'a mut [f32],
+    ssd: &'a mut [f32],
+}
+
+/// The patch state (3 x ny x nx, as `dis_patch_search` writes it) of the patch vectors
+/// `vectors` (2 x ny x nx): the vectors with the mean-normalised SSD of each, the same
+/// sums as the patch search's. For vectors that did not come from the patch search.
+pub fn dis_patch_state(i0: &Tensor, i1: &Tensor, vectors: &Tensor, grid: PatchGrid) -> Result<Tensor> {
+    let (h, w) = (grid.height, grid.width);
+    let op = "dis_patch_state";
+    check("i0", i0, 1, h, w, op)?;
+    check("i1", i1, 1, h, w, op)?;
+    check("vectors", vectors, 2, grid.ny, grid.nx, op)?;
+    grid.check_size(op)?;
+    let n = grid.nx * grid.ny;
+    let mut out = Tensor::zeros(Shape3::new(PATCH_STATE_PLANES, grid.ny, grid.nx));
+    out.data[..2 * n].copy_from_slice(&vectors.data);
+    let (uv, ssds) = out.data.split_at_mut(2 * n);
+    let (us, vs) = uv.split_at(n);
+    ssds.par_chunks_mut(grid.nx).enumerate().for_each(|(py, ssdrow)| {
+        let row = PropagationRow { i0: &i0.data, i1: &i1.data, grid: &grid, py, margin: 1.0 };
+        let (urow, vrow) = (&us[py * grid.nx..][..grid.nx], &vs[py * grid.nx..][..grid.nx]);
+        match grid.size {
+            4 => row_ssd::<4>(&row, urow, vrow, ssdrow),
+            6 => row_ssd::<6>(&row, urow, vrow, ssdrow),
+            8 => row_ssd::<8>(&row, urow, vrow, ssdrow),
+            10 => row_ssd::<10>(&row, urow, vrow, ssdrow),
+            12 => row_ssd::<12>(&row, urow, vrow, ssdrow),
+            _ => unreachable!("checked against PATCH_SIZES above"),
+        }
+    });
+    Ok(out)
+}
+
+fn row_ssd<const P: usize>(row: &PropagationRow<'_>, urow: &[f32], vrow: &[f32], ssdrow: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 was detected at run time.
+        return unsafe { row_ssd_avx2::<P>(row, urow, vrow, ssdrow) };
+    }
+    row_ssd_any::<P, false>(row, urow, vrow, ssdrow)
+}
+
+/// `row_ssd_any` compiled for AVX2.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn row_ssd_avx2<const P: usize>(row: &PropagationRow<'_>, urow: &[f32], vrow: &[f32], ssdrow: &mut [f32]) {
+    row_ssd_any::<P, true>(row, urow, vrow, ssdrow)
+}
+
+#[inline(always)]
+fn row_ssd_any<const P: usize, const AVX2: bool>(
+    row: &PropagationRow<'_>,
+    urow: &[f32],
+    vrow: &[f32],
+    ssdrow: &mut [f32],
+) {
+    for (px, ssd) in ssdrow.iter_mut().enumerate() {
+        *ssd = patch_ssd::<P, AVX2>(row, px, (urow[px], vrow[px]));
+    }
+}
+
+/// The mean-normalised SSD of patch `px` of the row moved by (u, v): `evaluate_patch`'s,
+/// which needs no gradients for it (it takes zeros).
+#[inline(always)]
+fn patch_ssd<const P: usize, const AVX2: bool>(row: &PropagationRow<'_>, px: usize, (u, v): (f32, f32)) -> f32 {
+    let PropagationRow { i0, i1, grid, py, .. } = *row;
+    let (h, w) = (grid.height, grid.width);
+    let (ox, oy) = (grid.origin(px, w), grid.origin(py, h));
+    let zeros = [[0.0f32; P]; P];
+    let mut t = [[0.0f32; P]; P];
+    for (r, line) in t.iter_mut().enumerate() {
+        line.copy_from_slice(&i0[(oy + r) * w + ox..][..P]);
+    }
+    let patch = Template { t: &t, gx: &zeros, gy: &zeros, i1, h, w, ox, oy };
+    evaluate_patch::<P, AVX2>(&patch, u, v).0
 }
 
 /// What the patches of one grid row read.
@@ -204,13 +298,13 @@ struct SearchRow<'a> {
     iterations: usize,
 }
 
-fn search_row<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+fn search_row<const P: usize>(row: &SearchRow<'_>, out: PatchRow<'_>) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: AVX2 was detected at run time.
-        return unsafe { search_row_avx2::<P>(row, urow, vrow) };
+        return unsafe { search_row_avx2::<P>(row, out) };
     }
-    search_row_any::<P, false>(row, urow, vrow)
+    search_row_any::<P, false>(row, out)
 }
 
 /// `search_row_any` compiled for AVX2 (a patch row of 8 is one vector, evaluated with
@@ -220,16 +314,16 @@ fn search_row<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut 
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn search_row_avx2<const P: usize>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
-    search_row_any::<P, true>(row, urow, vrow)
+unsafe fn search_row_avx2<const P: usize>(row: &SearchRow<'_>, out: PatchRow<'_>) {
+    search_row_any::<P, true>(row, out)
 }
 
 #[inline(always)]
-fn search_row_any<const P: usize, const AVX2: bool>(row: &SearchRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+fn search_row_any<const P: usize, const AVX2: bool>(row: &SearchRow<'_>, out: PatchRow<'_>) {
     for px in 0..row.grid.nx {
-        let (u, v) = search_one::<P, AVX2>(row.i0, row.grad0, row.i1, row.init, row.grid, px, row.py, row.iterations);
-        urow[px] = u;
-        vrow[px] = v;
+        let (u, v, ssd) =
+            search_one::<P, AVX2>(row.i0, row.grad0, row.i1, row.init, row.grid, px, row.py, row.iterations);
+        (out.u[px], out.v[px], out.ssd[px]) = (u, v, ssd);
     }
 }
 
@@ -263,7 +357,7 @@ fn search_one<const P: usize, const AVX2: bool>(
     px: usize,
     py: usize,
     iterations: usize,
-) -> (f32, f32) {
+) -> (f32, f32, f32) {
     let (h, w) = (grid.height, grid.width);
     let plane = h * w;
     let (ox, oy) = (grid.origin(px, w), grid.origin(py, h));
@@ -310,7 +404,7 @@ fn search_one<const P: usize, const AVX2: bool>(
     let evaluate = |u, v| evaluate_patch::<P, AVX2>(&patch, u, v);
     let (mut best_ssd, mut bx, mut by) = evaluate(u, v);
     let (mut best_u, mut best_v) = (u, v);
-    let start = (u, v);
+    let start = (u, v, best_ssd);
     for _ in 0..iterations {
         let du = (hyy * bx - hxy * by) / det;
         let dv = (hxx * by - hxy * bx) / det;
@@ -328,12 +422,12 @@ fn search_one<const P: usize, const AVX2: bool>(
         }
     }
     // A patch that wandered farther than its own size has locked onto something else.
-    let (su, sv) = start;
+    let (su, sv, _) = start;
     let moved = (best_u - su) * (best_u - su) + (best_v - sv) * (best_v - sv);
     if moved > (P * P) as f32 {
         return start;
     }
-    (best_u, best_v)
+    (best_u, best_v, best_ssd)
 }
 
 /// Spatial propagation along the rows of the patch grid (the raster passes of Kroeger et
@@ -343,27 +437,31 @@ fn search_one<const P: usize, const AVX2: bool>(
 /// So a vector found on texture is carried along a row into the textureless patches beside
 /// it, which the patch search cannot anchor. Each row is sequential, so the result is the
 /// same for any split of the rows; the SSD is `dis_patch_search`'s, taken the same way.
-/// Returns the patch vectors, 2 x ny x nx like `patches`.
+/// `patches` is the patch state (3 x ny x nx: u, v and the SSD of each vector, as
+/// `dis_patch_search` or `dis_patch_state` give it), so a patch's own SSD is not evaluated
+/// again. Returns the patch state after the propagation, each SSD that of the vector taken.
 pub fn dis_propagate(i0: &Tensor, i1: &Tensor, patches: &Tensor, grid: PatchGrid, margin: f32) -> Result<Tensor> {
     let (h, w) = (grid.height, grid.width);
     let op = "dis_propagate";
     check("i0", i0, 1, h, w, op)?;
     check("i1", i1, 1, h, w, op)?;
-    check("patches", patches, 2, grid.ny, grid.nx, op)?;
+    check("patches", patches, PATCH_STATE_PLANES, grid.ny, grid.nx, op)?;
     check_margin(margin, op)?;
     grid.check_size(op)?;
     let n = grid.nx * grid.ny;
     let mut out = patches.clone();
-    let (us, vs) = out.data.split_at_mut(n);
-    let rows = us.par_chunks_mut(grid.nx).zip(vs.par_chunks_mut(grid.nx)).enumerate();
-    rows.for_each(|(py, (urow, vrow))| {
+    let (us, rest) = out.data.split_at_mut(n);
+    let (vs, ssds) = rest.split_at_mut(n);
+    let rows = us.par_chunks_mut(grid.nx).zip(vs.par_chunks_mut(grid.nx)).zip(ssds.par_chunks_mut(grid.nx));
+    rows.enumerate().for_each(|(py, ((urow, vrow), ssdrow))| {
         let row = PropagationRow { i0: &i0.data, i1: &i1.data, grid: &grid, py, margin };
+        let out = PatchRow { u: urow, v: vrow, ssd: ssdrow };
         match grid.size {
-            4 => propagate_row::<4>(&row, urow, vrow),
-            6 => propagate_row::<6>(&row, urow, vrow),
-            8 => propagate_row::<8>(&row, urow, vrow),
-            10 => propagate_row::<10>(&row, urow, vrow),
-            12 => propagate_row::<12>(&row, urow, vrow),
+            4 => propagate_row::<4>(&row, out),
+            6 => propagate_row::<6>(&row, out),
+            8 => propagate_row::<8>(&row, out),
+            10 => propagate_row::<10>(&row, out),
+            12 => propagate_row::<12>(&row, out),
             _ => unreachable!("checked against PATCH_SIZES above"),
         }
     });
@@ -387,13 +485,13 @@ struct PropagationRow<'a> {
     margin: f32,
 }
 
-fn propagate_row<const P: usize>(row: &PropagationRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
+fn propagate_row<const P: usize>(row: &PropagationRow<'_>, out: PatchRow<'_>) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: AVX2 was detected at run time.
-        return unsafe { propagate_row_avx2::<P>(row, urow, vrow) };
+        return unsafe { propagate_row_avx2::<P>(row, out) };
     }
-    propagate_row_any::<P, false>(row, urow, vrow)
+    propagate_row_any::<P, false>(row, out)
 }
 
 /// `propagate_row_any` compiled for AVX2 (the 8x8 patch's SSD in intrinsics).
@@ -402,33 +500,20 @@ fn propagate_row<const P: usize>(row: &PropagationRow<'_>, urow: &mut [f32], vro
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn propagate_row_avx2<const P: usize>(row: &PropagationRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
-    propagate_row_any::<P, true>(row, urow, vrow)
+unsafe fn propagate_row_avx2<const P: usize>(row: &PropagationRow<'_>, out: PatchRow<'_>) {
+    propagate_row_any::<P, true>(row, out)
 }
 
 #[inline(always)]
-fn propagate_row_any<const P: usize, const AVX2: bool>(row: &PropagationRow<'_>, urow: &mut [f32], vrow: &mut [f32]) {
-    let PropagationRow { i0, i1, grid, py, margin } = *row;
-    let (h, w, nx) = (grid.height, grid.width, grid.nx);
-    let oy = grid.origin(py, h);
-    // The SSD needs no gradients: `evaluate_patch` takes zeros for them.
-    let zeros = [[0.0f32; P]; P];
-    let ssd = |px: usize, (u, v): (f32, f32)| {
-        let ox = grid.origin(px, w);
-        let mut t = [[0.0f32; P]; P];
-        for (r, line) in t.iter_mut().enumerate() {
-            line.copy_from_slice(&i0[(oy + r) * w + ox..][..P]);
-        }
-        let patch = Template { t: &t, gx: &zeros, gy: &zeros, i1, h, w, ox, oy };
-        evaluate_patch::<P, AVX2>(&patch, u, v).0
-    };
-    let mut cost: Vec<f32> = (0..nx).map(|px| ssd(px, (urow[px], vrow[px]))).collect();
+fn propagate_row_any<const P: usize, const AVX2: bool>(row: &PropagationRow<'_>, out: PatchRow<'_>) {
+    let PatchRow { u: urow, v: vrow, ssd: cost } = out;
+    let (nx, margin) = (row.grid.nx, row.margin);
     let mut visit = |px: usize, from: usize| {
         // The same vector would give the same SSD, which is not below the margin's share.
         if (urow[from], vrow[from]) == (urow[px], vrow[px]) {
             return;
         }
-        let c = ssd(px, (urow[from], vrow[from]));
+        let c = patch_ssd::<P, AVX2>(row, px, (urow[from], vrow[from]));
         if c < margin * cost[px] {
             (urow[px], vrow[px], cost[px]) = (urow[from], vrow[from], c);
         }
@@ -580,13 +665,14 @@ fn total<const P: usize>(columns: &[f32; P]) -> f32 {
 }
 
 /// Densification: each pixel's flow is the average of the vectors of the patches that cover
-/// it, each weighted by 1 / max(1, |I1(x + u_i) - I0(x)|). Returns 2 x h x w.
+/// it, each weighted by 1 / max(1, |I1(x + u_i) - I0(x)|). `patches` is the patch state
+/// (3 x ny x nx; its SSD plane is not read). Returns 2 x h x w.
 pub fn dis_densify(i0: &Tensor, i1: &Tensor, patches: &Tensor, grid: PatchGrid) -> Result<Tensor> {
     let (h, w) = (grid.height, grid.width);
     let op = "dis_densify";
     check("i0", i0, 1, h, w, op)?;
     check("i1", i1, 1, h, w, op)?;
-    check("patches", patches, 2, grid.ny, grid.nx, op)?;
+    check("patches", patches, PATCH_STATE_PLANES, grid.ny, grid.nx, op)?;
     let mut out = Tensor::zeros(Shape3::new(2, h, w));
     let (us, vs) = out.data.split_at_mut(h * w);
     let rows = us.par_chunks_mut(w).zip(vs.par_chunks_mut(w)).enumerate();
@@ -1865,12 +1951,14 @@ mod tests {
             let init = PatchInit { flow: Some(&start), factor: 1.0 };
             for py in 0..grid.ny {
                 let row = SearchRow { i0: &i0, grad0: &grad0, i1: &i1, init, grid: &grid, py, iterations: 6 };
-                let (mut u0, mut v0) = (vec![0.0; grid.nx], vec![0.0; grid.nx]);
-                let (mut u1, mut v1) = (vec![0.0; grid.nx], vec![0.0; grid.nx]);
-                search_row_any::<8, false>(&row, &mut u0, &mut v0);
+                let mut portable = [vec![0.0; grid.nx], vec![0.0; grid.nx], vec![0.0; grid.nx]];
+                let mut avx2 = portable.clone();
+                let [u0, v0, s0] = &mut portable;
+                search_row_any::<8, false>(&row, PatchRow { u: u0, v: v0, ssd: s0 });
+                let [u1, v1, s1] = &mut avx2;
                 // SAFETY: AVX2 was detected above.
-                unsafe { search_row_avx2::<8>(&row, &mut u1, &mut v1) };
-                assert_eq!((u0, v0), (u1, v1), "patch row {py}");
+                unsafe { search_row_avx2::<8>(&row, PatchRow { u: u1, v: v1, ssd: s1 }) };
+                assert_eq!(portable, avx2, "patch row {py}");
             }
         }
     }

@@ -13,10 +13,11 @@
 //!    `coarse_patch_stride` above the finest level), each refined
 //!    from its start value by inverse-compositional Gauss-Newton on mean-normalised
 //!    patches (robust to exposure changes; the template's Hessian once per patch), keeping
-//!    the vector of lowest error seen;
+//!    the vector of lowest error seen, with that error (the patch state: u, v, SSD);
 //! 3. on the `propagation_levels` finest solved levels, `dis_propagate`: along each row of
 //!    the grid, left to right and back, a patch takes its neighbour's vector where that
-//!    vector's SSD on it is below `propagation_margin` times its own (DIS's spatial
+//!    vector's SSD on it is below `propagation_margin` times its own, which comes with the
+//!    patch state and is not evaluated again (DIS's spatial
 //!    propagation, which carries vectors found on texture into the textureless patches
 //!    beside them);
 //! 4. `dis_densify`: every pixel averages the vectors of the patches covering it, weighted

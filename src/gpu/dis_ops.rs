@@ -7,7 +7,7 @@ use super::ops::{u, Ops};
 use super::registry::{params_layout, Shader};
 use super::schedule::Dispatch;
 use super::tensor::View;
-use crate::cpu::{LucasKanadeStep, PatchGrid, RefineSweeps, RefineWeights};
+use crate::cpu::{LucasKanadeStep, PatchGrid, RefineSweeps, RefineWeights, PATCH_STATE_PLANES};
 use crate::error::{Error, Result};
 
 /// Most sweeps one `dis_refine` dispatch runs (its tile grows by that much).
@@ -127,8 +127,8 @@ pub struct GpuPatchInit<'a> {
 }
 
 impl Ops<'_> {
-    /// `cpu::dis_patch_search` of every patch of `grid`; the patch vectors (2 x ny x nx) go
-    /// to `output`.
+    /// `cpu::dis_patch_search` of every patch of `grid`; the patch state (3 x ny x nx: u, v,
+    /// SSD) goes to `output`.
     #[allow(clippy::too_many_arguments)]
     pub fn dis_patch_search(
         &self,
@@ -146,7 +146,7 @@ impl Ops<'_> {
         i0.require(plane, label)?;
         grad0.require(2 * plane, label)?;
         i1.require(plane, label)?;
-        output.require(2 * grid.nx * grid.ny, label)?;
+        output.require(PATCH_STATE_PLANES * grid.nx * grid.ny, label)?;
         let (init_view, ih, iw) = match &init.flow {
             Some((v, h, w)) => {
                 v.require(2 * h * w, label)?;
@@ -188,7 +188,7 @@ impl Ops<'_> {
         )
     }
 
-    /// `cpu::dis_propagate` of the patch vectors (2 x ny x nx) in `patches`, in place.
+    /// `cpu::dis_propagate` of the patch state (3 x ny x nx) in `patches`, in place.
     pub fn dis_propagate(
         &self,
         label: &str,
@@ -203,7 +203,7 @@ impl Ops<'_> {
         let plane = grid.height * grid.width;
         i0.require(plane, label)?;
         i1.require(plane, label)?;
-        patches.require(2 * grid.nx * grid.ny, label)?;
+        patches.require(PATCH_STATE_PLANES * grid.nx * grid.ny, label)?;
         let params = PropagateParams {
             height: u(grid.height),
             width: u(grid.width),
@@ -228,7 +228,7 @@ impl Ops<'_> {
         )
     }
 
-    /// `cpu::dis_densify`: the dense flow (2 x H x W) from the patch vectors.
+    /// `cpu::dis_densify`: the dense flow (2 x H x W) from the patch state (3 x ny x nx).
     pub fn dis_densify(
         &self,
         label: &str,
@@ -241,7 +241,7 @@ impl Ops<'_> {
         let plane = grid.height * grid.width;
         i0.require(plane, label)?;
         i1.require(plane, label)?;
-        patches.require(2 * grid.nx * grid.ny, label)?;
+        patches.require(PATCH_STATE_PLANES * grid.nx * grid.ny, label)?;
         output.require(2 * plane, label)?;
         let params = DensifyParams {
             height: u(grid.height),

@@ -2,14 +2,14 @@
 //! parity), so a frame is one frame schedule plus one pair schedule in the caller's encoder.
 
 use super::DisConfig;
-use crate::cpu::PatchGrid;
+use crate::cpu::{PatchGrid, PATCH_STATE_PLANES};
 use crate::error::Result;
 use crate::flow::pyramid::GpuPyramids;
 use crate::flow::GpuFlowStage;
 use crate::gpu::{Engine, GpuPatchInit, GpuTensor, Schedule};
 use crate::layers::Shape3;
 
-/// One level's solver buffers: two dense flows used in turn and the patch vectors.
+/// One level's solver buffers: two dense flows used in turn and the patch state (vectors and their SSD).
 struct LevelBuffers {
     dense: [GpuTensor; 2],
     patches: GpuTensor,
@@ -48,7 +48,7 @@ impl GpuFlowStage<DisConfig> {
             let solved = l >= config.finest_level;
             let grid = config.patch_grid(l, h, w)?;
             let dense_shape = if solved { [2, h, w] } else { [2, 1, 1] };
-            let patch_shape = if solved { [2, grid.ny, grid.nx] } else { [2, 1, 1] };
+            let patch_shape = if solved { [PATCH_STATE_PLANES, grid.ny, grid.nx] } else { [PATCH_STATE_PLANES, 1, 1] };
             buffers.push(LevelBuffers {
                 dense: [
                     GpuTensor::zeros(ctx, &dense_shape, &format!("dis.l{l}.dense_a"))?,
