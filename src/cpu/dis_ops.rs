@@ -623,10 +623,15 @@ unsafe fn evaluate_patch8_avx2<const P: usize>(
             }
         }
     }
-    let lines: [*const f32; 9] = std::array::from_fn(|r| match columns_inside {
-        true => p.i1[start(r) + x as usize..][..9].as_ptr(),
-        false => clamped[r].as_ptr(),
-    });
+    // A plain loop: `array::from_fn`'s closure was left a call per row (5 % of a pair's
+    // time in `perf record`).
+    let mut lines = [std::ptr::null::<f32>(); 9];
+    for (r, l) in lines.iter_mut().enumerate() {
+        *l = match columns_inside {
+            true => p.i1[start(r) + x as usize..][..9].as_ptr(),
+            false => clamped[r].as_ptr(),
+        };
+    }
     let line = |r: isize| lines[(r - y) as usize];
     let row = |a: &[f32; P]| _mm256_loadu_ps(a.as_ptr());
     let (bx0, bx1) = (_mm256_set1_ps(1.0 - ax), _mm256_set1_ps(ax));
@@ -635,7 +640,12 @@ unsafe fn evaluate_patch8_avx2<const P: usize>(
     let mut sd = _mm256_setzero_ps();
     for (r, dr) in d.iter_mut().enumerate() {
         let (top, bottom) = (line(y + r as isize), line(y + r as isize + 1));
-        let corners = [top, top.add(1), bottom, bottom.add(1)].map(|q| _mm256_loadu_ps(q));
+        let corners = [
+            _mm256_loadu_ps(top),
+            _mm256_loadu_ps(top.add(1)),
+            _mm256_loadu_ps(bottom),
+            _mm256_loadu_ps(bottom.add(1)),
+        ];
         let sample = super::lerp2_avx2(corners, [bx0, bx1], [by0, by1]);
         *dr = _mm256_sub_ps(sample, row(&p.t[r]));
         sd = _mm256_add_ps(sd, *dr);
