@@ -156,8 +156,8 @@ pub struct PatchInit<'a> {
 /// mean-normalised SSD of all those evaluated, so a patch whose error grows keeps its start
 /// value, and so does one whose best vector lies farther than the patch size from the start
 /// (it has locked onto other texture). Returns the patch state, 3 x ny x nx: the vectors'
-/// u and v planes and, third, each kept vector's mean-normalised SSD (`PATCH_SSD_PLANE`,
-/// what `dis_propagate` compares against).
+/// u and v planes and, third, each kept vector's mean-normalised SSD (what `dis_propagate`
+/// compares against).
 pub fn dis_patch_search(
     i0: &Tensor,
     grad0: &Tensor,
@@ -198,10 +198,8 @@ pub fn dis_patch_search(
 }
 
 /// Planes of the patch state that `dis_patch_search` writes and `dis_propagate` and
-/// `dis_densify` read: u, v, and the SSD of the vector (plane `PATCH_SSD_PLANE`).
+/// `dis_densify` read: u, v, and the mean-normalised SSD of the vector.
 pub const PATCH_STATE_PLANES: usize = 3;
-/// The plane of the patch state that holds each vector's mean-normalised SSD.
-pub const PATCH_SSD_PLANE: usize = 2;
 
 /// One grid row of the patch state: its u, v and SSD rows.
 struct PatchRow<'a> {
@@ -226,7 +224,7 @@ pub fn dis_patch_state(i0: &Tensor, i1: &Tensor, vectors: &Tensor, grid: PatchGr
     let (uv, ssds) = out.data.split_at_mut(2 * n);
     let (us, vs) = uv.split_at(n);
     ssds.par_chunks_mut(grid.nx).enumerate().for_each(|(py, ssdrow)| {
-        let row = PropagationRow { i0: &i0.data, i1: &i1.data, grid: &grid, py, margin: 1.0 };
+        let row = SsdRow { i0: &i0.data, i1: &i1.data, grid: &grid, py };
         let (urow, vrow) = (&us[py * grid.nx..][..grid.nx], &vs[py * grid.nx..][..grid.nx]);
         match grid.size {
             4 => row_ssd::<4>(&row, urow, vrow, ssdrow),
@@ -240,7 +238,7 @@ pub fn dis_patch_state(i0: &Tensor, i1: &Tensor, vectors: &Tensor, grid: PatchGr
     Ok(out)
 }
 
-fn row_ssd<const P: usize>(row: &PropagationRow<'_>, urow: &[f32], vrow: &[f32], ssdrow: &mut [f32]) {
+fn row_ssd<const P: usize>(row: &SsdRow<'_>, urow: &[f32], vrow: &[f32], ssdrow: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: AVX2 was detected at run time.
@@ -255,17 +253,12 @@ fn row_ssd<const P: usize>(row: &PropagationRow<'_>, urow: &[f32], vrow: &[f32],
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn row_ssd_avx2<const P: usize>(row: &PropagationRow<'_>, urow: &[f32], vrow: &[f32], ssdrow: &mut [f32]) {
+unsafe fn row_ssd_avx2<const P: usize>(row: &SsdRow<'_>, urow: &[f32], vrow: &[f32], ssdrow: &mut [f32]) {
     row_ssd_any::<P, true>(row, urow, vrow, ssdrow)
 }
 
 #[inline(always)]
-fn row_ssd_any<const P: usize, const AVX2: bool>(
-    row: &PropagationRow<'_>,
-    urow: &[f32],
-    vrow: &[f32],
-    ssdrow: &mut [f32],
-) {
+fn row_ssd_any<const P: usize, const AVX2: bool>(row: &SsdRow<'_>, urow: &[f32], vrow: &[f32], ssdrow: &mut [f32]) {
     for (px, ssd) in ssdrow.iter_mut().enumerate() {
         *ssd = patch_ssd::<P, AVX2>(row, px, (urow[px], vrow[px]));
     }
@@ -274,8 +267,8 @@ fn row_ssd_any<const P: usize, const AVX2: bool>(
 /// The mean-normalised SSD of patch `px` of the row moved by (u, v): `evaluate_patch`'s,
 /// which needs no gradients for it (it takes zeros).
 #[inline(always)]
-fn patch_ssd<const P: usize, const AVX2: bool>(row: &PropagationRow<'_>, px: usize, (u, v): (f32, f32)) -> f32 {
-    let PropagationRow { i0, i1, grid, py, .. } = *row;
+fn patch_ssd<const P: usize, const AVX2: bool>(row: &SsdRow<'_>, px: usize, (u, v): (f32, f32)) -> f32 {
+    let SsdRow { i0, i1, grid, py } = *row;
     let (h, w) = (grid.height, grid.width);
     let (ox, oy) = (grid.origin(px, w), grid.origin(py, h));
     let zeros = [[0.0f32; P]; P];
@@ -454,14 +447,14 @@ pub fn dis_propagate(i0: &Tensor, i1: &Tensor, patches: &Tensor, grid: PatchGrid
     let (vs, ssds) = rest.split_at_mut(n);
     let rows = us.par_chunks_mut(grid.nx).zip(vs.par_chunks_mut(grid.nx)).zip(ssds.par_chunks_mut(grid.nx));
     rows.enumerate().for_each(|(py, ((urow, vrow), ssdrow))| {
-        let row = PropagationRow { i0: &i0.data, i1: &i1.data, grid: &grid, py, margin };
+        let row = SsdRow { i0: &i0.data, i1: &i1.data, grid: &grid, py };
         let out = PatchRow { u: urow, v: vrow, ssd: ssdrow };
         match grid.size {
-            4 => propagate_row::<4>(&row, out),
-            6 => propagate_row::<6>(&row, out),
-            8 => propagate_row::<8>(&row, out),
-            10 => propagate_row::<10>(&row, out),
-            12 => propagate_row::<12>(&row, out),
+            4 => propagate_row::<4>(&row, margin, out),
+            6 => propagate_row::<6>(&row, margin, out),
+            8 => propagate_row::<8>(&row, margin, out),
+            10 => propagate_row::<10>(&row, margin, out),
+            12 => propagate_row::<12>(&row, margin, out),
             _ => unreachable!("checked against PATCH_SIZES above"),
         }
     });
@@ -476,22 +469,21 @@ pub(crate) fn check_margin(margin: f32, op: &str) -> Result<()> {
     Ok(())
 }
 
-/// What one patch row of `dis_propagate` reads.
-struct PropagationRow<'a> {
+/// What the SSDs of one patch row read (`dis_propagate`, `dis_patch_state`).
+struct SsdRow<'a> {
     i0: &'a [f32],
     i1: &'a [f32],
     grid: &'a PatchGrid,
     py: usize,
-    margin: f32,
 }
 
-fn propagate_row<const P: usize>(row: &PropagationRow<'_>, out: PatchRow<'_>) {
+fn propagate_row<const P: usize>(row: &SsdRow<'_>, margin: f32, out: PatchRow<'_>) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: AVX2 was detected at run time.
-        return unsafe { propagate_row_avx2::<P>(row, out) };
+        return unsafe { propagate_row_avx2::<P>(row, margin, out) };
     }
-    propagate_row_any::<P, false>(row, out)
+    propagate_row_any::<P, false>(row, margin, out)
 }
 
 /// `propagate_row_any` compiled for AVX2 (the 8x8 patch's SSD in intrinsics).
@@ -500,14 +492,14 @@ fn propagate_row<const P: usize>(row: &PropagationRow<'_>, out: PatchRow<'_>) {
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn propagate_row_avx2<const P: usize>(row: &PropagationRow<'_>, out: PatchRow<'_>) {
-    propagate_row_any::<P, true>(row, out)
+unsafe fn propagate_row_avx2<const P: usize>(row: &SsdRow<'_>, margin: f32, out: PatchRow<'_>) {
+    propagate_row_any::<P, true>(row, margin, out)
 }
 
 #[inline(always)]
-fn propagate_row_any<const P: usize, const AVX2: bool>(row: &PropagationRow<'_>, out: PatchRow<'_>) {
+fn propagate_row_any<const P: usize, const AVX2: bool>(row: &SsdRow<'_>, margin: f32, out: PatchRow<'_>) {
     let PatchRow { u: urow, v: vrow, ssd: cost } = out;
-    let (nx, margin) = (row.grid.nx, row.margin);
+    let nx = row.grid.nx;
     let mut visit = |px: usize, from: usize| {
         // The same vector would give the same SSD, which is not below the margin's share.
         if (urow[from], vrow[from]) == (urow[px], vrow[px]) {
