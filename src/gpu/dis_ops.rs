@@ -126,6 +126,15 @@ pub struct GpuPatchInit<'a> {
     pub factor: f32,
 }
 
+/// The views every patch stage reads: the two frames of the grid's level and the patch
+/// state (`PATCH_STATE_PLANES` x ny x nx).
+fn require_patch_views(grid: PatchGrid, i0: View, i1: View, patches: View, label: &str) -> Result<()> {
+    let plane = grid.height * grid.width;
+    i0.require(plane, label)?;
+    i1.require(plane, label)?;
+    patches.require(PATCH_STATE_PLANES * grid.nx * grid.ny, label)
+}
+
 impl Ops<'_> {
     /// `cpu::dis_patch_search` of every patch of `grid`; the patch state (3 x ny x nx: u, v,
     /// SSD) goes to `output`.
@@ -142,11 +151,8 @@ impl Ops<'_> {
         output: View,
     ) -> Result<Dispatch> {
         grid.check_size(label)?;
-        let plane = grid.height * grid.width;
-        i0.require(plane, label)?;
-        grad0.require(2 * plane, label)?;
-        i1.require(plane, label)?;
-        output.require(PATCH_STATE_PLANES * grid.nx * grid.ny, label)?;
+        require_patch_views(grid, i0, i1, output, label)?;
+        grad0.require(2 * grid.height * grid.width, label)?;
         let (init_view, ih, iw) = match &init.flow {
             Some((v, h, w)) => {
                 v.require(2 * h * w, label)?;
@@ -200,10 +206,7 @@ impl Ops<'_> {
     ) -> Result<Dispatch> {
         grid.check_size(label)?;
         crate::cpu::check_margin(margin, label)?;
-        let plane = grid.height * grid.width;
-        i0.require(plane, label)?;
-        i1.require(plane, label)?;
-        patches.require(PATCH_STATE_PLANES * grid.nx * grid.ny, label)?;
+        require_patch_views(grid, i0, i1, patches, label)?;
         let params = PropagateParams {
             height: u(grid.height),
             width: u(grid.width),
@@ -238,10 +241,8 @@ impl Ops<'_> {
         patches: View,
         output: View,
     ) -> Result<Dispatch> {
+        require_patch_views(grid, i0, i1, patches, label)?;
         let plane = grid.height * grid.width;
-        i0.require(plane, label)?;
-        i1.require(plane, label)?;
-        patches.require(PATCH_STATE_PLANES * grid.nx * grid.ny, label)?;
         output.require(2 * plane, label)?;
         let params = DensifyParams {
             height: u(grid.height),
