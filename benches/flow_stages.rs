@@ -6,9 +6,8 @@
 //! --set` does).
 
 use deepavo::cpu::{self, PatchInit, Tensor};
-use deepavo::flow::dis::DisConfig;
+use deepavo::flow::dis::{search_start, DisConfig};
 use deepavo::flow::{grey_from_pixels, FlowConfig};
-use deepavo::layers::Shape3;
 use deepavo::synth::{Sequence, SynthConfig};
 use std::time::Instant;
 
@@ -69,17 +68,16 @@ fn main() {
             let tag = |s: &str| format!("level {l} ({w}x{h}) {s}");
             let searched;
             let init = if c.searches_level(l, n) {
-                let start = match &flow {
-                    None => Tensor::zeros(Shape3::new(2, h, w)),
-                    Some(coarse) => cpu::flow_upsample(coarse, h, w, 2.0).unwrap(),
-                };
-                let (t, s) =
-                    time(runs, || cpu::flow_search(i0, i1, &start, c.search_radius_at(l), c.search_patch).unwrap());
-                rows.push((tag("discrete search"), t));
-                let (t, s) = time(runs, || cpu::median_filter(&s, c.median_radius).unwrap());
+                let stride = c.search_stride_at(l);
+                let start = search_start(flow.as_ref(), h, w, stride).unwrap();
+                let (t, s) = time(runs, || {
+                    cpu::flow_search(i0, i1, &start, stride, c.search_radius_at(l), c.search_patch).unwrap()
+                });
+                rows.push((tag(&format!("discrete search, stride {stride}")), t));
+                let (t, s) = time(runs, || cpu::median_filter(&s, c.median_radius_at(l)).unwrap());
                 rows.push((tag("median"), t));
                 searched = s;
-                PatchInit { flow: Some(&searched), factor: 1.0 }
+                PatchInit { flow: Some(&searched), factor: stride as f32 }
             } else {
                 PatchInit { flow: flow.as_ref(), factor: 2.0 }
             };

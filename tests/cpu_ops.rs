@@ -198,9 +198,54 @@ fn flow_search_matches_its_definition_exactly() {
         let i0 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
         let i1 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
         let flow = rng.tensor(Shape3::new(2, h, w), -4.0, 4.0);
-        let got = cpu::flow_search(&i0, &i1, &flow, radius, patch).unwrap();
+        let got = cpu::flow_search(&i0, &i1, &flow, 1, radius, patch).unwrap();
         assert_eq!(got.data, flow_search_direct(&i0, &i1, &flow, radius, patch), "r{radius} p{patch} {h}x{w}");
     }
+}
+
+/// The stride-2 search on the coarser grid is the full search from that grid's flow
+/// upsampled, at every second pixel of every second row, halved: bit for bit, on odd and
+/// even sizes and flows reaching past the sides.
+#[test]
+fn the_strided_flow_search_is_the_full_search_at_its_pixels() {
+    let mut rng = Rng::new(47);
+    for (radius, patch, (h, w)) in [(3, 1, (23, 41)), (5, 1, (12, 9)), (2, 2, (1, 7)), (6, 2, (30, 17))] {
+        let i0 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+        let i1 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
+        let (gh, gw) = (h.div_ceil(2), w.div_ceil(2));
+        let coarse = rng.tensor(Shape3::new(2, gh, gw), -3.0, 3.0);
+        let full =
+            cpu::flow_search(&i0, &i1, &cpu::flow_upsample(&coarse, h, w, 2.0).unwrap(), 1, radius, patch).unwrap();
+        let strided = cpu::flow_search(&i0, &i1, &coarse, 2, radius, patch).unwrap();
+        assert_eq!(strided.shape, coarse.shape);
+        for c in 0..2 {
+            for y in 0..gh {
+                for x in 0..gw {
+                    assert_eq!(
+                        strided.at(c, y, x).to_bits(),
+                        (full.at(c, 2 * y, 2 * x) / 2.0).to_bits(),
+                        "r{radius} p{patch} {h}x{w}: channel {c} at grid ({x}, {y})"
+                    );
+                }
+            }
+        }
+        let moved = strided.data.iter().zip(&coarse.data).filter(|(s, c)| (*s - *c).abs() > 0.25).count();
+        assert!(moved > 0, "r{radius} p{patch} {h}x{w}: the case should move some pixels");
+    }
+}
+
+#[test]
+fn flow_search_rejects_a_stride_or_flow_it_does_not_take() {
+    let i0 = Tensor::zeros(Shape3::new(1, 9, 12));
+    let coarse = Tensor::zeros(Shape3::new(2, 5, 6));
+    let err = cpu::flow_search(&i0, &i0, &coarse, 3, 2, 1).unwrap_err().to_string();
+    assert!(err.contains("stride 3"), "{err}");
+    let err = cpu::flow_search(&i0, &i0, &coarse, 1, 2, 1).unwrap_err().to_string();
+    assert!(err.contains("flow is 2x5x6") || err.contains("flow"), "{err}");
+    let full = Tensor::zeros(Shape3::new(2, 9, 12));
+    let err = cpu::flow_search(&i0, &i0, &full, 2, 2, 1).unwrap_err().to_string();
+    assert!(err.contains("stride 2"), "{err}");
+    assert!(cpu::flow_search(&i0, &i0, &coarse, 2, 2, 1).is_ok());
 }
 
 /// Average pooling's definition (count_include_pad: every window divides by kernel²), and

@@ -453,7 +453,8 @@ fn dis_stage_matches_the_cpu_flow() {
         // full resolution (the level-0 copy), refined or stepped (Lucas-Kanade: upsampling
         // as it reads, and after a refinement) at full resolution, no search, no
         // refinement, odd refinement counts, the search on the coarsest level, one grid and
-        // one refinement count on every level.
+        // one refinement count on every level, the finest search on every pixel (stride 1)
+        // and strided on the coarsest level (from zero: no coarser grid).
         let variants = [
             base.clone(),
             DisConfig { search_coarsest: true, coarse_patch_stride: 0, coarse_refine_iterations: 1, ..base.clone() },
@@ -468,6 +469,8 @@ fn dis_stage_matches_the_cpu_flow() {
             DisConfig { search_radius: 0, refine_iterations: 0, ..base.clone() },
             DisConfig { fine_search_radius: 2, search_min_level: 1, ..base.clone() },
             DisConfig { median_radius: 0, patch_size: 6, patch_stride: 2, refine_sweeps: 3, ..base.clone() },
+            DisConfig { fine_search_stride: 1, ..base.clone() },
+            DisConfig { max_levels: 3, search_coarsest: true, median_radius: 1, ..base.clone() },
         ];
         let mut cpu_flow = None;
         for (k, variant) in variants.into_iter().enumerate() {
@@ -551,6 +554,11 @@ fn the_default_searches_below_the_coarsest_level_and_works_the_coarse_levels_lon
     // on a denser grid with more linearisations.
     let plan = level_plan(&DisConfig::default(), 186, 614);
     assert_eq!(plan, [(false, 3, 2), (true, 2, 4), (true, 2, 4), (false, 2, 4)]);
+    // The finest searched level (2) searches every second pixel of every second row,
+    // with the median over the same extent in pixels; level 3 every pixel.
+    let c = DisConfig::default();
+    assert_eq!([c.search_stride_at(2), c.median_radius_at(2)], [2, c.median_radius / 2]);
+    assert_eq!([c.search_stride_at(3), c.median_radius_at(3)], [1, c.median_radius]);
     // At KITTI's size one more level, also left to its patches.
     let plan = level_plan(&DisConfig::default(), 370, 1226);
     assert_eq!(plan, [(false, 3, 2), (true, 2, 4), (true, 2, 4), (true, 2, 4), (false, 2, 4)]);
@@ -568,7 +576,7 @@ fn flow_specs_name_the_method_and_round_trip() {
     let tvl1 = deepavo::flow::FlowSetting::Odometry.config();
     assert_eq!(FlowConfig::from_spec(&tvl1.to_spec()).unwrap(), tvl1);
     // Keys left out keep their defaults, except those a spec from before them did not have:
-    // one search radius and one patch grid and refinement count on every level, the
+    // one search radius, stride, patch grid and refinement count on every level, the
     // search on the coarsest level too, Jacobi sweeps, no propagation, no Lucas-Kanade
     // step; unknown keys, bad values and ranges are named.
     let FlowConfig::Dis(default) = &dis else { unreachable!() };
@@ -576,8 +584,10 @@ fn flow_specs_name_the_method_and_round_trip() {
     assert!(default.refine_relaxation > 0.0, "the default sweeps are red-black");
     assert_ne!(default.coarse_refine_iterations, default.refine_iterations);
     assert!(default.propagation_levels > 0, "the default propagates");
+    assert!(default.fine_search_stride > 1, "the default's finest search is strided");
     let older = FlowConfig::Dis(DisConfig {
         fine_search_radius: 0,
+        fine_search_stride: 1,
         coarse_patch_stride: 0,
         search_coarsest: true,
         coarse_refine_iterations: default.refine_iterations,
@@ -590,6 +600,7 @@ fn flow_specs_name_the_method_and_round_trip() {
     let mut old_spec = dis.to_spec();
     for key in [
         "fine_search_radius",
+        "fine_search_stride",
         "coarse_patch_stride",
         "search_coarsest",
         "coarse_refine_iterations",
@@ -612,6 +623,8 @@ fn flow_specs_name_the_method_and_round_trip() {
         ("dis patch_stride=9", "'patch_stride' = 9: expected 1 to 8"),
         ("dis refine_sweeps=9", "'refine_sweeps' = 9: expected 1 to 8"),
         ("dis fine_search_radius=7", "'fine_search_radius' = 7: expected 0 to 6"),
+        ("dis fine_search_stride=3", "'fine_search_stride' = 3: expected 1 to 2"),
+        ("dis fine_search_stride=0", "'fine_search_stride' = 0: expected 1 to 2"),
         ("dis coarse_patch_stride=9", "'coarse_patch_stride' = 9: expected 0 to 8"),
         ("dis coarse_refine_iterations=51", "'coarse_refine_iterations' = 51: expected 0 to 50"),
         ("dis search_coarsest=2", "bad value '2' for 'search_coarsest' (expected 0 or 1)"),

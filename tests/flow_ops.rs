@@ -111,15 +111,21 @@ fn flow_search_matches_cpu() {
     let e = engine();
     let ops = e.ops();
     let mut rng = Rng::new(25);
-    for (radius, patch, (h, w)) in [(4, 2, (37, 61)), (1, 1, (13, 7)), (6, 2, (9, 30)), (3, 1, (48, 40))] {
+    let cases = [(1, 4, 2, (37, 61)), (1, 1, 1, (13, 7)), (1, 6, 2, (9, 30)), (1, 3, 1, (48, 40))];
+    // Stride 2 (the flow on the grid of every second pixel) on odd and even sizes.
+    let strided = [(2, 3, 1, (47, 77)), (2, 5, 2, (13, 8)), (2, 2, 1, (3, 9))];
+    for (stride, radius, patch, (h, w)) in cases.into_iter().chain(strided) {
         let i0 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
         let i1 = rng.tensor(Shape3::new(1, h, w), 0.0, 255.0);
-        let flow = rng.tensor(Shape3::new(2, h, w), -4.0, 4.0);
-        let want = cpu::flow_search(&i0, &i1, &flow, radius, patch).unwrap();
-        let out = GpuTensor::zeros(&e.ctx, &[2, h, w], "o").unwrap();
+        let (gh, gw) = (h.div_ceil(stride), w.div_ceil(stride));
+        let flow = rng.tensor(Shape3::new(2, gh, gw), -4.0, 4.0);
+        let want = cpu::flow_search(&i0, &i1, &flow, stride, radius, patch).unwrap();
+        let out = GpuTensor::zeros(&e.ctx, &[2, gh, gw], "o").unwrap();
         let (gi0, gi1, gflow) = (upload(&i0), upload(&i1), upload(&flow));
-        run(ops.flow_search("search", h, w, gi0.view(), gi1.view(), gflow.view(), radius, patch, out.view()).unwrap());
+        let (a, b, f, o) = (gi0.view(), gi1.view(), gflow.view(), out.view());
+        run(ops.flow_search("search", h, w, a, b, f, stride, radius, patch, o).unwrap());
         let got = out.download(&e.ctx).unwrap();
+        let (h, w) = (gh, gw);
         let n = h * w;
         let mut differing = 0;
         for i in 0..n {
@@ -127,8 +133,9 @@ fn flow_search_matches_cpu() {
             if du.abs() > 1e-4 || dv.abs() > 1e-4 {
                 differing += 1;
                 assert!(
-                    (du - du.round()).abs() < 1e-4 && (dv - dv.round()).abs() < 1e-4,
-                    "r{radius} p{patch} {h}x{w}: pixel {i} differs by ({du}, {dv}), not a whole offset"
+                    // An offset on the grid is a whole image offset divided by the stride.
+                    [du, dv].iter().all(|d| (d * stride as f32 - (d * stride as f32).round()).abs() < 1e-4),
+                    "s{stride} r{radius} p{patch} {h}x{w}: pixel {i} differs by ({du}, {dv}), not a whole offset"
                 );
             }
         }
@@ -136,8 +143,8 @@ fn flow_search_matches_cpu() {
             differing * 200 <= n,
             "r{radius} p{patch} {h}x{w}: {differing} of {n} pixels chose another offset than the CPU"
         );
-        let moved = (0..2 * n).filter(|&i| (want.data[i] - flow.data[i]).abs() > 0.5).count();
-        assert!(moved > 0, "the case should move some pixels");
+        let moved = (0..2 * n).filter(|&i| (want.data[i] - flow.data[i]).abs() > 0.25).count();
+        assert!(moved > 0, "s{stride} r{radius} p{patch} {h}x{w}: the case should move some pixels");
     }
 }
 
@@ -154,8 +161,8 @@ fn flow_search_finds_a_shift_within_its_radius() {
     for i in 0..h * w {
         start.data[i] = 1.5;
     }
-    let found = cpu::flow_search(&i0, &i1, &start, 4, 2).unwrap();
-    let exact = cpu::flow_search(&i0, &i1, &found, 4, 2).unwrap();
+    let found = cpu::flow_search(&i0, &i1, &start, 1, 4, 2).unwrap();
+    let exact = cpu::flow_search(&i0, &i1, &found, 1, 4, 2).unwrap();
     for y in 8..h - 8 {
         for x in 6..w - 12 {
             assert_eq!((found.at(0, y, x), found.at(1, y, x)), (tu, tv), "pixel ({x}, {y})");

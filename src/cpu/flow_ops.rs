@@ -578,8 +578,10 @@ impl AxisTap {
 /// each of the instruction-set variants below.
 #[inline(always)]
 fn search_row<const PR: usize>(inputs: &SearchInputs<'_>, y: usize, simd: Simd) -> Vec<(f32, f32)> {
-    let SearchInputs { i0, i1, flow, radius } = *inputs;
+    let SearchInputs { i0, i1, flow, stride, radius } = *inputs;
     let Shape3 { h, w, .. } = i0.shape;
+    // Output pixel (x, y) searches around image pixel (stride x, stride y).
+    let (grid_w, sy, scale) = (flow.shape.w, y * stride, stride as f32);
     let clampi = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
     let (r, pr) = (radius as isize, PR as isize);
     let side = 2 * PR + 1;
@@ -593,14 +595,16 @@ fn search_row<const PR: usize>(inputs: &SearchInputs<'_>, y: usize, simd: Simd) 
     let (mut xa, mut xb) = ([0.0f32; SEARCH_GRID_ROWS], [0.0f32; SEARCH_GRID_ROWS]);
     // Lane l scores dx = l - radius.
     let dx2: [f32; SEARCH_LANES] = std::array::from_fn(|l| ((l as isize - r) * (l as isize - r)) as f32);
-    let mut out = Vec::with_capacity(w);
-    for x in 0..w {
+    let mut out = Vec::with_capacity(grid_w);
+    for gx in 0..grid_w {
         out.push({
+            let x = gx * stride;
             for (k, (qy, qx)) in (-pr..=pr).flat_map(|qy| (-pr..=pr).map(move |qx| (qy, qx))).enumerate() {
-                p0[k] = i0.at(0, clampi(y as isize + qy, h), clampi(x as isize + qx, w));
+                p0[k] = i0.at(0, clampi(sy as isize + qy, h), clampi(x as isize + qx, w));
             }
             let mean0 = p0[..side * side].iter().sum::<f32>() / (side * side) as f32;
-            let (u, v) = (flow.at(0, y, x), flow.at(1, y, x));
+            // Times a power of two and back: exact, so stride 1 is the plain search.
+            let (u, v) = (flow.at(0, y, gx) * scale, flow.at(1, y, gx) * scale);
             // The grid's sample columns and rows, each worked out once; each sample is then
             // `bilinear`'s expression over them.
             for (g, tap) in xs[..grid_side].iter_mut().enumerate() {
@@ -614,7 +618,7 @@ fn search_row<const PR: usize>(inputs: &SearchInputs<'_>, y: usize, simd: Simd) 
                 (xa[g], xb[g]) = (c.a, 1.0 - c.a);
             }
             for gy in 0..grid_side {
-                let row = AxisTap::new((y as isize + gy as isize - reach) as f32 + v, h);
+                let row = AxisTap::new((sy as isize + gy as isize - reach) as f32 + v, h);
                 let (ra, rb) = (row.a, 1.0 - row.a);
                 let row0 = &i1.data[row.i0 * w..][..w];
                 let row1 = &i1.data[row.i1 * w..][..w];
@@ -638,7 +642,7 @@ fn search_row<const PR: usize>(inputs: &SearchInputs<'_>, y: usize, simd: Simd) 
                 }
             }
             let best = best_candidate::<PR>(&Scoring { grid: &grid, p0: &p0, mean0, r, dx2: &dx2 }, simd);
-            (u + best.1 as f32, v + best.2 as f32)
+            ((u + best.1 as f32) / scale, (v + best.2 as f32) / scale)
         });
     }
     out
@@ -734,6 +738,7 @@ struct SearchInputs<'a> {
     i0: &'a Tensor,
     i1: &'a Tensor,
     flow: &'a Tensor,
+    stride: usize,
     radius: usize,
 }
 
@@ -954,6 +959,9 @@ const SEARCH_GRID_STRIDE: usize = if SEARCH_GRID_ROWS > 2 * SEARCH_MAX_PATCH + S
 /// Candidates of one row (all dx for one dy) the search scores side by side.
 const SEARCH_LANES: usize = 16;
 
+/// The strides `flow_search` takes (powers of two, so its scaling is exact).
+pub const SEARCH_STRIDES: [usize; 2] = [1, 2];
+
 /// Discrete matching step for large displacements: for every pixel p, tries the integer
 /// offsets d in [-radius, radius]^2 around its current flow u and keeps u + d with the
 /// lowest zero-mean SAD between the (2 patch + 1)^2 patch of `i0` at p and that of `i1`
@@ -961,13 +969,35 @@ const SEARCH_LANES: usize = 16;
 /// removed so exposure changes do not bias the choice. Ties keep the shorter offset (then
 /// the first in row-major order), so flat regions keep their flow.
 ///
+/// With `stride` s above 1 only every s-th pixel of every s-th row is searched: `flow` is
+/// then the coarser grid of those pixels, 2 x ceil(H / s) x ceil(W / s) in its own units
+/// (the next pyramid level's flow for s = 2), grid pixel (x, y) searches around image pixel
+/// (s x, s y) from s times its vector, and the result is on that grid in its units. Each
+/// searched pixel's result is the stride-1 search's at that pixel from
+/// `flow_upsample(flow, H, W, s)` divided by s, bit for bit (s is a power of two).
+///
 /// All candidates of one pixel share u's fractional part, so their patches are windows of
 /// one (2 (radius + patch) + 1)^2 grid of `i1` samples taken once.
-pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch: usize) -> Result<Tensor> {
+pub fn flow_search(
+    i0: &Tensor,
+    i1: &Tensor,
+    flow: &Tensor,
+    stride: usize,
+    radius: usize,
+    patch: usize,
+) -> Result<Tensor> {
     let Shape3 { h, w, .. } = i0.shape;
-    for (name, t, c) in [("i0", i0, 1), ("i1", i1, 1), ("flow", flow, 2)] {
-        if t.shape != Shape3::new(c, h, w) {
-            return Err(Error::shape(format!("flow_search: {name} is {} for a {h}x{w} image", t.shape)));
+    if !SEARCH_STRIDES.contains(&stride) {
+        return Err(Error::shape(format!("flow_search: stride {stride}, expected one of {SEARCH_STRIDES:?}")));
+    }
+    let (gh, gw) = (h.div_ceil(stride), w.div_ceil(stride));
+    for (name, t, c, th, tw) in [("i0", i0, 1, h, w), ("i1", i1, 1, h, w), ("flow", flow, 2, gh, gw)] {
+        if t.shape != Shape3::new(c, th, tw) {
+            return Err(Error::shape(format!(
+                "flow_search: {name} is {}, expected {} for a {h}x{w} image at stride {stride}",
+                t.shape,
+                Shape3::new(c, th, tw)
+            )));
         }
     }
     if patch == 0 {
@@ -980,12 +1010,12 @@ pub fn flow_search(i0: &Tensor, i1: &Tensor, flow: &Tensor, radius: usize, patch
         )));
     }
     // One rayon task per row.
-    let inputs = SearchInputs { i0, i1, flow, radius };
+    let inputs = SearchInputs { i0, i1, flow, stride, radius };
     let row = |y| match patch {
         1 => search_row_best::<1>(&inputs, y),
         _ => search_row_best::<2>(&inputs, y),
     };
-    let rows: Vec<Vec<(f32, f32)>> = (0..h).into_par_iter().map(row).collect();
+    let rows: Vec<Vec<(f32, f32)>> = (0..gh).into_par_iter().map(row).collect();
     let mut out = flow.clone();
     for (y, row) in rows.iter().enumerate() {
         for (x, &(u, v)) in row.iter().enumerate() {
@@ -1043,7 +1073,7 @@ mod tests {
             for (seed, radius) in [(1u64, 0usize), (2, 3), (4, 4), (5, 5), (3, SEARCH_MAX_RADIUS)] {
                 let (i0, i1, flow) = inputs(13, 29, seed);
                 for y in 0..13 {
-                    let inputs = SearchInputs { i0: &i0, i1: &i1, flow: &flow, radius };
+                    let inputs = SearchInputs { i0: &i0, i1: &i1, flow: &flow, stride: 1, radius };
                     // SAFETY: AVX2 was detected above.
                     for (pr, portable, simd) in unsafe {
                         [
@@ -1105,7 +1135,7 @@ mod tests {
         let (h, w) = (11, 23);
         let flat = Tensor::from_vec(Shape3::new(1, h, w), vec![7.0; h * w]);
         let zero = Tensor::zeros(Shape3::new(2, h, w));
-        assert!(flow_search(&flat, &flat, &zero, 4, 1).unwrap().data.iter().all(|&f| f == 0.0));
+        assert!(flow_search(&flat, &flat, &zero, 1, 4, 1).unwrap().data.iter().all(|&f| f == 0.0));
         let (i0, _, _) = inputs(h, w, 9);
         let mut i1 = i0.clone();
         for y in 0..h {
@@ -1114,7 +1144,7 @@ mod tests {
                 *i1.at_mut(0, y, x) = i0.at(0, sy as usize, sx as usize);
             }
         }
-        let found = flow_search(&i0, &i1, &zero, 4, 1).unwrap();
+        let found = flow_search(&i0, &i1, &zero, 1, 4, 1).unwrap();
         for y in 3..h - 3 {
             for x in 4..w - 4 {
                 assert_eq!((found.at(0, y, x), found.at(1, y, x)), (2.0, -1.0), "pixel ({x}, {y})");
@@ -1126,7 +1156,7 @@ mod tests {
             let data = (0..h * w).map(|i| if (i / w + phase).is_multiple_of(2) { 10.0 } else { 50.0 }).collect();
             Tensor::from_vec(Shape3::new(1, h, w), data)
         };
-        let found = flow_search(&stripes(0), &stripes(1), &zero, 4, 1).unwrap();
+        let found = flow_search(&stripes(0), &stripes(1), &zero, 1, 4, 1).unwrap();
         for y in 5..h - 5 {
             for x in 0..w {
                 assert_eq!((found.at(0, y, x), found.at(1, y, x)), (0.0, -1.0), "pixel ({x}, {y})");

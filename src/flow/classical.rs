@@ -209,7 +209,7 @@ fn classical_flow_on_worker(config: &ClassicalConfig, f0: &FramePyramid, f1: &Fr
             }
         };
         if config.searches_level(l) {
-            u = cpu::flow_search(&f0.levels[l], &f1.levels[l], &u, config.search_radius, config.search_patch)?;
+            u = cpu::flow_search(&f0.levels[l], &f1.levels[l], &u, 1, config.search_radius, config.search_patch)?;
             if config.median_radius > 0 {
                 u = cpu::median_filter(&u, config.median_radius)?;
             }

@@ -8,7 +8,11 @@
 //!    `search_coarsest`), the discrete search of the classical flow (`flow_search`: every
 //!    integer offset within `search_radius` of the coarser flow, zero-mean SAD) and a
 //!    median filter give the start values: DIS alone starts from the coarser level's
-//!    flow, which misses the 40-140 px of near road and facades at driving speed;
+//!    flow, which misses the 40-140 px of near road and facades at driving speed. On the
+//!    finest searched level the search takes every `fine_search_stride`-th pixel of every
+//!    such row, on the coarser level's grid: the patches read their start values
+//!    bilinearly, so a quarter of the searches gives the same flow for a quarter of the
+//!    time;
 //! 2. `dis_patch_search`: a grid of `patch_size` patches at `patch_stride` (at
 //!    `coarse_patch_stride` above the finest level), each refined
 //!    from its start value by inverse-compositional Gauss-Newton on mean-normalised
@@ -71,6 +75,11 @@ pub struct DisConfig {
     /// Discrete search radius on its finest level (`search_min_level`), where the coarser
     /// levels' search has already found the large motions (0 = `search_radius`).
     pub fine_search_radius: usize,
+    /// On its finest level (`search_min_level`) the search takes every this-many-th pixel
+    /// of every such row (1 or 2; `cpu::flow_search`'s stride): at 2 it searches the
+    /// coarser level's grid, and the median there takes radius `median_radius / 2`, the
+    /// same extent in pixels.
+    pub fine_search_stride: usize,
     /// Radius of the search's zero-mean SAD patch.
     pub search_patch: usize,
     /// Levels at or above this index start with the discrete search.
@@ -126,6 +135,7 @@ impl Default for DisConfig {
             max_levels: 8,
             search_radius: 5,
             fine_search_radius: 3,
+            fine_search_stride: 2,
             search_patch: 1,
             search_min_level: 2,
             search_coarsest: false,
@@ -175,6 +185,7 @@ impl DisConfig {
             ("search_patch", self.search_patch, 1, crate::gpu::MAX_SEARCH_PATCH),
             ("search_min_level", self.search_min_level, 0, Self::MAX_LEVELS),
             ("median_radius", self.median_radius, 0, 2),
+            ("fine_search_stride", self.fine_search_stride, 1, 2),
             ("refine_iterations", self.refine_iterations, 0, Self::MAX_REFINE),
             ("coarse_refine_iterations", self.coarse_refine_iterations, 0, Self::MAX_REFINE),
             ("refine_sweeps", self.refine_sweeps, 1, Self::MAX_SWEEPS),
@@ -262,6 +273,22 @@ impl DisConfig {
     }
 
     /// The discrete search radius of level `level` (one that `searches_level`).
+    /// The search's stride on level `level` (`fine_search_stride` on the finest searched
+    /// level, 1 elsewhere).
+    pub fn search_stride_at(&self, level: usize) -> usize {
+        if level == self.search_min_level {
+            self.fine_search_stride
+        } else {
+            1
+        }
+    }
+
+    /// The median's radius after the search on level `level`: the same extent in pixels
+    /// on the search's grid.
+    pub fn median_radius_at(&self, level: usize) -> usize {
+        self.median_radius / self.search_stride_at(level)
+    }
+
     pub fn search_radius_at(&self, level: usize) -> usize {
         match self.fine_search_radius {
             r if r > 0 && level == self.search_min_level => r,
@@ -283,7 +310,8 @@ impl DisConfig {
         format!(
             "dis patch_size={} patch_stride={} coarse_patch_stride={} iterations={} propagation_levels={} \
              propagation_margin={} finest_level={} min_size={} \
-             max_levels={} search_radius={} fine_search_radius={} search_patch={} search_min_level={} search_coarsest={} \
+             max_levels={} search_radius={} fine_search_radius={} fine_search_stride={} search_patch={} \
+             search_min_level={} search_coarsest={} \
              median_radius={} refine_iterations={} coarse_refine_iterations={} refine_sweeps={} refine_relaxation={} \
              full_refine_iterations={} lk_steps={} lk_radius={} lk_damping={} lk_gamma={} delta={} gamma={} alpha={}",
             self.patch_size,
@@ -297,6 +325,7 @@ impl DisConfig {
             self.max_levels,
             self.search_radius,
             self.fine_search_radius,
+            self.fine_search_stride,
             self.search_patch,
             self.search_min_level,
             u8::from(self.search_coarsest),
@@ -319,6 +348,7 @@ impl DisConfig {
     /// Parses `to_spec` output (keys may be left out: they keep the default, except those
     /// that came later, which take the one value of the specs written before them, so a
     /// model trained then runs the flow it was trained on: `fine_search_radius` 0,
+    /// `fine_search_stride` 1,
     /// `coarse_patch_stride` 0, `search_coarsest` 1, `coarse_refine_iterations` =
     /// `refine_iterations`, `refine_relaxation` 0, `propagation_levels` 0, `lk_steps` 0);
     /// unknown keys or bad values are errors naming them.
@@ -329,6 +359,7 @@ impl DisConfig {
         }
         let mut c = DisConfig {
             fine_search_radius: 0,
+            fine_search_stride: 1,
             coarse_patch_stride: 0,
             search_coarsest: true,
             refine_relaxation: 0.0,
@@ -360,6 +391,7 @@ impl DisConfig {
                 "max_levels" => c.max_levels = int()?,
                 "search_radius" => c.search_radius = int()?,
                 "fine_search_radius" => c.fine_search_radius = int()?,
+                "fine_search_stride" => c.fine_search_stride = int()?,
                 "search_patch" => c.search_patch = int()?,
                 "search_min_level" => c.search_min_level = int()?,
                 "search_coarsest" => c.search_coarsest = flag()?,
@@ -394,6 +426,19 @@ fn gradient(p: &FramePyramid, l: usize) -> Result<&Tensor> {
         .ok_or_else(|| Error::shape(format!("dis flow: the frame pyramid has no gradient of level {l}")))
 }
 
+/// The discrete search's start on an h x w level at `stride`: zeros with no coarser flow;
+/// else the coarser level's flow, upsampled at stride 1 and as it is at stride 2 (its grid
+/// is the searched one).
+pub fn search_start(coarse: Option<&Tensor>, h: usize, w: usize, stride: usize) -> Result<Tensor> {
+    let grid = Shape3::new(2, h.div_ceil(stride), w.div_ceil(stride));
+    match coarse {
+        None => Ok(Tensor::zeros(grid)),
+        Some(c) if stride == 1 => cpu::flow_upsample(c, h, w, 2.0),
+        Some(c) if c.shape == grid => Ok(c.clone()),
+        Some(c) => Err(Error::shape(format!("dis flow: a coarser flow of {} for the search's grid {grid}", c.shape))),
+    }
+}
+
 /// The CPU flow (reference and CPU backend): frame 0 to frame 1, 2 x H x W.
 pub fn dis_flow_cpu(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) -> Result<Tensor> {
     cpu::on_worker(|| dis_flow_on_worker(config, f0, f1))
@@ -417,16 +462,15 @@ fn dis_flow_on_worker(config: &DisConfig, f0: &FramePyramid, f1: &FramePyramid) 
         let (g0, g1) = (gradient(f0, l)?, gradient(f1, l)?);
         let searched;
         let init = if config.searches_level(l, n) {
-            let start = match &flow {
-                None => Tensor::zeros(Shape3::new(2, h, w)),
-                Some(coarse) => cpu::flow_upsample(coarse, h, w, 2.0)?,
-            };
-            let mut s = cpu::flow_search(i0, i1, &start, config.search_radius_at(l), config.search_patch)?;
-            if config.median_radius > 0 {
-                s = cpu::median_filter(&s, config.median_radius)?;
+            let stride = config.search_stride_at(l);
+            let (start, radius) = (search_start(flow.as_ref(), h, w, stride)?, config.search_radius_at(l));
+            let mut s = cpu::flow_search(i0, i1, &start, stride, radius, config.search_patch)?;
+            if config.median_radius_at(l) > 0 {
+                s = cpu::median_filter(&s, config.median_radius_at(l))?;
             }
             searched = s;
-            PatchInit { flow: Some(&searched), factor: 1.0 }
+            // On the coarser grid at stride 2: read as the coarser level's flow is.
+            PatchInit { flow: Some(&searched), factor: stride as f32 }
         } else {
             PatchInit { flow: flow.as_ref(), factor: 2.0 }
         };

@@ -51,12 +51,16 @@ struct WarpParams {
 struct SearchParams {
     height: u32,
     width: u32,
+    grid_height: u32,
+    grid_width: u32,
+    stride: u32,
     radius: u32,
     patch_radius: u32,
     i0_offset: u32,
     i1_offset: u32,
     flow_offset: u32,
     out_offset: u32,
+    _pad0: u32,
 }
 
 /// Largest search radius and patch radius `flow_search.wgsl` has room for.
@@ -267,7 +271,9 @@ impl Ops<'_> {
         )
     }
 
-    /// Discrete search around `flow` (see `cpu::flow_search`), written to `output`.
+    /// Discrete search around `flow` (see `cpu::flow_search`: at `stride` 2, `flow` and
+    /// `output` are the grid of every second pixel of every second row), written to
+    /// `output`.
     #[allow(clippy::too_many_arguments)]
     pub fn flow_search(
         &self,
@@ -277,6 +283,7 @@ impl Ops<'_> {
         i0: View,
         i1: View,
         flow: View,
+        stride: usize,
         radius: usize,
         patch: usize,
         output: View,
@@ -286,27 +293,38 @@ impl Ops<'_> {
                 "{label}: search radius {radius} / patch {patch}: at most {MAX_SEARCH_RADIUS} / 1 to {MAX_SEARCH_PATCH}"
             )));
         }
+        if !crate::cpu::SEARCH_STRIDES.contains(&stride) {
+            return Err(crate::Error::shape(format!(
+                "{label}: search stride {stride}, expected one of {:?}",
+                crate::cpu::SEARCH_STRIDES
+            )));
+        }
+        let (grid_h, grid_w) = (height.div_ceil(stride), width.div_ceil(stride));
         let plane = height * width;
         i0.require(plane, label)?;
         i1.require(plane, label)?;
-        flow.require(2 * plane, label)?;
-        output.require(2 * plane, label)?;
+        flow.require(2 * grid_h * grid_w, label)?;
+        output.require(2 * grid_h * grid_w, label)?;
         let params = SearchParams {
             height: u(height),
             width: u(width),
+            grid_height: u(grid_h),
+            grid_width: u(grid_w),
+            stride: u(stride),
             radius: u(radius),
             patch_radius: u(patch),
             i0_offset: u(i0.offset),
             i1_offset: u(i1.offset),
             flow_offset: u(flow.offset),
             out_offset: u(output.offset),
+            _pad0: 0,
         };
         self.record(
             Shader::FlowSearch,
             label,
             &params,
             &[&i0.tensor.buffer, &i1.tensor.buffer, &flow.tensor.buffer, &output.tensor.buffer],
-            self.kernels.cover(Shader::FlowSearch, [width, height, 1]),
+            self.kernels.cover(Shader::FlowSearch, [grid_w, grid_h, 1]),
         )
     }
 }
@@ -347,12 +365,16 @@ pub(crate) fn params_layouts() -> Vec<(Shader, super::registry::ParamsLayout)> {
             params_layout!(SearchParams {
                 height,
                 width,
+                grid_height,
+                grid_width,
+                stride,
                 radius,
                 patch_radius,
                 i0_offset,
                 i1_offset,
                 flow_offset,
-                out_offset
+                out_offset,
+                _pad0
             }),
         ),
         (Shader::Tvl1UpdateU, params_layout!(UpdateUParams { height, width, lambda_theta, theta })),

@@ -81,6 +81,7 @@ impl GpuFlowStage<ClassicalConfig> {
                         f0.levels[l].view(),
                         f1.levels[l].view(),
                         b.flow[current].view(),
+                        1,
                         config.search_radius,
                         config.search_patch,
                         b.flow[1 - current].view(),

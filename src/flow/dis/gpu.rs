@@ -3,7 +3,7 @@
 
 use super::DisConfig;
 use crate::cpu::{PatchGrid, PATCH_STATE_PLANES};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::flow::pyramid::GpuPyramids;
 use crate::flow::GpuFlowStage;
 use crate::gpu::{Engine, GpuPatchInit, GpuTensor, Schedule};
@@ -70,40 +70,58 @@ impl GpuFlowStage<DisConfig> {
                 let (i0, i1) = (f0.levels[l].view(), f1.levels[l].view());
                 let (g0, g1) = (f0.gradients[l].view(), f1.gradients[l].view());
                 let init = if config.searches_level(l, n) {
-                    match latest {
-                        None => sched.clear_each_run(&b.dense[0]),
-                        Some((cl, ci)) => sched.push(ops.flow_upsample(
-                            &format!("dis.l{l}.upsample"),
-                            buffers[cl].dense[ci].view(),
-                            sizes[cl],
-                            (h, w),
-                            2.0,
-                            b.dense[0].view(),
-                        )?),
-                    }
+                    // The search's start and grid: the coarser flow upsampled at stride 1;
+                    // at stride 2 the coarser flow itself, on whose grid it searches.
+                    let stride = config.search_stride_at(l);
+                    let grid = (h.div_ceil(stride), w.div_ceil(stride));
+                    let start = match latest {
+                        None => {
+                            sched.clear_each_run(&b.dense[0]);
+                            b.dense[0].view()
+                        }
+                        Some((cl, ci)) if stride == 1 => {
+                            sched.push(ops.flow_upsample(
+                                &format!("dis.l{l}.upsample"),
+                                buffers[cl].dense[ci].view(),
+                                sizes[cl],
+                                (h, w),
+                                2.0,
+                                b.dense[0].view(),
+                            )?);
+                            b.dense[0].view()
+                        }
+                        Some((cl, ci)) if sizes[cl] == grid => buffers[cl].dense[ci].view(),
+                        Some((cl, _)) => {
+                            return Err(Error::shape(format!(
+                                "dis flow: level {cl} is {:?}, not the grid {grid:?} of the search on level {l}",
+                                sizes[cl]
+                            )))
+                        }
+                    };
                     sched.push(ops.flow_search(
                         &format!("dis.l{l}.search"),
                         h,
                         w,
                         i0,
                         i1,
-                        b.dense[0].view(),
+                        start,
+                        stride,
                         config.search_radius_at(l),
                         config.search_patch,
                         b.dense[1].view(),
                     )?);
                     let mut searched = 1;
-                    if config.median_radius > 0 {
+                    if config.median_radius_at(l) > 0 {
                         sched.push(ops.median_filter(
                             &format!("dis.l{l}.search.median"),
                             b.dense[1].view(),
-                            Shape3::new(2, h, w),
-                            config.median_radius,
+                            Shape3::new(2, grid.0, grid.1),
+                            config.median_radius_at(l),
                             b.dense[0].view(),
                         )?);
                         searched = 0;
                     }
-                    GpuPatchInit { flow: Some((b.dense[searched].view(), h, w)), factor: 1.0 }
+                    GpuPatchInit { flow: Some((b.dense[searched].view(), grid.0, grid.1)), factor: stride as f32 }
                 } else {
                     match latest {
                         None => GpuPatchInit { flow: None, factor: 1.0 },
