@@ -527,12 +527,18 @@ fn default_flow_records_at_most_40_dispatches_per_pair_at_614x186() {
     let (frame, pair) = stage.schedules();
     let total = frame.len() + pair.len();
     assert!(total <= 40, "{} frame + {} pair dispatches", frame.len(), pair.len());
-    // The Lucas-Kanade step replaces the last upsampling (it upsamples as it reads) and
-    // needs no full-resolution gradient: the same count.
-    let stepped = DisConfig { lk_steps: 1, ..DisConfig::default() };
-    let stage = DisFlowGpu::new(engine(), &stepped, 614, 186, 3).unwrap();
+    // The default's Lucas-Kanade step replaces the last upsampling (it upsamples as it
+    // reads) and needs no full-resolution gradient: the same count without it.
+    assert!(DisConfig::default().lk_steps > 0, "the default takes the step");
+    let unstepped = DisConfig { lk_steps: 0, ..DisConfig::default() };
+    let stage = DisFlowGpu::new(engine(), &unstepped, 614, 186, 3).unwrap();
     let (frame, pair) = stage.schedules();
-    assert_eq!(frame.len() + pair.len(), total, "with lk_steps=1");
+    assert_eq!(frame.len() + pair.len(), total, "with lk_steps=0");
+    // The strided finest search reads the coarser flow as it is: one upsampling fewer.
+    let full_search = DisConfig { fine_search_stride: 1, ..DisConfig::default() };
+    let stage = DisFlowGpu::new(engine(), &full_search, 614, 186, 3).unwrap();
+    let (frame, pair) = stage.schedules();
+    assert_eq!(frame.len() + pair.len(), total + 1, "with fine_search_stride=1");
 }
 
 /// What each solved level does, finest first: (starts with the search, patch stride,

@@ -151,8 +151,8 @@ def flow(img1: np.ndarray, img2: np.ndarray, backend: str = "auto", preset: str 
     with a weight-free flow: ``preset`` "dis" (dense inverse search, the default, as
     ``deepavo flow``) or the TV-L1 presets "odometry" and "accurate" (``deepavo flow
     --method tvl1 --preset``), with ``settings`` changing its parameters as ``deepavo flow
-    --set KEY=VALUE`` does (e.g. ``{"lk_steps": 1}``: the full-resolution Lucas-Kanade
-    step, for Middlebury's sub-pixel accuracy). Returns (H, W, 2)
+    --set KEY=VALUE`` does (e.g. ``{"full_refine_iterations": 1}``: a refinement at full
+    resolution, for more of Middlebury's sub-pixel accuracy). Returns (H, W, 2)
     float32: [..., 0] = u (pixels, +x right), [..., 1] = v (+y down)."""
     a, width, height, channels = _frame("img1", img1)
     b, *other = _frame("img2", img2)

@@ -34,7 +34,8 @@
 //! The flow of `finest_level` is then brought to full resolution (`flow_upsample`),
 //! refined there `full_refine_iterations` times and corrected by `lk_steps` windowed
 //! Gauss-Newton steps (`dis_lucas_kanade`: the sub-pixel accuracy of the full-resolution
-//! frames at a fraction of a refinement's cost); none of either by default.
+//! frames at a fraction of a refinement's cost; the first step upsamples as it reads): by
+//! default no refinement there and one step.
 //! Every stage is one dispatch on the GPU (`DisFlowGpu`) and one function of `cpu::dis_ops`
 //! on the CPU, which is also the CPU backend.
 
@@ -145,9 +146,9 @@ impl Default for DisConfig {
             refine_sweeps: 8,
             refine_relaxation: 1.6,
             full_refine_iterations: 0,
-            lk_steps: 0,
-            lk_radius: 2,
-            lk_damping: 1000.0,
+            lk_steps: 1,
+            lk_radius: 3,
+            lk_damping: 3000.0,
             lk_gamma: 10.0,
             delta: 2.0,
             gamma: 10.0,
