@@ -241,10 +241,10 @@ fn flow_search_rejects_a_stride_or_flow_it_does_not_take() {
     let err = cpu::flow_search(&i0, &i0, &coarse, 3, 2, 1).unwrap_err().to_string();
     assert!(err.contains("stride 3"), "{err}");
     let err = cpu::flow_search(&i0, &i0, &coarse, 1, 2, 1).unwrap_err().to_string();
-    assert!(err.contains("flow is 2x5x6") || err.contains("flow"), "{err}");
+    assert!(err.contains("flow is 2x5x6, expected 2x9x12"), "{err}");
     let full = Tensor::zeros(Shape3::new(2, 9, 12));
     let err = cpu::flow_search(&i0, &i0, &full, 2, 2, 1).unwrap_err().to_string();
-    assert!(err.contains("stride 2"), "{err}");
+    assert!(err.contains("flow is 2x9x12, expected 2x5x6") && err.contains("stride 2"), "{err}");
     assert!(cpu::flow_search(&i0, &i0, &coarse, 2, 2, 1).is_ok());
 }
 

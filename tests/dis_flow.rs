@@ -453,17 +453,18 @@ fn dis_stage_matches_the_cpu_flow() {
         // full resolution (the level-0 copy), refined or stepped (Lucas-Kanade: upsampling
         // as it reads, and after a refinement) at full resolution, no search, no
         // refinement, odd refinement counts, the search on the coarsest level, one grid and
-        // one refinement count on every level, the finest search on every pixel (stride 1)
-        // and strided on the coarsest level (from zero: no coarser grid).
+        // one refinement count on every level, the plain last upsampling (no Lucas-Kanade
+        // step), the finest search on every pixel (stride 1) and strided on the coarsest
+        // level (from zero: no coarser grid; median radius 1 halves to none).
         let variants = [
             base.clone(),
             DisConfig { search_coarsest: true, coarse_patch_stride: 0, coarse_refine_iterations: 1, ..base.clone() },
             DisConfig { finest_level: 0, ..base.clone() },
-            DisConfig { full_refine_iterations: 2, ..base.clone() },
+            DisConfig { full_refine_iterations: 2, lk_steps: 0, ..base.clone() },
             DisConfig { full_refine_iterations: 1, refine_iterations: 1, ..base.clone() },
             DisConfig { propagation_levels: 0, ..base.clone() },
             DisConfig { propagation_levels: 3, propagation_margin: 1.0, ..base.clone() },
-            DisConfig { lk_steps: 1, ..base.clone() },
+            DisConfig { lk_steps: 0, ..base.clone() },
             DisConfig { lk_steps: 2, lk_radius: 3, ..base.clone() },
             DisConfig { full_refine_iterations: 1, lk_steps: 1, ..base.clone() },
             DisConfig { search_radius: 0, refine_iterations: 0, ..base.clone() },

@@ -125,8 +125,8 @@ fn flow_search_matches_cpu() {
         let (a, b, f, o) = (gi0.view(), gi1.view(), gflow.view(), out.view());
         run(ops.flow_search("search", h, w, a, b, f, stride, radius, patch, o).unwrap());
         let got = out.download(&e.ctx).unwrap();
-        let (h, w) = (gh, gw);
-        let n = h * w;
+        let n = gh * gw;
+        let case = format!("stride {stride}, r{radius} p{patch}, {h}x{w} image ({gh}x{gw} grid)");
         let mut differing = 0;
         for i in 0..n {
             let (du, dv) = (got[i] - want.data[i], got[n + i] - want.data[n + i]);
@@ -135,16 +135,13 @@ fn flow_search_matches_cpu() {
                 assert!(
                     // An offset on the grid is a whole image offset divided by the stride.
                     [du, dv].iter().all(|d| (d * stride as f32 - (d * stride as f32).round()).abs() < 1e-4),
-                    "s{stride} r{radius} p{patch} {h}x{w}: pixel {i} differs by ({du}, {dv}), not a whole offset"
+                    "{case}: pixel {i} differs by ({du}, {dv}), not a whole offset"
                 );
             }
         }
-        assert!(
-            differing * 200 <= n,
-            "r{radius} p{patch} {h}x{w}: {differing} of {n} pixels chose another offset than the CPU"
-        );
+        assert!(differing * 200 <= n, "{case}: {differing} of {n} pixels chose another offset than the CPU");
         let moved = (0..2 * n).filter(|&i| (want.data[i] - flow.data[i]).abs() > 0.25).count();
-        assert!(moved > 0, "s{stride} r{radius} p{patch} {h}x{w}: the case should move some pixels");
+        assert!(moved > 0, "{case}: the case should move some pixels");
     }
 }
 

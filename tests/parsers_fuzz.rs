@@ -174,7 +174,7 @@ proptest! {
         ".{0,60}",
         mutated(DisConfig::default().to_spec().into_bytes())
             .prop_map(|b| String::from_utf8_lossy(&b).into_owned()),
-        ("(patch_size|patch_stride|coarse_patch_stride|iterations|finest_level|min_size|max_levels|search_radius|fine_search_radius|search_patch|search_min_level|search_coarsest|median_radius|refine_iterations|coarse_refine_iterations|refine_sweeps|full_refine_iterations|propagation_levels|propagation_margin|lk_steps|lk_radius|lk_damping|lk_gamma|delta|gamma|alpha)",
+        ("(patch_size|patch_stride|coarse_patch_stride|iterations|finest_level|min_size|max_levels|search_radius|fine_search_radius|fine_search_stride|search_patch|search_min_level|search_coarsest|median_radius|refine_iterations|coarse_refine_iterations|refine_sweeps|full_refine_iterations|propagation_levels|propagation_margin|lk_steps|lk_radius|lk_damping|lk_gamma|delta|gamma|alpha)",
             "-?[0-9]{0,12}(\\.[0-9]{0,3})?(e[0-9]{1,3})?|inf|NaN")
             .prop_map(|(k, v)| format!("{} {k}={v}", DisConfig::default().to_spec())),
     ]) {

@@ -1,6 +1,6 @@
 """Side-by-side flow benchmark: deepavo's weight-free flows (`deepavo flow --backend B`: the
-default dense inverse search, the same with its full-resolution Lucas-Kanade step (`--set
-lk_steps=1`) and the TV-L1 presets) vs OpenCV's DIS optical flow (presets MEDIUM and FAST, and Farneback) on the same
+default dense inverse search, the same without its full-resolution Lucas-Kanade step (`--set
+lk_steps=0`) and the TV-L1 presets) vs OpenCV's DIS optical flow (presets MEDIUM and FAST, and Farneback) on the same
 machine in one run. Accuracy on Middlebury RubberWhale (frame10 -> frame11, unknown pixels
 excluded) and the per-frame time (the flow time `deepavo flow` reports, without file I/O)
 on the RubberWhale pair and on synthetic driving pairs at 614x186 and 1226x370 (KITTI's
@@ -77,9 +77,10 @@ def in_rounds(methods, rounds):
     return {name: (results[name], statistics.median(times[name])) for name, _ in methods}
 
 
-# deepavo settings: the default flow and the two TV-L1 presets.
+# deepavo settings: the default flow, the same without its Lucas-Kanade step and the two
+# TV-L1 presets.
 SETTINGS = [("deepavo dis (default)", ()),
-            ("deepavo dis lk_steps=1", ("--set", "lk_steps=1")),
+            ("deepavo dis lk_steps=0", ("--set", "lk_steps=0")),
             ("deepavo tvl1 (accurate)", ("--method", "tvl1", "--preset", "accurate")),
             ("deepavo tvl1 (odometry)", ("--method", "tvl1", "--preset", "odometry"))]
 

@@ -107,14 +107,14 @@ def test_flow_matches_deepavo_flow(deepavo, cli, tmp_path):
     assert np.abs(accurate - got).max() > 1e-3, "the two presets gave the same flow"
     # Settings change the preset's parameters as `--set` does.
     subprocess.run(
-        [cli, "flow", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--backend", "cpu", "--set", "lk_steps=1",
-         "--set", "lk_radius=1", "--out", str(tmp_path / "h.flo")],
+        [cli, "flow", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--backend", "cpu", "--set", "lk_steps=0",
+         "--out", str(tmp_path / "h.flo")],
         check=True,
         capture_output=True,
     )
-    stepped = deepavo.flow(a, b, backend="cpu", settings={"lk_steps": 1, "lk_radius": 1})
-    np.testing.assert_allclose(stepped, read_flo(tmp_path / "h.flo"), rtol=0, atol=1e-6)
-    assert np.abs(stepped - got).max() > 1e-3, "the settings changed nothing"
+    unstepped = deepavo.flow(a, b, backend="cpu", settings={"lk_steps": 0})
+    np.testing.assert_allclose(unstepped, read_flo(tmp_path / "h.flo"), rtol=0, atol=1e-6)
+    assert np.abs(unstepped - got).max() > 1e-3, "the settings changed nothing"
     with pytest.raises(ValueError, match="unknown key 'stride'"):
         deepavo.flow(a, b, backend="cpu", settings={"stride": 2})
     with pytest.raises(ValueError, match="flow setting 'lk_steps=1 x=2': expected KEY=VALUE"):

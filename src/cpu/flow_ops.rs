@@ -573,7 +573,7 @@ impl AxisTap {
     }
 }
 
-/// The search for one image row (`flow_search`'s per-row work) with patch radius `PR`
+/// The search for one row of its grid (`flow_search`'s per-row work) with patch radius `PR`
 /// (a constant, so the window loops unroll and the sums stay in registers), inlined into
 /// each of the instruction-set variants below.
 #[inline(always)]

@@ -10,9 +10,9 @@
 //!    median filter give the start values: DIS alone starts from the coarser level's
 //!    flow, which misses the 40-140 px of near road and facades at driving speed. On the
 //!    finest searched level the search takes every `fine_search_stride`-th pixel of every
-//!    such row, on the coarser level's grid: the patches read their start values
-//!    bilinearly, so a quarter of the searches gives the same flow for a quarter of the
-//!    time;
+//!    such row of pixels, on the coarser level's grid: the patches read their start
+//!    values bilinearly at their centres, so a quarter of the searches gives about the
+//!    same flow for a quarter of the time;
 //! 2. `dis_patch_search`: a grid of `patch_size` patches at `patch_stride` (at
 //!    `coarse_patch_stride` above the finest level), each refined
 //!    from its start value by inverse-compositional Gauss-Newton on mean-normalised
@@ -38,6 +38,8 @@
 //! default no refinement there and one step.
 //! Every stage is one dispatch on the GPU (`DisFlowGpu`) and one function of `cpu::dis_ops`
 //! on the CPU, which is also the CPU backend.
+
+use std::borrow::Cow;
 
 use crate::cpu::{self, LucasKanadeStep, PatchGrid, PatchInit, RefineSweeps, RefineWeights, Tensor};
 use crate::error::{Error, Result};
@@ -186,7 +188,7 @@ impl DisConfig {
             ("search_patch", self.search_patch, 1, crate::gpu::MAX_SEARCH_PATCH),
             ("search_min_level", self.search_min_level, 0, Self::MAX_LEVELS),
             ("median_radius", self.median_radius, 0, 2),
-            ("fine_search_stride", self.fine_search_stride, 1, 2),
+            ("fine_search_stride", self.fine_search_stride, cpu::SEARCH_STRIDES[0], cpu::SEARCH_STRIDES[1]),
             ("refine_iterations", self.refine_iterations, 0, Self::MAX_REFINE),
             ("coarse_refine_iterations", self.coarse_refine_iterations, 0, Self::MAX_REFINE),
             ("refine_sweeps", self.refine_sweeps, 1, Self::MAX_SWEEPS),
@@ -273,7 +275,6 @@ impl DisConfig {
         }
     }
 
-    /// The discrete search radius of level `level` (one that `searches_level`).
     /// The search's stride on level `level` (`fine_search_stride` on the finest searched
     /// level, 1 elsewhere).
     pub fn search_stride_at(&self, level: usize) -> usize {
@@ -285,11 +286,12 @@ impl DisConfig {
     }
 
     /// The median's radius after the search on level `level`: the same extent in pixels
-    /// on the search's grid.
+    /// on the search's grid, rounded down (`median_radius` 1 at stride 2: no median there).
     pub fn median_radius_at(&self, level: usize) -> usize {
         self.median_radius / self.search_stride_at(level)
     }
 
+    /// The discrete search radius of level `level` (one that `searches_level`).
     pub fn search_radius_at(&self, level: usize) -> usize {
         match self.fine_search_radius {
             r if r > 0 && level == self.search_min_level => r,
@@ -430,13 +432,16 @@ fn gradient(p: &FramePyramid, l: usize) -> Result<&Tensor> {
 /// The discrete search's start on an h x w level at `stride`: zeros with no coarser flow;
 /// else the coarser level's flow, upsampled at stride 1 and as it is at stride 2 (its grid
 /// is the searched one).
-pub fn search_start(coarse: Option<&Tensor>, h: usize, w: usize, stride: usize) -> Result<Tensor> {
+pub fn search_start(coarse: Option<&Tensor>, h: usize, w: usize, stride: usize) -> Result<Cow<'_, Tensor>> {
     let grid = Shape3::new(2, h.div_ceil(stride), w.div_ceil(stride));
     match coarse {
-        None => Ok(Tensor::zeros(grid)),
-        Some(c) if stride == 1 => cpu::flow_upsample(c, h, w, 2.0),
-        Some(c) if c.shape == grid => Ok(c.clone()),
-        Some(c) => Err(Error::shape(format!("dis flow: a coarser flow of {} for the search's grid {grid}", c.shape))),
+        None => Ok(Cow::Owned(Tensor::zeros(grid))),
+        Some(c) if stride == 1 => Ok(Cow::Owned(cpu::flow_upsample(c, h, w, 2.0)?)),
+        Some(c) if c.shape == grid => Ok(Cow::Borrowed(c)),
+        Some(c) => Err(Error::shape(format!(
+            "dis flow: the coarser flow is {}, expected {grid} (the grid of a {h}x{w} level at search stride {stride})",
+            c.shape
+        ))),
     }
 }
 
