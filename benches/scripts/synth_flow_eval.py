@@ -10,12 +10,19 @@ a benchmark-only dependency) the same pairs also go through OpenCV's DIS optical
 EPE to DIS MEDIUM's in the same bucket.
     python3 benches/scripts/synth_flow_eval.py [--frames 400] [--every 10] [--seed 9100] [--size 614x186]
         [--settings dis (default),tvl1 odometry] [--setting 'NAME=FLAGS' ...] [--by-motion]
-        [--speeds LO-HI] [--opencv-without-propagation]
+        [--speeds LO-HI] [--opencv-without-propagation] [--by-region] [--maps DIR]
 `--by-motion` adds a second table: the pixels grouped by the length of their true motion,
 each group's share of the pixels and each setting's mean EPE there and its part of the
 mean EPE over all pixels (where the error is). `--speeds 5-15` keeps only the pairs driven
 at 5 to 15 m/s (both tables). `--opencv-without-propagation` adds DIS MEDIUM with its spatial
 propagation turned off (`setUseSpatialPropagation(False)`), to see what the propagation does.
+`--by-region` adds a table of the pixels by the kind of place they are in: on a motion
+boundary (a known pixel within 2 px of one whose true flow differs from its own by more than
+1 px plus a tenth of its length, or of an unknown one: occluded or gone out of the frame),
+else textureless (frame 0's grey varies by less than 4 levels, standard deviation over 9x9),
+else the rest. `--maps DIR` writes one PNG a pair (needs OpenCV): frame 0, the true motion's
+length (0-60 px, jet), each setting's end-point error (0-8 px, jet), stacked; the pair's
+mean EPEs are printed as they are written.
 Run from the repository root after `cargo build --release`.
 """
 
@@ -46,6 +53,63 @@ def read_flo(path):
     return np.frombuffer(b[12:], np.float32).reshape(h, w, 2)
 
 
+REGIONS = ["motion boundary", "textureless", "the rest"]
+
+
+def read_grey(path):
+    """Frame 0 as grey levels 0-255 (the PNG's RGB averaged with Rec. 601 weights)."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    try:
+        import cv2
+
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].astype(np.float32)
+    except ImportError:
+        raise SystemExit(f"{path}: --by-region and --maps read the frames with OpenCV: pip install opencv-python-headless") from None
+    return img @ np.array([0.299, 0.587, 0.114], np.float32)
+
+
+def window_reduce(x, radius, op, fill):
+    """op (np.maximum or np.minimum) of x over the (2 radius + 1)^2 square around each pixel."""
+    h, w = x.shape
+    padded = np.pad(x, radius, constant_values=fill)
+    out = np.full_like(x, fill)
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            out = op(out, padded[dy:dy + h, dx:dx + w])
+    return out
+
+
+def box_mean(x, radius):
+    """Mean of x over the (2 radius + 1)^2 square around each pixel, edges replicated."""
+    k = 2 * radius + 1
+    c = np.pad(x, radius, mode="edge").cumsum(0).cumsum(1)
+    c = np.pad(c, ((1, 0), (1, 0)))
+    return (c[k:, k:] - c[:-k, k:] - c[k:, :-k] + c[:-k, :-k]) / (k * k)
+
+
+def regions(gt, valid, grey):
+    """Each pixel's index into REGIONS (see the module's docstring for the rules)."""
+    boundary = window_reduce((~valid).astype(np.float32), 2, np.maximum, 0.0) > 0
+    flow = np.where(valid[..., None], gt, 0)
+    tolerance = 1.0 + 0.1 * np.linalg.norm(flow, axis=-1)
+    for c in range(2):
+        hi = window_reduce(np.where(valid, flow[..., c], -np.inf), 2, np.maximum, -np.inf)
+        lo = window_reduce(np.where(valid, flow[..., c], np.inf), 2, np.minimum, np.inf)
+        boundary |= (np.maximum(hi - flow[..., c], flow[..., c] - lo) > tolerance)
+    grey = grey.astype(np.float64)
+    spread = np.sqrt(np.maximum(box_mean(grey * grey, 4) - box_mean(grey, 4) ** 2, 0))
+    return np.where(boundary, 0, np.where(spread < 4, 1, 2))
+
+
+def write_map(cv2, path, panels):
+    """The panels stacked top to bottom: frame 0 in grey, the rest (0-1) in jet."""
+    rows = [cv2.cvtColor(np.clip(panels[0], 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)]
+    rows += [cv2.applyColorMap((255 * p).astype(np.uint8), cv2.COLORMAP_JET) for p in panels[1:]]
+    if not cv2.imwrite(path, np.vstack(rows)):
+        raise SystemExit(f"{path}: could not be written")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=400)
@@ -60,6 +124,9 @@ def main():
     ap.add_argument("--speeds", metavar="LO-HI", help="only the pairs driven at LO to HI m/s, e.g. 5-15")
     ap.add_argument("--opencv-without-propagation", action="store_true",
                     help="also OpenCV DIS MEDIUM without its spatial propagation")
+    ap.add_argument("--by-region", action="store_true",
+                    help="also tabulate the error on motion boundaries, textureless places and the rest")
+    ap.add_argument("--maps", metavar="DIR", help="write an error map (PNG) of every pair into DIR")
     args = ap.parse_args()
     speed_range = (0.0, np.inf)
     if args.speeds:
@@ -86,6 +153,10 @@ def main():
         names += list(opencv)
     except ImportError:
         cv2 = None
+    if args.maps:
+        if cv2 is None:
+            ap.error("--maps writes PNGs with OpenCV: pip install opencv-python-headless")
+        os.makedirs(args.maps, exist_ok=True)
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
     with tempfile.TemporaryDirectory() as tmp:
         data = os.path.join(tmp, "synth")
@@ -101,6 +172,8 @@ def main():
         motion_groups = [0, 2, 5, 10, 20, 30, 60, np.inf]
         by_motion = collections.defaultdict(float)
         shares = collections.defaultdict(float)
+        by_region = collections.defaultdict(float)
+        region_shares = collections.defaultdict(float)
         pairs = 0
         out = os.path.join(tmp, "est.flo")
         for f in range(0, len(speed), args.every):
@@ -115,6 +188,12 @@ def main():
             pairs += 1
             for g in range(len(motion_groups) - 1):
                 shares[g] += ((group == g) & valid).sum() / valid.sum()
+            if args.by_region or args.maps:
+                frame0 = read_grey(a)
+                region = regions(gt, valid, frame0)
+                for r in range(len(REGIONS)):
+                    region_shares[r] += ((region == r) & valid).sum() / valid.sum()
+                panels = [frame0, np.clip(length / 60, 0, 1)]
             for name in names:
                 if name in SETTINGS:
                     subprocess.run([EXE, "flow", a, b, "--out", out, *SETTINGS[name]], check=True,
@@ -128,6 +207,14 @@ def main():
                 rows[(name, min(int(speed[f] // 5), 4))].append((err.mean(), (err > 3).mean()))
                 for g in range(len(motion_groups) - 1):
                     by_motion[(name, g)] += full[(group == g) & valid].sum() / valid.sum()
+                if args.by_region or args.maps:
+                    for r in range(len(REGIONS)):
+                        by_region[(name, r)] += full[(region == r) & valid].sum() / valid.sum()
+                    panels.append(np.where(valid, np.clip(full / 8, 0, 1), 0))
+            if args.maps:
+                write_map(cv2, os.path.join(args.maps, f"pair_{f:06d}.png"), panels)
+                epes = ", ".join(f"{n} {rows[(n, min(int(speed[f] // 5), 4))][-1][0]:.2f}" for n in names)
+                print(f"pair {f:06d} ({speed[f]:.1f} m/s): {epes} px")
     print(f"synthetic driving {width}x{height}, seed {args.seed}, generator version {version}, "
           f"every {args.every}th pair" + (f", driven at {args.speeds} m/s" if args.speeds else ""))
     print("setting | speed m/s | pairs | mean EPE px | > 3 px % | EPE / DIS MEDIUM")
@@ -158,6 +245,14 @@ def main():
             label = f"{lo}-{hi}" if np.isfinite(hi) else f">= {lo}"
             share = shares[g] / pairs
             cells = [f"{by_motion[(n, g)] / pairs / share:.2f} / {by_motion[(n, g)] / pairs:.3f}" if share else "-"
+                     for n in names]
+            print(f"{label} | {100 * share:.1f} | " + " | ".join(cells))
+    if args.by_region:
+        print()
+        print("region | share of pixels % | " + " | ".join(f"{n}: EPE there / part of the mean EPE" for n in names))
+        for r, label in enumerate(REGIONS):
+            share = region_shares[r] / pairs
+            cells = [f"{by_region[(n, r)] / pairs / share:.2f} / {by_region[(n, r)] / pairs:.3f}" if share else "-"
                      for n in names]
             print(f"{label} | {100 * share:.1f} | " + " | ".join(cells))
 
