@@ -196,8 +196,10 @@ def main():
                 panels = [frame0, np.clip(length / 60, 0, 1)]
             for name in names:
                 if name in SETTINGS:
-                    subprocess.run([EXE, "flow", a, b, "--out", out, *SETTINGS[name]], check=True,
-                                   capture_output=True, env=env)
+                    run = subprocess.run([EXE, "flow", a, b, "--out", out, *SETTINGS[name]],
+                                         capture_output=True, text=True, env=env)
+                    if run.returncode != 0:
+                        raise SystemExit(f"setting {name!r} on {a}: deepavo flow failed: {run.stderr.strip()}")
                     est = read_flo(out)
                 else:
                     grey = [cv2.cvtColor(cv2.imread(p), cv2.COLOR_BGR2GRAY) for p in (a, b)]
