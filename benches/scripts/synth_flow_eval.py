@@ -20,9 +20,9 @@ propagation turned off (`setUseSpatialPropagation(False)`), to see what the prop
 boundary (a known pixel within 2 px of one whose true flow differs from its own by more than
 1 px plus a tenth of its length, or of an unknown one: occluded or gone out of the frame),
 else textureless (frame 0's grey varies by less than 4 levels, standard deviation over 9x9),
-else the rest. `--maps DIR` writes one PNG a pair (needs OpenCV): frame 0, the true motion's
-length (0-60 px, jet), each setting's end-point error (0-8 px, jet), stacked; the pair's
-mean EPEs are printed as they are written.
+else the rest. `--maps DIR` writes one PNG a pair: frame 0, the true motion's length (0-60
+px, jet), each setting's end-point error (0-8 px, jet), stacked; the pair's mean EPEs are
+printed as they are written. Both read the frames with OpenCV.
 Run from the repository root after `cargo build --release`.
 """
 
@@ -56,17 +56,12 @@ def read_flo(path):
 REGIONS = ["motion boundary", "textureless", "the rest"]
 
 
-def read_grey(path):
+def read_grey(cv2, path):
     """Frame 0 as grey levels 0-255 (the PNG's RGB averaged with Rec. 601 weights)."""
-    with open(path, "rb") as fh:
-        data = fh.read()
-    try:
-        import cv2
-
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].astype(np.float32)
-    except ImportError:
-        raise SystemExit(f"{path}: --by-region and --maps read the frames with OpenCV: pip install opencv-python-headless") from None
-    return img @ np.array([0.299, 0.587, 0.114], np.float32)
+    img = cv2.imread(path, cv2.IMREAD_COLOR)
+    if img is None:
+        raise SystemExit(f"{path}: could not be read")
+    return img[..., ::-1].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
 
 
 def window_reduce(x, radius, op, fill):
@@ -153,9 +148,9 @@ def main():
         names += list(opencv)
     except ImportError:
         cv2 = None
+    if (args.maps or args.by_region) and cv2 is None:
+        ap.error("--by-region and --maps read and write PNGs with OpenCV: pip install opencv-python-headless")
     if args.maps:
-        if cv2 is None:
-            ap.error("--maps writes PNGs with OpenCV: pip install opencv-python-headless")
         os.makedirs(args.maps, exist_ok=True)
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
     with tempfile.TemporaryDirectory() as tmp:
@@ -189,7 +184,7 @@ def main():
             for g in range(len(motion_groups) - 1):
                 shares[g] += ((group == g) & valid).sum() / valid.sum()
             if args.by_region or args.maps:
-                frame0 = read_grey(a)
+                frame0 = read_grey(cv2, a)
                 region = regions(gt, valid, frame0)
                 for r in range(len(REGIONS)):
                     region_shares[r] += ((region == r) & valid).sum() / valid.sum()
